@@ -1,0 +1,141 @@
+"""``LIFTConfig``: pi0.5's config plus the reactive force path (registered as policy type ``lift``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.configs import PreTrainedConfig
+from lerobot.optim import AdamWConfig
+from lerobot.policies.pi05.configuration_pi05 import PI05Config
+
+from lerobot_lift.policy import variants
+from lerobot_lift.policy.delta_indices import install as _install_per_key_delta_indices
+
+FORCE_MODES = ("reactive", "single_frame", "none")
+REACTIVE_NOISE_MODES = ("independent", "shared")
+REFRESH_MODES = ("incremental", "naive")
+EXECUTION_MODES = ("sync", "async")
+PALIGEMMA_TOKENIZER = "google/paligemma-3b-pt-224"
+
+_install_per_key_delta_indices()
+
+
+@PreTrainedConfig.register_subclass("lift")
+@dataclass
+class LIFTConfig(PI05Config):
+    """pi0.5 with a grafted reactive action expert and a latency-aligned force path.
+
+    Defaults follow the paper's tables: chunk H = 10, L = 3, GRU hidden d_m / 2, constant LR 5e-5,
+    AdamW (0.9, 0.95), weight decay 1e-10, gradient clip 1.0.
+    """
+
+    chunk_size: int = 10
+    n_action_steps: int = 10
+
+    # Force input.
+    force_key: str = "observation.wrench"
+    force_dim: int = 6
+    has_force_key: str = "has_force"
+    # GRU hidden width; None means half the action-expert width (d_h = d_m / 2).
+    force_hidden_dim: int | None = None
+    # r_i reads force memory m_j only where j <= i - L.
+    latency_offset: int = 3
+    # "reactive" (LIFT), "single_frame" (ablation: the chunk's first frame only, no memory, open loop)
+    # or "none" (plain pi0.5: no reactive expert, no force).
+    force_mode: str = "reactive"
+    # Reactive-expert layers that carry force cross attention; None means every layer.
+    force_cross_attn_layers: list[int] | None = None
+    # Inference noise of the reactive stream: drawn independently, or the same tensor as the base stream.
+    reactive_noise: str = "independent"
+    # Within-chunk refresh: "incremental" computes one new reactive token per control step against
+    # cached prefix, base-stream and reactive KV; "naive" recomputes the whole suffix (the reference).
+    refresh: str = "incremental"
+    # "sync": action i is computed when observation i arrives (sim, lerobot-eval). "async": the refresh
+    # that reads force up to frame k runs while earlier actions execute; its action is used at step k + L.
+    execution: str = "sync"
+
+    # Tokenizer: PaliGemma's by name (gated, needs the hub) or a local directory; "lift-tiny" is the small
+    # offline tokenizer this package builds (tests and the sim).
+    tokenizer_name: str = PALIGEMMA_TOKENIZER
+
+    # The paper's optimisation settings (constant LR).
+    optimizer_lr: float = 5e-5
+    optimizer_weight_decay: float = 1e-10
+    lr_schedule: str = "constant"  # or "cosine" (pi0.5's warmup + cosine decay)
+
+    def __post_init__(self):
+        # PI05Config.__post_init__ rejects variants other than its two; check against our registry instead.
+        PreTrainedConfig.__post_init__(self)
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(
+                f"n_action_steps ({self.n_action_steps}) cannot be greater than chunk_size ({self.chunk_size})"
+            )
+        variants.check_variant("paligemma_variant", self.paligemma_variant)
+        variants.check_variant("action_expert_variant", self.action_expert_variant)
+        if self.dtype not in ("bfloat16", "float32"):
+            raise ValueError(f"Invalid dtype: {self.dtype!r}; expected 'bfloat16' or 'float32'")
+        for name, value, allowed in (
+            ("force_mode", self.force_mode, FORCE_MODES),
+            ("reactive_noise", self.reactive_noise, REACTIVE_NOISE_MODES),
+            ("refresh", self.refresh, REFRESH_MODES),
+            ("execution", self.execution, EXECUTION_MODES),
+            ("lr_schedule", self.lr_schedule, ("constant", "cosine")),
+        ):
+            if value not in allowed:
+                raise ValueError(f"Invalid {name}: {value!r}; expected one of {list(allowed)}")
+        if self.force_dim <= 0:
+            raise ValueError(f"force_dim must be positive, got {self.force_dim}")
+        if not 0 <= self.latency_offset < self.chunk_size:
+            raise ValueError(
+                f"latency_offset L={self.latency_offset} must be in [0, chunk_size={self.chunk_size}): "
+                "with L >= H no action in the chunk could read any force"
+            )
+        depth = variants.get_gemma_config(self.action_expert_variant).depth
+        for layer in self.force_cross_attn_layers or []:
+            if not 0 <= layer < depth:
+                raise ValueError(
+                    f"force_cross_attn_layers has {layer}, but {self.action_expert_variant} has {depth} layers"
+                )
+
+    @property
+    def expert_width(self) -> int:
+        return variants.get_gemma_config(self.action_expert_variant).width
+
+    @property
+    def resolved_force_hidden_dim(self) -> int:
+        return self.force_hidden_dim if self.force_hidden_dim is not None else self.expert_width // 2
+
+    @property
+    def uses_force(self) -> bool:
+        return self.force_mode != "none"
+
+    def cross_attn_layer_indices(self) -> list[int]:
+        depth = variants.get_gemma_config(self.action_expert_variant).depth
+        if self.force_cross_attn_layers is None:
+            return list(range(depth))
+        return sorted(set(self.force_cross_attn_layers))
+
+    @property
+    def per_key_delta_indices(self) -> dict[str, list[int]]:
+        """Frame offsets for single observation keys, on top of ``observation_delta_indices``.
+
+        The reactive stream trains on the wrench of frames t..t+H-1; only that key is stacked, so the
+        images are not decoded H times. Read by :mod:`lerobot_lift.policy.delta_indices`.
+        """
+        if self.force_mode == "reactive":
+            return {self.force_key: list(range(self.chunk_size))}
+        return {}
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            betas=self.optimizer_betas,
+            eps=self.optimizer_eps,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
+
+    def get_scheduler_preset(self):
+        if self.lr_schedule == "constant":
+            return None
+        return super().get_scheduler_preset()

@@ -1,0 +1,153 @@
+"""Model sizes beyond LeRobot's two pi0.5 variants, generalised in this one place.
+
+LeRobot's pi0.5 knows only ``gemma_2b`` and ``gemma_300m`` (``modeling_pi05.get_gemma_config``), and
+``PaliGemmaWithExpertModel`` hard-codes a 400M-parameter SigLIP tower and a 257k vocabulary. The
+``dummy`` variant (openpi's test size) with a tiny vision tower lets the whole stack, LeRobot's own
+``PI05Policy`` included, run in seconds on a CPU.
+
+:func:`install` swaps three names inside ``lerobot.policies.pi05.modeling_pi05`` for variant-aware
+versions. For the standard variants they return exactly what LeRobot's originals return (tested), so
+real checkpoints build and load unchanged; only the registered extra sizes take a different path.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lerobot.policies.pi05 import modeling_pi05
+from lerobot.policies.pi_gemma import PaliGemmaForConditionalGenerationWithPiGemma, PiGemmaForCausalLM
+
+STANDARD_VARIANTS: tuple[str, ...] = ("gemma_300m", "gemma_2b")
+
+_original_get_gemma_config = modeling_pi05.get_gemma_config
+
+
+@dataclass(frozen=True)
+class VisionSpec:
+    """A SigLIP tower size; ``projection_dim`` always follows the language model width."""
+
+    hidden_size: int
+    intermediate_size: int
+    num_hidden_layers: int
+    num_attention_heads: int
+    patch_size: int
+
+
+@dataclass(frozen=True)
+class VariantSpec:
+    width: int
+    depth: int
+    mlp_dim: int
+    num_heads: int
+    num_kv_heads: int
+    head_dim: int
+    # Used when this variant is the vision-language model: its vision tower and vocabulary.
+    vision: VisionSpec | None = None
+    vocab_size: int | None = None
+
+    def gemma_config(self) -> modeling_pi05.GemmaConfig:
+        return modeling_pi05.GemmaConfig(
+            width=self.width,
+            depth=self.depth,
+            mlp_dim=self.mlp_dim,
+            num_heads=self.num_heads,
+            num_kv_heads=self.num_kv_heads,
+            head_dim=self.head_dim,
+        )
+
+    def matches(self, text_config) -> bool:
+        return (
+            text_config.hidden_size == self.width
+            and text_config.num_hidden_layers == self.depth
+            and text_config.intermediate_size == self.mlp_dim
+            and text_config.head_dim == self.head_dim
+        )
+
+
+EXTRA_VARIANTS: dict[str, VariantSpec] = {
+    # openpi's `gemma.get_config("dummy")`, with a two-layer SigLIP and a small vocabulary.
+    "dummy": VariantSpec(
+        width=64,
+        depth=4,
+        mlp_dim=128,
+        num_heads=8,
+        num_kv_heads=1,
+        head_dim=16,
+        vision=VisionSpec(
+            hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2, patch_size=8
+        ),
+        vocab_size=1024,
+    ),
+}
+
+
+def available_variants() -> tuple[str, ...]:
+    return STANDARD_VARIANTS + tuple(EXTRA_VARIANTS)
+
+
+def check_variant(field_name: str, variant: str) -> None:
+    if variant not in available_variants():
+        raise ValueError(f"Invalid {field_name}: {variant!r}; expected one of {list(available_variants())}")
+
+
+def get_gemma_config(variant: str) -> modeling_pi05.GemmaConfig:
+    """Drop-in for ``modeling_pi05.get_gemma_config`` that also knows :data:`EXTRA_VARIANTS`."""
+    if variant in EXTRA_VARIANTS:
+        return EXTRA_VARIANTS[variant].gemma_config()
+    return _original_get_gemma_config(variant)
+
+
+def extra_variant_for(text_config) -> VariantSpec | None:
+    """The registered extra variant whose sizes a HF Gemma config has, if any."""
+    for spec in EXTRA_VARIANTS.values():
+        if spec.matches(text_config):
+            return spec
+    return None
+
+
+def apply_variant_to_paligemma_config(config) -> None:
+    """Shrink the vision tower and vocabulary of a PaliGemma config built for an extra variant."""
+    spec = extra_variant_for(config.text_config)
+    if spec is None:
+        return
+    if spec.vision is not None:
+        vc = config.vision_config
+        vc.hidden_size = spec.vision.hidden_size
+        vc.intermediate_size = spec.vision.intermediate_size
+        vc.num_hidden_layers = spec.vision.num_hidden_layers
+        vc.num_attention_heads = spec.vision.num_attention_heads
+        vc.patch_size = spec.vision.patch_size
+        vc.projection_dim = config.text_config.hidden_size
+        config.projection_dim = config.text_config.hidden_size
+    if spec.vocab_size is not None:
+        config.text_config.vocab_size = spec.vocab_size
+        config.vocab_size = spec.vocab_size
+        config.image_token_index = spec.vocab_size
+
+
+class VariantPaliGemma(PaliGemmaForConditionalGenerationWithPiGemma):
+    """LeRobot's PaliGemma wrapper; an extra variant gets its small tower before the modules exist."""
+
+    def __init__(self, config):
+        apply_variant_to_paligemma_config(config)
+        super().__init__(config)
+
+
+class VariantPiGemmaForCausalLM(PiGemmaForCausalLM):
+    """LeRobot's action-expert wrapper; an extra variant gets its small (unused) LM head."""
+
+    def __init__(self, config, **kwargs):
+        spec = extra_variant_for(config)
+        if spec is not None and spec.vocab_size is not None:
+            config.vocab_size = spec.vocab_size
+        super().__init__(config, **kwargs)
+
+
+def install() -> None:
+    """Make ``modeling_pi05`` (and so LeRobot's own ``PI05Policy``) build the extra variants. Idempotent."""
+    modeling_pi05.get_gemma_config = get_gemma_config
+    modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = VariantPaliGemma
+    modeling_pi05.PiGemmaForCausalLM = VariantPiGemmaForCausalLM
+
+
+install()

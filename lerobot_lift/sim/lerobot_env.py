@@ -1,0 +1,1 @@
+"""LeRobot EnvConfig registration for the sim (placeholder until the sim lands)."""
