@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 
 from lerobot_lift.policy import variants
+from lerobot_lift.policy.batch_keys import register_complementary_keys
 from lerobot_lift.policy.delta_indices import install as _install_per_key_delta_indices
 
 FORCE_MODES = ("reactive", "single_frame", "none")
@@ -58,6 +59,10 @@ class LIFTConfig(PI05Config):
     # offline tokenizer this package builds (tests and the sim).
     tokenizer_name: str = PALIGEMMA_TOKENIZER
 
+    # Sizes not in the variant registry (e.g. read from a non-standard pi0.5 instance when grafting),
+    # name -> flat spec (see variants.VariantSpec.to_dict); registered when the config is built.
+    custom_variants: dict[str, dict[str, int]] = field(default_factory=dict)
+
     # The paper's optimisation settings (constant LR).
     optimizer_lr: float = 5e-5
     optimizer_weight_decay: float = 1e-10
@@ -66,6 +71,9 @@ class LIFTConfig(PI05Config):
     def __post_init__(self):
         # PI05Config.__post_init__ rejects variants other than its two; check against our registry instead.
         PreTrainedConfig.__post_init__(self)
+        register_complementary_keys(self.has_force_key)
+        for name, spec in self.custom_variants.items():
+            variants.register_variant(name, variants.VariantSpec.from_dict(spec))
         if self.n_action_steps > self.chunk_size:
             raise ValueError(
                 f"n_action_steps ({self.n_action_steps}) cannot be greater than chunk_size ({self.chunk_size})"

@@ -16,7 +16,9 @@ from typing import Any
 from lerobot.datasets import factory as _dataset_factory
 
 _original_resolve = getattr(
-    _dataset_factory.resolve_delta_timestamps, "__wrapped_original__", _dataset_factory.resolve_delta_timestamps
+    _dataset_factory.resolve_delta_timestamps,
+    "__wrapped_original__",
+    _dataset_factory.resolve_delta_timestamps,
 )
 
 

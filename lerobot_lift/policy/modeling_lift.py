@@ -1,10 +1,560 @@
-"""LIFTPolicy (placeholder while the policy is being written)."""
+"""``LIFTPolicy``: LeRobot's pi0.5 with a grafted reactive action expert and a latency-aligned force path.
 
+Three streams share one joint attention: the vision-language prefix, pi0.5's base action expert (left
+exactly as it is) and the reactive expert, a copy of the base expert under shifted causal attention
+whose layers read a causal force memory through zero-initialised cross attention. At initialisation
+the reactive stream outputs what pi0.5 outputs (same noise); post-training teaches it to use force.
+
+pi0.5's parameter names are kept, so its checkpoints load; the new modules live under
+``model.paligemma_with_expert.reactive_expert``, ``model.reactive_*`` and ``model.force_*``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.common.vla_utils import (
+    create_sinusoidal_pos_embedding,
+    make_att_2d_masks,
+    prepare_attention_masks_4d,
+)
+from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch
+from lerobot.policies.pi_gemma import PiGemmaForCausalLM
 from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+from torch import Tensor, nn
 
+from lerobot_lift.policy import masks as M
 from lerobot_lift.policy.configuration_lift import LIFTConfig
+from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask
+from lerobot_lift.policy.inputs import force_inputs, source_ids
+from lerobot_lift.policy.streams import KV, joint_forward, rotary
+
+# Prefixes of the parameters LIFT adds on top of pi0.5.
+LIFT_ONLY_PREFIXES: tuple[str, ...] = (
+    "model.paligemma_with_expert.reactive_expert.",
+    "model.reactive_",
+    "model.force_",
+)
 
 
-class LIFTPolicy(PreTrainedPolicy):
+def euler_times(num_steps: int) -> list[float]:
+    """Flow times visited by pi0.5's Euler sampler (``euler_integrate``): 1, 1 + dt, ..., dt = -1/N."""
+    dt = -1.0 / num_steps
+    return [1.0 + step * dt for step in range(num_steps)]
+
+
+@dataclass
+class PrefixCache:
+    """The vision-language prefix, computed once per chunk: per-layer keys/values and its pad mask."""
+
+    kvs: list[KV]
+    pad: Tensor  # (B, P) bool
+
+    def select(self, index: Tensor) -> PrefixCache:
+        return PrefixCache([(k[index], v[index]) for k, v in self.kvs], self.pad[index])
+
+
+@dataclass
+class ForceMemory:
+    """Encoded force tokens (B, M, W) and which of them each reactive token may read (B, H, M)."""
+
+    memory: Tensor
+    allowed: Tensor
+
+
+class LIFTPytorch(PI05Pytorch):
+    """pi0.5's model plus the reactive expert, its projections and the force path."""
+
+    def __init__(self, config: LIFTConfig, rtc_processor=None):
+        super().__init__(config, rtc_processor=rtc_processor)
+        self.config = config
+        if not config.uses_force:
+            return
+        pwe = self.paligemma_with_expert
+        width = self.action_in_proj.out_features
+        expert_cfg = copy.deepcopy(pwe.gemma_expert.config)
+        expert_cfg.vocab_size = 1  # the expert's LM head is never used; keep the copy's tiny
+        pwe.reactive_expert = PiGemmaForCausalLM(config=expert_cfg)
+        pwe.reactive_expert.model.embed_tokens = None
+        pwe.reactive_expert.lm_head.requires_grad_(False)
+        self.reactive_action_in_proj = nn.Linear(config.max_action_dim, width)
+        self.reactive_action_out_proj = nn.Linear(width, config.max_action_dim)
+        self.reactive_time_mlp_in = nn.Linear(width, width)
+        self.reactive_time_mlp_out = nn.Linear(width, width)
+        self.force_encoder = ForceEncoder(config.force_dim, config.resolved_force_hidden_dim, width)
+        self.force_cross_attn = nn.ModuleDict(
+            {
+                str(layer): ForceCrossAttention(width, width, pwe.gemma_expert.config.num_attention_heads)
+                for layer in config.cross_attn_layer_indices()
+            }
+        )
+        # pi0.5's mixed-precision rule (bf16 weights, fp32 norms) now covers the reactive expert too.
+        pwe.to_bfloat16_for_selected_params(config.dtype)
+        self.copy_base_to_reactive()
+
+    # ----- initialisation ---------------------------------------------------------------------------
+    @torch.no_grad()
+    def copy_base_to_reactive(self) -> None:
+        """Copy the base expert, its action in/out projections and adaRMS time MLP into the reactive ones."""
+        pwe = self.paligemma_with_expert
+        pwe.reactive_expert.model.load_state_dict(pwe.gemma_expert.model.state_dict())
+        for name in ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out"):
+            getattr(self, f"reactive_{name}").load_state_dict(getattr(self, name).state_dict())
+
+    # ----- embeddings -------------------------------------------------------------------------------
+    def embed_reactive_suffix(self, noisy_actions: Tensor, timestep: Tensor) -> tuple[Tensor, Tensor]:
+        """The reactive stream's ``embed_suffix``: its own action projection and adaRMS time condition."""
+        time_emb = create_sinusoidal_pos_embedding(
+            timestep,
+            self.reactive_action_in_proj.out_features,
+            min_period=self.config.min_period,
+            max_period=self.config.max_period,
+            device=timestep.device,
+        ).type(dtype=timestep.dtype)
+        action_emb = self.reactive_action_in_proj(noisy_actions)
+        cond = F.silu(self.reactive_time_mlp_out(F.silu(self.reactive_time_mlp_in(time_emb))))
+        return action_emb, cond
+
+    def _expert_dtype(self) -> torch.dtype:
+        return self.paligemma_with_expert.gemma_expert.model.layers[0].self_attn.q_proj.weight.dtype
+
+    # ----- force --------------------------------------------------------------------------------------
+    def encode_force(
+        self, force: Tensor, valid: Tensor, hidden: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """GRU memory for force frames (B, T, 6); vision-only samples get zero input and zero memory."""
+        keep = valid[:, None, None]
+        memory, hidden = self.force_encoder(torch.where(keep, force, torch.zeros_like(force)), hidden)
+        memory = torch.where(keep, memory, torch.zeros_like(memory))
+        return memory, hidden
+
+    def force_memory(
+        self, force: Tensor, valid: Tensor, pad: Tensor | None = None, first_index: int = 0
+    ) -> ForceMemory:
+        """Memory and admissibility for the chunk's reactive tokens.
+
+        force: (B, T, 6), the chunk's frames first_index..first_index+T-1 that are known so far.
+        reactive: r_i reads m_j iff j <= i - L; single_frame: every r_i reads the chunk's first frame.
+        """
+        horizon = self.config.chunk_size
+        if self.config.force_mode == "single_frame":
+            memory, _ = self.encode_force(force[:, :1], valid)
+            allowed = valid[:, None, None].expand(-1, horizon, 1)
+            return ForceMemory(memory, allowed)
+        memory, _ = self.encode_force(force, valid)
+        t = force.shape[1]
+        allowed = latency_mask(horizon, first_index + t, self.config.latency_offset, force.device)
+        allowed = allowed[None, :, first_index:] & valid[:, None, None]
+        if pad is not None:
+            allowed = allowed & ~pad[:, None, :]
+        return ForceMemory(memory, allowed)
+
+    def reactive_crosses(self, memory: ForceMemory | None) -> list[Callable[[Tensor], Tensor] | None]:
+        depth = len(self.paligemma_with_expert.reactive_expert.model.layers)
+        crosses: list[Callable[[Tensor], Tensor] | None] = [None] * depth
+        if memory is None:
+            return crosses
+        for key, block in self.force_cross_attn.items():
+            crosses[int(key)] = lambda h, block=block: block(h, memory.memory, memory.allowed)
+        return crosses
+
+    # ----- training -----------------------------------------------------------------------------------
+    def forward_lift(
+        self,
+        images,
+        img_masks,
+        tokens,
+        masks,
+        actions: Tensor,
+        noise: Tensor,
+        reactive_noise: Tensor,
+        time: Tensor,
+        memory: ForceMemory,
+    ) -> tuple[Tensor, Tensor]:
+        """Both streams' flow-matching losses (B, H, D) in one pass: independent noises, one time."""
+        t = time[:, None, None]
+        x_t = t * noise + (1 - t) * actions
+        xr_t = t * reactive_noise + (1 - t) * actions
+        u_t = noise - actions
+        ur_t = reactive_noise - actions
+
+        prefix_embs, prefix_pad, prefix_att = self.embed_prefix(images, img_masks, tokens, masks)
+        base_embs, base_pad, base_att, base_cond = self.embed_suffix(x_t, time)
+        react_embs, react_cond = self.embed_reactive_suffix(xr_t, time)
+        dtype = self.paligemma_with_expert.paligemma.model.language_model.layers[
+            0
+        ].self_attn.q_proj.weight.dtype
+        if dtype == torch.bfloat16:
+            prefix_embs, base_embs, react_embs = (
+                x.to(torch.bfloat16) for x in (prefix_embs, base_embs, react_embs)
+            )
+
+        mask, position_ids = M.training_mask(
+            prefix_pad, prefix_att, base_pad, base_att, self.config.chunk_size
+        )
+        pwe = self.paligemma_with_expert
+        cos, sin = rotary(pwe.paligemma.model.language_model.rotary_emb, position_ids, prefix_embs.dtype)
+        depth = len(pwe.gemma_expert.model.layers)
+        outs, _ = joint_forward(
+            [
+                pwe.paligemma.model.language_model.layers,
+                pwe.gemma_expert.model.layers,
+                pwe.reactive_expert.model.layers,
+            ],
+            [None, pwe.gemma_expert.model.norm, pwe.reactive_expert.model.norm],
+            [prefix_embs, base_embs, react_embs],
+            [None, base_cond, react_cond],
+            cos,
+            sin,
+            prepare_attention_masks_4d(mask),
+            crosses=[[None] * depth, [None] * depth, self.reactive_crosses(memory)],
+            checkpoint=self.gradient_checkpointing_enabled and self.training,
+        )
+        v_t = self.action_out_proj(outs[1].to(torch.float32))
+        vr_t = self.reactive_action_out_proj(outs[2].to(torch.float32))
+        return F.mse_loss(u_t, v_t, reduction="none"), F.mse_loss(ur_t, vr_t, reduction="none")
+
+    # ----- inference ----------------------------------------------------------------------------------
+    @torch.no_grad()
+    def encode_prefix(self, images, img_masks, tokens, masks) -> PrefixCache:
+        """pi0.5's prefix pass (``sample_actions``), keeping the per-layer KV cache."""
+        prefix_embs, prefix_pad, prefix_att = self.embed_prefix(images, img_masks, tokens, masks)
+        att_2d = make_att_2d_masks(prefix_pad, prefix_att)
+        position_ids = torch.cumsum(prefix_pad, dim=1) - 1
+        lm = self.paligemma_with_expert.paligemma.model.language_model
+        lm.config._attn_implementation = "eager"
+        _, past = self.paligemma_with_expert.forward(
+            attention_mask=prepare_attention_masks_4d(att_2d),
+            position_ids=position_ids,
+            past_key_values=None,
+            inputs_embeds=[prefix_embs, None],
+            use_cache=True,
+        )
+        return PrefixCache([(k, v) for k, v, *_ in past], prefix_pad)
+
+    def _suffix_rotary(self, position_ids: Tensor) -> tuple[Tensor, Tensor]:
+        rotary_emb = self.paligemma_with_expert.gemma_expert.model.rotary_emb
+        return rotary(rotary_emb, position_ids, self._expert_dtype())
+
+    @torch.no_grad()
+    def velocity_base(
+        self, prefix: PrefixCache, x_t: Tensor, time: float, collect_kv: bool = False
+    ) -> tuple[Tensor, list[KV]]:
+        """Base-stream velocity against the cached prefix (pi0.5's ``denoise_step``), and its per-layer KV."""
+        bsz, horizon = x_t.shape[:2]
+        t = torch.full((bsz,), time, dtype=torch.float32, device=x_t.device)
+        embs, _, _, cond = self.embed_suffix(x_t, t)
+        pwe = self.paligemma_with_expert
+        cos, sin = self._suffix_rotary(M.suffix_positions(prefix.pad, horizon, with_reactive=False))
+        outs, kvs = joint_forward(
+            [pwe.gemma_expert.model.layers],
+            [pwe.gemma_expert.model.norm],
+            [embs.to(self._expert_dtype())],
+            [cond],
+            cos,
+            sin,
+            prepare_attention_masks_4d(M.suffix_mask(prefix.pad, horizon, with_reactive=False)),
+            past_kvs=prefix.kvs,
+            collect_kv=collect_kv,
+        )
+        return self.action_out_proj(outs[0].to(torch.float32)), kvs
+
+    @torch.no_grad()
+    def velocity_joint(
+        self, prefix: PrefixCache, x_t: Tensor, xr_t: Tensor, time: float, memory: ForceMemory | None
+    ) -> tuple[Tensor, Tensor]:
+        """Both streams' velocities against the cached prefix: the full 2H-token suffix."""
+        bsz, horizon = x_t.shape[:2]
+        t = torch.full((bsz,), time, dtype=torch.float32, device=x_t.device)
+        base_embs, _, _, base_cond = self.embed_suffix(x_t, t)
+        react_embs, react_cond = self.embed_reactive_suffix(xr_t, t)
+        pwe = self.paligemma_with_expert
+        dtype = self._expert_dtype()
+        cos, sin = self._suffix_rotary(M.suffix_positions(prefix.pad, horizon))
+        depth = len(pwe.gemma_expert.model.layers)
+        outs, _ = joint_forward(
+            [pwe.gemma_expert.model.layers, pwe.reactive_expert.model.layers],
+            [pwe.gemma_expert.model.norm, pwe.reactive_expert.model.norm],
+            [base_embs.to(dtype), react_embs.to(dtype)],
+            [base_cond, react_cond],
+            cos,
+            sin,
+            prepare_attention_masks_4d(M.suffix_mask(prefix.pad, horizon)),
+            past_kvs=prefix.kvs,
+            crosses=[[None] * depth, self.reactive_crosses(memory)],
+        )
+        return (
+            self.action_out_proj(outs[0].to(torch.float32)),
+            self.reactive_action_out_proj(outs[1].to(torch.float32)),
+        )
+
+    @torch.no_grad()
+    def velocity_reactive_token(
+        self,
+        prefix: PrefixCache,
+        base_kv: list[KV],
+        reactive_kv: list[KV],
+        x_tok: Tensor,
+        index: int,
+        time: float,
+        memory: ForceMemory | None,
+    ) -> tuple[Tensor, list[KV]]:
+        """Velocity of reactive token ``index`` alone, reading cached keys/values.
+
+        base_kv: the base stream's per-layer KV at this denoising step (all H tokens); reactive_kv: the
+        reactive tokens 0..index-1 at this step. Only a_{index+1..} of the base are visible, as in training.
+        """
+        bsz = x_tok.shape[0]
+        t = torch.full((bsz,), time, dtype=torch.float32, device=x_tok.device)
+        embs, cond = self.embed_reactive_suffix(x_tok, t)
+        pwe = self.paligemma_with_expert
+        offsets = torch.sum(prefix.pad, dim=-1)[:, None]
+        cos, sin = self._suffix_rotary(offsets + index)
+        past = [
+            (
+                torch.cat([pk, bk[:, :, index + 1 :], rk], dim=2),
+                torch.cat([pv, bv[:, :, index + 1 :], rv], dim=2),
+            )
+            for (pk, pv), (bk, bv), (rk, rv) in zip(prefix.kvs, base_kv, reactive_kv, strict=True)
+        ]
+        n_visible = past[0][0].shape[2] - prefix.pad.shape[1] + 1
+        mask = torch.cat([prefix.pad, prefix.pad.new_ones(bsz, n_visible)], dim=1)[:, None, :]
+        outs, kvs = joint_forward(
+            [pwe.reactive_expert.model.layers],
+            [pwe.reactive_expert.model.norm],
+            [embs.to(self._expert_dtype())],
+            [cond],
+            cos,
+            sin,
+            prepare_attention_masks_4d(mask),
+            past_kvs=past,
+            crosses=[self.reactive_crosses(memory)],
+            collect_kv=True,
+        )
+        return self.reactive_action_out_proj(outs[0].to(torch.float32)), kvs
+
+    @torch.no_grad()
+    def sample_joint(
+        self,
+        prefix: PrefixCache,
+        noise: Tensor,
+        reactive_noise: Tensor,
+        memory: ForceMemory | None,
+        num_steps: int | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Euler integration of both streams from noise (t = 1) to actions (t = 0)."""
+        num_steps = num_steps or self.config.num_inference_steps
+        dt = -1.0 / num_steps
+        x_t, xr_t = noise, reactive_noise
+        for time in euler_times(num_steps):
+            v_t, vr_t = self.velocity_joint(prefix, x_t, xr_t, time, memory)
+            x_t = x_t + dt * v_t
+            xr_t = xr_t + dt * vr_t
+        return x_t, xr_t
+
+
+class LIFTPolicy(PI05Policy):
+    """LeRobot policy ``lift``: pi0.5 plus a reactive, force-injected action expert."""
+
     config_class = LIFTConfig
     name = "lift"
+
+    def __init__(self, config: LIFTConfig, **kwargs: Any):
+        PreTrainedPolicy.__init__(self, config)
+        config.validate_features()
+        self.config = config
+        self.init_rtc_processor()
+        self.model = LIFTPytorch(config, rtc_processor=self.rtc_processor)
+        if config.gradient_checkpointing:
+            self.model.gradient_checkpointing_enable()
+        self.model.to(config.device)
+        self._last_source_losses: dict[str, float] = {}
+        self._runtime = None
+        self.reset()
+
+    # ----- loading ------------------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(
+        cls, pretrained_name_or_path: str | Path, *, config: LIFTConfig | None = None, **kwargs
+    ):
+        """Load a ``lift`` checkpoint, or graft a ``pi05`` one; missing or mismatched keys are errors."""
+        from lerobot_lift.policy.grafting import load_pretrained
+
+        return load_pretrained(cls, pretrained_name_or_path, config=config, **kwargs)
+
+    @classmethod
+    def from_pi05(cls, pi05: PI05Policy | str | Path, **config_overrides: Any) -> LIFTPolicy:
+        """Graft LIFT onto a pi0.5: an instance, a local checkpoint directory or a hub id."""
+        from lerobot_lift.policy.grafting import graft
+
+        return graft(cls, pi05, **config_overrides)
+
+    # ----- runtime state --------------------------------------------------------------------------------
+    def reset(self, env_indices: list[int] | None = None) -> None:
+        """Clear action queues and reactive chunk state; ``env_indices`` resets only those batch entries."""
+        if env_indices is None:
+            super().reset()
+        if self._runtime is not None:
+            self._runtime.reset(env_indices)
+
+    @property
+    def runtime(self):
+        """The reactive runtime that ``select_action`` steps (force_mode="reactive")."""
+        if self._runtime is None:
+            from lerobot_lift.inference.runtime import ReactiveRuntime
+
+            self._runtime = ReactiveRuntime(self)
+        return self._runtime
+
+    # ----- inference ----------------------------------------------------------------------------------
+    def _prefix_inputs(self, batch: dict[str, Tensor]):
+        images, img_masks = self._preprocess_images(batch)
+        return images, img_masks, batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]
+
+    def _unpad(self, actions: Tensor) -> Tensor:
+        return actions[..., : self.config.output_features[ACTION].shape[0]]
+
+    def _draw_noise(self, bsz: int, device, noise: Tensor | None, reactive_noise: Tensor | None):
+        shape = (bsz, self.config.chunk_size, self.config.max_action_dim)
+        if noise is None:
+            noise = self.model.sample_noise(shape, device)
+        if reactive_noise is None:
+            shared = self.config.reactive_noise == "shared"
+            reactive_noise = noise if shared else self.model.sample_noise(shape, device)
+        return noise, reactive_noise
+
+    def chunk_force_memory(self, batch: Mapping[str, Any], first_index: int = 0) -> ForceMemory:
+        """Force memory for the reactive tokens from ``batch[force_key]`` (validated)."""
+        force, valid, pad = force_inputs(batch, self.config, training=False)
+        return self.model.force_memory(force, valid, pad, first_index)
+
+    @torch.no_grad()
+    def predict_action_chunk(
+        self,
+        batch: dict[str, Tensor],
+        noise: Tensor | None = None,
+        reactive_noise: Tensor | None = None,
+        stream: str = "reactive",
+        **kwargs: Any,
+    ) -> Tensor:
+        """A chunk of actions (B, H, action_dim).
+
+        ``batch[config.force_key]``: (B, T, 6) with T <= H, the chunk's force frames known so far (frames
+        not given are not yet available, so actions that would read them read none), or (B, 6). The mask
+        ``batch[config.has_force_key]`` (B,) defaults to 1. ``stream="base"`` returns the base expert's
+        chunk. With ``force_mode="none"`` this is exactly pi0.5's ``predict_action_chunk``.
+        """
+        if stream not in ("reactive", "base"):
+            raise ValueError(f"stream must be 'reactive' or 'base', got {stream!r}")
+        self.eval()
+        if not self.config.uses_force:
+            if noise is None:
+                return super().predict_action_chunk(batch, **kwargs)
+            return self._unpad(self.model.sample_actions(*self._prefix_inputs(batch), noise=noise, **kwargs))
+        prefix = self.model.encode_prefix(*self._prefix_inputs(batch))
+        bsz = prefix.pad.shape[0]
+        noise, reactive_noise = self._draw_noise(bsz, prefix.pad.device, noise, reactive_noise)
+        memory = self.chunk_force_memory(batch) if stream == "reactive" else None
+        base, reactive = self.model.sample_joint(prefix, noise, reactive_noise, memory)
+        return self._unpad(reactive if stream == "reactive" else base)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor]) -> Tensor:
+        """One action per env. Reactive mode refreshes it from the newest wrench (Algorithm 1)."""
+        self.eval()
+        if self.config.force_mode == "reactive":
+            return self.runtime.step(batch)
+        return super().select_action(batch)
+
+    # ----- training -----------------------------------------------------------------------------------
+    def forward(
+        self,
+        batch: dict[str, Tensor],
+        reduction: str = "mean",
+        noise: Tensor | None = None,
+        time: Tensor | None = None,
+        reactive_noise: Tensor | None = None,
+    ) -> tuple[Tensor, dict[str, Any]]:
+        """Base-stream plus reactive-stream flow-matching loss, from one forward pass."""
+        if reduction not in ("mean", "none"):
+            raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
+        images, img_masks, tokens, masks = self._prefix_inputs(batch)
+        actions = self.prepare_action(batch)
+        bsz, device = actions.shape[0], actions.device
+        if noise is None:
+            noise = self.model.sample_noise(actions.shape, device)
+        if time is None:
+            time = self.model.sample_time(bsz, device)
+
+        if self.config.uses_force:
+            if reactive_noise is None:
+                reactive_noise = self.model.sample_noise(actions.shape, device)
+            force, valid, pad = force_inputs(batch, self.config, training=True)
+            memory = self.model.force_memory(force, valid, pad)
+            base_losses, react_losses = self.model.forward_lift(
+                images, img_masks, tokens, masks, actions, noise, reactive_noise, time, memory
+            )
+        else:
+            base_losses = self.model.forward(images, img_masks, tokens, masks, actions, noise, time)
+            react_losses = None
+
+        base_losses = self._unpad(base_losses)
+        per_sample = base_losses.mean(dim=(1, 2))
+        loss_dict: dict[str, Any] = {
+            "loss_per_dim": base_losses.mean(dim=[0, 1]).detach().cpu().numpy().tolist(),
+            "loss_base": per_sample.mean().item(),
+        }
+        if react_losses is not None:
+            react_per_sample = self._unpad(react_losses).mean(dim=(1, 2))
+            loss_dict["loss_reactive"] = react_per_sample.mean().item()
+            per_sample = per_sample + react_per_sample
+        loss_dict.update(self._per_source(batch, per_sample))
+        loss_dict["loss"] = per_sample.mean().item()
+        self._last_source_losses = {
+            k: v for k, v in loss_dict.items() if k in ("loss_offline", "loss_online")
+        }
+        if reduction == "none":
+            return per_sample, loss_dict
+        return per_sample.mean(), loss_dict
+
+    @staticmethod
+    def _per_source(batch: Mapping[str, Any], per_sample: Tensor) -> dict[str, float]:
+        """Mean loss of the offline (source 0) and online (source 1) samples present in the batch."""
+        source = source_ids(batch, per_sample.shape[0])
+        if source is None:
+            return {}
+        source = source.to(per_sample.device)
+        out: dict[str, float] = {}
+        detached = per_sample.detach()
+        for name, value in (("offline", 0), ("online", 1)):
+            sel = source == value
+            out[f"n_{name}"] = float(sel.sum().item())
+            if sel.any():
+                out[f"loss_{name}"] = detached[sel].mean().item()
+        return out
+
+    def update(self) -> None:
+        """Called by LeRobot after every optimiser step: publish the per-source losses to the samplers."""
+        if not self._last_source_losses:
+            return
+        from lerobot_lift.data.feedback import publish_source_losses
+
+        publish_source_losses(dict(self._last_source_losses))
+
+    def get_optim_params(self) -> dict:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def num_lift_parameters(self) -> int:
+        """Parameters LIFT adds over pi0.5 (reactive expert, its projections, GRU, cross attention)."""
+        return sum(
+            p.numel()
+            for name, p in self.named_parameters()
+            if name.startswith(LIFT_ONLY_PREFIXES) and p.requires_grad
+        )

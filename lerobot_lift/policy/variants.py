@@ -55,6 +55,28 @@ class VariantSpec:
             head_dim=self.head_dim,
         )
 
+    def same_gemma(self, other: VariantSpec) -> bool:
+        fields = ("width", "depth", "mlp_dim", "num_heads", "num_kv_heads", "head_dim")
+        return all(getattr(self, f) == getattr(other, f) for f in fields)
+
+    def to_dict(self) -> dict[str, int]:
+        """Flat ints, so a config file can carry a custom size."""
+        out = {
+            f: getattr(self, f)
+            for f in ("width", "depth", "mlp_dim", "num_heads", "num_kv_heads", "head_dim")
+        }
+        if self.vision is not None:
+            out.update({f"vision_{k}": v for k, v in vars(self.vision).items()})
+        if self.vocab_size is not None:
+            out["vocab_size"] = self.vocab_size
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, int]) -> VariantSpec:
+        vision = {k.removeprefix("vision_"): v for k, v in d.items() if k.startswith("vision_")}
+        plain = {k: v for k, v in d.items() if not k.startswith("vision_")}
+        return cls(**plain, vision=VisionSpec(**vision) if vision else None)
+
     def matches(self, text_config) -> bool:
         return (
             text_config.hidden_size == self.width
@@ -79,6 +101,84 @@ EXTRA_VARIANTS: dict[str, VariantSpec] = {
         vocab_size=1024,
     ),
 }
+
+
+# The vision tower LeRobot's PaliGemmaWithExpertModel builds for the standard variants.
+STANDARD_VISION = VisionSpec(
+    hidden_size=1152, intermediate_size=4304, num_hidden_layers=27, num_attention_heads=16, patch_size=14
+)
+STANDARD_VOCAB = 257152
+
+
+def register_variant(name: str, spec: VariantSpec) -> None:
+    """Add a size under ``name``; re-registering the same spec is a no-op."""
+    if name in STANDARD_VARIANTS:
+        raise ValueError(f"{name!r} is one of LeRobot's own variants")
+    existing = EXTRA_VARIANTS.get(name)
+    if existing is not None and existing != spec:
+        raise ValueError(f"Variant {name!r} is already registered with other sizes: {existing}")
+    for other_name, other in EXTRA_VARIANTS.items():
+        if (
+            other_name != name
+            and other.same_gemma(spec)
+            and (other.vision, other.vocab_size)
+            != (
+                spec.vision,
+                spec.vocab_size,
+            )
+        ):
+            raise ValueError(
+                f"Variant {name!r} has the transformer sizes of {other_name!r} but another tower"
+            )
+    EXTRA_VARIANTS[name] = spec
+
+
+def spec_from_hf(text_config, vision_config=None) -> VariantSpec:
+    """The sizes of a built model, read from its HF configs (vision only for the VLM)."""
+    vision = None
+    if vision_config is not None:
+        vision = VisionSpec(
+            hidden_size=vision_config.hidden_size,
+            intermediate_size=vision_config.intermediate_size,
+            num_hidden_layers=vision_config.num_hidden_layers,
+            num_attention_heads=vision_config.num_attention_heads,
+            patch_size=vision_config.patch_size,
+        )
+    return VariantSpec(
+        width=text_config.hidden_size,
+        depth=text_config.num_hidden_layers,
+        mlp_dim=text_config.intermediate_size,
+        num_heads=text_config.num_attention_heads,
+        num_kv_heads=text_config.num_key_value_heads,
+        head_dim=text_config.head_dim,
+        vision=vision,
+        vocab_size=text_config.vocab_size if vision_config is not None else None,
+    )
+
+
+def name_for(spec: VariantSpec) -> str:
+    """The registered variant with these sizes; an unknown size is registered as ``custom_...``.
+
+    An action expert (``spec.vision is None``) matches on transformer sizes alone.
+    """
+    is_vlm = spec.vision is not None
+    for name in STANDARD_VARIANTS:
+        std = _original_get_gemma_config(name)
+        std_spec = VariantSpec(
+            std.width, std.depth, std.mlp_dim, std.num_heads, std.num_kv_heads, std.head_dim
+        )
+        if std_spec.same_gemma(spec) and (
+            not is_vlm or (spec.vision == STANDARD_VISION and spec.vocab_size == STANDARD_VOCAB)
+        ):
+            return name
+    for name, extra in EXTRA_VARIANTS.items():
+        if extra.same_gemma(spec) and (
+            not is_vlm or (extra.vision, extra.vocab_size) == (spec.vision, spec.vocab_size)
+        ):
+            return name
+    name = "custom_" + "_".join(str(v) for v in spec.to_dict().values())
+    register_variant(name, spec)
+    return name
 
 
 def available_variants() -> tuple[str, ...]:

@@ -1,0 +1,290 @@
+"""Reactive inference (paper Algorithm 1): one vision-language prefix per chunk, an action per control step.
+
+Per chunk start (per env): the prefix KV cache is computed once, base and reactive noise are drawn, the
+force history is cleared, and -- our step beyond the paper -- the whole base stream is denoised once,
+keeping its keys/values at every denoising step and layer (it never reads force or reactive tokens).
+
+Per control step i: the newest wrench frame is appended and the causal GRU advances by one frame;
+then reactive token r_i is computed. r_i depends only on r_0..r_{i-1}, a_{i+1..} and force <= i - L, so
+the ``incremental`` refresh denoises that one token across the N steps against cached prefix, base and
+earlier reactive keys/values (O(1) tokens); ``naive`` re-denoises the whole 2H-token suffix against the
+cached prefix (the reference). No vision-language forward happens inside a chunk.
+
+Latency semantics: action i reads force frames <= i - L. On a robot whose refresh takes up to L control
+periods, a refresh started once frame k has been read yields the action to execute at step k + L. The
+``async`` execution mode does exactly that: at step k it launches the refresh of r_{k+L} in a worker
+thread and executes r_k, launched L steps earlier. Both modes give the same actions (tested); ``sync``
+(the sim, ``lerobot-eval``) simply computes r_i when observation i arrives.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from lerobot_lift.policy.inputs import ForceInputError, force_inputs
+from lerobot_lift.policy.modeling_lift import ForceMemory, PrefixCache, euler_times
+
+
+@dataclass
+class ChunkState:
+    """Per-env state of the current chunk; dim B everywhere (for the KV tensors after (N, depth))."""
+
+    prefix_k: Tensor  # (depth, B, kv, P, hd)
+    prefix_v: Tensor
+    prefix_pad: Tensor  # (B, P)
+    noise: Tensor  # (B, H, D)
+    reactive_noise: Tensor
+    base_k: Tensor  # (N, depth, B, kv, H, hd): base stream at every denoising step
+    base_v: Tensor
+    react_k: Tensor  # (N, depth, B, kv, H, hd): reactive tokens computed so far
+    react_v: Tensor
+    force: Tensor  # (B, H, 6) frames read this chunk
+    memory: Tensor  # (B, H, W) GRU memory
+    hidden: Tensor  # (1, B, d_h) GRU state
+    valid: Tensor  # (B,) has_force
+    index: Tensor  # (B,) next control step in the chunk; -1: start a new chunk
+    actions: Tensor  # (B, H, D) reactive actions computed so far
+
+
+def _take(t: Tensor, idx: Tensor | None, dim: int = 0) -> Tensor:
+    return t if idx is None else t.index_select(dim, idx)
+
+
+def _batch_subset(batch: dict, idx: Tensor, bsz: int) -> dict:
+    return {k: v[idx] if isinstance(v, Tensor) and v.shape[:1] == (bsz,) else v for k, v in batch.items()}
+
+
+class ReactiveRuntime:
+    """Steps a :class:`~lerobot_lift.policy.modeling_lift.LIFTPolicy` through its chunks."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.config = policy.config
+        self.model = policy.model
+        self.state: ChunkState | None = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: dict[int, Future] = {}
+        # Counters for tests and benchmarks.
+        self.chunks_started = 0
+        self.refreshes = 0
+
+    # ----- lifecycle ----------------------------------------------------------------------------------
+    def reset(self, env_indices: list[int] | None = None) -> None:
+        self._drain()
+        if self.state is None:
+            return
+        if env_indices is None:
+            self.state = None
+            return
+        self.state.index[torch.as_tensor(env_indices, dtype=torch.long)] = -1
+
+    def close(self) -> None:
+        self._drain()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
+
+    def _drain(self) -> None:
+        for future in self._pending.values():
+            future.result()
+        self._pending.clear()
+
+    # ----- per control step ---------------------------------------------------------------------------
+    @torch.no_grad()
+    def step(self, batch: dict) -> Tensor:
+        """The action (B, action_dim) for this control step, from the newest wrench in ``batch``."""
+        force, valid, _ = force_inputs(batch, self.config, training=False)
+        if force.shape[1] != 1:
+            raise ForceInputError(
+                f"'{self.config.force_key}' has shape {tuple(force.shape)} at a control step; "
+                f"expected the newest frame, (B, {self.config.force_dim})"
+            )
+        bsz = force.shape[0]
+        if self.state is None or self.state.index.shape[0] != bsz:
+            self._drain()
+            self.state = None
+        horizon = self.config.n_action_steps
+        starting = None if self.state is None else (self.state.index < 0) | (self.state.index >= horizon)
+        if self.state is None or bool(starting.all()):
+            self._start_chunk(batch, None, bsz)
+        elif bool(starting.any()):
+            self._start_chunk(batch, starting.nonzero()[:, 0], bsz)
+
+        self._append_force(force[:, 0], valid)
+        if self.config.execution == "async":
+            actions = self._step_async()
+        else:
+            actions = self._step_sync()
+        self.state.index += 1
+        return self.policy._unpad(actions)
+
+    def _step_sync(self) -> Tensor:
+        st = self.state
+        out = torch.empty_like(st.noise[:, 0])
+        for i in torch.unique(st.index).tolist():
+            group = (st.index == i).nonzero()[:, 0]
+            idx = None if group.numel() == st.index.numel() else group
+            action = self._refresh(idx, i)
+            if idx is None:
+                out = action
+            else:
+                out[group] = action
+        return out
+
+    def _step_async(self) -> Tensor:
+        st = self.state
+        phases = torch.unique(st.index)
+        if phases.numel() != 1:
+            raise RuntimeError(
+                "execution='async' needs every env at the same step of its chunk; reset them together "
+                "or use execution='sync'"
+            )
+        k = int(phases)
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lift-refresh")
+        if k == 0:  # r_0..r_{L-1} read no force: launch them as the chunk starts
+            for i in range(min(self.config.latency_offset, self.config.n_action_steps)):
+                self._pending[i] = self._executor.submit(self._refresh, None, i, st.memory.clone())
+        ahead = k + self.config.latency_offset
+        if ahead != k and ahead < self.config.n_action_steps:
+            # The refresh reading force up to frame k, for the action executed at step k + L.
+            self._pending[ahead] = self._executor.submit(self._refresh, None, ahead, st.memory.clone())
+        if k not in self._pending:  # L = 0: nothing could run ahead
+            return self._refresh(None, k)
+        return self._pending.pop(k).result()
+
+    # ----- chunk start -----------------------------------------------------------------------------------
+    def _start_chunk(self, batch: dict, idx: Tensor | None, bsz: int) -> None:
+        """Prefix KV, noise, empty force history and the full base stream, for envs ``idx`` (None: all)."""
+        self._drain()
+        sub = batch if idx is None else _batch_subset(batch, idx, bsz)
+        prefix = self.model.encode_prefix(*self.policy._prefix_inputs(sub))
+        n = prefix.pad.shape[0]
+        noise, reactive_noise = self.policy._draw_noise(n, prefix.pad.device, None, None)
+        base_k, base_v = [], []
+        x_t = noise
+        dt = -1.0 / self.config.num_inference_steps
+        for time in euler_times(self.config.num_inference_steps):
+            v_t, kvs = self.model.velocity_base(prefix, x_t, time, collect_kv=True)
+            base_k.append(torch.stack([k for k, _ in kvs]))
+            base_v.append(torch.stack([v for _, v in kvs]))
+            x_t = x_t + dt * v_t
+        fresh = {
+            "prefix_k": torch.stack([k for k, _ in prefix.kvs]),
+            "prefix_v": torch.stack([v for _, v in prefix.kvs]),
+            "prefix_pad": prefix.pad,
+            "noise": noise,
+            "reactive_noise": reactive_noise,
+            "base_k": torch.stack(base_k),
+            "base_v": torch.stack(base_v),
+        }
+        if idx is None:
+            self.state = self._empty_state(fresh, bsz)
+            self.chunks_started += 1
+            return
+        st = self.state
+        for name, value in fresh.items():
+            dim = 2 if name in ("base_k", "base_v") else 1 if name in ("prefix_k", "prefix_v") else 0
+            getattr(st, name).index_copy_(dim, idx, value)
+        for name in ("force", "memory", "actions"):
+            getattr(st, name)[idx] = 0
+        st.hidden[:, idx] = 0
+        st.index[idx] = 0
+        self.chunks_started += 1
+
+    def _empty_state(self, fresh: dict, bsz: int) -> ChunkState:
+        base_k = fresh["base_k"]
+        noise = fresh["noise"]
+        width = self.model.action_in_proj.out_features
+        hidden = self.config.resolved_force_hidden_dim
+        horizon = self.config.chunk_size
+        return ChunkState(
+            **fresh,
+            react_k=torch.zeros_like(base_k),
+            react_v=torch.zeros_like(fresh["base_v"]),
+            force=noise.new_zeros(bsz, horizon, self.config.force_dim),
+            memory=noise.new_zeros(bsz, horizon, width),
+            hidden=noise.new_zeros(1, bsz, hidden),
+            valid=torch.ones(bsz, dtype=torch.bool, device=noise.device),
+            index=torch.zeros(bsz, dtype=torch.long, device=noise.device),
+            actions=torch.zeros_like(noise),
+        )
+
+    # ----- force -----------------------------------------------------------------------------------------
+    def _append_force(self, frame: Tensor, valid: Tensor) -> None:
+        """One incremental GRU step per env at its own chunk index."""
+        st = self.state
+        rows = torch.arange(frame.shape[0], device=frame.device)
+        st.valid = valid.to(st.valid.device)
+        st.force[rows, st.index] = frame.to(st.force.dtype)
+        memory, st.hidden = self.model.encode_force(frame[:, None], st.valid, st.hidden)
+        st.memory[rows, st.index] = memory[:, 0]
+
+    def _memory_for_token(self, idx: Tensor | None, i: int, memory: Tensor) -> ForceMemory:
+        """What token i may read: m_0..m_i known so far, admissible where j <= i - L."""
+        valid = _take(self.state.valid, idx)
+        admissible = torch.arange(i + 1, device=memory.device) <= i - self.config.latency_offset
+        allowed = admissible[None, None, :] & valid[:, None, None]
+        return ForceMemory(_take(memory, idx)[:, : i + 1], allowed)
+
+    # ----- refresh -----------------------------------------------------------------------------------------
+    def _prefix(self, idx: Tensor | None) -> PrefixCache:
+        st = self.state
+        k, v = _take(st.prefix_k, idx, 1), _take(st.prefix_v, idx, 1)
+        return PrefixCache(list(zip(k.unbind(0), v.unbind(0), strict=True)), _take(st.prefix_pad, idx))
+
+    @torch.no_grad()
+    def _refresh(self, idx: Tensor | None, i: int, memory: Tensor | None = None) -> Tensor:
+        """Reactive action i (B_idx, D) for envs ``idx``, by the configured refresh."""
+        self.refreshes += 1
+        memory = self.state.memory if memory is None else memory
+        if self.config.refresh == "naive":
+            return self._refresh_naive(idx, i, memory)
+        return self._refresh_incremental(idx, i, memory)
+
+    def _refresh_naive(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
+        st = self.state
+        mem = self.model.force_memory(_take(st.force, idx)[:, : i + 1], _take(st.valid, idx))
+        _, reactive = self.model.sample_joint(
+            self._prefix(idx), _take(st.noise, idx), _take(st.reactive_noise, idx), mem
+        )
+        action = reactive[:, i]
+        self._store_action(idx, i, action)
+        return action
+
+    def _refresh_incremental(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
+        st = self.state
+        prefix = self._prefix(idx)
+        mem = self._memory_for_token(idx, i, memory)
+        x_tok = _take(st.reactive_noise, idx)[:, i : i + 1]
+        dt = -1.0 / self.config.num_inference_steps
+        for step, time in enumerate(euler_times(self.config.num_inference_steps)):
+            base_k = _take(st.base_k[step], idx, 1)
+            base_v = _take(st.base_v[step], idx, 1)
+            base_kv = list(zip(base_k.unbind(0), base_v.unbind(0), strict=True))
+            react_k = _take(st.react_k[step], idx, 1)[:, :, :, :i]
+            react_v = _take(st.react_v[step], idx, 1)[:, :, :, :i]
+            reactive_kv = list(zip(react_k.unbind(0), react_v.unbind(0), strict=True))
+            v_t, kvs = self.model.velocity_reactive_token(prefix, base_kv, reactive_kv, x_tok, i, time, mem)
+            new_k = torch.stack([k[:, :, 0] for k, _ in kvs])  # (depth, B_idx, kv, hd)
+            new_v = torch.stack([v[:, :, 0] for _, v in kvs])
+            if idx is None:
+                st.react_k[step, :, :, :, i] = new_k
+                st.react_v[step, :, :, :, i] = new_v
+            else:  # index_copy_ on the basic-indexed view writes through to the cache
+                st.react_k[step, :, :, :, i].index_copy_(1, idx, new_k)
+                st.react_v[step, :, :, :, i].index_copy_(1, idx, new_v)
+            x_tok = x_tok + dt * v_t
+        action = x_tok[:, 0]
+        self._store_action(idx, i, action)
+        return action
+
+    def _store_action(self, idx: Tensor | None, i: int, action: Tensor) -> None:
+        if idx is None:
+            self.state.actions[:, i] = action
+        else:
+            self.state.actions[idx, i] = action

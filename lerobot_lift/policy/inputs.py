@@ -1,0 +1,103 @@
+"""Reading and checking LIFT's extra batch inputs: the wrench, ``has_force``, padding and source.
+
+Every problem is a :class:`ForceInputError` that names the key and the expected shape, raised before
+any tensor reaches the model, so bad input never crashes deep inside torch or is silently guessed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+from torch import Tensor
+
+SOURCE_KEY = "source"
+
+
+class ForceInputError(ValueError):
+    """A wrench / has_force input that LIFT cannot use."""
+
+
+def _as_tensor(key: str, value: Any) -> Tensor:
+    if isinstance(value, Tensor):
+        return value
+    try:
+        return torch.as_tensor(value)
+    except (TypeError, ValueError) as e:
+        raise ForceInputError(f"'{key}' must be a tensor, got {type(value).__name__}") from e
+
+
+def check_wrench(key: str, wrench: Any, force_dim: int, horizon: int, training: bool, mode: str) -> Tensor:
+    """Shape-check a wrench and return it as float (B, T, force_dim)."""
+    wrench = _as_tensor(key, wrench)
+    if mode == "reactive" and training:
+        expected = f"(B, {horizon}, {force_dim}) (the chunk's frames t..t+H-1)"
+    elif mode == "reactive":
+        expected = f"(B, {force_dim}) per control step or (B, T<={horizon}, {force_dim}) for a chunk"
+    else:
+        expected = f"(B, {force_dim}) (the chunk's first frame)"
+    if wrench.ndim not in (2, 3) or wrench.shape[-1] != force_dim:
+        raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
+    if wrench.ndim == 2:
+        if mode == "reactive" and training:
+            raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
+        wrench = wrench[:, None, :]
+    if mode == "reactive" and (wrench.shape[1] > horizon or (training and wrench.shape[1] != horizon)):
+        raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
+    if not torch.is_floating_point(wrench):
+        wrench = wrench.float()
+    return wrench
+
+
+def has_force_mask(batch: Mapping[str, Any], key: str, bsz: int, device) -> Tensor:
+    """``has_force`` as bool (B,); absent means every sample carries force."""
+    if key not in batch:
+        return torch.ones(bsz, dtype=torch.bool, device=device)
+    value = _as_tensor(key, batch[key]).to(device)
+    if value.ndim == 2 and value.shape[1] == 1:
+        value = value[:, 0]
+    if value.ndim != 1 or value.shape[0] != bsz:
+        raise ForceInputError(f"'{key}' has shape {tuple(value.shape)}; expected ({bsz},) or ({bsz}, 1)")
+    return value > 0.5
+
+
+def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tensor, Tensor, Tensor | None]:
+    """(wrench (B, T, 6), has_force (B,), is_pad (B, T) or None) from a batch, all checked."""
+    key = config.force_key
+    if key not in batch:
+        raise ForceInputError(
+            f"LIFT with force_mode={config.force_mode!r} needs '{key}' in the batch, a wrench of shape "
+            f"(B, {config.chunk_size}, {config.force_dim}) for training or (B, {config.force_dim}) per "
+            f"control step; the batch has keys {sorted(batch)}. Set force_mode='none' for a vision-only policy."
+        )
+    wrench = check_wrench(key, batch[key], config.force_dim, config.chunk_size, training, config.force_mode)
+    bsz = wrench.shape[0]
+    valid = has_force_mask(batch, config.has_force_key, bsz, wrench.device)
+    bad = ~torch.isfinite(wrench).all(dim=-1) & valid[:, None]
+    if bad.any():
+        raise ForceInputError(
+            f"'{key}' has NaN or Inf in {int(bad.sum())} frame(s) of {int(valid.sum())} sample(s) with "
+            f"{config.has_force_key}=1 (first at sample {int(bad.nonzero()[0, 0])}); "
+            "force must be finite where it is claimed"
+        )
+    pad = batch.get(f"{key}_is_pad")
+    if pad is not None and config.force_mode == "reactive":
+        pad = _as_tensor(f"{key}_is_pad", pad).to(wrench.device).bool()
+        if pad.shape != wrench.shape[:2]:
+            raise ForceInputError(
+                f"'{key}_is_pad' has shape {tuple(pad.shape)}; expected {tuple(wrench.shape[:2])} like '{key}'"
+            )
+    else:
+        pad = None
+    return wrench, valid, pad
+
+
+def source_ids(batch: Mapping[str, Any], bsz: int) -> Tensor | None:
+    """The mixed dataset's per-sample source (0 offline D_v, 1 online D_f), if the batch has it."""
+    if SOURCE_KEY not in batch:
+        return None
+    source = _as_tensor(SOURCE_KEY, batch[SOURCE_KEY]).reshape(-1)
+    if source.shape[0] != bsz:
+        raise ForceInputError(f"'{SOURCE_KEY}' has shape {tuple(source.shape)}; expected ({bsz},)")
+    return source.long()

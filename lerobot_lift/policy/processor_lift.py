@@ -1,0 +1,125 @@
+"""Pre/post processors of the ``lift`` policy: pi0.5's pipeline plus a force check and our tokenizer step.
+
+Order (as pi0.5's, openpi's): rename -> batch -> relative actions -> **force check** -> normalise ->
+state into the prompt -> **tokenize** -> device; and unnormalise -> absolute actions -> cpu.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.lerobot_types import EnvTransition, TransitionKey
+from lerobot.policies.pi05.processor_pi05 import Pi05PrepareStateTokenizerProcessorStep
+from lerobot.processor import (
+    AbsoluteActionsProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    ProcessorStep,
+    ProcessorStepRegistry,
+    RelativeActionsProcessorStep,
+    TokenizerProcessorStep,
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
+
+from lerobot_lift.policy.configuration_lift import LIFTConfig
+from lerobot_lift.policy.inputs import force_inputs
+from lerobot_lift.policy.tokenizer import load_tokenizer
+
+
+@ProcessorStepRegistry.register(name="lift_force_check")
+@dataclass
+class LIFTForceCheckStep(ProcessorStep):
+    """Reject a missing, mis-shaped or non-finite wrench before normalisation can hide or crash on it."""
+
+    force_key: str = "observation.wrench"
+    has_force_key: str = "has_force"
+    force_dim: int = 6
+    chunk_size: int = 10
+    force_mode: str = "reactive"
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        if self.force_mode == "none":
+            return transition
+        observation = transition.get(TransitionKey.OBSERVATION) or {}
+        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        view = dict(observation)
+        if self.has_force_key in complementary:
+            view[self.has_force_key] = complementary[self.has_force_key]
+        # Raw inputs may be a (B, 6) control-step frame or a (B, T, 6) chunk; the policy checks the rest.
+        force_inputs(view, self, training=False)
+        return transition
+
+    def get_config(self) -> dict[str, Any]:
+        return {
+            "force_key": self.force_key,
+            "has_force_key": self.has_force_key,
+            "force_dim": self.force_dim,
+            "chunk_size": self.chunk_size,
+            "force_mode": self.force_mode,
+        }
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        return features
+
+
+@ProcessorStepRegistry.register(name="lift_tokenizer_processor")
+@dataclass
+class LIFTTokenizerProcessorStep(TokenizerProcessorStep):
+    """LeRobot's tokenizer step, loading ``lift-tiny`` offline and failing with instructions otherwise."""
+
+    def __post_init__(self):
+        if self.tokenizer is not None:
+            self.input_tokenizer = self.tokenizer
+        elif self.tokenizer_name is not None:
+            self.input_tokenizer = load_tokenizer(self.tokenizer_name)
+        else:
+            super().__post_init__()
+
+
+def make_lift_pre_post_processors(
+    config: LIFTConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    relative_step = RelativeActionsProcessorStep(
+        enabled=config.use_relative_actions,
+        exclude_joints=getattr(config, "relative_exclude_joints", []),
+        action_names=getattr(config, "action_feature_names", None),
+    )
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    input_steps: list[ProcessorStep] = [
+        steps.rename_observations,
+        steps.add_batch_dim,
+        relative_step,
+        LIFTForceCheckStep(
+            force_key=config.force_key,
+            has_force_key=config.has_force_key,
+            force_dim=config.force_dim,
+            chunk_size=config.chunk_size,
+            force_mode=config.force_mode,
+        ),
+        # The normaliser must run before the state is discretised into the prompt.
+        steps.normalize,
+        Pi05PrepareStateTokenizerProcessorStep(max_state_dim=config.max_state_dim),
+        LIFTTokenizerProcessorStep(
+            tokenizer_name=config.tokenizer_name,
+            max_length=config.tokenizer_max_length,
+            padding_side="right",
+            padding="max_length",
+        ),
+        steps.to_device,
+    ]
+    output_steps: list[ProcessorStep] = [
+        steps.unnormalize,
+        AbsoluteActionsProcessorStep(enabled=config.use_relative_actions, relative_step=relative_step),
+        steps.to_cpu,
+    ]
+    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)

@@ -1,0 +1,134 @@
+"""Joint attention over any number of token streams, each with its own transformer weights.
+
+LeRobot's ``compute_layer_complete`` (pi0.5) joins exactly two experts, hard-codes 8 heads and keeps no
+KV cache. This is the same per-layer computation generalised in one place: N streams (prefix, base
+expert, reactive expert), optional cached keys/values in front of the new tokens, the new tokens'
+keys/values returned for caching, and an optional residual hook per stream after self-attention (the
+force cross attention). With two streams and no cache it matches ``compute_layer_complete`` (tested).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from lerobot.policies.pi_gemma import _gated_residual, layernorm_forward
+from torch import Tensor, nn
+from transformers.models.gemma import modeling_gemma
+
+KV = tuple[Tensor, Tensor]
+
+
+@dataclass
+class Stream:
+    """One stream's tokens in a layer: hidden (B, T, W), its decoder layer and adaRMS condition."""
+
+    hidden: Tensor
+    layer: nn.Module
+    cond: Tensor | None = None
+    # Residual applied after the self-attention residual, e.g. the force cross attention.
+    cross: Callable[[Tensor], Tensor] | None = None
+
+
+def rotary(rotary_emb: nn.Module, position_ids: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+    """cos/sin for ``position_ids`` (B, T), in ``dtype``."""
+    dummy = torch.zeros(1, dtype=dtype, device=position_ids.device)
+    return rotary_emb(dummy, position_ids)
+
+
+def joint_layer(
+    streams: Sequence[Stream],
+    cos: Tensor,
+    sin: Tensor,
+    attention_mask: Tensor,
+    past_kv: KV | None = None,
+) -> tuple[list[Tensor], KV]:
+    """One decoder layer over the concatenated streams.
+
+    attention_mask is additive, (B, 1, T_new, T_past + T_new). Returns each stream's output and the
+    new tokens' (keys, values), post-RoPE, shaped (B, kv_heads, T_new, head_dim).
+    """
+    queries, keys, values, gates = [], [], [], []
+    for s in streams:
+        hidden, gate = layernorm_forward(s.layer.input_layernorm, s.hidden, s.cond)
+        gates.append(gate)
+        attn = s.layer.self_attn
+        shape = (*hidden.shape[:-1], -1, attn.head_dim)
+        queries.append(attn.q_proj(hidden).view(shape).transpose(1, 2))
+        keys.append(attn.k_proj(hidden).view(shape).transpose(1, 2))
+        values.append(attn.v_proj(hidden).view(shape).transpose(1, 2))
+    q = torch.cat(queries, dim=2)
+    k = torch.cat(keys, dim=2)
+    v = torch.cat(values, dim=2)
+    q, k = modeling_gemma.apply_rotary_pos_emb(q, k, cos, sin, unsqueeze_dim=1)
+    new_kv = (k, v)
+    if past_kv is not None:
+        k = torch.cat([past_kv[0].to(k.dtype), k], dim=2)
+        v = torch.cat([past_kv[1].to(v.dtype), v], dim=2)
+
+    first = streams[0].layer.self_attn
+    att, _ = modeling_gemma.eager_attention_forward(first, q, k, v, attention_mask, first.scaling)
+    att = att.reshape(att.shape[0], att.shape[1], -1)
+
+    outputs = []
+    start = 0
+    for s, gate in zip(streams, gates, strict=True):
+        end = start + s.hidden.shape[1]
+        layer = s.layer
+        out = att[:, start:end]
+        if out.dtype != layer.self_attn.o_proj.weight.dtype:
+            out = out.to(layer.self_attn.o_proj.weight.dtype)
+        out = _gated_residual(s.hidden, layer.self_attn.o_proj(out), gate)
+        if s.cross is not None:
+            out = s.cross(out)
+        normed, gate2 = layernorm_forward(layer.post_attention_layernorm, out, s.cond)
+        if layer.mlp.up_proj.weight.dtype == torch.bfloat16:
+            normed = normed.to(torch.bfloat16)
+        outputs.append(_gated_residual(out, layer.mlp(normed), gate2))
+        start = end
+    return outputs, new_kv
+
+
+def joint_forward(
+    layer_stacks: Sequence[Sequence[nn.Module]],
+    final_norms: Sequence[nn.Module | None],
+    hiddens: Sequence[Tensor],
+    conds: Sequence[Tensor | None],
+    cos: Tensor,
+    sin: Tensor,
+    attention_mask: Tensor,
+    past_kvs: Sequence[KV] | None = None,
+    crosses: Sequence[Sequence[Callable[[Tensor], Tensor] | None]] | None = None,
+    collect_kv: bool = False,
+    checkpoint: bool = False,
+) -> tuple[list[Tensor | None], list[KV]]:
+    """All layers over the streams, then each stream's final norm (``None`` skips a stream's norm).
+
+    ``crosses[s][l]`` is stream s's residual hook at layer l. Returns the normed outputs and, when
+    ``collect_kv``, the new tokens' (keys, values) per layer.
+    """
+    hiddens = list(hiddens)
+    kvs: list[KV] = []
+    for li, layers in enumerate(zip(*layer_stacks, strict=True)):
+
+        def run(*hs, li=li, layers=layers):
+            streams = [
+                Stream(h, layer, cond, crosses[si][li] if crosses is not None else None)
+                for si, (h, layer, cond) in enumerate(zip(hs, layers, conds, strict=True))
+            ]
+            past = past_kvs[li] if past_kvs is not None else None
+            outs, kv = joint_layer(streams, cos, sin, attention_mask, past)
+            return (*outs, *kv)
+
+        if checkpoint and torch.is_grad_enabled():
+            result = torch.utils.checkpoint.checkpoint(run, *hiddens, use_reentrant=False)
+        else:
+            result = run(*hiddens)
+        hiddens = list(result[: len(hiddens)])
+        if collect_kv:
+            kvs.append((result[-2], result[-1]))
+    outputs: list[Tensor | None] = []
+    for h, norm, cond in zip(hiddens, final_norms, conds, strict=True):
+        outputs.append(None if norm is None else layernorm_forward(norm, h, cond)[0])
+    return outputs, kvs
