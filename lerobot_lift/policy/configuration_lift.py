@@ -69,19 +69,10 @@ class LIFTConfig(PI05Config):
     lr_schedule: str = "constant"  # or "cosine" (pi0.5's warmup + cosine decay)
 
     def __post_init__(self):
-        # PI05Config.__post_init__ rejects variants other than its two; check against our registry instead.
-        PreTrainedConfig.__post_init__(self)
-        register_complementary_keys(self.has_force_key)
         for name, spec in self.custom_variants.items():
             variants.register_variant(name, variants.VariantSpec.from_dict(spec))
-        if self.n_action_steps > self.chunk_size:
-            raise ValueError(
-                f"n_action_steps ({self.n_action_steps}) cannot be greater than chunk_size ({self.chunk_size})"
-            )
-        variants.check_variant("paligemma_variant", self.paligemma_variant)
-        variants.check_variant("action_expert_variant", self.action_expert_variant)
-        if self.dtype not in ("bfloat16", "float32"):
-            raise ValueError(f"Invalid dtype: {self.dtype!r}; expected 'bfloat16' or 'float32'")
+        super().__post_init__()  # pi0.5's checks; variants.install() lets it accept the extra sizes
+        register_complementary_keys(self.has_force_key)
         for name, value, allowed in (
             ("force_mode", self.force_mode, FORCE_MODES),
             ("reactive_noise", self.reactive_noise, REACTIVE_NOISE_MODES),

@@ -1,6 +1,6 @@
-"""Pre/post processors of the ``lift`` policy: pi0.5's pipeline plus a force check and our tokenizer step.
+"""Pre/post processors of the ``lift`` policy: pi0.5's pipeline plus a force input step and our tokenizer step.
 
-Order (as pi0.5's, openpi's): rename -> batch -> relative actions -> **force check** -> normalise ->
+Order (as pi0.5's, openpi's): rename -> batch -> relative actions -> **force input** -> normalise ->
 state into the prompt -> **tokenize** -> device; and unnormalise -> absolute actions -> cpu.
 """
 
@@ -30,10 +30,11 @@ from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.tokenizer import load_tokenizer
 
 
-@ProcessorStepRegistry.register(name="lift_force_check")
+@ProcessorStepRegistry.register(name="lift_force_input")
 @dataclass
-class LIFTForceCheckStep(ProcessorStep):
-    """Reject a missing, mis-shaped or non-finite wrench before normalisation can hide or crash on it."""
+class LIFTForceInputStep(ProcessorStep):
+    """Batch an unbatched wrench (as LeRobot batches the state), then reject a missing, mis-shaped or
+    non-finite one before normalisation can hide it or crash on it."""
 
     force_key: str = "observation.wrench"
     has_force_key: str = "has_force"
@@ -46,6 +47,11 @@ class LIFTForceCheckStep(ProcessorStep):
             return transition
         observation = transition.get(TransitionKey.OBSERVATION) or {}
         complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        wrench = observation.get(self.force_key)
+        if isinstance(wrench, torch.Tensor) and wrench.dim() == 1:
+            transition = transition.copy()
+            observation = {**observation, self.force_key: wrench.unsqueeze(0)}
+            transition[TransitionKey.OBSERVATION] = observation
         view = dict(observation)
         if self.has_force_key in complementary:
             view[self.has_force_key] = complementary[self.has_force_key]
@@ -99,7 +105,7 @@ def make_lift_pre_post_processors(
         steps.rename_observations,
         steps.add_batch_dim,
         relative_step,
-        LIFTForceCheckStep(
+        LIFTForceInputStep(
             force_key=config.force_key,
             has_force_key=config.has_force_key,
             force_dim=config.force_dim,

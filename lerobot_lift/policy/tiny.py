@@ -54,22 +54,15 @@ def tiny_lift_config(state_dim: int = 8, action_dim: int = 7, **overrides: Any) 
 def tiny_pi05_config(
     state_dim: int = 8, action_dim: int = 7, chunk_size: int = 10, **overrides: Any
 ) -> PI05Config:
-    """LeRobot's own PI05Config at the dummy size (PI05Config itself only validates its two variants)."""
+    """LeRobot's own PI05Config at the dummy size."""
     inputs, outputs = tiny_features(state_dim, action_dim)
     inputs.pop(WRENCH_KEY)
-    settings = {
-        k: v
-        for k, v in TINY_SETTINGS.items()
-        if k not in ("paligemma_variant", "action_expert_variant", "tokenizer_name")
-    }
-    cfg = PI05Config(
+    settings = {k: v for k, v in TINY_SETTINGS.items() if k != "tokenizer_name"}
+    return PI05Config(
         **{**settings, "chunk_size": chunk_size, "n_action_steps": chunk_size, **overrides},
         input_features=inputs,
         output_features=outputs,
     )
-    cfg.paligemma_variant = "dummy"
-    cfg.action_expert_variant = "dummy"
-    return cfg
 
 
 def random_batch(

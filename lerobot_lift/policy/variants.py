@@ -5,8 +5,8 @@ LeRobot's pi0.5 knows only ``gemma_2b`` and ``gemma_300m`` (``modeling_pi05.get_
 ``dummy`` variant (openpi's test size) with a tiny vision tower lets the whole stack, LeRobot's own
 ``PI05Policy`` included, run in seconds on a CPU.
 
-:func:`install` swaps three names inside ``lerobot.policies.pi05.modeling_pi05`` for variant-aware
-versions. For the standard variants they return exactly what LeRobot's originals return (tested), so
+:func:`install` swaps three names inside ``lerobot.policies.pi05.modeling_pi05`` and
+``PI05Config``'s variant check for variant-aware versions. For the standard variants they return exactly what LeRobot's originals return (tested), so
 real checkpoints build and load unchanged; only the registered extra sizes take a different path.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from lerobot.policies.pi05 import modeling_pi05
+from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.pi_gemma import PaliGemmaForConditionalGenerationWithPiGemma, PiGemmaForCausalLM
 
 STANDARD_VARIANTS: tuple[str, ...] = ("gemma_300m", "gemma_2b")
@@ -117,15 +118,13 @@ def register_variant(name: str, spec: VariantSpec) -> None:
     existing = EXTRA_VARIANTS.get(name)
     if existing is not None and existing != spec:
         raise ValueError(f"Variant {name!r} is already registered with other sizes: {existing}")
+    # A vision-language size is found by its transformer sizes when the model is built: keep that unique.
     for other_name, other in EXTRA_VARIANTS.items():
+        clash = other_name != name and spec.vision is not None and other.vision is not None
         if (
-            other_name != name
+            clash
             and other.same_gemma(spec)
-            and (other.vision, other.vocab_size)
-            != (
-                spec.vision,
-                spec.vocab_size,
-            )
+            and (other.vision, other.vocab_size) != (spec.vision, spec.vocab_size)
         ):
             raise ValueError(
                 f"Variant {name!r} has the transformer sizes of {other_name!r} but another tower"
@@ -197,17 +196,17 @@ def get_gemma_config(variant: str) -> modeling_pi05.GemmaConfig:
     return _original_get_gemma_config(variant)
 
 
-def extra_variant_for(text_config) -> VariantSpec | None:
+def extra_variant_for(text_config, need_vision: bool = False) -> VariantSpec | None:
     """The registered extra variant whose sizes a HF Gemma config has, if any."""
     for spec in EXTRA_VARIANTS.values():
-        if spec.matches(text_config):
+        if spec.matches(text_config) and (spec.vision is not None or not need_vision):
             return spec
     return None
 
 
 def apply_variant_to_paligemma_config(config) -> None:
     """Shrink the vision tower and vocabulary of a PaliGemma config built for an extra variant."""
-    spec = extra_variant_for(config.text_config)
+    spec = extra_variant_for(config.text_config, need_vision=True)
     if spec is None:
         return
     if spec.vision is not None:
@@ -243,8 +242,30 @@ class VariantPiGemmaForCausalLM(PiGemmaForCausalLM):
         super().__init__(config, **kwargs)
 
 
+_original_pi05_post_init = PI05Config.__post_init__
+
+
+def _pi05_post_init(self) -> None:
+    """``PI05Config.__post_init__`` that accepts the registered extra variants.
+
+    pi0.5's own checks run unchanged, with a standard name standing in for an extra one meanwhile.
+    """
+    check_variant("paligemma_variant", self.paligemma_variant)
+    check_variant("action_expert_variant", self.action_expert_variant)
+    names = (self.paligemma_variant, self.action_expert_variant)
+    if names[0] in EXTRA_VARIANTS:
+        self.paligemma_variant = "gemma_2b"
+    if names[1] in EXTRA_VARIANTS:
+        self.action_expert_variant = "gemma_300m"
+    try:
+        _original_pi05_post_init(self)
+    finally:
+        self.paligemma_variant, self.action_expert_variant = names
+
+
 def install() -> None:
-    """Make ``modeling_pi05`` (and so LeRobot's own ``PI05Policy``) build the extra variants. Idempotent."""
+    """Make LeRobot's pi0.5 (``PI05Config``, ``PI05Policy``) accept and build the extra variants. Idempotent."""
+    PI05Config.__post_init__ = _pi05_post_init
     modeling_pi05.get_gemma_config = get_gemma_config
     modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = VariantPaliGemma
     modeling_pi05.PiGemmaForCausalLM = VariantPiGemmaForCausalLM

@@ -1,0 +1,78 @@
+"""Test helpers: tiny LeRobotDatasets with wrench and has_force columns, built with LeRobot's own API."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def make_force_dataset(
+    root: Path,
+    repo_id: str = "local/lift_tiny",
+    episodes: int = 3,
+    length: int = 14,
+    has_force: bool = True,
+    image_size: int = 16,
+    seed: int = 0,
+):
+    """A LeRobotDataset (v3.0, image columns) whose action depends on the wrench."""
+    from lerobot.datasets import LeRobotDataset
+
+    features = {
+        "observation.images.wrist": {
+            "dtype": "image",
+            "shape": (image_size, image_size, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.state": {"dtype": "float32", "shape": (8,), "names": [f"s{i}" for i in range(8)]},
+        "observation.wrench": {
+            "dtype": "float32",
+            "shape": (6,),
+            "names": ["fx", "fy", "fz", "tx", "ty", "tz"],
+        },
+        "has_force": {"dtype": "float32", "shape": (1,), "names": None},
+        "action": {"dtype": "float32", "shape": (7,), "names": [f"a{i}" for i in range(7)]},
+    }
+    ds = LeRobotDataset.create(
+        repo_id, fps=10, features=features, root=root, robot_type="lift_sim", use_videos=False
+    )
+    rng = np.random.default_rng(seed)
+    for _ in range(episodes):
+        for t in range(length):
+            wrench = rng.normal(size=6).astype(np.float32) if has_force else np.zeros(6, np.float32)
+            ds.add_frame(
+                {
+                    "observation.images.wrist": rng.integers(
+                        0, 255, (image_size, image_size, 3), dtype=np.uint8
+                    ),
+                    "observation.state": rng.normal(size=8).astype(np.float32),
+                    "observation.wrench": wrench,
+                    "has_force": np.array([1.0 if has_force else 0.0], np.float32),
+                    "action": np.concatenate([wrench[:3], rng.normal(size=4)]).astype(np.float32) * 0.5
+                    + t / length,
+                    "task": "insert the book into the shelf slot",
+                }
+            )
+        ds.save_episode()
+    ds.finalize()
+    return ds
+
+
+def run_cli(args: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
+    """Run a console script of this venv; fail with its output if it exits non-zero."""
+    exe = Path(sys.executable).parent / args[0]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.run(
+        [str(exe), *args[1:]], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+    if proc.returncode != 0:
+        raise AssertionError(
+            f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-6000:]}"
+        )
+    return proc

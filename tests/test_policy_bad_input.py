@@ -1,0 +1,78 @@
+"""Issue 2, test 6: bad force input is a clear error naming the key and the expected shape."""
+
+import pytest
+import torch
+
+from lerobot_lift import LIFTPolicy
+from lerobot_lift.policy.inputs import ForceInputError
+from lerobot_lift.policy.processor_lift import make_lift_pre_post_processors
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
+
+
+@pytest.fixture(scope="module")
+def policy():
+    torch.manual_seed(0)
+    return LIFTPolicy(tiny_lift_config())
+
+
+@pytest.fixture
+def batch(policy):
+    return random_batch(policy.config, batch_size=2)
+
+
+def test_missing_force_key_names_key_and_shape(policy, batch):
+    del batch["observation.wrench"]
+    for call in (lambda: policy.forward(batch), lambda: policy.predict_action_chunk(batch)):
+        with pytest.raises(ForceInputError, match=r"'observation\.wrench'.*\(B, 10, 6\)"):
+            call()
+    policy.reset()
+    with pytest.raises(ForceInputError, match=r"'observation\.wrench'.*\(B, 6\)"):
+        policy.select_action(batch)
+
+
+def test_missing_force_is_fine_when_force_mode_is_none(batch):
+    policy = LIFTPolicy(tiny_lift_config(force_mode="none"))
+    del batch["observation.wrench"]
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and "loss_reactive" not in info
+    assert policy.predict_action_chunk(batch).shape == (2, 10, 7)
+
+
+@pytest.mark.parametrize("shape", [(2, 10, 3), (2, 10, 7), (2, 4, 6), (2, 6), (2, 10, 6, 1)])
+def test_wrong_wrench_shape_for_training_names_expected_shape(policy, batch, shape):
+    batch["observation.wrench"] = torch.zeros(shape)
+    with pytest.raises(ForceInputError, match=r"'observation\.wrench' has shape .*expected \(B, 10, 6\)"):
+        policy.forward(batch)
+
+
+def test_wrong_wrench_width_at_a_control_step(policy, batch):
+    batch["observation.wrench"] = torch.zeros(2, 3)
+    policy.reset()
+    with pytest.raises(ForceInputError, match=r"'observation\.wrench' has shape \(2, 3\); expected \(B, 6\)"):
+        policy.select_action(batch)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_non_finite_wrench_is_rejected_where_force_is_claimed(policy, batch, bad):
+    batch["observation.wrench"][1, 4, 2] = bad
+    with pytest.raises(ForceInputError, match=r"'observation\.wrench' has NaN or Inf in 1 frame.*sample 1"):
+        policy.forward(batch)
+    # A vision-only sample's placeholder is never read, so it is not an error there.
+    batch["has_force"] = torch.tensor([1.0, 0.0])
+    loss, _ = policy.forward(batch)
+    assert torch.isfinite(loss)
+
+
+def test_processor_rejects_bad_wrench_before_normalisation(policy):
+    pre, _ = make_lift_pre_post_processors(policy.config, dataset_stats=None)
+    obs = {
+        "observation.images.wrist": torch.rand(3, 32, 32),
+        "observation.state": torch.zeros(8),
+        "observation.wrench": torch.zeros(5),
+        "task": "insert the book",
+    }
+    with pytest.raises(ForceInputError, match=r"'observation\.wrench' has shape \(1, 5\)"):
+        pre(obs)
+    del obs["observation.wrench"]
+    with pytest.raises(ForceInputError, match=r"needs 'observation\.wrench'"):
+        pre(obs)

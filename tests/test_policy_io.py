@@ -1,0 +1,238 @@
+"""Issue 2: round trips, grafting from disk, strict loading, tokenizer, variants, delta indices."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from lerobot.configs import PreTrainedConfig
+from lerobot.policies.factory import make_pre_post_processors
+from lerobot.policies.pi05 import PI05Policy, modeling_pi05
+from safetensors.torch import load_file, save_file
+
+from lerobot_lift import LIFTConfig, LIFTPolicy
+from lerobot_lift.policy import variants
+from lerobot_lift.policy.delta_indices import resolve_delta_timestamps
+from lerobot_lift.policy.grafting import CheckpointKeyError
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
+from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME, TokenizerUnavailableError, load_tokenizer
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _chunk(policy, batch, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    noise = torch.randn(batch["action"].shape[0], 10, 8, generator=g)
+    return policy.predict_action_chunk(
+        batch, noise=noise, reactive_noise=torch.randn(noise.shape, generator=g)
+    )
+
+
+@pytest.fixture(scope="module")
+def trained_like():
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config())
+    with torch.no_grad():
+        for block in policy.model.force_cross_attn.values():
+            block.o_proj.weight.normal_(std=0.3)
+    return policy
+
+
+def test_save_and_load_round_trip_is_exact(tmp_path, trained_like):
+    trained_like.save_pretrained(tmp_path)
+    loaded = LIFTPolicy.from_pretrained(tmp_path)
+    assert isinstance(loaded.config, LIFTConfig) and loaded.config.force_mode == "reactive"
+    for k, v in trained_like.state_dict().items():
+        assert torch.equal(loaded.state_dict()[k], v), k
+    batch = random_batch(trained_like.config, 2)
+    assert torch.equal(_chunk(trained_like, batch), _chunk(loaded, batch))
+
+
+def test_processors_round_trip_through_a_local_directory(tmp_path, trained_like):
+    stats = {
+        "observation.state": {
+            k: torch.full((8,), v) for k, v in (("q01", -2.0), ("q99", 2.0), ("mean", 0.0), ("std", 1.0))
+        },
+        "observation.wrench": {
+            k: torch.full((6,), v) for k, v in (("q01", -5.0), ("q99", 5.0), ("mean", 0.0), ("std", 2.0))
+        },
+        "action": {
+            k: torch.full((7,), v) for k, v in (("q01", -1.0), ("q99", 1.0), ("mean", 0.0), ("std", 1.0))
+        },
+    }
+    pre, post = make_pre_post_processors(trained_like.config, dataset_stats=stats)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    pre2, post2 = make_pre_post_processors(trained_like.config, pretrained_path=str(tmp_path))
+    names = [type(s).__name__ for s in pre2.steps]
+    assert "LIFTForceInputStep" in names and "LIFTTokenizerProcessorStep" in names
+    raw = {
+        "observation.images.wrist": torch.rand(1, 3, 32, 32),
+        "observation.state": torch.randn(1, 8),
+        "observation.wrench": torch.randn(1, 6),
+        "task": ["insert the book into the shelf slot"],
+    }
+    a, b = pre(dict(raw)), pre2(dict(raw))
+    for key in ("observation.language.tokens", "observation.state", "observation.wrench"):
+        assert torch.equal(a[key], b[key]), key
+    # quantile normalisation by hand: 2 * (x - q01) / (q99 - q01) - 1
+    torch.testing.assert_close(
+        a["observation.wrench"], (raw["observation.wrench"] + 5) / 10 * 2 - 1, atol=1e-3, rtol=0
+    )
+    act = torch.rand(1, 7)
+    assert torch.equal(post(act), post2(act))
+
+
+def test_has_force_and_source_survive_the_preprocessor(trained_like):
+    pre, _ = make_pre_post_processors(trained_like.config, dataset_stats=None)
+    out = pre(
+        {
+            "observation.images.wrist": torch.rand(2, 3, 32, 32),
+            "observation.state": torch.zeros(2, 8),
+            "observation.wrench": torch.zeros(2, 10, 6),
+            "has_force": torch.tensor([[1.0], [0.0]]),
+            "source": torch.tensor([0, 1]),
+            "task": ["a", "b"],
+        }
+    )
+    assert out["has_force"].tolist() == [[1.0], [0.0]] and out["source"].tolist() == [0, 1]
+
+
+def test_strict_loading_names_missing_unexpected_and_mismatched_keys(tmp_path, trained_like):
+    trained_like.save_pretrained(tmp_path)
+    weights = load_file(tmp_path / "model.safetensors")
+    gone = "model.force_encoder.gru.weight_hh_l0"
+    weights.pop(gone)
+    weights["model.not_a_module.weight"] = torch.zeros(1)
+    weights["model.action_out_proj.bias"] = torch.zeros(3)
+    save_file(weights, tmp_path / "model.safetensors")
+    with pytest.raises(CheckpointKeyError) as err:
+        LIFTPolicy.from_pretrained(tmp_path)
+    msg = str(err.value)
+    assert gone in msg and "model.not_a_module.weight" in msg
+    assert "model.action_out_proj.bias: checkpoint (3,) vs model (8,)" in msg
+
+
+def test_graft_from_a_pi05_checkpoint_directory(tmp_path):
+    torch.manual_seed(0)
+    pi05 = PI05Policy(tiny_pi05_config())
+    pi05.save_pretrained(tmp_path)
+    batch = random_batch(tiny_lift_config(), 2)
+    from_dir = LIFTPolicy.from_pi05(tmp_path, paligemma_variant="dummy", action_expert_variant="dummy")
+    via_train = LIFTPolicy.from_pretrained(
+        tmp_path, config=tiny_lift_config()
+    )  # --policy.type=lift + pretrained_path
+    from_instance = LIFTPolicy.from_pi05(pi05)
+    reference = _chunk(from_instance, batch)
+    assert (reference - _chunk(from_dir, batch)).abs().max() <= 1e-6
+    assert (reference - _chunk(via_train, batch)).abs().max() <= 1e-6
+
+
+def test_graft_with_a_missing_pi05_weight_is_an_error(tmp_path):
+    torch.manual_seed(0)
+    PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)
+    weights = load_file(tmp_path / "model.safetensors")
+    gone = "model.paligemma_with_expert.gemma_expert.model.layers.2.mlp.up_proj.weight"
+    weights.pop(gone)
+    save_file(weights, tmp_path / "model.safetensors")
+    with pytest.raises(CheckpointKeyError, match=gone.replace(".", r"\.")):
+        LIFTPolicy.from_pretrained(tmp_path, config=tiny_lift_config())
+
+
+def test_graft_reads_sizes_from_the_instance_not_its_config():
+    torch.manual_seed(0)
+    pi05 = PI05Policy(tiny_pi05_config())
+    pi05.config.paligemma_variant = "gemma_2b"  # a config that lies about the model it describes
+    pi05.config.action_expert_variant = "gemma_300m"
+    lift = LIFTPolicy.from_pi05(pi05)
+    assert (lift.config.paligemma_variant, lift.config.action_expert_variant) == ("dummy", "dummy")
+    assert sum(p.numel() for p in lift.parameters()) < 5_000_000
+
+
+def test_tiny_tokenizer_covers_pi05_prompts_offline():
+    tok = load_tokenizer(TINY_TOKENIZER_NAME)
+    prompt = "Task: insert the book into the shelf slot, State: 0 17 128 255 3 1000;\nAction: "
+    ids = tok(prompt)["input_ids"]
+    assert tok.unk_token_id not in ids and ids[0] == tok.bos_token_id
+    assert max(ids) < variants.EXTRA_VARIANTS["dummy"].vocab_size
+    assert tok.convert_ids_to_tokens(ids).count("255") == 1  # state bins are whole tokens
+
+
+def test_default_tokenizer_is_paligemma_and_offline_failure_says_what_to_do(monkeypatch):
+    assert LIFTConfig().tokenizer_name == "google/paligemma-3b-pt-224"
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(TokenizerUnavailableError, match=r"--policy\.tokenizer_name="):
+        load_tokenizer("google/paligemma-3b-pt-224")
+
+
+def test_variant_generalisation_matches_lerobot_for_its_own_variants():
+    for name in variants.STANDARD_VARIANTS:
+        assert vars(variants.get_gemma_config(name)) == vars(variants._original_get_gemma_config(name))
+    from transformers.models.auto import CONFIG_MAPPING
+
+    cfg = CONFIG_MAPPING["paligemma"]()
+    cfg.text_config.hidden_size, cfg.text_config.intermediate_size = 2048, 16384
+    before = cfg.to_dict()
+    variants.apply_variant_to_paligemma_config(cfg)
+    assert cfg.to_dict() == before
+    assert modeling_pi05.get_gemma_config is variants.get_gemma_config  # installed into LeRobot's pi0.5
+
+
+def test_joint_layer_matches_lerobots_two_expert_layer():
+    from lerobot_lift.policy.streams import Stream, joint_layer, rotary
+
+    torch.manual_seed(0)
+    pwe = PI05Policy(tiny_pi05_config()).model.paligemma_with_expert
+    layers = (pwe.paligemma.model.language_model.layers[1], pwe.gemma_expert.model.layers[1])
+    embs = [torch.randn(2, 7, 64), torch.randn(2, 5, 64)]
+    conds = [None, torch.randn(2, 64)]
+    mask = torch.zeros(2, 1, 12, 12)
+    mask[:, :, :7, 7:] = -2.3819763e38
+    pos = torch.arange(12)[None].expand(2, -1)
+    expected = modeling_pi05.compute_layer_complete(
+        embs, mask, pos, conds, layers=layers, rotary_emb=pwe.paligemma.model.language_model.rotary_emb
+    )
+    cos, sin = rotary(pwe.paligemma.model.language_model.rotary_emb, pos, torch.float32)
+    got, (k, v) = joint_layer([Stream(e, layer, c) for e, layer, c in zip(embs, layers, conds)], cos, sin, mask)
+    for a, b in zip(got, expected):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
+    assert k.shape == v.shape == (2, 1, 12, 16)
+
+
+class _Meta:
+    fps = 10
+    features = {
+        "observation.images.wrist": {},
+        "observation.state": {},
+        "observation.wrench": {},
+        "action": {},
+        "has_force": {},
+    }
+
+
+def test_only_the_wrench_is_stacked_over_the_chunk():
+    lift = resolve_delta_timestamps(tiny_lift_config(), _Meta)
+    assert lift["observation.wrench"] == pytest.approx([i / 10 for i in range(10)])
+    assert lift["action"] == pytest.approx([i / 10 for i in range(10)])
+    assert "observation.images.wrist" not in lift and "observation.state" not in lift
+    single = resolve_delta_timestamps(tiny_lift_config(force_mode="single_frame"), _Meta)
+    assert "observation.wrench" not in single
+    pi05 = tiny_pi05_config()
+    assert resolve_delta_timestamps(pi05, _Meta) == resolve_delta_timestamps.__wrapped_original__(pi05, _Meta)
+
+
+def test_paper_and_tiny_configs_load():
+    paper = json.loads((REPO / "configs/policy/lift_paper.json").read_text())["policy"]
+    paper.pop("type")
+    cfg = LIFTConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in paper.items()})
+    assert (cfg.chunk_size, cfg.latency_offset, cfg.resolved_force_hidden_dim, cfg.expert_width) == (
+        10,
+        3,
+        512,
+        1024,
+    )
+    tiny = json.loads((REPO / "configs/policy/lift_tiny.json").read_text())["policy"]
+    assert PreTrainedConfig.get_choice_class(tiny.pop("type")) is LIFTConfig
+    assert (
+        LIFTConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in tiny.items()}).expert_width == 64
+    )

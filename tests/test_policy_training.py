@@ -1,0 +1,108 @@
+"""Issue 2, tests 3 and 4: force masking of vision-only samples, and the force path learning."""
+
+import torch
+
+from lerobot_lift import LIFTPolicy
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
+
+H, L = 10, 3
+
+
+def _force_params(policy):
+    return {
+        n: p
+        for n, p in policy.named_parameters()
+        if n.startswith(("model.force_encoder.", "model.force_cross_attn."))
+    }
+
+
+def _grads(policy, batch, sample: int | None = None):
+    policy.zero_grad(set_to_none=False)
+    per_sample, _ = policy.forward(batch, reduction="none")
+    (per_sample.sum() if sample is None else per_sample[sample]).backward()
+    return {n: p.grad.clone() for n, p in _force_params(policy).items()}
+
+
+def _nonzero_cross_attn(policy):
+    with torch.no_grad():
+        for block in policy.model.force_cross_attn.values():
+            block.o_proj.weight.normal_(std=0.1)
+
+
+def test_vision_only_batch_gives_exactly_zero_force_gradients():
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config()).train()
+    _nonzero_cross_attn(policy)
+    batch = random_batch(policy.config, batch_size=3)
+    batch["has_force"] = torch.zeros(3)  # zero placeholders are not needed: masking must suffice
+    for name, grad in _grads(policy, batch).items():
+        assert torch.count_nonzero(grad) == 0, name
+    batch["has_force"] = torch.ones(3)
+    nonzero = [n for n, g in _grads(policy, batch).items() if torch.count_nonzero(g) > 0]
+    assert sorted(nonzero) == sorted(_force_params(policy))
+
+
+def test_mixed_batch_vision_samples_add_no_force_gradient():
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config()).train()
+    _nonzero_cross_attn(policy)
+    batch = random_batch(policy.config, batch_size=2)
+    batch["has_force"] = torch.tensor([1.0, 0.0])
+    vision_sample = _grads(policy, batch, sample=1)
+    assert all(torch.count_nonzero(g) == 0 for g in vision_sample.values())
+    force_sample = _grads(policy, batch, sample=0)
+    assert all(torch.count_nonzero(g) > 0 for g in force_sample.values())
+
+
+def test_at_initialisation_only_the_zero_output_projection_gets_force_gradient():
+    # Zero-initialised output projection: force cannot change the output yet, so the encoder and the
+    # attention logits get no gradient until the projection has moved (ControlNet-style).
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config()).train()
+    grads = _grads(policy, random_batch(policy.config, batch_size=2))
+    for name, grad in grads.items():
+        if name.endswith("o_proj.weight"):
+            assert torch.count_nonzero(grad) > 0, name
+        else:
+            assert torch.count_nonzero(grad) == 0, name
+
+
+def _force_task_batch(config, signs: torch.Tensor, generator: torch.Generator):
+    """Targets that only force reveals: action dim 0 is +-1 from frame L on, by the sign of a push at 0."""
+    bsz = signs.shape[0]
+    batch = random_batch(config, batch_size=bsz, generator=generator)
+    batch["observation.wrench"] = 0.1 * torch.randn(bsz, H, 6, generator=generator)
+    batch["observation.wrench"][:, 0, 2] = 3.0 * signs
+    action = torch.zeros(bsz, H, 7)
+    action[:, L:, 0] = signs[:, None]
+    batch["action"] = action
+    # Same image and prompt for both signs, so vision cannot tell them apart.
+    for key in ("observation.images.wrist", "observation.state", "observation.language.tokens"):
+        batch[key] = batch[key][:1].expand_as(batch[key]).clone()
+    return batch
+
+
+def test_force_path_learns_the_direction_force_reveals():
+    torch.manual_seed(0)
+    config = tiny_lift_config(num_inference_steps=2)
+    policy = LIFTPolicy(config).train()
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    signs = torch.tensor([1.0, -1.0] * 4)
+    for _ in range(60):
+        loss, _ = policy.forward(_force_task_batch(config, signs, g))
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    policy.eval()
+    test = _force_task_batch(config, torch.tensor([1.0, -1.0, 1.0, -1.0]), torch.Generator().manual_seed(9))
+    # One noise for every sample: the inputs then differ only in force.
+    noise = torch.randn(1, H, 8, generator=torch.Generator().manual_seed(1)).expand(4, -1, -1).contiguous()
+    reactive = policy.predict_action_chunk(test, noise=noise, reactive_noise=noise)
+    base = policy.predict_action_chunk(test, noise=noise, reactive_noise=noise, stream="base")
+    moved = (reactive - base)[:, L:, 0].mean(dim=1)  # per sample, over the actions that can read the push
+    assert moved[0] > 0.2 and moved[2] > 0.2, moved
+    assert moved[1] < -0.2 and moved[3] < -0.2, moved
+    # The base stream cannot see force: its chunk is the same whichever way the push went.
+    assert (base - base[:1]).abs().max() < 1e-5
+    assert (reactive[0] - reactive[1]).abs().max() > 1.0
