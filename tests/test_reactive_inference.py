@@ -1,0 +1,208 @@
+"""Issue 3: reactive inference against the cached prefix (Algorithm 1, incremental refresh)."""
+
+import pytest
+import torch
+from lerobot.policies.pi05 import PI05Policy
+
+from lerobot_lift import LIFTPolicy
+from lerobot_lift.policy.inputs import ForceInputError
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
+
+H, L, D = 10, 3, 8
+
+
+def _policy(**overrides) -> LIFTPolicy:
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config(**overrides))
+    with torch.no_grad():
+        for block in policy.model.force_cross_attn.values():
+            block.o_proj.weight.normal_(std=0.5)
+    return policy.eval()
+
+
+def _fix_noise(monkeypatch, policy, noise, rnoise):
+    def draw(bsz, device, n, r):
+        return noise[:bsz].clone(), rnoise[:bsz].clone()
+
+    monkeypatch.setattr(policy, "_draw_noise", draw)
+
+
+def _rollout(policy, batch, wrench, steps=H):
+    policy.reset()
+    out = []
+    for i in range(steps):
+        out.append(policy.select_action(dict(batch, **{"observation.wrench": wrench[:, i]})))
+    return torch.stack(out, dim=1)
+
+
+@pytest.fixture
+def setup(monkeypatch):
+    g = torch.Generator().manual_seed(7)
+    policy = _policy()
+    batch = random_batch(policy.config, batch_size=2, generator=g)
+    noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
+    _fix_noise(monkeypatch, policy, noise, rnoise)
+    return policy, batch, noise, rnoise
+
+
+@pytest.mark.parametrize("execution", ["sync", "async"])
+def test_incremental_naive_and_offline_paths_agree(setup, execution):
+    policy, batch, noise, rnoise = setup
+    wrench = batch["observation.wrench"]
+    offline = policy.predict_action_chunk(batch, noise=noise, reactive_noise=rnoise)
+    policy.config.execution = execution
+    for refresh in ("incremental", "naive"):
+        policy.config.refresh = refresh
+        stepped = _rollout(policy, batch, wrench)
+        assert (stepped - offline).abs().max().item() <= 1e-5, (execution, refresh)
+    policy.runtime.close()
+
+
+def test_refresh_never_calls_the_vision_language_model_inside_a_chunk(setup, monkeypatch):
+    policy, batch, _, _ = setup
+    pwe = policy.model.paligemma_with_expert
+    calls = {"vision": 0, "language_model": 0, "vlm_layers": 0, "expert_layers": 0}
+    lm = pwe.paligemma.model.language_model
+    lm_forward = lm.forward  # pi0.5 calls language_model.forward(...) directly, so hooks would miss it
+
+    def counted_forward(*args, **kwargs):
+        calls["language_model"] += 1
+        return lm_forward(*args, **kwargs)
+
+    monkeypatch.setattr(lm, "forward", counted_forward)
+    hooks = [
+        pwe.paligemma.model.vision_tower.register_forward_hook(
+            lambda *a: calls.__setitem__("vision", calls["vision"] + 1)
+        ),
+    ]
+    for layer in pwe.paligemma.model.language_model.layers:
+        hooks.append(
+            layer.register_forward_pre_hook(
+                lambda *a: calls.__setitem__("vlm_layers", calls["vlm_layers"] + 1)
+            )
+        )
+    # The expert's layers are run by our joint attention, not their forward(); count attention projections.
+    hooks.append(
+        pwe.reactive_expert.model.layers[0].self_attn.q_proj.register_forward_hook(
+            lambda *a: calls.__setitem__("expert_layers", calls["expert_layers"] + 1)
+        )
+    )
+    try:
+        for refresh in ("incremental", "naive"):
+            policy.config.refresh = refresh
+            policy.reset()
+            step = dict(batch, **{"observation.wrench": batch["observation.wrench"][:, 0]})
+            policy.select_action(step)  # chunk start: one prefix pass
+            assert calls["vision"] == 1 and calls["language_model"] == 1
+            assert calls["vlm_layers"] == len(pwe.paligemma.model.language_model.layers)
+            before = dict(calls)
+            for i in range(1, H):
+                policy.select_action(dict(batch, **{"observation.wrench": batch["observation.wrench"][:, i]}))
+            assert calls["vision"] == before["vision"] and calls["language_model"] == before["language_model"]
+            assert calls["vlm_layers"] == before["vlm_layers"]
+            # ...while the reactive expert did run at every step: N denoising steps per refresh.
+            assert (
+                calls["expert_layers"] - before["expert_layers"]
+                == (H - 1) * policy.config.num_inference_steps
+            )
+            policy.select_action(step)  # the next chunk recomputes the prefix
+            assert calls["vision"] == before["vision"] + 1
+            calls.update({k: 0 for k in calls})
+    finally:
+        for h in hooks:
+            h.remove()
+
+
+@pytest.mark.parametrize("j", [0, 3, 6])
+def test_force_spike_changes_executed_actions_from_j_plus_latency_on(setup, j):
+    policy, batch, _, _ = setup
+    wrench = batch["observation.wrench"]
+    calm = _rollout(policy, batch, wrench)
+    spiked_wrench = wrench.clone()
+    spiked_wrench[:, j] += 25.0
+    spiked = _rollout(policy, batch, spiked_wrench)
+    changed = [i for i in range(H) if (calm[:, i] - spiked[:, i]).abs().max() > 1e-6]
+    assert changed == list(range(j + L, H))
+
+
+def test_batched_envs_with_different_phases_keep_separate_state(setup):
+    policy, batch, noise, rnoise = setup
+    wrench = torch.randn(2, 2 * H, 6, generator=torch.Generator().manual_seed(2))
+
+    def single(env, frames, noise_row):
+        policy._draw_noise = lambda bsz, dev, n, r: (
+            noise[noise_row : noise_row + 1].clone(),
+            rnoise[noise_row : noise_row + 1].clone(),
+        )
+        sub = {k: v[env : env + 1] if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        policy.reset()
+        return torch.stack(
+            [
+                policy.select_action(dict(sub, **{"observation.wrench": wrench[env : env + 1, t]}))
+                for t in frames
+            ],
+            1,
+        )
+
+    env0_alone = single(0, range(14), 0)
+    env1_fresh = single(1, range(4, 14), 1)  # env 1's second episode, starting at frame 4
+
+    # Batched: env 1 resets after 4 steps, mid-chunk; env 0 runs on into its second chunk.
+    policy._draw_noise = lambda bsz, dev, n, r: (
+        (noise[:bsz].clone(), rnoise[:bsz].clone())
+        if bsz == 2
+        else (
+            noise[1:2].clone(),
+            rnoise[1:2].clone(),
+        )
+    )
+    policy.reset()
+    together = []
+    for t in range(14):
+        if t == 4:
+            policy.reset(env_indices=[1])
+        together.append(policy.select_action(dict(batch, **{"observation.wrench": wrench[:, t]})))
+    together = torch.stack(together, 1)
+    assert (together[0:1, :10] - env0_alone[:, :10]).abs().max() <= 1e-5
+    assert (together[1:2, 4:14] - env1_fresh).abs().max() <= 1e-5
+    assert policy.runtime.chunks_started >= 2
+
+
+def test_missing_wrench_in_the_observation_is_a_clear_error(setup):
+    policy, batch, _, _ = setup
+    obs = {k: v for k, v in batch.items() if k != "observation.wrench"}
+    policy.reset()
+    with pytest.raises(ForceInputError, match=r"needs 'observation\.wrench'"):
+        policy.select_action(obs)
+    assert policy.runtime.state is None  # nothing half-started
+
+
+def test_force_mode_none_is_exactly_pi05_select_action(monkeypatch):
+    torch.manual_seed(0)
+    pi05 = PI05Policy(tiny_pi05_config())
+    lift = LIFTPolicy.from_pi05(pi05, force_mode="none")
+    batch = random_batch(lift.config, batch_size=2, with_force=False)
+    noise = torch.randn(2, H, D)
+    for model in (pi05.model, lift.model):
+        monkeypatch.setattr(model, "sample_noise", lambda shape, device: noise.clone())
+    pi05.reset()
+    lift.reset()
+    for _ in range(H + 2):
+        assert torch.equal(pi05.select_action(batch), lift.select_action(batch))
+
+
+def test_single_frame_mode_is_open_loop_per_chunk(monkeypatch):
+    policy = _policy(force_mode="single_frame")
+    g = torch.Generator().manual_seed(3)
+    batch = random_batch(policy.config, batch_size=1, generator=g)
+    noise = torch.randn(1, H, D, generator=g)
+    monkeypatch.setattr(policy.model, "sample_noise", lambda shape, device: noise.clone())
+    first = batch["observation.wrench"][:, 0]
+    policy.reset()
+    got = [policy.select_action(dict(batch, **{"observation.wrench": first}))]
+    for _ in range(1, H):  # later frames are not read within the chunk
+        got.append(policy.select_action(dict(batch, **{"observation.wrench": 100 * torch.ones(1, 6)})))
+    expected = policy.predict_action_chunk(
+        dict(batch, **{"observation.wrench": first}), noise=noise, reactive_noise=noise
+    )
+    assert (torch.stack(got, 1) - expected).abs().max() <= 1e-5
