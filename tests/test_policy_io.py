@@ -236,3 +236,20 @@ def test_paper_and_tiny_configs_load():
     assert (
         LIFTConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in tiny.items()}).expert_width == 64
     )
+
+
+def test_force_modes_convert_through_checkpoints(tmp_path, trained_like):
+    """A LIFT checkpoint loads as vision-only pi0.5 (force_mode='none'), and a vision-only one grafts back."""
+    trained_like.save_pretrained(tmp_path / "lift")
+    none_cfg = tiny_lift_config(force_mode="none")
+    vision_only = LIFTPolicy.from_pretrained(tmp_path / "lift", config=none_cfg)
+    assert not hasattr(vision_only.model, "force_encoder")
+    batch = random_batch(none_cfg, 2)
+    noise = torch.randn(2, 10, 8)
+    base = trained_like.predict_action_chunk(batch, noise=noise, reactive_noise=noise, stream="base")
+    assert torch.allclose(vision_only.predict_action_chunk(batch, noise=noise), base, atol=1e-5)
+    vision_only.save_pretrained(tmp_path / "none")
+    regrafted = LIFTPolicy.from_pretrained(tmp_path / "none", config=tiny_lift_config())
+    assert torch.allclose(
+        regrafted.predict_action_chunk(batch, noise=noise, reactive_noise=noise), base, atol=1e-5
+    )

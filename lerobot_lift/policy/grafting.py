@@ -66,10 +66,13 @@ def _listing(title: str, keys: list[str], limit: int = 20) -> str:
     return f"{title} ({len(keys)}):\n  {shown}{more}"
 
 
-def load_state_dict_strict(model, state_dict: Mapping[str, Tensor], ignore_missing_prefixes=()) -> None:
+def load_state_dict_strict(
+    model, state_dict: Mapping[str, Tensor], ignore_missing_prefixes=(), ignore_unexpected_prefixes=()
+) -> None:
     """Load, raising :class:`CheckpointKeyError` on any missing, unexpected or mismatched key."""
     own = model.state_dict()
     aliases = _alias_groups(model)
+    state_dict = {k: v for k, v in state_dict.items() if not k.startswith(tuple(ignore_unexpected_prefixes))}
     unexpected = sorted(k for k in state_dict if k not in own)
     mismatched = sorted(
         f"{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}"
@@ -172,7 +175,17 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
         load_pi05_weights(policy, weights)
     elif saved.type == "lift":
         policy = cls(config if config is not None else saved)
-        load_state_dict_strict(policy, weights)
+        if policy.config.force_mode == "none" and saved.force_mode != "none":
+            # A vision-only run from a LIFT checkpoint: its pi0.5 part, without the reactive modules.
+            from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
+
+            logging.info("force_mode='none': the checkpoint's reactive expert and force path are not loaded")
+            load_state_dict_strict(policy, weights, ignore_unexpected_prefixes=LIFT_ONLY_PREFIXES)
+        elif policy.config.uses_force and saved.force_mode == "none":
+            # A vision-only LIFT checkpoint is a pi0.5: graft the reactive expert onto it.
+            load_pi05_weights(policy, weights)
+        else:
+            load_state_dict_strict(policy, weights)
     else:
         raise ValueError(f"'{path}' is a '{saved.type}' checkpoint; LIFT loads 'lift' or 'pi05' checkpoints")
     policy.to(policy.config.device)

@@ -1,0 +1,83 @@
+"""Issue 6: the checkpoint channel never hands out a partial or corrupt checkpoint."""
+
+import os
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+from lerobot_lift.online.checkpoints import CheckpointChannel
+
+
+def _model_dir(root: Path, tag: str, n_files: int = 3) -> Path:
+    d = root / f"model_{tag}"
+    d.mkdir(parents=True)
+    for i in range(n_files):
+        (d / f"part{i}.bin").write_bytes(os.urandom(1024) + tag.encode())
+    (d / "config.json").write_text('{"type": "lift"}')
+    return d
+
+
+def test_publish_then_latest(tmp_path):
+    channel = CheckpointChannel(tmp_path / "ckpts")
+    assert channel.latest() is None
+    channel.publish(_model_dir(tmp_path, "a"), step=100)
+    channel.publish(_model_dir(tmp_path, "b"), step=200)
+    latest = channel.latest()
+    assert latest.step == 200 and (latest.path / "part0.bin").read_bytes().endswith(b"b")
+
+
+def test_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path):
+    channel = CheckpointChannel(tmp_path / "ckpts")
+    channel.publish(_model_dir(tmp_path, "a"), step=100)
+    newest = channel.publish(_model_dir(tmp_path, "b"), step=200)
+    with open(newest.path / "part1.bin", "r+b") as f:  # flip one byte, same size
+        f.seek(10)
+        byte = f.read(1)
+        f.seek(10)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    assert channel.latest().step == 100
+    (newest.path / "part1.bin").unlink()
+    assert channel.latest().step == 100
+
+
+def test_directory_without_manifest_is_ignored(tmp_path):
+    channel = CheckpointChannel(tmp_path / "ckpts")
+    channel.publish(_model_dir(tmp_path, "a"), step=100)
+    fake = tmp_path / "ckpts" / CheckpointChannel.dirname(300) / "pretrained_model"
+    fake.mkdir(parents=True)
+    (fake / "model.safetensors").write_bytes(b"half")
+    (tmp_path / "ckpts" / "LATEST").write_text(fake.parent.name)
+    assert channel.latest().step == 100
+
+
+def test_publisher_killed_mid_copy_leaves_the_previous_checkpoint(tmp_path):
+    channel = CheckpointChannel(tmp_path / "ckpts")
+    channel.publish(_model_dir(tmp_path, "a"), step=100)
+    src = _model_dir(tmp_path, "b", n_files=20)
+    script = textwrap.dedent(
+        f"""
+        import shutil, time
+        from lerobot_lift.online.checkpoints import CheckpointChannel
+        real_copy = shutil.copy2
+        def slow_copy(a, b, **kw):
+            real_copy(a, b, **kw)
+            time.sleep(0.5)
+        shutil.copy2 = slow_copy
+        CheckpointChannel({str(tmp_path / "ckpts")!r}).publish({str(src)!r}, step=200)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.time() + 60
+    while (
+        not list((tmp_path / "ckpts").glob(".tmp_step_*/pretrained_model/part*")) and time.time() < deadline
+    ):
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    assert channel.latest().step == 100
+    # A later publish of the same step (the restarted learner) completes normally.
+    assert channel.publish(src, step=200).step == 200
+    assert channel.latest().step == 200
+    assert not list((tmp_path / "ckpts").glob(".tmp_step_*"))
