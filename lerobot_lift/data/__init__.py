@@ -1,0 +1,44 @@
+"""LIFT's data layer: the force-aware LeRobotDataset schema, its writers and the D_v + D_f mixing.
+
+- :mod:`~lerobot_lift.data.schema`: feature keys and :func:`lift_schema`;
+- :mod:`~lerobot_lift.data.validation`: :func:`validate_lift_dataset`;
+- :mod:`~lerobot_lift.data.recorder`: :class:`ForceEpisodeRecorder` (atomic, crash-safe episodes);
+- :mod:`~lerobot_lift.data.convert`: ``lift-convert-vision``, any LeRobotDataset to a vision-only LIFT one;
+- :mod:`~lerobot_lift.data.growing`: :class:`GrowingLeRobotDataset`, D_f read while it grows;
+- :mod:`~lerobot_lift.data.mixing`: :class:`LiftMixedDataset` over D_v and D_f;
+- :mod:`~lerobot_lift.data.samplers`: symmetric (RLPD) and adaptive (SOP) batch samplers;
+- :mod:`~lerobot_lift.data.feedback`: the per-source loss feed from the policy to the sampler;
+- :mod:`~lerobot_lift.data.train`: ``lift-train``, LeRobot's training loop with the mix.
+
+Names are imported lazily, so ``import lerobot_lift.data.feedback`` stays cheap.
+"""
+
+from importlib import import_module
+from typing import Any
+
+_EXPORTS = {
+    "lift_schema": "schema",
+    "WRENCH_KEY": "schema",
+    "HAS_FORCE_KEY": "schema",
+    "INTERVENTION_KEY": "schema",
+    "SOURCE_KEY": "schema",
+    "validate_lift_dataset": "validation",
+    "LiftDatasetError": "validation",
+    "ForceEpisodeRecorder": "recorder",
+    "episode_info": "recorder",
+    "convert_vision_dataset": "convert",
+    "GrowingLeRobotDataset": "growing",
+    "LiftMixedDataset": "mixing",
+    "SymmetricMixSampler": "samplers",
+    "AdaptiveMixSampler": "samplers",
+    "publish_source_losses": "feedback",
+    "subscribe": "feedback",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,168 @@
+"""``lift-convert-vision``: any LeRobotDataset (local or from the hub) -> a vision-only LIFT dataset.
+
+The new dataset is written elsewhere (never in place) by LeRobot's own ``add_features``: every original
+column, frame, image and video is copied as is (videos byte for byte), and three columns are added:
+``observation.wrench`` = the zero placeholder, ``has_force`` = 0, ``intervention`` = 0. Their
+per-episode and dataset statistics are added too, so LeRobot's tools and normalisers find them.
+
+Example::
+
+    lift-convert-vision --repo_id=lerobot/pusht --output_dir=data/pusht_lift
+"""
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from lerobot.configs import parser
+from lerobot.datasets.compute_stats import get_feature_stats
+from lerobot.datasets.dataset_tools import add_features
+from lerobot.datasets.io_utils import write_stats
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.utils import EPISODES_DIR
+from lerobot.utils.utils import flatten_dict, init_logging
+
+from lerobot_lift.data import fsutil
+from lerobot_lift.data.schema import (
+    DEFAULT_WRENCH_FRAME,
+    FORCE_KEYS,
+    HAS_FORCE_KEY,
+    INTERVENTION_KEY,
+    WRENCH_DIM,
+    WRENCH_KEY,
+    feature_problems,
+    force_features,
+)
+from lerobot_lift.data.stats import identity_stats
+from lerobot_lift.data.validation import LiftDatasetError
+
+logger = logging.getLogger(__name__)
+
+
+def _zero_stats(shape: tuple[int, ...], count: int) -> dict[str, np.ndarray]:
+    # LeRobot's own stats of an all-zero column (shape (1,) columns are stored as (N,) scalars).
+    data = np.zeros((count, *shape), dtype=np.float32)
+    return get_feature_stats(data.reshape(count) if shape == (1,) else data, axis=0, keepdims=shape == (1,))
+
+
+def _add_episode_stats(root: Path, features: dict[str, dict]) -> None:
+    """Append the new features' per-episode stats columns to every episodes-metadata file."""
+    for path in sorted((root / EPISODES_DIR).glob("*/*.parquet")):
+        table = pq.read_table(path)
+        lengths = table.column("length").to_pylist()
+        new_cols: dict[str, list] = {}
+        for length in lengths:
+            for key in FORCE_KEYS:
+                stats = _zero_stats(tuple(features[key]["shape"]), int(length))
+                for name, value in flatten_dict({"stats": {key: stats}}).items():
+                    new_cols.setdefault(name, []).append(value.tolist())
+        for name, values in new_cols.items():
+            table = table.append_column(name, pa.array(values))
+        fsutil.write_parquet(root, path, table)
+
+
+def convert_vision_dataset(
+    source: LeRobotDataset | str,
+    output_dir: str | Path,
+    repo_id: str | None = None,
+    *,
+    root: str | Path | None = None,
+    revision: str | None = None,
+    wrench_frame: str = DEFAULT_WRENCH_FRAME,
+    sensor_rate_hz: float | None = None,
+) -> LeRobotDataset:
+    """Write ``source`` (a dataset or a repo id) as a vision-only LIFT dataset at ``output_dir``.
+
+    Args:
+        source: a loaded ``LeRobotDataset`` or a repo id (read from ``root``, else from the hub).
+        output_dir: where the new dataset goes; must not exist and must not be the source.
+        repo_id: the new dataset's repo id (default: ``<source repo id>_lift``).
+        wrench_frame / sensor_rate_hz: recorded in the wrench feature's ``info``, so that the schema
+            matches the force dataset this one will be mixed with.
+    """
+    if isinstance(source, str):
+        source = LeRobotDataset(source, root=root, revision=revision)
+    output_dir = Path(output_dir)
+    if output_dir.resolve() == Path(source.root).resolve():
+        raise ValueError("output_dir is the source dataset; conversion never writes in place")
+    if output_dir.exists():
+        raise FileExistsError(f"{output_dir} already exists; conversion always writes a new dataset")
+
+    present = [k for k in FORCE_KEYS if k in source.meta.features]
+    if present:
+        raise LiftDatasetError(
+            f"{source.repo_id} already has {present}; it is not a vision-only dataset to convert"
+        )
+    new_features = force_features(wrench_frame, sensor_rate_hz)
+    problems = feature_problems({**source.meta.features, **new_features})
+    if problems:
+        raise LiftDatasetError(f"Cannot convert {source.repo_id}: " + "; ".join(problems))
+
+    n = source.meta.total_frames
+    values = {
+        WRENCH_KEY: np.zeros((n, WRENCH_DIM), dtype=np.float32),
+        HAS_FORCE_KEY: np.zeros(n, dtype=np.float32),
+        INTERVENTION_KEY: np.zeros(n, dtype=np.float32),
+    }
+    repo_id = repo_id or f"{source.repo_id}_lift"
+    logger.info(f"Converting {source.repo_id} ({n} frames) to {repo_id} at {output_dir}")
+    add_features(
+        source,
+        {key: (values[key], new_features[key]) for key in FORCE_KEYS},
+        output_dir=output_dir,
+        repo_id=repo_id,
+    )
+
+    _add_episode_stats(output_dir, new_features)
+    stats = dict(source.meta.stats or {})
+    # No force anywhere: identity wrench stats, so the placeholder normalises to exactly zero.
+    stats[WRENCH_KEY] = identity_stats(WRENCH_DIM, count=max(n, 1))
+    stats[HAS_FORCE_KEY] = _zero_stats((1,), n)
+    stats[INTERVENTION_KEY] = _zero_stats((1,), n)
+    write_stats(stats, output_dir)
+    return LeRobotDataset(repo_id, root=output_dir)
+
+
+@dataclass
+class ConvertVisionConfig:
+    # Source dataset: a hub repo id, or any id with `root` pointing at a local copy.
+    repo_id: str
+    output_dir: str
+    root: str | None = None
+    revision: str | None = None
+    # Repo id of the new dataset (default: "<repo_id>_lift").
+    output_repo_id: str | None = None
+    # Frame and raw sensor rate the force dataset's wrench uses (recorded in the wrench feature's info).
+    wrench_frame: str = DEFAULT_WRENCH_FRAME
+    sensor_rate_hz: float | None = None
+    push_to_hub: bool = False
+    private: bool = False
+
+
+@parser.wrap()
+def convert(cfg: ConvertVisionConfig) -> LeRobotDataset:
+    ds = convert_vision_dataset(
+        cfg.repo_id,
+        cfg.output_dir,
+        cfg.output_repo_id,
+        root=cfg.root,
+        revision=cfg.revision,
+        wrench_frame=cfg.wrench_frame,
+        sensor_rate_hz=cfg.sensor_rate_hz,
+    )
+    logger.info(f"Wrote {ds.repo_id}: {ds.num_episodes} episodes, {ds.num_frames} frames at {ds.root}")
+    if cfg.push_to_hub:
+        ds.push_to_hub(private=cfg.private)
+    return ds
+
+
+def main() -> None:
+    init_logging()
+    convert()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""A process-local feed of per-source training losses, from the policy to the adaptive sampler.
+
+The policy (or the ``lift-train`` hook, from the policy's output dict) publishes ``loss_offline`` /
+``loss_online`` once per learner step; the adaptive sampler subscribes. Decoupling the two keeps the
+policy free of any reference to the data loader, and lets any policy that reports these keys drive it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable, Mapping
+
+logger = logging.getLogger(__name__)
+
+OFFLINE_LOSS_KEY = "loss_offline"
+ONLINE_LOSS_KEY = "loss_online"
+SOURCE_LOSS_KEYS = (OFFLINE_LOSS_KEY, ONLINE_LOSS_KEY)
+
+Callback = Callable[[Mapping[str, float]], None]
+
+_lock = threading.Lock()
+_subscribers: list[Callback] = []
+
+
+def _as_float(value) -> float:
+    # Accept 0-dim tensors and numpy scalars without importing torch here.
+    return float(value.item() if hasattr(value, "item") else value)
+
+
+def publish_source_losses(losses: Mapping[str, float]) -> None:
+    """Send this step's per-source losses to every subscriber.
+
+    Only ``loss_offline`` and ``loss_online`` are forwarded (a batch without one source omits its key);
+    non-finite values are dropped with a warning rather than poisoning the sampler's windows.
+    """
+    clean: dict[str, float] = {}
+    for key in SOURCE_LOSS_KEYS:
+        if key in losses and losses[key] is not None:
+            value = _as_float(losses[key])
+            if math.isfinite(value):
+                clean[key] = value
+            else:
+                logger.warning(f"Ignoring non-finite {key}={value}")
+    if not clean:
+        return
+    with _lock:
+        subscribers = list(_subscribers)
+    for callback in subscribers:
+        callback(clean)
+
+
+def subscribe(callback: Callback) -> Callable[[], None]:
+    """Register ``callback(losses)``; returns a function that unsubscribes it (idempotent)."""
+    with _lock:
+        _subscribers.append(callback)
+
+    def unsubscribe() -> None:
+        with _lock:
+            if callback in _subscribers:
+                _subscribers.remove(callback)
+
+    return unsubscribe

@@ -1,0 +1,125 @@
+"""Crash-safe file primitives: write-then-rename, and one writer per dataset.
+
+A reader must never see half a file. Everything is first written to a staging directory inside
+``images/`` (LeRobot's own scratch space: its loaders never read it and ``push_to_hub`` skips it) and
+then renamed into place; a rename within one filesystem is atomic, so a file is either absent or whole.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import json
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+STAGING_DIR = "images/.lift_staging"
+
+
+def staging_dir(root: Path) -> Path:
+    path = Path(root) / STAGING_DIR
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def staging_path(root: Path, name: str) -> Path:
+    """A fresh path in the staging directory (unique, so concurrent writers never collide)."""
+    return staging_dir(root) / f"{uuid.uuid4().hex}-{name}"
+
+
+def _fsync_dir(path: Path) -> None:
+    with contextlib.suppress(OSError):  # not every filesystem allows opening a directory
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def publish(src: Path, dst: Path, durable: bool = True) -> None:
+    """Atomically move a finished file ``src`` to ``dst`` (replacing it), optionally fsync'd first."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if durable:
+        _fsync_file(src)
+    os.replace(src, dst)
+    if durable:
+        _fsync_dir(dst.parent)
+
+
+def write_bytes(root: Path, dst: Path, data: bytes, durable: bool = True) -> None:
+    tmp = staging_path(root, dst.name)
+    tmp.write_bytes(data)
+    publish(tmp, dst, durable)
+
+
+def write_json(root: Path, dst: Path, obj: Any, durable: bool = True) -> None:
+    write_bytes(root, dst, json.dumps(obj, indent=4, ensure_ascii=False).encode(), durable)
+
+
+def write_json_beside(dst: Path, obj: Any) -> None:
+    """Atomically write ``obj`` to ``dst`` outside a dataset, staging it in the same directory."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
+    tmp.write_text(json.dumps(obj, indent=4))
+    os.replace(tmp, dst)
+
+
+def write_parquet(root: Path, dst: Path, table: pa.Table, durable: bool = True) -> None:
+    tmp = staging_path(root, dst.name)
+    pq.write_table(table, tmp, compression="snappy", use_dictionary=True)
+    publish(tmp, dst, durable)
+
+
+class WriterLock:
+    """An exclusive, non-blocking lock that says "a recorder is writing this dataset".
+
+    It is an ``flock`` on a file next to the dataset (not inside it, so it is never pushed to the hub).
+    The kernel drops it when the holder dies, so a killed recorder never blocks its restart.
+    """
+
+    def __init__(self, root: Path):
+        root = Path(root).resolve()
+        self.path = root.parent / f".{root.name}.lift-writer.lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            os.close(fd)
+            if e.errno in (errno.EAGAIN, errno.EACCES):
+                raise RuntimeError(
+                    f"Another process is already recording into this dataset (lock {self.path} is held). "
+                    "Only one ForceEpisodeRecorder may write a dataset at a time."
+                ) from e
+            raise
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+                os.close(self._fd)
+            self._fd = None
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None

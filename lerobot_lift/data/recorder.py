@@ -1,0 +1,672 @@
+"""``ForceEpisodeRecorder``: writes force episodes frame by frame, one atomic commit per episode.
+
+The result is a plain LeRobot v3.0 dataset (``LeRobotDataset(repo_id, root=...)`` loads it and
+``push_to_hub`` uploads it), written so that another process can read it while it grows:
+
+- **One episode per file.** Each episode gets its own data parquet, episodes-metadata parquet and mp4
+  per camera (v3.0 allows any number of files; LeRobot's own writer also starts a new file on resume).
+  Files are never appended to, so a reader never sees a file change under it.
+- **Atomic commit.** Every file is written to a staging directory and renamed into place, data and
+  videos first, ``meta/info.json`` last. ``info.json``'s ``total_episodes`` is the commit point: an
+  episode it counts is complete on disk, and nothing it does not count is ever referenced by it.
+- **Crash recovery.** A crash (or ``kill -9``) mid-episode loses only that episode. :meth:`open`
+  removes whatever an interrupted commit left behind and resumes at the next episode index.
+
+LeRobot's ``DatasetWriter`` keeps one parquet file open across episodes and writes its footer (and the
+buffered episode metadata) only at ``finalize()``, so a crash there loses every episode of the session.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import shutil
+from collections.abc import Mapping
+from copy import deepcopy
+from pathlib import Path
+from typing import Any
+
+import datasets
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+import torch
+from lerobot.configs import VideoEncoderConfig, rgb_encoder_defaults
+from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+from lerobot.datasets.feature_utils import get_hf_features_from_features, validate_frame
+from lerobot.datasets.image_writer import AsyncImageWriter, write_image
+from lerobot.datasets.io_utils import embed_images, load_info, load_stats
+from lerobot.datasets.utils import (
+    DEFAULT_EPISODES_PATH,
+    DEFAULT_IMAGE_PATH,
+    DEFAULT_TASKS_PATH,
+    INFO_PATH,
+    STATS_PATH,
+    serialize_dict,
+    update_chunk_file_indices,
+)
+from lerobot.datasets.video_utils import get_video_duration_in_s, get_video_info
+from lerobot.utils.utils import SuppressProgressBars, flatten_dict, unflatten_dict
+
+from lerobot_lift.data import fsutil
+from lerobot_lift.data.schema import (
+    DEFAULT_WRENCH_FRAME,
+    HAS_FORCE_KEY,
+    INTERVENTION_KEY,
+    WRENCH_KEY,
+    feature_problems,
+    with_wrench_info,
+)
+from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
+from lerobot_lift.data.validation import LiftDatasetError, flag_problems, wrench_problems
+from lerobot_lift.data.video import EpisodeVideoWriter
+
+logger = logging.getLogger(__name__)
+
+# Per-episode ``info`` (e.g. {"reason": "time_limit"}) is stored as JSON in this episodes-metadata column.
+EPISODE_INFO_COLUMN = "lift/info"
+_INTENT_FILE = "commit-intent.json"
+# Smaller frames make SVT-AV1 raise SIGFPE (observed at 24x24, fine at 28x28 and up).
+MIN_SVTAV1_SIZE = 32
+
+
+def episode_info(meta_or_dataset, episode_index: int) -> dict[str, Any]:
+    """The ``info`` dict stored by :meth:`ForceEpisodeRecorder.save_episode` for an episode."""
+    meta = getattr(meta_or_dataset, "meta", meta_or_dataset)
+    row = meta.episodes[int(episode_index)]
+    raw = row.get(EPISODE_INFO_COLUMN)
+    return json.loads(raw) if raw else {}
+
+
+def _next_file(chunk_file: tuple[int, int] | None, chunks_size: int) -> tuple[int, int]:
+    if chunk_file is None:
+        return 0, 0
+    return update_chunk_file_indices(chunk_file[0], chunk_file[1], chunks_size)
+
+
+def _chunk_file_of(path: Path) -> tuple[int, int]:
+    # ".../chunk-003/file-017.parquet" -> (3, 17)
+    return int(path.parent.name.split("-")[1]), int(path.stem.split("-")[1])
+
+
+class ForceEpisodeRecorder:
+    """Record LIFT episodes into a LeRobot v3.0 dataset, crash-safely and readable while it grows.
+
+    Use :meth:`create` for a new dataset and :meth:`open` to append to an existing one (after a restart
+    or a crash). Only one recorder may write a dataset at a time (an OS lock enforces it); any number
+    of processes may read it meanwhile.
+
+    Example::
+
+        rec = ForceEpisodeRecorder.create("me/d_f", root, fps=10, features=lift_schema(...),
+                                          robot_type="flexiv", sensor_rate_hz=1000)
+        for obs in episode:
+            rec.add_frame({**obs, "task": "insert the book"})
+        rec.save_episode({"reason": "time_limit"})
+        rec.finalize()
+    """
+
+    def __init__(self, meta: LeRobotDatasetMetadata, lock: fsutil.WriterLock, **options: Any):
+        """Use :meth:`create` or :meth:`open`."""
+        self.meta = meta
+        self._lock = lock
+        self._video_encoder: VideoEncoderConfig = options.get("video_encoder") or rgb_encoder_defaults()
+        self._encoder_threads: int | None = options.get("encoder_threads")
+        self._durable: bool = options.get("durable", True)
+        threads = options.get("image_writer_threads", 4)
+        self._image_writer = AsyncImageWriter(num_processes=0, num_threads=threads) if threads > 0 else None
+        self._videos = EpisodeVideoWriter(meta.fps, self._video_encoder, self._encoder_threads)
+        self._check_encoder()
+        self._next_files = self._scan_next_files()
+        self._finalized = False
+        self._reset_buffer()
+
+    # ── Construction ─────────────────────────────────────────────────────────────────────────────
+
+    @classmethod
+    def create(
+        cls,
+        repo_id: str,
+        root: str | Path,
+        fps: int,
+        features: Mapping[str, Mapping[str, Any]],
+        robot_type: str | None = None,
+        wrench_frame: str = DEFAULT_WRENCH_FRAME,
+        sensor_rate_hz: float | None = None,
+        use_videos: bool | None = None,
+        *,
+        video_encoder: VideoEncoderConfig | None = None,
+        encoder_threads: int | None = None,
+        image_writer_threads: int = 4,
+        chunks_size: int | None = None,
+        durable: bool = True,
+    ) -> ForceEpisodeRecorder:
+        """Create a new, empty LIFT dataset at ``root`` (which must not exist yet).
+
+        Args:
+            features: a LIFT features dict, e.g. from :func:`~lerobot_lift.data.schema.lift_schema`.
+            wrench_frame / sensor_rate_hz: recorded in the wrench feature's ``info`` (the frame the
+                wrench is expressed in and the raw sensor rate it was downsampled from to ``fps``).
+            use_videos: store cameras as mp4 (``True``) or png in parquet (``False``); ``None`` keeps
+                what ``features`` says.
+            video_encoder: LeRobot video encoder settings (default: LeRobot's RGB defaults).
+            image_writer_threads: threads writing camera frames in the background (0: synchronous).
+            durable: fsync every file before it is published (survives power loss, not only crashes).
+        """
+        problems = feature_problems(features)
+        if problems:
+            raise LiftDatasetError("Cannot record: " + "; ".join(problems))
+        features = with_wrench_info(features, wrench_frame, sensor_rate_hz)
+        if use_videos is None:
+            use_videos = any(ft["dtype"] == "video" for ft in features.values())
+        for ft in features.values():
+            if ft["dtype"] in ("image", "video"):
+                ft["dtype"] = "video" if use_videos else "image"
+        root = Path(root)
+        if root.exists() and any(root.iterdir()):
+            raise FileExistsError(f"{root} already exists and is not empty; use ForceEpisodeRecorder.open()")
+        lock = fsutil.WriterLock(root)
+        lock.acquire()
+        try:
+            if root.exists():
+                root.rmdir()
+            meta = LeRobotDatasetMetadata.create(
+                repo_id=repo_id,
+                fps=fps,
+                features=features,
+                robot_type=robot_type,
+                root=root,
+                use_videos=use_videos,
+                chunks_size=chunks_size,
+            )
+            # Rewrite atomically: LeRobot's create() writes info.json in place.
+            fsutil.write_json(root, root / INFO_PATH, meta.info.to_dict(), durable)
+        except BaseException:
+            lock.release()
+            raise
+        return cls(
+            meta,
+            lock,
+            video_encoder=video_encoder,
+            encoder_threads=encoder_threads,
+            image_writer_threads=image_writer_threads,
+            durable=durable,
+        )
+
+    @classmethod
+    def open(
+        cls,
+        root: str | Path,
+        repo_id: str | None = None,
+        *,
+        video_encoder: VideoEncoderConfig | None = None,
+        encoder_threads: int | None = None,
+        image_writer_threads: int = 4,
+        durable: bool = True,
+    ) -> ForceEpisodeRecorder:
+        """Open an existing local dataset to append episodes, recovering from an interrupted writer.
+
+        Everything an interrupted ``save_episode`` or an unsaved episode left behind is removed; the
+        episodes ``meta/info.json`` counts are kept, and recording resumes at the next index.
+        """
+        root = Path(root)
+        if not (root / INFO_PATH).is_file():
+            raise FileNotFoundError(f"No LeRobot dataset at {root} (missing {INFO_PATH})")
+        lock = fsutil.WriterLock(root)
+        lock.acquire()
+        try:
+            recover(root, durable=durable)
+            meta = LeRobotDatasetMetadata(repo_id or root.name, root=root)
+            problems = feature_problems(meta.features)
+            if problems:
+                raise LiftDatasetError(f"Cannot record into {root}: " + "; ".join(problems))
+        except BaseException:
+            lock.release()
+            raise
+        return cls(
+            meta,
+            lock,
+            video_encoder=video_encoder,
+            encoder_threads=encoder_threads,
+            image_writer_threads=image_writer_threads,
+            durable=durable,
+        )
+
+    def _check_encoder(self) -> None:
+        if self._video_encoder.vcodec != "libsvtav1":
+            return
+        for key in self.meta.video_keys:
+            h, w = self.meta.features[key]["shape"][:2]
+            if min(h, w) < MIN_SVTAV1_SIZE:
+                # SVT-AV1 kills the whole process with SIGFPE on such frames; fail with a message instead.
+                raise ValueError(
+                    f"camera {key!r} is {h}x{w}: SVT-AV1 (LeRobot's default codec) crashes on frames smaller "
+                    f"than {MIN_SVTAV1_SIZE}x{MIN_SVTAV1_SIZE}. Use use_videos=False or another codec, e.g. "
+                    "video_encoder=RGBEncoderConfig(vcodec='h264')."
+                )
+
+    def _scan_next_files(self) -> dict[str, tuple[int, int]]:
+        """File indices for the next episode: one past the last committed episode's, per file kind."""
+        kinds = ["data", "meta/episodes", *(f"videos/{k}" for k in self.meta.video_keys)]
+        last: dict[str, tuple[int, int] | None] = dict.fromkeys(kinds)
+        if self.meta.total_episodes > 0:
+            row = self.meta.episodes[self.meta.total_episodes - 1]
+            for kind in kinds:
+                if f"{kind}/chunk_index" in row:
+                    last[kind] = (int(row[f"{kind}/chunk_index"]), int(row[f"{kind}/file_index"]))
+        return {kind: _next_file(last[kind], self.meta.chunks_size) for kind in kinds}
+
+    # ── Public state ─────────────────────────────────────────────────────────────────────────────
+
+    @property
+    def root(self) -> Path:
+        return Path(self.meta.root)
+
+    @property
+    def repo_id(self) -> str:
+        return self.meta.repo_id
+
+    @property
+    def fps(self) -> int:
+        return self.meta.fps
+
+    @property
+    def features(self) -> dict[str, dict]:
+        return self.meta.features
+
+    @property
+    def num_episodes(self) -> int:
+        """Committed episodes."""
+        return self.meta.total_episodes
+
+    @property
+    def num_frames(self) -> int:
+        """Committed frames."""
+        return self.meta.total_frames
+
+    @property
+    def pending_frames(self) -> int:
+        """Frames added to the current, not yet saved, episode."""
+        return self._size
+
+    # ── Recording ────────────────────────────────────────────────────────────────────────────────
+
+    def _reset_buffer(self) -> None:
+        self._size = 0
+        # Unique names, so a file of an abandoned attempt can never be taken for this episode's.
+        self._video_paths = {
+            key: fsutil.staging_path(self.root, f"{key}.mp4") for key in self.meta.video_keys
+        }
+        self._encoded: dict[str, tuple[Path, dict]] | None = None
+        self._tasks: list[str] = []
+        self._columns: dict[str, list] = {
+            key: [] for key, ft in self.meta.features.items() if key not in ("index", "episode_index")
+        }
+
+    def _image_path(self, key: str, frame_index: int) -> Path:
+        return self.root / DEFAULT_IMAGE_PATH.format(
+            image_key=key, episode_index=self.meta.total_episodes, frame_index=frame_index
+        )
+
+    def _coerce(self, frame: Mapping[str, Any]) -> dict[str, Any]:
+        """Torch tensors and Python scalars to numpy, with the feature's dtype (shape is validated)."""
+        out: dict[str, Any] = {}
+        for key, value in frame.items():
+            if isinstance(value, torch.Tensor):
+                value = value.detach().cpu().numpy()
+            ft = self.meta.features.get(key)
+            if ft is not None and ft["dtype"] not in ("image", "video", "string", "language"):
+                arr = np.asarray(value)
+                if arr.shape == () and tuple(ft["shape"]) == (1,):
+                    arr = arr.reshape(1)
+                if arr.shape == tuple(ft["shape"]) and np.can_cast(arr.dtype, ft["dtype"], "same_kind"):
+                    arr = arr.astype(ft["dtype"], copy=False)
+                value = arr
+            out[key] = value
+        return out
+
+    def add_frame(self, frame: Mapping[str, Any]) -> None:
+        """Add one frame (every feature key, plus ``"task"``) to the current episode.
+
+        Raises ``ValueError`` naming the key for a missing/extra key, a wrong dtype or shape, a
+        ``has_force``/``intervention`` that is not 0/1, a NaN/Inf wrench with ``has_force`` = 1, or a
+        nonzero wrench with ``has_force`` = 0 (store the zero placeholder).
+        """
+        if self._finalized:
+            raise RuntimeError("This recorder has been finalized; open a new one to record more episodes.")
+        frame = self._coerce(frame)
+        validate_frame(frame, self.meta.features)
+        task = frame.pop("task")
+        if not isinstance(task, str):
+            raise ValueError(f"'task' must be a string, got {type(task).__name__}")
+        where = f"frame {self._size} of episode {self.meta.total_episodes}"
+        problems = flag_problems(HAS_FORCE_KEY, frame[HAS_FORCE_KEY]) + flag_problems(
+            INTERVENTION_KEY, frame[INTERVENTION_KEY]
+        )
+        problems += wrench_problems(frame[WRENCH_KEY][None], frame[HAS_FORCE_KEY])
+        if problems:
+            raise ValueError(f"Invalid {where}: " + "; ".join(problems))
+
+        frame_index = self._size
+        for key, value in frame.items():
+            ft = self.meta.features[key]
+            if ft["dtype"] == "video":
+                # Encoded while recording (no png round trip); the file is staged until the commit.
+                self._videos.feed(key, np.asarray(value), self._video_paths[key])
+            elif ft["dtype"] == "image":
+                path = self._image_path(key, frame_index)
+                if frame_index == 0:
+                    if path.parent.exists():  # leftovers of a discarded attempt at this index
+                        shutil.rmtree(path.parent)
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                # LeRobot's compression level for pngs kept in the parquet files.
+                if self._image_writer is not None:
+                    self._image_writer.save_image(image=value, fpath=path, compress_level=6)
+                else:
+                    write_image(value, path, compress_level=6)
+                self._columns[key].append(str(path))
+            else:
+                # A copy: callers often reuse one buffer per sensor across frames.
+                self._columns[key].append(np.array(value, copy=True))
+        self._columns["frame_index"].append(frame_index)
+        self._columns["timestamp"].append(frame_index / self.meta.fps)
+        self._tasks.append(task)
+        self._size += 1
+
+    def discard_episode(self) -> None:
+        """Drop the frames added since the last :meth:`save_episode`."""
+        self._videos.cancel()
+        for path, _stats in (self._encoded or {}).values():
+            path.unlink(missing_ok=True)
+        self._wait_images()
+        self._delete_staged_images()
+        self._reset_buffer()
+
+    def save_episode(self, info: Mapping[str, Any] | None = None) -> int:
+        """Commit the current episode; return its index.
+
+        When this returns, the episode is on disk and visible to any reader; if the process dies
+        before, the episode is absent and nothing else changes. ``info`` (JSON-serialisable, e.g.
+        ``{"reason": "time_limit"}``) is stored with the episode; read it with :func:`episode_info`.
+        """
+        if self._finalized:
+            raise RuntimeError("This recorder has been finalized; open a new one to record more episodes.")
+        if self._size == 0:
+            raise ValueError("No frames to save: call add_frame() before save_episode()")
+        try:
+            info_json = json.dumps(dict(info or {}), sort_keys=True)
+        except TypeError as e:
+            raise TypeError(f"save_episode(info=...) must be JSON-serialisable: {e}") from e
+        self._wait_images()
+
+        meta = self.meta
+        ep_index = meta.total_episodes
+        length = self._size
+        from_index = meta.total_frames
+        tasks = list(dict.fromkeys(self._tasks))
+        self._register_tasks(tasks)
+
+        buffer = self._episode_buffer(ep_index, from_index)
+        ep_stats = episode_stats(buffer, meta.features)
+        if self._encoded is None:  # kept, so that a save_episode that failed later can be retried
+            self._encoded = self._videos.finish()
+        videos = self._encoded
+        for key, (_path, stats) in videos.items():
+            ep_stats[key] = stats
+
+        fsutil.write_json(
+            self.root, fsutil.staging_dir(self.root) / _INTENT_FILE, {"episode_index": ep_index}
+        )
+
+        files = dict(self._next_files)
+        ep_meta: dict[str, Any] = {}
+        data_path = self.root / meta.data_path.format(
+            chunk_index=files["data"][0], file_index=files["data"][1]
+        )
+        fsutil.write_parquet(self.root, data_path, self._data_table(buffer), self._durable)
+        ep_meta.update(
+            {
+                "data/chunk_index": files["data"][0],
+                "data/file_index": files["data"][1],
+                "dataset_from_index": from_index,
+                "dataset_to_index": from_index + length,
+            }
+        )
+        video_info_updates = {}
+        for key in meta.video_keys:
+            chunk, file = files[f"videos/{key}"]
+            ep_meta.update(self._publish_video(key, videos[key][0], chunk, file))
+            if not (meta.features[key].get("info") or {}).get("video.codec"):
+                video_path = self.root / meta.video_path.format(
+                    video_key=key, chunk_index=chunk, file_index=file
+                )
+                video_info_updates[key] = get_video_info(video_path, video_encoder=self._video_encoder)
+
+        row = {"episode_index": ep_index, "tasks": tasks, "length": length, **ep_meta}
+        row.update(flatten_dict({"stats": ep_stats}))
+        row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = files["meta/episodes"]
+        row[EPISODE_INFO_COLUMN] = info_json
+        meta_path = self.root / DEFAULT_EPISODES_PATH.format(
+            chunk_index=files["meta/episodes"][0], file_index=files["meta/episodes"][1]
+        )
+        fsutil.write_parquet(self.root, meta_path, _episode_row_table(row), self._durable)
+
+        if len(meta.tasks) > meta.info.total_tasks:  # tasks not on disk yet (this or a failed save)
+            fsutil.write_parquet(
+                self.root, self.root / DEFAULT_TASKS_PATH, pa.Table.from_pandas(meta.tasks), self._durable
+            )
+        stats = (
+            aggregate_episode_stats([meta.stats, ep_stats])
+            if meta.stats
+            else aggregate_episode_stats([ep_stats])
+        )
+        fsutil.write_json(self.root, self.root / STATS_PATH, serialize_dict(stats), self._durable)
+
+        # Commit point: readers count episodes from info.json.
+        info_obj = deepcopy(meta.info)
+        info_obj.total_episodes = ep_index + 1
+        info_obj.total_frames = from_index + length
+        info_obj.total_tasks = len(meta.tasks)
+        info_obj.splits = {"train": f"0:{info_obj.total_episodes}"}
+        for key, vinfo in video_info_updates.items():
+            info_obj.features[key]["info"] = {**(info_obj.features[key].get("info") or {}), **vinfo}
+        fsutil.write_json(self.root, self.root / INFO_PATH, info_obj.to_dict(), self._durable)
+
+        meta.info = info_obj
+        meta.stats = stats
+        self._next_files = {kind: _next_file(cf, meta.chunks_size) for kind, cf in files.items()}
+        (fsutil.staging_dir(self.root) / _INTENT_FILE).unlink(missing_ok=True)
+        self._delete_staged_images(ep_index)
+        self._reset_buffer()
+        return ep_index
+
+    def _register_tasks(self, tasks: list[str]) -> None:
+        meta = self.meta
+        if meta.tasks is None:
+            meta.tasks = pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task"))
+            return
+        for task in tasks:
+            if task not in meta.tasks.index:
+                meta.tasks.loc[task] = len(meta.tasks)
+
+    def _episode_buffer(self, ep_index: int, from_index: int) -> dict[str, Any]:
+        """The episode as LeRobot's episode buffer: stacked arrays, image paths for cameras."""
+        length = self._size
+        buffer: dict[str, Any] = {}
+        for key, ft in self.meta.features.items():
+            if key == "index":
+                buffer[key] = np.arange(from_index, from_index + length, dtype=np.int64)
+            elif key == "episode_index":
+                buffer[key] = np.full(length, ep_index, dtype=np.int64)
+            elif key == "task_index":
+                buffer[key] = np.array([self.meta.get_task_index(t) for t in self._tasks], dtype=np.int64)
+            elif ft["dtype"] == "video":
+                continue  # encoded while recording; its stats come from the encoder
+            elif ft["dtype"] == "image":
+                buffer[key] = list(self._columns[key])
+            else:
+                values = np.stack([np.asarray(v) for v in self._columns[key]])
+                if tuple(ft["shape"]) == (1,):
+                    values = values.reshape(length)
+                buffer[key] = values.astype(ft["dtype"], copy=False)
+        return buffer
+
+    def _data_table(self, buffer: Mapping[str, Any]) -> pa.Table:
+        hf_features = get_hf_features_from_features(self.meta.features)
+        with SuppressProgressBars():
+            ep_dataset = datasets.Dataset.from_dict({k: buffer[k] for k in hf_features}, features=hf_features)
+            if self.meta.image_keys:
+                ep_dataset = embed_images(ep_dataset)
+        return ep_dataset.with_format("arrow")[:]
+
+    def _publish_video(self, key: str, tmp: Path, chunk: int, file: int) -> dict[str, Any]:
+        duration = float(get_video_duration_in_s(tmp))
+        dst = self.root / self.meta.video_path.format(video_key=key, chunk_index=chunk, file_index=file)
+        fsutil.publish(tmp, dst, self._durable)
+        return {
+            f"videos/{key}/chunk_index": chunk,
+            f"videos/{key}/file_index": file,
+            f"videos/{key}/from_timestamp": 0.0,
+            f"videos/{key}/to_timestamp": duration,
+        }
+
+    def _wait_images(self) -> None:
+        if self._image_writer is not None:
+            self._image_writer.wait_until_done()
+
+    def _delete_staged_images(self, ep_index: int | None = None) -> None:
+        ep_index = self.meta.total_episodes if ep_index is None else ep_index
+        for key in self.meta.camera_keys:
+            path = self.root / DEFAULT_IMAGE_PATH.format(image_key=key, episode_index=ep_index, frame_index=0)
+            shutil.rmtree(path.parent, ignore_errors=True)
+            with contextlib.suppress(OSError):  # only if empty: other episodes may be staged there
+                path.parent.parent.rmdir()
+
+    # ── Teardown ─────────────────────────────────────────────────────────────────────────────────
+
+    def finalize(self) -> None:
+        """Stop the background writers and release the dataset. Idempotent.
+
+        Every saved episode is already complete on disk; frames of an unsaved episode are discarded
+        (with a warning).
+        """
+        if self._finalized:
+            return
+        if self._size > 0:
+            logger.warning(
+                f"Discarding {self._size} unsaved frame(s) at finalize(); call save_episode() first."
+            )
+            self.discard_episode()
+        if self._image_writer is not None:
+            self._image_writer.stop()
+            self._image_writer = None
+        shutil.rmtree(self.root / fsutil.STAGING_DIR, ignore_errors=True)
+        self._lock.release()
+        self._finalized = True
+
+    def __enter__(self) -> ForceEpisodeRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.finalize()
+
+    def __del__(self):
+        # Interpreter shutdown may have torn down what finalize() needs; the OS drops the lock anyway.
+        with contextlib.suppress(Exception):
+            self.finalize()
+
+
+def _episode_row_table(row: Mapping[str, Any]) -> pa.Table:
+    """One episodes-metadata row, typed the way LeRobot's metadata writer types it."""
+    columns = {}
+    for key, value in row.items():
+        columns[key] = [value.tolist() if isinstance(value, np.ndarray) else value]
+    return pa.Table.from_pydict(columns)
+
+
+# ── Recovery ────────────────────────────────────────────────────────────────────────────────────
+
+
+def _files(directory: Path, suffix: str) -> list[Path]:
+    return sorted(directory.glob(f"*/*{suffix}"))
+
+
+def recover(root: str | Path, durable: bool = True) -> list[Path]:
+    """Remove what an interrupted writer left in ``root``; return the removed files.
+
+    ``meta/info.json`` is the source of truth: data, video and episodes-metadata files past the last
+    episode it counts are deleted, staged frames are dropped and, if a commit was interrupted, the
+    dataset stats are recomputed from the committed episodes' stats. Safe to call on a clean dataset.
+    """
+    root = Path(root)
+    info = load_info(root)
+    committed = info.total_episodes
+    removed: list[Path] = []
+    interrupted = (root / fsutil.STAGING_DIR / _INTENT_FILE).exists()
+
+    # The last committed episode's row names the last file of each kind that is in use.
+    last_row: dict[str, Any] | None = None
+    for path in reversed(_files(root / "meta/episodes", ".parquet")):
+        episodes = pq.read_table(path, columns=["episode_index"]).column("episode_index").to_numpy()
+        if len(episodes) and episodes.min() >= committed:
+            path.unlink()
+            removed.append(path)
+            continue
+        if len(episodes) and episodes.max() >= committed:
+            logger.warning(f"{path} holds episodes past the {committed} committed ones; leaving it as is.")
+        table = pq.read_table(path)
+        rows = table.filter(pc.less(table.column("episode_index"), committed))
+        if len(rows):
+            last_row = {k: v[0] for k, v in rows.slice(len(rows) - 1).to_pydict().items()}
+        break
+
+    def sweep(directory: Path, suffix: str, last: tuple[int, int] | None) -> None:
+        for path in _files(directory, suffix):
+            if last is None or _chunk_file_of(path) > last:
+                path.unlink()
+                removed.append(path)
+
+    def last_of(kind: str) -> tuple[int, int] | None:
+        if last_row is None or f"{kind}/chunk_index" not in last_row:
+            return None
+        return int(last_row[f"{kind}/chunk_index"]), int(last_row[f"{kind}/file_index"])
+
+    sweep(root / "data", ".parquet", last_of("data"))
+    for key, ft in info.features.items():
+        if ft["dtype"] == "video":
+            sweep(root / "videos" / key, ".mp4", last_of(f"videos/{key}"))
+
+    # Frames staged by an episode that was never saved.
+    for key, ft in info.features.items():
+        if ft["dtype"] in ("image", "video"):
+            shutil.rmtree(root / "images" / key, ignore_errors=True)
+
+    if interrupted or removed:
+        _rewrite_stats(root, committed, durable)
+    shutil.rmtree(root / fsutil.STAGING_DIR, ignore_errors=True)
+    if removed:
+        logger.warning(f"Recovered {root}: removed {len(removed)} file(s) of an interrupted episode commit.")
+    return removed
+
+
+def _rewrite_stats(root: Path, committed: int, durable: bool) -> None:
+    """stats.json from the committed episodes' own stats (a crash may have left it one episode ahead)."""
+    per_episode = []
+    for path in _files(root / "meta/episodes", ".parquet"):
+        table = pq.read_table(path)
+        stat_cols = [c for c in table.column_names if c.startswith("stats/")]
+        for row in table.select(["episode_index", *stat_cols]).to_pylist():
+            if row.pop("episode_index") < committed:
+                flat = {k.removeprefix("stats/"): np.asarray(v) for k, v in row.items() if v is not None}
+                per_episode.append(unflatten_dict(flat))
+    if per_episode:
+        stats = aggregate_episode_stats(per_episode)
+        fsutil.write_json(root, root / STATS_PATH, serialize_dict(stats), durable)
+    elif load_stats(root) is not None:
+        (root / STATS_PATH).unlink()
+
+
+__all__ = ["EPISODE_INFO_COLUMN", "ForceEpisodeRecorder", "episode_info", "recover"]

@@ -1,0 +1,370 @@
+"""``lift-train``: ``lerobot-train`` on D_v + a growing D_f, through a small hook in LeRobot's own loop.
+
+``lift-train`` accepts every ``lerobot-train`` option, plus:
+
+- ``--online.repo_id`` / ``--online.root``: D_f, a local dataset that may grow while training runs;
+- ``--sampler.kind=symmetric|adaptive`` and its parameters (``--sampler.online_ratio``,
+  ``--sampler.window``, ``--sampler.alpha``, ``--sampler.w_min``, ``--sampler.w_max``, ...).
+
+It runs LeRobot's unmodified ``lerobot.scripts.lerobot_train.train``. :class:`LiftTrainingHooks`
+swaps, for the duration of the run, five names that loop looks up in its module:
+
+========================== ============================================================================
+``make_train_eval_datasets`` builds D_v as LeRobot does, D_f as a :class:`GrowingLeRobotDataset`, and
+                           returns their :class:`LiftMixedDataset` (mixed stats feed the normaliser)
+``EpisodeAwareSampler``    returns the symmetric or adaptive :mod:`~lerobot_lift.data.samplers` sampler
+``compute_sampler_state``  returns the sampler state saved with the checkpoint (exact resume)
+``save_checkpoint``        also saves the sampler state in ``training_state/lift_sampler.json``
+``update_policy``          after each optimiser step: publishes per-source losses, polls D_f (multi-GPU:
+                           rank 0's view is broadcast), logs ``w_on`` / ``frac_online`` / D_f size
+========================== ============================================================================
+
+Checkpointing, ``--resume``, ``accelerate launch``, wandb and the console log are LeRobot's. Without
+``--online``, ``lift-train`` is ``lerobot-train`` (plus the LIFT batch keys reaching the policy).
+"""
+
+import contextlib
+import inspect
+import json
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from lerobot.configs import parser
+from lerobot.configs.train import TrainPipelineConfig
+from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+from lerobot.scripts import lerobot_train
+from lerobot.transforms import ImageTransforms
+from lerobot.utils.constants import TRAINING_STATE_DIR
+from lerobot.utils.import_utils import register_third_party_plugins
+
+from lerobot_lift.data import feedback, fsutil
+from lerobot_lift.data.growing import GrowingLeRobotDataset
+from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.samplers import AdaptiveMixSampler, MixSampler, SymmetricMixSampler
+from lerobot_lift.data.schema import SOURCE_KEY, SOURCE_ONLINE
+from lerobot_lift.policy import batch_keys, delta_indices
+
+logger = logging.getLogger(__name__)
+
+SAMPLER_STATE_FILE = "lift_sampler.json"
+SAMPLER_KINDS = ("symmetric", "adaptive")
+
+
+@dataclass
+class OnlineDatasetConfig:
+    # D_f: a local LeRobot dataset (it may be empty and grow while training runs).
+    repo_id: str
+    root: str | None = None
+    # Check both datasets against the LIFT schema at start-up (and new D_f episodes as they arrive).
+    validate: bool = True
+
+
+@dataclass
+class MixSamplerConfig:
+    # "symmetric" (RLPD: a fixed online fraction per batch) or "adaptive" (SOP: set by the losses).
+    kind: str = "symmetric"
+    # Symmetric: the fraction of each batch drawn from D_f (0.5 = 1:1).
+    online_ratio: float = 0.5
+    # Adaptive: w_on = exp(alpha*l_on) / (exp(alpha*l_on) + exp(l_off)) over the last `window` steps,
+    # clipped to [w_min, w_max]; `initial_w_on` until both sources have reported a loss.
+    window: int = 200
+    alpha: float = 1.5
+    w_min: float = 0.2
+    w_max: float = 0.8
+    initial_w_on: float = 0.5
+    # Look for new D_f episodes every N steps (0: never after start-up).
+    refresh_every: int = 1
+    # Optional JSON-lines file of every consumed batch's (source, index) per step (debugging / audits).
+    trace_path: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in SAMPLER_KINDS:
+            raise ValueError(f"sampler.kind must be one of {SAMPLER_KINDS}, got {self.kind!r}")
+        if not 0.0 <= self.online_ratio <= 1.0:
+            raise ValueError(f"sampler.online_ratio must be in [0, 1], got {self.online_ratio}")
+        if self.window <= 0:
+            raise ValueError(f"sampler.window must be positive, got {self.window}")
+        if not 0.0 <= self.w_min <= self.w_max <= 1.0:
+            raise ValueError(f"need 0 <= sampler.w_min <= sampler.w_max <= 1, got {self.w_min}, {self.w_max}")
+        if self.refresh_every < 0:
+            raise ValueError(f"sampler.refresh_every must be >= 0, got {self.refresh_every}")
+
+
+@dataclass
+class LiftTrainPipelineConfig(TrainPipelineConfig):
+    online: OnlineDatasetConfig | None = None
+    sampler: MixSamplerConfig = field(default_factory=MixSamplerConfig)
+
+    def validate(self) -> None:
+        super().validate()
+        if self.online is None:
+            return
+        if self.online.root is None:
+            raise ValueError("--online.root is required: D_f must be a local dataset that the actor writes")
+        if self.dataset.streaming:
+            raise ValueError(
+                "Streaming datasets cannot be mixed with a growing D_f; set --dataset.streaming=false"
+            )
+        if self.job.is_remote:
+            raise ValueError("lift-train runs locally; remote HF jobs would run plain lerobot-train")
+
+
+class _OfflineView(torch.utils.data.Dataset):
+    """D_v items with the mix's placeholders and ``source`` = 0 (the held-out eval split)."""
+
+    def __init__(self, dataset, mixed: LiftMixedDataset):
+        self._dataset = dataset
+        self._mixed = mixed
+
+    def __len__(self) -> int:
+        return len(self._dataset)
+
+    def __getitem__(self, idx: int) -> dict:
+        return self._mixed.as_offline_item(self._dataset[idx])
+
+    def __getattr__(self, name: str) -> Any:
+        # Only called for missing attributes; during unpickling _dataset is not there yet.
+        if name.startswith("__") or "_dataset" not in self.__dict__:
+            raise AttributeError(name)
+        return getattr(self._dataset, name)
+
+
+class LiftTrainingHooks:
+    """The five replacements described in the module docstring, installed with :meth:`installed`."""
+
+    def __init__(self, cfg: LiftTrainPipelineConfig):
+        self.cfg = cfg
+        self.dataset: LiftMixedDataset | None = None
+        self.sampler: MixSampler | None = None
+        # Optimiser steps done, counting those before a resume (set by compute_sampler_state).
+        self.steps = 0
+        self._distributed = False
+        self._orig: dict[str, Any] = {}
+
+    # ── Installation ─────────────────────────────────────────────────────────────────────────────
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator["LiftTrainingHooks"]:
+        # source / has_force / intervention must survive LeRobot's preprocessor to reach policy.forward.
+        batch_keys.register_complementary_keys(*batch_keys.LIFT_BATCH_KEYS)
+        delta_indices.install()  # per-key frame offsets for D_v too (LeRobot's factory resolves them)
+        replacements = {"update_policy": self.update_policy}
+        if self.cfg.online is not None:
+            replacements.update(
+                make_train_eval_datasets=self.make_train_eval_datasets,
+                EpisodeAwareSampler=self.make_sampler,
+                compute_sampler_state=self.compute_sampler_state,
+                save_checkpoint=self.save_checkpoint,
+            )
+        self._orig = {name: getattr(lerobot_train, name) for name in replacements}
+        for name, fn in replacements.items():
+            setattr(lerobot_train, name, fn)
+        try:
+            yield self
+        finally:
+            for name, fn in self._orig.items():
+                setattr(lerobot_train, name, fn)
+            if isinstance(self.sampler, AdaptiveMixSampler):
+                self.sampler.close()
+
+    # ── Datasets ─────────────────────────────────────────────────────────────────────────────────
+
+    def make_train_eval_datasets(self, cfg: TrainPipelineConfig):
+        offline, eval_dataset = self._orig["make_train_eval_datasets"](cfg)
+        online_cfg = self.cfg.online
+        online_meta = LeRobotDatasetMetadata(online_cfg.repo_id, root=online_cfg.root)
+        transforms = (
+            ImageTransforms(cfg.dataset.image_transforms) if cfg.dataset.image_transforms.enable else None
+        )
+        online = GrowingLeRobotDataset(
+            online_cfg.repo_id,
+            online_cfg.root,
+            delta_timestamps=delta_indices.resolve_delta_timestamps(cfg.trainable_config, online_meta),
+            image_transforms=transforms,
+            video_backend=cfg.dataset.video_backend,
+            return_uint8=True,
+            tolerance_s=cfg.tolerance_s,
+            validate=online_cfg.validate,
+        )
+        self.dataset = LiftMixedDataset(
+            offline, online, use_imagenet_stats=cfg.dataset.use_imagenet_stats, validate=online_cfg.validate
+        )
+        logger.info(f"Mixed dataset: {self.dataset}")
+        if eval_dataset is not None:
+            eval_dataset = _OfflineView(eval_dataset, self.dataset)
+        return self.dataset, eval_dataset
+
+    def make_sampler(self, *args: Any, **kwargs: Any) -> MixSampler:
+        """Stands in for ``EpisodeAwareSampler(...)``; takes the loop's seed and frame-drop settings."""
+        from accelerate.state import PartialState
+
+        s = self.cfg.sampler
+        state = PartialState()
+        distributed = state.num_processes > 1
+        online_episodes = None
+        if distributed:
+            # Ranks built their datasets one after the other: start from the D_f view of rank 0.
+            from accelerate.utils import broadcast
+
+            count = torch.tensor([self.dataset.online.num_episodes], device=state.device)
+            online_episodes = int(broadcast(count).item())
+        common = {
+            "online_episodes": online_episodes,
+            "seed": kwargs.get("seed", 0),
+            "drop_n_first_frames": kwargs.get("drop_n_first_frames", 0),
+            "drop_n_last_frames": kwargs.get("drop_n_last_frames", 0),
+            "shuffle": kwargs.get("shuffle", True),
+            # Several ranks must agree on D_f's size at every batch: update_policy polls for them.
+            "refresh_every": None if distributed or s.refresh_every == 0 else s.refresh_every,
+        }
+        if s.kind == "symmetric":
+            self.sampler = SymmetricMixSampler(
+                self.dataset, self.cfg.batch_size, online_ratio=s.online_ratio, **common
+            )
+        else:
+            self.sampler = AdaptiveMixSampler(
+                self.dataset,
+                self.cfg.batch_size,
+                window=s.window,
+                alpha=s.alpha,
+                w_min=s.w_min,
+                w_max=s.w_max,
+                initial_w_on=s.initial_w_on,
+                **common,
+            )
+        self._distributed = distributed
+        return self.sampler
+
+    # ── Checkpoints ──────────────────────────────────────────────────────────────────────────────
+
+    def save_checkpoint(self, *args: Any, **kwargs: Any) -> None:
+        original = self._orig["save_checkpoint"]
+        original(*args, **kwargs)
+        bound = inspect.signature(original).bind(*args, **kwargs)
+        bound.apply_defaults()
+        checkpoint_dir = Path(bound.arguments["checkpoint_dir"])
+        consumed = int(bound.arguments["step"]) * int(bound.arguments.get("num_processes") or 1)
+        state = self.sampler.state_dict(consumed_batches=consumed)
+        fsutil.write_json_beside(checkpoint_dir / TRAINING_STATE_DIR / SAMPLER_STATE_FILE, state)
+
+    def compute_sampler_state(self, step: int, num_frames: int, batch_size: int, num_processes: int) -> dict:
+        self.steps = step
+        path = Path(self.cfg.checkpoint_path) / TRAINING_STATE_DIR / SAMPLER_STATE_FILE
+        if path.is_file():
+            state = json.loads(path.read_text())
+        else:
+            logger.warning(f"{path} not found: resuming the data order approximately")
+            state = self._approximate_state(step * num_processes)
+        # lerobot-train logs these two.
+        state["epoch"], state["start_index"] = divmod(
+            int(state["offline_cursor"]), self.sampler.offline_frames
+        )
+        return state
+
+    def _approximate_state(self, consumed: int) -> dict:
+        sampler = self.sampler
+        if isinstance(sampler, SymmetricMixSampler):
+            online = sum(sampler.online_count(g) for g in range(consumed))
+        else:
+            online = round(consumed * sampler.batch_size * sampler.initial_w_on)
+        state = sampler.state_dict()
+        state.update(next_batch=consumed, offline_cursor=consumed * sampler.batch_size - online, inflight=[])
+        return state
+
+    # ── Per step ─────────────────────────────────────────────────────────────────────────────────
+
+    def update_policy(
+        self, train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator, *args, **kwargs
+    ):
+        train_metrics, output_dict = self._orig["update_policy"](
+            train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator, *args, **kwargs
+        )
+        if self.sampler is not None:
+            self._after_step(train_metrics, batch, output_dict or {}, accelerator)
+        self.steps += 1
+        return train_metrics, output_dict
+
+    def _after_step(self, train_metrics, batch: dict, output: dict, accelerator) -> None:
+        source = batch.get(SOURCE_KEY)
+        n_on = int((source == SOURCE_ONLINE).sum()) if source is not None else 0
+        n_total = int(source.numel()) if source is not None else 0
+
+        # Per-source losses: the batch-size-weighted mean over ranks, identical on every rank, so that
+        # every rank's sampler computes the same w_on and draws the same global sequence.
+        losses = torch.zeros(4, dtype=torch.float64)
+        for i, (key, n) in enumerate(
+            ((feedback.OFFLINE_LOSS_KEY, n_total - n_on), (feedback.ONLINE_LOSS_KEY, n_on))
+        ):
+            if key in output and n > 0:
+                losses[2 * i] = float(output[key]) * n
+                losses[2 * i + 1] = n
+        if accelerator.num_processes > 1:
+            losses = accelerator.reduce(losses.to(accelerator.device), reduction="sum").cpu()
+        reduced = {}
+        for i, key in enumerate(feedback.SOURCE_LOSS_KEYS):
+            if losses[2 * i + 1] > 0:
+                reduced[key] = float(losses[2 * i] / losses[2 * i + 1])
+        if reduced:
+            feedback.publish_source_losses(reduced)
+
+        refresh_every = self.cfg.sampler.refresh_every
+        if self._distributed and refresh_every and self.steps % refresh_every == 0:
+            from accelerate.utils import broadcast
+
+            committed = torch.tensor([self.dataset.online.committed_episodes()], device=accelerator.device)
+            self.sampler.refresh(max_episodes=int(broadcast(committed).item()))
+
+        # The w_on this batch was drawn with (its batch index on this rank, as BatchSamplerShard assigns).
+        consumed = self.steps * accelerator.num_processes + accelerator.process_index
+        record = self.sampler.batch_record(consumed)
+        metrics = {
+            "frac_online": n_on / n_total if n_total else 0.0,
+            "w_on": record.w_on if record is not None else self.sampler.current_w_on(),
+            "online_episodes": float(self.sampler.online_episodes),
+            "online_frames": float(self.sampler.online_frames),
+        }
+        train_metrics.update_metrics(metrics)
+        if self.cfg.sampler.trace_path and accelerator.is_main_process and source is not None:
+            entry = {
+                "step": self.steps + 1,
+                "source": source.tolist(),
+                "index": batch["index"].tolist() if "index" in batch else None,
+                **metrics,
+                **reduced,
+            }
+            with open(self.cfg.sampler.trace_path, "a") as f:
+                f.write(json.dumps(entry) + "\n")
+
+
+def run(cfg: LiftTrainPipelineConfig, accelerator=None) -> None:
+    """Train with ``cfg`` (LeRobot's loop, LIFT hooks installed)."""
+    with LiftTrainingHooks(cfg).installed():
+        lerobot_train.train.__wrapped__(cfg, accelerator=accelerator)
+
+
+@parser.wrap()
+def train(cfg: LiftTrainPipelineConfig) -> None:
+    run(cfg)
+
+
+def main() -> None:
+    register_third_party_plugins()
+    train()
+
+
+if __name__ == "__main__":
+    main()
+
+
+__all__ = [
+    "LiftTrainPipelineConfig",
+    "LiftTrainingHooks",
+    "MixSamplerConfig",
+    "OnlineDatasetConfig",
+    "main",
+    "run",
+]

@@ -1,0 +1,132 @@
+"""Test group 5: lift-convert-vision keeps every original column and frame."""
+
+import filecmp
+import sys
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import RGBEncoderConfig
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_lift.data.convert import convert, convert_vision_dataset
+from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+
+LENGTHS = (5, 7)
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory):
+    """A dataset made with LeRobot's own API: a video camera, a png camera, state, action, reward."""
+    root = tmp_path_factory.mktemp("convert") / "src"
+    features = {
+        "observation.images.front": {
+            "dtype": "video",
+            "shape": (32, 32, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.images.wrist": {
+            "dtype": "image",
+            "shape": (8, 8, 3),
+            "names": ["height", "width", "channels"],
+        },
+        "observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
+        "action": {"dtype": "float32", "shape": (2,), "names": None},
+        "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    }
+    ds = LeRobotDataset.create(
+        "user/handheld", fps=10, features=features, root=root, rgb_encoder=RGBEncoderConfig(vcodec="h264")
+    )
+    rng = np.random.default_rng(0)
+    for ep, length in enumerate(LENGTHS):
+        for _ in range(length):
+            ds.add_frame(
+                {
+                    "observation.images.front": rng.integers(0, 256, (32, 32, 3), dtype=np.uint8),
+                    "observation.images.wrist": rng.integers(0, 256, (8, 8, 3), dtype=np.uint8),
+                    "observation.state": rng.normal(size=3).astype(np.float32),
+                    "action": rng.normal(size=2).astype(np.float32),
+                    "next.reward": rng.normal(size=1).astype(np.float32),
+                    "task": f"task {ep}",
+                }
+            )
+        ds.save_episode()
+    ds.finalize()
+    return LeRobotDataset("user/handheld", root=root, video_backend="pyav")
+
+
+@pytest.fixture(scope="module")
+def converted(source, tmp_path_factory):
+    out = tmp_path_factory.mktemp("converted") / "lift"
+    convert_vision_dataset(source, out, sensor_rate_hz=1000.0)
+    return LeRobotDataset("user/handheld_lift", root=out, video_backend="pyav")
+
+
+def test_every_original_column_and_frame_is_kept(source, converted):
+    assert converted.num_episodes == source.num_episodes and len(converted) == len(source) == sum(LENGTHS)
+    assert set(converted.meta.features) == set(source.meta.features) | {
+        "observation.wrench",
+        "has_force",
+        "intervention",
+    }
+    for key, ft in source.meta.features.items():
+        assert (
+            converted.meta.features[key]["shape"] == ft["shape"]
+            and converted.meta.features[key]["dtype"] == ft["dtype"]
+        )
+    for i in range(len(source)):
+        before, after = source[i], converted[i]
+        for key, value in before.items():
+            if isinstance(value, torch.Tensor):
+                assert torch.equal(after[key], value), (i, key)
+            else:
+                assert after[key] == value, (i, key)
+        assert not after["observation.wrench"].any() and after["observation.wrench"].shape == (6,)
+        assert after["has_force"].item() == 0.0 and after["intervention"].item() == 0.0
+    assert converted.meta.tasks.equals(source.meta.tasks)
+
+
+def test_videos_are_copied_byte_for_byte_and_metadata_is_complete(source, converted):
+    for ep in range(source.num_episodes):
+        src = source.root / source.meta.get_video_file_path(ep, "observation.images.front")
+        dst = converted.root / converted.meta.get_video_file_path(ep, "observation.images.front")
+        assert filecmp.cmp(src, dst, shallow=False)
+    wrench = converted.meta.features["observation.wrench"]
+    assert wrench["names"] == ["fx", "fy", "fz", "tx", "ty", "tz"]
+    assert wrench["info"] == {"frame": "end_effector", "sensor_rate_hz": 1000.0}
+    # Stats for the new keys: identity for the (absent) wrench, zeros for the flags; old ones untouched.
+    stats = converted.meta.stats
+    assert (
+        stats["observation.wrench"]["std"].tolist() == [1.0] * 6
+        and not stats["observation.wrench"]["mean"].any()
+    )
+    assert stats["has_force"]["max"].tolist() == [0.0]
+    assert np.array_equal(stats["observation.state"]["mean"], source.meta.stats["observation.state"]["mean"])
+    validate_lift_dataset(converted)
+
+
+def test_never_in_place_and_no_double_conversion(source, converted, tmp_path):
+    with pytest.raises(FileExistsError):
+        convert_vision_dataset(source, converted.root)
+    with pytest.raises(ValueError, match="never writes in place"):
+        convert_vision_dataset(source, source.root)
+    with pytest.raises(LiftDatasetError, match="already has"):
+        convert_vision_dataset(converted, tmp_path / "again")
+
+
+def test_cli(source, tmp_path, monkeypatch):
+    out = tmp_path / "cli"
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "lift-convert-vision",
+            "--repo_id=user/handheld",
+            f"--root={source.root}",
+            f"--output_dir={out}",
+            "--wrench_frame=tcp",
+        ],
+    )
+    ds = convert()
+    assert ds.repo_id == "user/handheld_lift" and len(ds) == sum(LENGTHS)
+    assert ds.meta.features["observation.wrench"]["info"]["frame"] == "tcp"

@@ -1,0 +1,284 @@
+"""Test group 6 (crash part): the recorder's guarantees, with writers killed in a subprocess."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
+from lerobot_lift.data.schema import lift_schema
+from lerobot_lift.data.synthetic import frame_values, record_force_episode
+
+CAMS = {"wrist": (8, 8, 3)}
+SEED = 1
+
+
+def create(root, **kwargs):
+    return ForceEpisodeRecorder.create(
+        "test/d_f",
+        root,
+        10,
+        lift_schema(CAMS, 4, 3, use_videos=False),
+        robot_type="sim",
+        sensor_rate_hz=1000,
+        **kwargs,
+    )
+
+
+def assert_episodes_exact(root, lengths):
+    """Plain LeRobotDataset load; every frame equals what synthetic.frame_values wrote."""
+    ds = LeRobotDataset("test/d_f", root=root, video_backend="pyav")
+    assert ds.num_episodes == len(lengths) and len(ds) == sum(lengths)
+    i = 0
+    for ep, length in enumerate(lengths):
+        for f in range(length):
+            item, expected = ds[i], frame_values(SEED, ep, f, CAMS)
+            assert (
+                item["episode_index"].item() == ep
+                and item["frame_index"].item() == f
+                and item["index"].item() == i
+            )
+            assert torch.equal(item["observation.state"], torch.from_numpy(expected["observation.state"]))
+            assert torch.equal(item["observation.wrench"], torch.from_numpy(expected["observation.wrench"]))
+            image = torch.from_numpy(expected["observation.images.wrist"]).permute(2, 0, 1).float() / 255
+            assert torch.equal(item["observation.images.wrist"], image)
+            i += 1
+    return ds
+
+
+def run_writer(root: Path, body: str) -> subprocess.Popen:
+    """Start a recorder in a subprocess; it prints READY when it reaches the point to be killed at."""
+    code = textwrap.dedent(
+        f"""
+        import os, signal, sys, time
+        from lerobot_lift.data import fsutil
+        from lerobot_lift.data.recorder import ForceEpisodeRecorder
+        from lerobot_lift.data.schema import lift_schema
+        from lerobot_lift.data.synthetic import frame_values, record_force_episode
+        CAMS = {CAMS!r}
+        rec = ForceEpisodeRecorder.create("test/d_f", {str(root)!r}, 10, lift_schema(CAMS, 4, 3, use_videos=False))
+        record_force_episode(rec, 0, 5, seed={SEED}, cameras=CAMS)
+        record_force_episode(rec, 1, 6, seed={SEED}, cameras=CAMS)
+        """
+    ) + textwrap.dedent(body)
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+
+
+def wait_ready(proc: subprocess.Popen) -> None:
+    for line in proc.stdout:
+        if line.strip() == "READY":
+            return
+    raise AssertionError(f"writer exited with {proc.wait()} before READY")
+
+
+@pytest.mark.slow
+def test_kill_mid_episode_keeps_saved_episodes_and_resumes(tmp_path):
+    root = tmp_path / "d_f"
+    proc = run_writer(
+        root,
+        """
+        for i in range(4):  # episode 2, never saved
+            rec.add_frame({**frame_values(1, 2, i, CAMS), "task": "force task"})
+        rec._wait_images()
+        print("READY", flush=True)
+        time.sleep(600)
+        """,
+    )
+    wait_ready(proc)
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    assert (root / "images/observation.images.wrist/episode-000002").is_dir()  # the lost episode's frames
+
+    assert_episodes_exact(root, [5, 6])
+    with ForceEpisodeRecorder.open(root) as rec:  # the dead writer's lock is gone with it
+        assert rec.num_episodes == 2 and rec.num_frames == 11
+        assert not (root / "images/observation.images.wrist/episode-000002").exists()
+        assert record_force_episode(rec, 2, 7, seed=SEED, cameras=CAMS) == 2
+    assert_episodes_exact(root, [5, 6, 7])
+
+
+@pytest.mark.slow
+def test_kill_mid_commit_leaves_dataset_readable_and_recovers(tmp_path):
+    root = tmp_path / "d_f"
+    # Die at the commit point of episode 2: its data, episodes-metadata and stats files are already
+    # published, info.json is not.
+    proc = run_writer(
+        root,
+        """
+        write_json = fsutil.write_json
+        def dying_write_json(r, dst, obj, durable=True):
+            if dst.name == "info.json" and obj["total_episodes"] == 3:
+                print("READY", flush=True)
+                os.kill(os.getpid(), signal.SIGKILL)
+            return write_json(r, dst, obj, durable)
+        fsutil.write_json = dying_write_json
+        record_force_episode(rec, 2, 7, seed=1, cameras=CAMS)
+        """,
+    )
+    wait_ready(proc)
+    assert proc.wait() == -signal.SIGKILL
+    orphans = [root / "data/chunk-000/file-002.parquet", root / "meta/episodes/chunk-000/file-002.parquet"]
+    assert all(p.exists() for p in orphans)
+    assert json.loads((root / "meta/info.json").read_text())["total_episodes"] == 2
+    assert_episodes_exact(root, [5, 6])  # readable as is, before any recovery
+
+    with ForceEpisodeRecorder.open(root) as rec:
+        assert not any(p.exists() for p in orphans)
+        assert rec.num_episodes == 2
+    # stats.json had the uncommitted episode folded in; recovery recomputed it from the 11 frames.
+    states = np.stack(
+        [frame_values(SEED, ep, f, CAMS)["observation.state"] for ep, n in ((0, 5), (1, 6)) for f in range(n)]
+    )
+    stats = json.loads((root / "meta/stats.json").read_text())
+    assert np.allclose(stats["observation.state"]["mean"], states.mean(axis=0), atol=1e-6)
+    assert stats["observation.state"]["count"] == [11]
+
+    with ForceEpisodeRecorder.open(root) as rec:
+        record_force_episode(rec, 2, 7, seed=SEED, cameras=CAMS)
+    assert_episodes_exact(root, [5, 6, 7])
+
+
+def test_episode_info_metadata_and_plain_load(tmp_path):
+    with create(tmp_path / "d_f") as rec:
+        record_force_episode(rec, 0, 3, seed=SEED, cameras=CAMS, info={"reason": "time_limit"})
+        record_force_episode(
+            rec, 1, 2, seed=SEED, cameras=CAMS, info={"reason": "safety_stop", "peak_n": 41.5}
+        )
+        with pytest.raises(TypeError, match="JSON-serialisable"):
+            rec.add_frame({**frame_values(SEED, 2, 0, CAMS), "task": "x"})
+            rec.save_episode({"bad": object()})
+        rec.discard_episode()
+    ds = assert_episodes_exact(tmp_path / "d_f", [3, 2])
+    assert episode_info(ds, 0) == {"reason": "time_limit"}
+    assert episode_info(ds, 1) == {"reason": "safety_stop", "peak_n": 41.5}
+    info = json.loads((tmp_path / "d_f/meta/info.json").read_text())
+    wrench = info["features"]["observation.wrench"]
+    assert wrench["names"] == ["fx", "fy", "fz", "tx", "ty", "tz"]
+    assert wrench["info"] == {"frame": "end_effector", "sensor_rate_hz": 1000.0}
+    assert info["robot_type"] == "sim" and info["total_frames"] == 5
+    assert not (tmp_path / "d_f/images/.lift_staging").exists()
+
+
+def test_discard_episode_and_scalar_inputs(tmp_path):
+    with create(tmp_path / "d_f") as rec:
+        rec.add_frame({**frame_values(SEED, 0, 0, CAMS), "task": "x"})
+        rec.discard_episode()
+        assert rec.pending_frames == 0
+        for f in range(3):
+            v = frame_values(SEED, 0, f, CAMS)
+            # torch tensors, float64 arrays and Python scalars are coerced to the feature dtype.
+            v["observation.state"] = torch.from_numpy(v["observation.state"])
+            v["action"] = v["action"].astype(np.float64)
+            v["has_force"], v["intervention"] = 1, True
+            rec.add_frame({**v, "task": "force task"})
+        assert rec.save_episode() == 0
+        with pytest.raises(ValueError, match="No frames"):
+            rec.save_episode()
+    assert_episodes_exact(tmp_path / "d_f", [3])
+
+
+def test_one_writer_at_a_time(tmp_path):
+    rec = create(tmp_path / "d_f")
+    with pytest.raises(RuntimeError, match="already recording"):
+        ForceEpisodeRecorder.open(tmp_path / "d_f")
+    rec.finalize()
+    ForceEpisodeRecorder.open(tmp_path / "d_f").finalize()
+    with pytest.raises(FileExistsError):
+        create(tmp_path / "d_f")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"observation.wrench": np.full(6, np.nan, np.float32)}, "'observation.wrench' is NaN or Inf"),
+        (
+            {"observation.wrench": np.array([0, 0, np.inf, 0, 0, 0], np.float32)},
+            "'observation.wrench' is NaN or Inf",
+        ),
+        ({"has_force": np.zeros(1, np.float32)}, "'observation.wrench' is not the zero placeholder"),
+        ({"has_force": np.full(1, 0.5, np.float32)}, "'has_force' must be 0 or 1"),
+        ({"intervention": np.full(1, 2.0, np.float32)}, "'intervention' must be 0 or 1"),
+        ({"observation.wrench": np.zeros(3, np.float32)}, "'observation.wrench' of shape"),
+    ],
+)
+def test_recorder_rejects_bad_frames(tmp_path, change, message):
+    with create(tmp_path / "d_f") as rec:
+        with pytest.raises(ValueError, match=message):
+            rec.add_frame({**frame_values(SEED, 0, 0, CAMS), **change, "task": "x"})
+        assert rec.pending_frames == 0
+
+
+def test_recorder_rejects_missing_key_and_bad_schema(tmp_path):
+    with create(tmp_path / "d_f") as rec:
+        frame = frame_values(SEED, 0, 0, CAMS)
+        del frame["intervention"]
+        with pytest.raises(ValueError, match="intervention"):
+            rec.add_frame({**frame, "task": "x"})
+    features = lift_schema(CAMS, 4, 3)
+    del features["has_force"]
+    with pytest.raises(ValueError, match="missing key 'has_force'"):
+        ForceEpisodeRecorder.create("t/x", tmp_path / "bad", 10, features)
+    with pytest.raises(ValueError, match="SVT-AV1"):
+        ForceEpisodeRecorder.create("t/x", tmp_path / "tiny", 10, lift_schema({"c": (16, 16, 3)}, 4, 3))
+
+
+def test_lock_lives_outside_the_dataset(tmp_path):
+    with create(tmp_path / "d_f"):
+        assert (tmp_path / ".d_f.lift-writer.lock").is_file()
+        assert not any(p.name.endswith(".lock") for p in (tmp_path / "d_f").rglob("*"))
+    assert os.path.exists(tmp_path / ".d_f.lift-writer.lock")  # harmless when released
+
+
+def smooth_frame(i: int, size: int = 32) -> np.ndarray:
+    """A gradient that moves with i: compresses well, so decoded frames can be compared to it."""
+    y, x = np.mgrid[0:size, 0:size]
+    return np.stack([(x * 8 + i * 5) % 256, (y * 8) % 256, np.full_like(x, (i * 20) % 256)], -1).astype(
+        np.uint8
+    )
+
+
+@pytest.mark.slow
+def test_video_episodes_keep_every_frame(tmp_path):
+    cams = {"wrist": (32, 32, 3)}
+    lengths = [1, 40, 5]
+    with ForceEpisodeRecorder.create("test/v", tmp_path / "v", 10, lift_schema(cams, 4, 3)) as rec:  # SVT-AV1
+        start = 0
+        for ep, length in enumerate(lengths):
+            if ep == 2:  # an abandoned attempt first
+                for i in range(3):
+                    rec.add_frame({**frame_values(SEED, 9, i, cams), "task": "x"})
+                rec.discard_episode()
+            for i in range(length):  # as fast as possible: the encoder must keep up or make us wait
+                rec.add_frame(
+                    {
+                        **frame_values(SEED, ep, i, cams),
+                        "observation.images.wrist": smooth_frame(start + i),
+                        "task": "x",
+                    }
+                )
+            rec.save_episode()
+            start += length
+    ds = LeRobotDataset("test/v", root=tmp_path / "v", video_backend="pyav")
+    assert ds.num_episodes == 3 and len(ds) == sum(lengths)
+    for ep, length in enumerate(lengths):
+        row = ds.meta.episodes[ep]
+        duration = (
+            row["videos/observation.images.wrist/to_timestamp"]
+            - row["videos/observation.images.wrist/from_timestamp"]
+        )
+        assert duration == pytest.approx(length / 10)
+    for i in range(len(ds)):  # every frame decodes, and is the frame given at that index (lossy codec)
+        decoded = ds[i]["observation.images.wrist"].permute(1, 2, 0).numpy() * 255
+        errors = {j: np.abs(decoded - smooth_frame(j)).mean() for j in (i - 1, i, i + 1)}
+        assert min(errors, key=errors.get) == i and errors[i] < 12, (i, errors)
+    stats = ds.meta.stats["observation.images.wrist"]
+    assert stats["mean"].shape == (3, 1, 1) and 0 < stats["mean"].min() < stats["mean"].max() < 1
+    assert not list((tmp_path / "v/images").rglob("*.mp4"))

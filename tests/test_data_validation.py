@@ -1,0 +1,132 @@
+"""Test group 6 (validation part): every validate_lift_dataset error, with the key it names.
+
+The bad datasets are written with LeRobot's own API, which accepts what the LIFT recorder refuses.
+"""
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_lift.data.growing import GrowingLeRobotDataset
+from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.schema import lift_schema
+from lerobot_lift.data.synthetic import make_force_dataset, make_vision_dataset
+from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+
+CAMS = {"wrist": (8, 8, 3)}
+
+
+def write(root, features, frames, fps=10):
+    ds = LeRobotDataset.create("test/bad", fps=fps, features=features, root=root, use_videos=False)
+    for frame in frames:
+        ds.add_frame({**frame, "task": "t"})
+    ds.save_episode()
+    ds.finalize()
+    return LeRobotDataset("test/bad", root=root, video_backend="pyav")
+
+
+def good_frame(wrench=None, has_force=1.0, intervention=1.0, wrench_dim=6):
+    return {
+        "observation.images.wrist": np.zeros((8, 8, 3), np.uint8),
+        "observation.state": np.zeros(4, np.float32),
+        "action": np.zeros(3, np.float32),
+        "observation.wrench": np.ones(wrench_dim, np.float32)
+        if wrench is None
+        else np.asarray(wrench, np.float32),
+        "has_force": np.array([has_force], np.float32),
+        "intervention": np.array([intervention], np.float32),
+    }
+
+
+def test_valid_dataset_passes(tmp_path):
+    ds = write(
+        tmp_path / "ok",
+        lift_schema(CAMS, 4, 3, use_videos=False),
+        [good_frame(), good_frame(np.zeros(6), 0.0)],
+    )
+    validate_lift_dataset(ds)
+
+
+def test_missing_key(tmp_path):
+    features = lift_schema(CAMS, 4, 3, use_videos=False)
+    del features["intervention"]
+    frame = good_frame()
+    del frame["intervention"]
+    ds = write(tmp_path / "bad", features, [frame])
+    with pytest.raises(LiftDatasetError, match="missing key 'intervention'"):
+        validate_lift_dataset(ds)
+
+
+def test_wrong_shape(tmp_path):
+    features = lift_schema(CAMS, 4, 3, use_videos=False)
+    features["observation.wrench"] = {"dtype": "float32", "shape": (3,), "names": None}
+    ds = write(tmp_path / "bad", features, [good_frame(wrench_dim=3)])
+    with pytest.raises(
+        LiftDatasetError,
+        match=r"key 'observation.wrench' has dtype 'float32' and shape \(3,\); expected .* \(6,\)",
+    ):
+        validate_lift_dataset(ds)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # LeRobot's stats of the NaN column, while writing it
+def test_nan_or_inf_wrench_where_force_is_claimed(tmp_path):
+    frames = [good_frame(), good_frame([0, np.nan, 0, 0, 0, 0]), good_frame([np.inf, 0, 0, 0, 0, 0])]
+    ds = write(tmp_path / "bad", lift_schema(CAMS, 4, 3, use_videos=False), frames)
+    with pytest.raises(
+        LiftDatasetError,
+        match=r"'observation.wrench' is NaN or Inf in 2 frame\(s\) with 'has_force' = 1 \(first at episode 0, frame 1\)",
+    ):
+        validate_lift_dataset(ds)
+
+
+def test_nonzero_wrench_where_no_force(tmp_path):
+    frames = [
+        good_frame(np.zeros(6), 0.0),
+        good_frame(np.zeros(6), 0.0),
+        good_frame([0, 0, 0.1, 0, 0, 0], 0.0),
+    ]
+    ds = write(tmp_path / "bad", lift_schema(CAMS, 4, 3, use_videos=False), frames)
+    with pytest.raises(
+        LiftDatasetError,
+        match=r"'observation.wrench' is not the zero placeholder in 1 frame\(s\) with 'has_force' = 0 \(first at episode 0, frame 2\)",
+    ):
+        validate_lift_dataset(ds)
+
+
+def test_flags_must_be_binary(tmp_path):
+    ds = write(
+        tmp_path / "bad",
+        lift_schema(CAMS, 4, 3, use_videos=False),
+        [good_frame(has_force=1.0, intervention=0.5)],
+    )
+    with pytest.raises(LiftDatasetError, match="'intervention' must be 0 or 1"):
+        validate_lift_dataset(ds)
+
+
+def test_fps_mismatch_between_dv_and_df(tmp_path):
+    dv = make_vision_dataset(tmp_path / "dv", (4,), cameras=CAMS, fps=10)
+    make_force_dataset(tmp_path / "df", (4,), cameras=CAMS, fps=20)
+    df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
+    with pytest.raises(LiftDatasetError, match="fps mismatch: D_v has fps 10 but D_f has fps 20"):
+        validate_lift_dataset(dv, other=df, allow_missing_force_keys=True)
+    with pytest.raises(LiftDatasetError, match="fps mismatch"):
+        LiftMixedDataset(dv, df)
+
+
+def test_shape_mismatch_and_unfillable_key_between_sources(tmp_path):
+    dv = make_vision_dataset(tmp_path / "dv", (4,), cameras={"front": (8, 8, 3)}, state_dim=5)
+    make_force_dataset(tmp_path / "df", (4,), cameras=CAMS)
+    df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
+    with pytest.raises(LiftDatasetError) as err:
+        validate_lift_dataset(dv, other=df, allow_missing_force_keys=True)
+    message = str(err.value)
+    assert "key 'observation.state' has shape (5,) in D_v but (4,) in D_f" in message
+    assert "key 'observation.images.front' is in D_v but missing from D_f" in message
+    assert "key 'observation.images.wrist' is in D_f but missing from D_v" in message
+
+
+def test_vision_dataset_without_force_keys_is_only_accepted_when_asked(tmp_path):
+    dv = make_vision_dataset(tmp_path / "dv", (4,), cameras=CAMS)
+    validate_lift_dataset(dv, allow_missing_force_keys=True)
+    with pytest.raises(LiftDatasetError, match=r"missing key 'observation\.wrench'"):
+        validate_lift_dataset(dv)
