@@ -37,6 +37,10 @@ class LIFTConfig(PI05Config):
     force_key: str = "observation.wrench"
     force_dim: int = 6
     has_force_key: str = "has_force"
+    # The wrench is divided by this before the GRU, after the normaliser. Keep 1 when the dataset's
+    # wrench statistics normalise it; set a sensor range (e.g. 10 N) when there are none yet, as when an
+    # online run starts from a vision-only D_v and an empty D_f (LeRobot fixes stats at start-up).
+    force_scale: float = 1.0
     # GRU hidden width; None means half the action-expert width (d_h = d_m / 2).
     force_hidden_dim: int | None = None
     # r_i reads force memory m_j only where j <= i - L.
@@ -82,6 +86,8 @@ class LIFTConfig(PI05Config):
         ):
             if value not in allowed:
                 raise ValueError(f"Invalid {name}: {value!r}; expected one of {list(allowed)}")
+        if not self.force_scale > 0:
+            raise ValueError(f"force_scale must be positive, got {self.force_scale}")
         if self.force_dim <= 0:
             raise ValueError(f"force_dim must be positive, got {self.force_dim}")
         if not 0 <= self.latency_offset < self.chunk_size:

@@ -131,7 +131,8 @@ class LIFTPytorch(PI05Pytorch):
     ) -> tuple[Tensor, Tensor]:
         """GRU memory for force frames (B, T, 6); vision-only samples get zero input and zero memory."""
         keep = valid[:, None, None]
-        memory, hidden = self.force_encoder(torch.where(keep, force, torch.zeros_like(force)), hidden)
+        force = torch.where(keep, force, torch.zeros_like(force)) / self.config.force_scale
+        memory, hidden = self.force_encoder(force, hidden)
         memory = torch.where(keep, memory, torch.zeros_like(memory))
         return memory, hidden
 

@@ -1,0 +1,363 @@
+"""The DAgger actor: rollouts with the latest checkpoint, corrections, and D_f recording.
+
+Per rollout:
+1. between rollouts (never during one), the newest *verified* checkpoint of the channel replaces the
+   running policy; a corrupt or partial one is skipped and the previous policy keeps running;
+2. the policy acts with reactive inference; the corrector may take over at any step (stall, safety
+   wrench, deviation from its plan) and hand control back;
+3. only the corrector's frames are recorded: each contiguous intervention segment becomes one D_f episode
+   (``intervention`` = 1, ``has_force`` = 1), saved atomically when control is handed back or the rollout
+   ends, with the rollout index, the segment index and the rollout's end reason in the episode info;
+4. one line per finished rollout goes to ``rollouts.jsonl`` (reason, score, interventions, checkpoint).
+
+Restarting after a kill resumes at the rollout after the last one that left any trace (a saved segment
+or a log line): nothing saved is lost or repeated, and the online sample count is D_f's frame count.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
+from lerobot_lift.online.corrector import Corrector
+
+logger = logging.getLogger(__name__)
+
+ROLLOUT_LOG = "rollouts.jsonl"
+
+
+@dataclass
+class PolicyBundle:
+    """A loaded policy with its processors, and the checkpoint step it came from."""
+
+    policy: Any
+    preprocessor: Any
+    postprocessor: Any
+    step: int
+    source: str
+
+    @classmethod
+    def load(
+        cls, path: str | Path, step: int, device: str = "cpu", overrides: dict | None = None
+    ) -> PolicyBundle:
+        from lerobot.configs import PreTrainedConfig
+        from lerobot.policies.factory import make_pre_post_processors
+
+        from lerobot_lift import LIFTPolicy
+
+        config = PreTrainedConfig.from_pretrained(path)
+        for key, value in (overrides or {}).items():
+            setattr(config, key, value)
+        config.device = device
+        policy = LIFTPolicy.from_pretrained(path, config=config)
+        pre, post = make_pre_post_processors(
+            policy.config,
+            pretrained_path=str(path),
+            preprocessor_overrides={"device_processor": {"device": device}},
+        )
+        return cls(policy, pre, post, step, str(path))
+
+    @torch.no_grad()
+    def act(self, observation: dict, task: str) -> np.ndarray:
+        batch = self.preprocessor(observation_to_batch(observation, task))
+        action = self.postprocessor(self.policy.select_action(batch))
+        return action[0].cpu().numpy().astype(np.float32)
+
+
+def observation_to_batch(observation: dict, task: str) -> dict[str, Any]:
+    """A single env observation in LeRobot's batch format (what ``lerobot-eval`` feeds the preprocessor)."""
+    from lerobot.envs.utils import preprocess_observation
+
+    batch = preprocess_observation({k: v for k, v in observation.items() if k != "wrench"})
+    if "wrench" in observation:
+        batch["observation.wrench"] = torch.as_tensor(np.asarray(observation["wrench"]), dtype=torch.float32)[
+            None
+        ]
+    batch["task"] = [task]
+    return batch
+
+
+def frame_for_dataset(observation: dict, action: np.ndarray, task: str) -> dict[str, Any]:
+    """An intervention frame in the LIFT schema."""
+    frame = {f"observation.images.{cam}": img for cam, img in observation["pixels"].items()}
+    frame.update(
+        {
+            "observation.state": np.asarray(observation["agent_pos"], np.float32),
+            "observation.wrench": np.asarray(observation["wrench"], np.float32),
+            "action": np.asarray(action, np.float32),
+            "has_force": np.ones(1, np.float32),
+            "intervention": np.ones(1, np.float32),
+            "task": task,
+        }
+    )
+    return frame
+
+
+@dataclass
+class ActorSettings:
+    max_rollouts: int | None = None  # stop after this many rollouts in total (across restarts)
+    max_online_samples: int | None = None  # ... or once D_f holds this many frames
+    seed: int = 0  # rollout r resets the env with seed + r
+    max_steps: int | None = None  # per rollout; None: the env's own limit
+    first_checkpoint_timeout_s: float = 0.0  # wait this long for the learner's first push (0: use initial)
+    device: str = "cpu"
+    policy_overrides: dict = field(default_factory=dict)  # config overrides when loading checkpoints
+
+
+class Actor:
+    def __init__(
+        self,
+        env,
+        corrector: Corrector,
+        recorder,
+        channel: CheckpointChannel,
+        workdir: str | Path,
+        initial_policy: str | Path | None,
+        settings: ActorSettings | None = None,
+        on_rollout: Callable[[dict], None] | None = None,
+    ):
+        self.env = env
+        self.corrector = corrector
+        self.recorder = recorder
+        self.channel = channel
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.initial_policy = initial_policy
+        self.settings = settings or ActorSettings()
+        self.on_rollout = on_rollout
+        self.bundle: PolicyBundle | None = None
+        self.rejected: set[int] = set()
+        self.task = env.unwrapped.task_description
+        self.next_rollout = self._resume_index()
+        self.time_waiting_s = 0.0
+        self.time_loading_s = 0.0
+        self.time_rolling_s = 0.0
+
+    # ----- bookkeeping ------------------------------------------------------------------------------
+    @property
+    def log_path(self) -> Path:
+        return self.workdir / ROLLOUT_LOG
+
+    def _logged(self) -> list[dict]:
+        if not self.log_path.exists():
+            return []
+        lines = []
+        for line in self.log_path.read_text().splitlines():
+            try:
+                lines.append(json.loads(line))
+            except json.JSONDecodeError:  # a line cut by a kill: that rollout never finished
+                continue
+        return lines
+
+    def _resume_index(self) -> int:
+        from lerobot_lift.data.recorder import episode_info
+
+        last = max((r["rollout"] for r in self._logged()), default=-1)
+        meta = self.recorder.meta
+        for ep in range(meta.total_episodes):
+            last = max(last, int(episode_info(meta, ep).get("rollout", -1)))
+        return last + 1
+
+    def online_samples(self) -> int:
+        return int(self.recorder.meta.total_frames)
+
+    def _append_log(self, record: dict) -> None:
+        with open(self.log_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    # ----- policy swap --------------------------------------------------------------------------------
+    def maybe_swap_policy(self) -> None:
+        """Between rollouts: load the channel's newest valid checkpoint if it is newer than ours."""
+        start = time.perf_counter()
+        ckpt = self.channel.latest()
+        if self.bundle is None and ckpt is None and self.settings.first_checkpoint_timeout_s > 0:
+            deadline = time.time() + self.settings.first_checkpoint_timeout_s
+            while ckpt is None and time.time() < deadline:
+                time.sleep(0.5)
+                ckpt = self.channel.latest()
+            self.time_waiting_s += time.perf_counter() - start
+        if (
+            ckpt is not None
+            and (self.bundle is None or ckpt.step > self.bundle.step)
+            and ckpt.step not in self.rejected
+        ):
+            self._load(ckpt)
+        if self.bundle is None:
+            if self.initial_policy is None:
+                raise RuntimeError("No checkpoint published yet and no initial policy given")
+            self.bundle = self._timed_load(self.initial_policy, step=0)
+
+    def _timed_load(self, path, step: int) -> PolicyBundle:
+        start = time.perf_counter()
+        try:
+            return PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
+        finally:
+            self.time_loading_s += time.perf_counter() - start
+
+    def _load(self, ckpt: PublishedCheckpoint) -> None:
+        try:
+            self.bundle = self._timed_load(ckpt.path, ckpt.step)
+            logger.info("actor: running checkpoint step %d", ckpt.step)
+        except Exception as e:  # verified files that still fail to load: keep the running policy
+            self.rejected.add(ckpt.step)
+            logger.warning(
+                "actor: checkpoint step %d failed to load (%s); keeping step %s",
+                ckpt.step,
+                e,
+                None if self.bundle is None else self.bundle.step,
+            )
+
+    # ----- rollouts -------------------------------------------------------------------------------------
+    def done(self) -> bool:
+        s = self.settings
+        return (s.max_rollouts is not None and self.next_rollout >= s.max_rollouts) or (
+            s.max_online_samples is not None and self.online_samples() >= s.max_online_samples
+        )
+
+    def run(self) -> None:
+        while not self.done():
+            self.maybe_swap_policy()
+            self.rollout()
+
+    def rollout(self) -> dict:
+        index = self.next_rollout
+        start = time.perf_counter()
+        bundle = self.bundle
+        bundle.policy.reset()
+        self.corrector.reset()
+        obs, info = self.env.reset(seed=self.settings.seed + index)
+        info = {"score": 0.0, **info}
+        segments: list[int] = []
+        in_segment = False
+        triggers: list[str] = []
+        interventions = steps = 0
+        reason = "max_steps"
+        limit = self.settings.max_steps
+        while limit is None or steps < limit:
+            policy_action = bundle.act(obs, self.task)
+            decision = self.corrector.step(self.env, obs, policy_action, info)
+            if decision.take_over:
+                if decision.trigger:
+                    triggers.append(decision.trigger)
+                self.recorder.add_frame(frame_for_dataset(obs, decision.action, self.task))
+                in_segment = True
+                interventions += 1
+                action = decision.action
+            else:
+                if in_segment:  # handed back: the segment is complete, and the policy starts a new chunk
+                    segments.append(self._save_segment(index, len(segments), reason="handback"))
+                    in_segment = False
+                    bundle.policy.reset()
+                action = policy_action
+            obs, _, terminated, truncated, info = self.env.step(action)
+            steps += 1
+            if terminated or truncated:
+                reason = info.get("reason", "terminated" if terminated else "truncated")
+                break
+        if in_segment:
+            segments.append(self._save_segment(index, len(segments), reason=reason))
+        record = {
+            "rollout": index,
+            "checkpoint_step": bundle.step,
+            "reason": reason,
+            "score": float(info.get("score", 0.0)),
+            "is_success": bool(info.get("is_success", False)),
+            "steps": steps,
+            "interventions": interventions,
+            "triggers": triggers,
+            "episodes": segments,
+            "online_samples": self.online_samples(),
+            "duration_s": time.perf_counter() - start,
+            "time": time.time(),
+        }
+        self._append_log(record)
+        self.time_rolling_s += record["duration_s"]
+        self.next_rollout = index + 1
+        if self.on_rollout is not None:
+            self.on_rollout(record)
+        return record
+
+    def _save_segment(self, rollout: int, segment: int, reason: str) -> int:
+        return self.recorder.save_episode({"rollout": rollout, "segment": segment, "reason": reason})
+
+    def timing(self) -> dict[str, float]:
+        total = self.time_rolling_s + self.time_loading_s + self.time_waiting_s
+        return {
+            "rolling_s": self.time_rolling_s,
+            "loading_s": self.time_loading_s,
+            "waiting_s": self.time_waiting_s,
+            "waiting_fraction": (self.time_loading_s + self.time_waiting_s) / total if total else 0.0,
+        }
+
+
+def build_actor(cfg) -> Actor:
+    """The sim actor of a :class:`~lerobot_lift.online.config.DAggerConfig`."""
+    from lerobot_lift.data.recorder import ForceEpisodeRecorder
+    from lerobot_lift.online.corrector import ScriptedCorrector
+    from lerobot_lift.sim import make_env
+    from lerobot_lift.sim.experts import make_expert
+
+    env_kwargs = dict(cfg.env)
+    if cfg.actor.max_steps is not None:
+        env_kwargs["max_episode_steps"] = cfg.actor.max_steps
+    env = make_env(cfg.task, **env_kwargs)
+    corrector = ScriptedCorrector(
+        make_expert(env), cfg.actor.corrector, safety_threshold=env.unwrapped.safety_wrench_threshold
+    )
+    settings = ActorSettings(
+        max_rollouts=cfg.actor.max_rollouts,
+        max_online_samples=cfg.actor.max_online_samples,
+        seed=cfg.actor.seed,
+        first_checkpoint_timeout_s=cfg.actor.first_checkpoint_timeout_s,
+        device=cfg.device,
+        policy_overrides=dict(cfg.policy_overrides),
+    )
+    recorder = ForceEpisodeRecorder.open(cfg.online_root)
+    return Actor(
+        env,
+        corrector,
+        recorder,
+        CheckpointChannel(cfg.channel_root),
+        cfg.actor_dir,
+        cfg.initial_policy,
+        settings,
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    from lerobot_lift.online.config import DAggerConfig
+
+    parser = argparse.ArgumentParser(description="LIFT online DAgger actor (see lift-dagger)")
+    parser.add_argument("--config", required=True)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s actor %(message)s")
+    cfg = DAggerConfig.load(args.config)
+    actor = build_actor(cfg)
+    try:
+        actor.run()
+    finally:
+        actor.recorder.finalize()
+        summary = {
+            "next_rollout": actor.next_rollout,
+            "online_samples": actor.online_samples(),
+            **actor.timing(),
+        }
+        (actor.workdir / "actor_summary.json").write_text(json.dumps(summary, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""``lift-dagger --config run.json``: the online DAgger loop as two processes, with live progress.
+
+    lift-dagger --config configs/dagger/lift.json --dry-run     # print the plan
+    lift-dagger --config configs/dagger/lift.json               # run (resumes if the workdir has state)
+    lift-dagger --config ... --set actor.max_online_samples=500 --set workdir=outputs/x
+
+The actor (rollouts, corrections, D_f) and the learner (lift-train on D_v + D_f, checkpoint pushes) are
+separate processes that share only files: D_f's dataset directory and the checkpoint channel. The same
+layout works across machines on a shared filesystem. Either can be killed and restarted on its own
+(``--only actor`` / ``--only learner``); the run continues where it was. The run ends when the actor has
+spent its budget; the learner is then stopped, its last checkpoint kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.status import run_status
+
+RESOLVED_CONFIG = "dagger_config.json"
+
+
+def _parse_override(item: str) -> tuple[list[str], Any]:
+    key, _, raw = item.partition("=")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key.split("."), value
+
+
+def load_with_overrides(path: str, overrides: list[str]) -> DAggerConfig:
+    data = json.loads(Path(path).read_text())
+    for item in overrides:
+        keys, value = _parse_override(item)
+        node = data
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = value
+    return DAggerConfig.from_dict(data)
+
+
+def ensure_online_dataset(cfg: DAggerConfig) -> None:
+    """Create an empty D_f with the LIFT schema of the task's observations, unless it exists."""
+    if (cfg.online_root / "meta" / "info.json").exists():
+        return
+    from lerobot_lift.data.recorder import ForceEpisodeRecorder
+    from lerobot_lift.data.schema import lift_schema
+    from lerobot_lift.sim import make_env
+    from lerobot_lift.sim.env import ACTION_NAMES, STATE_NAMES
+
+    env = make_env(cfg.task, **cfg.env)
+    try:
+        cameras = {cam: space.shape for cam, space in env.observation_space["pixels"].spaces.items()}
+    finally:
+        env.close()
+    features = lift_schema(
+        cameras,
+        state_dim=len(STATE_NAMES),
+        action_dim=len(ACTION_NAMES),
+        use_videos=False,
+        state_names=list(STATE_NAMES),
+        action_names=list(ACTION_NAMES),
+    )
+    recorder = ForceEpisodeRecorder.create(
+        cfg.online_repo_id,
+        cfg.online_root,
+        fps=10,
+        features=features,
+        robot_type="lift_sim",
+        wrench_frame="end_effector",
+        use_videos=False,
+    )
+    recorder.finalize()
+
+
+def commands(cfg: DAggerConfig, config_path: Path) -> dict[str, list[str]]:
+    learner = [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config_path)]
+    if cfg.learner.accelerate_args is not None:
+        learner = [
+            sys.executable,
+            "-m",
+            "accelerate.commands.launch",
+            *cfg.learner.accelerate_args,
+            "-m",
+            "lerobot_lift.online.learner",
+            "--config",
+            str(config_path),
+        ]
+    actor = [sys.executable, "-m", "lerobot_lift.online.actor", "--config", str(config_path)]
+    return {"learner": learner, "actor": actor}
+
+
+def plan(cfg: DAggerConfig, config_path: Path) -> str:
+    from lerobot_lift.online.learner import learner_args, resume_config
+
+    a, lc = cfg.actor, cfg.learner
+    lines = [
+        f"LIFT online DAgger run '{cfg.name}' on task {cfg.task} (env {cfg.env or 'defaults'})",
+        f"  workdir            {cfg.root}",
+        f"  stage-one policy   {cfg.initial_policy}  overrides {cfg.policy_overrides or '-'}",
+        f"  D_v (offline)      {cfg.offline.repo_id} at {cfg.offline.root}",
+        f"  D_f (online)       {cfg.online_repo_id} at {cfg.online_root} (created empty if missing)",
+        f"  checkpoint channel {cfg.channel_root} (push every {lc.push_every} learner steps)",
+        f"  actor budget       rollouts {a.max_rollouts or '-'}, online samples {a.max_online_samples or '-'},"
+        f" {a.max_steps or 'task limit'} steps per rollout, corrector {a.corrector}",
+        f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler} sampler"
+        f" (online ratio {lc.online_ratio}), {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
+        "  processes:",
+    ]
+    for name, cmd in commands(cfg, config_path).items():
+        lines.append(f"    {name}: {' '.join(cmd)}")
+    lines.append("  learner arguments: " + " ".join(learner_args(cfg)))
+    return "\n".join(lines)
+
+
+def _tail(path: Path, n: int = 40) -> str:
+    return "\n".join(path.read_text(errors="replace").splitlines()[-n:]) if path.exists() else ""
+
+
+def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval: float = 5.0) -> int:
+    ensure_online_dataset(cfg)
+    cfg.root.mkdir(parents=True, exist_ok=True)
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+    for name, cmd in commands(cfg, config_path).items():
+        if only not in (None, name):
+            continue
+        logs[name] = cfg.root / f"{name}.log"
+        with open(logs[name], "a") as log:
+            procs[name] = subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+            )
+    tty = sys.stdout.isatty()
+    code = 0
+    try:
+        while True:
+            line = run_status(cfg).line()
+            print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+            finished = {name: p.poll() for name, p in procs.items() if p.poll() is not None}
+            failed = {name: rc for name, rc in finished.items() if rc != 0}
+            if failed:
+                for name, rc in failed.items():
+                    print(f"\n{name} exited with {rc}; last lines of {logs[name]}:\n{_tail(logs[name])}")
+                code = 1
+                break
+            if "actor" in finished or (only == "learner" and "learner" in finished):
+                break
+            time.sleep(interval)
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    print("\n" + run_status(cfg).line())
+    summary = cfg.actor_dir / "actor_summary.json"
+    if summary.exists():
+        s = json.loads(summary.read_text())
+        print(
+            f"actor: {s['online_samples']} online samples, time waiting on checkpoints "
+            f"{s['waiting_fraction']:.1%} (loading {s['loading_s']:.1f} s, waiting {s['waiting_s']:.1f} s, "
+            f"rolling out {s['rolling_s']:.1f} s)"
+        )
+    return code
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--config", required=True, help="a DAgger run config (JSON), e.g. configs/dagger/lift.json"
+    )
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
+    parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
+    parser.add_argument("--only", choices=["actor", "learner"], help="(re)start one process only")
+    parser.add_argument("--interval", type=float, default=5.0, help="seconds between progress lines")
+    args = parser.parse_args(argv)
+    cfg = load_with_overrides(args.config, args.set)
+    config_path = cfg.root / RESOLVED_CONFIG
+    if args.dry_run:
+        print(plan(cfg, config_path))
+        return
+    cfg.root.mkdir(parents=True, exist_ok=True)
+    cfg.save(config_path)
+    sys.exit(run(cfg, config_path, args.only, args.interval))
+
+
+if __name__ == "__main__":
+    main()

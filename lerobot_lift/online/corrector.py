@@ -1,0 +1,158 @@
+"""Correctors: who may take control from the policy during an online rollout, and when to hand it back.
+
+The paper's operator intervenes when the policy stalls, when force exceeds a safety threshold, or when
+execution leaves what a competent operator would do. In sim the scripted expert plays the operator
+(:class:`ScriptedCorrector`); on a robot a LeRobot ``Teleoperator`` does (:class:`TeleopCorrector`, with
+the operator's intervention switch). Both return a :class:`Decision` per control step.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+TRIGGERS = ("stall", "safety_wrench", "deviation", "operator")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """This step's action source: the corrector's action when ``take_over``, else the policy's."""
+
+    take_over: bool
+    action: np.ndarray | None = None
+    trigger: str | None = None  # why control was taken, on the step it was taken
+
+
+class Corrector(Protocol):
+    def reset(self) -> None: ...
+
+    def step(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> Decision: ...
+
+
+@dataclass
+class CorrectorConfig:
+    # Stall: the score has not risen and the end effector moved less than `stall_motion` metres over
+    # the last `stall_steps` steps.
+    stall_steps: int = 25
+    stall_motion: float = 0.004
+    # Deviation: the policy's action is farther than `deviation_tol` (action units) from the expert's
+    # plan for `deviation_steps` consecutive steps.
+    deviation_tol: float = 0.6
+    deviation_steps: int = 3
+    # Safety: the force norm exceeds this fraction of the env's safety stop threshold.
+    safety_fraction: float = 0.7
+    # Once in control the corrector keeps it for at least `min_takeover_steps`, then hands back when
+    # the policy's proposal is within `handback_tol` of the plan (or after `max_takeover_steps`).
+    min_takeover_steps: int = 10
+    max_takeover_steps: int = 60
+    handback_tol: float = 0.3
+
+
+class ScriptedCorrector:
+    """The sim's operator: a scripted expert with privileged state, able to take over from any state."""
+
+    def __init__(self, expert, config: CorrectorConfig | None = None, safety_threshold: float | None = None):
+        self.expert = expert
+        self.config = config or CorrectorConfig()
+        self.safety_threshold = safety_threshold
+        self.reset()
+
+    def reset(self) -> None:
+        self.expert.reset()
+        self.in_control = False
+        self._held = 0
+        self._deviating = 0
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=self.config.stall_steps + 1)
+
+    def _trigger(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> str | None:
+        cfg = self.config
+        wrench = np.asarray(observation.get("wrench", np.zeros(6)), dtype=np.float64)
+        if (
+            self.safety_threshold is not None
+            and np.linalg.norm(wrench[:3]) > cfg.safety_fraction * self.safety_threshold
+        ):
+            return "safety_wrench"
+        self._deviating = (
+            self._deviating + 1 if self.expert.deviation(env, policy_action) > cfg.deviation_tol else 0
+        )
+        if self._deviating >= cfg.deviation_steps:
+            return "deviation"
+        self._history.append(
+            (float(info.get("score", 0.0)), np.asarray(observation["agent_pos"][:3], np.float64))
+        )
+        if len(self._history) > cfg.stall_steps:
+            (score0, pos0), (score1, _) = self._history[0], self._history[-1]
+            travel = max(np.linalg.norm(p - pos0) for _, p in self._history)
+            if score1 <= score0 and travel < cfg.stall_motion:
+                return "stall"
+        return None
+
+    def step(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> Decision:
+        cfg = self.config
+        if self.in_control:
+            self._held += 1
+            close = self.expert.deviation(env, policy_action) <= cfg.handback_tol
+            if self._held >= cfg.max_takeover_steps or (self._held >= cfg.min_takeover_steps and close):
+                self.in_control = False
+                self._deviating = 0
+                self._history.clear()
+                return Decision(False)
+            return Decision(True, self.expert.act(env))
+        trigger = self._trigger(env, observation, policy_action, info)
+        if trigger is None:
+            return Decision(False)
+        self.in_control = True
+        self._held = 0
+        return Decision(True, self.expert.act(env), trigger)
+
+
+class TeleopCorrector:
+    """A human operator through a LeRobot ``Teleoperator`` (e.g. a bilateral force-feedback leader arm).
+
+    Control switches on the operator's ``TeleopEvents.IS_INTERVENTION`` event when the teleoperator
+    reports events, else on ``is_intervention()`` if given. ``to_action`` maps the teleoperator's action
+    dict to the policy's action vector (e.g. leader end-effector delta + gripper); ``feedback`` (optional)
+    maps the observation to what ``send_feedback`` needs, such as the measured wrench for force feedback.
+    """
+
+    def __init__(
+        self,
+        teleop,
+        to_action: Callable[[dict], np.ndarray],
+        is_intervention: Callable[[], bool] | None = None,
+        feedback: Callable[[dict], dict] | None = None,
+    ):
+        self.teleop = teleop
+        self.to_action = to_action
+        self.is_intervention = is_intervention
+        self.feedback = feedback
+        self.in_control = False
+
+    def reset(self) -> None:
+        self.in_control = False
+
+    def _operator_wants_control(self) -> bool:
+        if self.is_intervention is not None:
+            return bool(self.is_intervention())
+        from lerobot.teleoperators.utils import TeleopEvents
+
+        events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
+        return bool(events.get(TeleopEvents.IS_INTERVENTION, False))
+
+    def step(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> Decision:
+        if self.feedback is not None:
+            self.teleop.send_feedback(self.feedback(observation))
+        wants = self._operator_wants_control()
+        taken = wants and not self.in_control
+        self.in_control = wants
+        if not wants:
+            return Decision(False)
+        return Decision(
+            True,
+            np.asarray(self.to_action(self.teleop.get_action()), np.float32),
+            "operator" if taken else None,
+        )
