@@ -20,7 +20,7 @@ from typing import Any
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import depth_variants, device_name, median_time, print_table, save_results
+from _common import depth_variants, device_name, median_time, print_table, save_results, setup_threads
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
@@ -130,7 +130,9 @@ def main() -> None:
     parser.add_argument("--skip-real", action="store_true")
     parser.add_argument("--layers", type=int, default=None, help="cut both transformers to this depth")
     parser.add_argument("--dtype", default=None, help="real-shape dtype (default bfloat16)")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     args = parser.parse_args()
+    setup_threads(args.threads)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     results: dict[str, Any] = {"device": device_name()}
 
@@ -157,7 +159,14 @@ def main() -> None:
 
 def _tiny_kwargs() -> dict[str, Any]:
     inputs, outputs = tiny_features()
-    return {**TINY_SETTINGS, "num_inference_steps": 10, "input_features": inputs, "output_features": outputs}
+    return {
+        **TINY_SETTINGS,
+        "chunk_size": 10,
+        "n_action_steps": 10,
+        "num_inference_steps": 10,
+        "input_features": inputs,
+        "output_features": outputs,
+    }
 
 
 if __name__ == "__main__":

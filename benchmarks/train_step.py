@@ -23,7 +23,15 @@ from unittest import mock
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import depth_variants, device_name, interleaved_times, median_time, print_table, save_results
+from _common import (
+    depth_variants,
+    device_name,
+    interleaved_times,
+    median_time,
+    print_table,
+    save_results,
+    setup_threads,
+)
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
@@ -32,7 +40,14 @@ from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
 def _kwargs(real: bool, layers: int | None, device: str) -> dict[str, Any]:
     if not real:
         inputs, outputs = tiny_features()
-        return {**TINY_SETTINGS, "device": device, "input_features": inputs, "output_features": outputs}
+        return {
+            **TINY_SETTINGS,
+            "chunk_size": 10,
+            "n_action_steps": 10,
+            "device": device,
+            "input_features": inputs,
+            "output_features": outputs,
+        }
     inputs, outputs = tiny_features(image_size=224)
     return {
         **depth_variants(layers),
@@ -143,7 +158,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--layers", type=int, default=None)
     parser.add_argument("--skip-real", action="store_true")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     args = parser.parse_args()
+    setup_threads(args.threads)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     tiny = _kwargs(False, None, device)
     res: dict[str, Any] = {"device": device_name(), "batch_size": args.batch_size}

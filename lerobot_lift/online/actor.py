@@ -346,6 +346,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s actor %(message)s")
     cfg = DAggerConfig.load(args.config)
+    torch.set_num_threads(cfg.threads())
     actor = build_actor(cfg)
     try:
         actor.run()

@@ -104,12 +104,15 @@ def plan(cfg: DAggerConfig, config_path: Path) -> str:
     from lerobot_lift.online.learner import learner_args, resume_config
 
     a, lc = cfg.actor, cfg.learner
+    second = cfg.second_dataset()
     lines = [
-        f"LIFT online DAgger run '{cfg.name}' on task {cfg.task} (env {cfg.env or 'defaults'})",
+        f"LIFT {cfg.mode} post-training run '{cfg.name}' on task {cfg.task} (env {cfg.env or 'defaults'})",
         f"  workdir            {cfg.root}",
         f"  stage-one policy   {cfg.initial_policy}  overrides {cfg.policy_overrides or '-'}",
         f"  D_v (offline)      {cfg.offline.repo_id} at {cfg.offline.root}",
-        f"  D_f (online)       {cfg.online_repo_id} at {cfg.online_root} (created empty if missing)",
+        f"  D_f (online)       {cfg.online_repo_id} at {cfg.online_root} (created empty if missing)"
+        if cfg.mode == "online"
+        else f"  force data         {second.repo_id + ' at ' + str(second.root) if second else 'none (D_v only)'}",
         f"  checkpoint channel {cfg.channel_root} (push every {lc.push_every} learner steps)",
         f"  actor budget       rollouts {a.max_rollouts or '-'}, online samples {a.max_online_samples or '-'},"
         f" {a.max_steps or 'task limit'} steps per rollout, corrector {a.corrector}",
@@ -118,7 +121,8 @@ def plan(cfg: DAggerConfig, config_path: Path) -> str:
         "  processes:",
     ]
     for name, cmd in commands(cfg, config_path).items():
-        lines.append(f"    {name}: {' '.join(cmd)}")
+        if cfg.mode == "online" or name == "learner":
+            lines.append(f"    {name}: {' '.join(cmd)}")
     lines.append("  learner arguments: " + " ".join(learner_args(cfg)))
     return "\n".join(lines)
 
@@ -128,7 +132,10 @@ def _tail(path: Path, n: int = 40) -> str:
 
 
 def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval: float = 5.0) -> int:
-    ensure_online_dataset(cfg)
+    if cfg.mode == "offline":
+        only = "learner"
+    else:
+        ensure_online_dataset(cfg)
     cfg.root.mkdir(parents=True, exist_ok=True)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}

@@ -41,19 +41,36 @@ class ActorConfig:
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
 
 
+MODES = ("online", "offline")
+
+
 @dataclass
 class DAggerConfig:
+    """One post-training run. ``mode="online"``: actor + learner DAgger on D_v + the growing D_f.
+    ``mode="offline"``: the learner only, on D_v plus ``offline_force_data`` if given (a fixed force
+    dataset, e.g. expert demos of the online sample budget), for the paper's offline baselines."""
+
     name: str
     task: str
     workdir: str
     offline: DatasetRef  # D_v
     initial_policy: str  # the stage-one checkpoint (pretrained_model directory)
+    mode: str = "online"
+    offline_force_data: DatasetRef | None = None
     online_repo_id: str = "local/lift_online"  # D_f lives in <workdir>/online
     env: dict[str, Any] = field(default_factory=dict)  # LiftEnv kwargs, e.g. {"image_size": 64}
     policy_overrides: dict[str, Any] = field(default_factory=dict)  # e.g. {"force_mode": "none"}
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     device: str = "cpu"
+    # Torch CPU threads per process. Actor and learner share the machine: oversubscribed OpenMP threads
+    # slow small matmuls by an order of magnitude, so each gets half the cores by default.
+    torch_threads: int | None = None
+
+    def threads(self) -> int:
+        import os
+
+        return self.torch_threads or max(1, (os.cpu_count() or 2) // 2)
 
     # ----- paths ----------------------------------------------------------------------------------------
     @property
@@ -63,6 +80,12 @@ class DAggerConfig:
     @property
     def online_root(self) -> Path:
         return self.root / "online"
+
+    def second_dataset(self) -> DatasetRef | None:
+        """What the learner mixes with D_v: the growing D_f online, the fixed force data offline."""
+        if self.mode == "online":
+            return DatasetRef(self.online_repo_id, str(self.online_root))
+        return self.offline_force_data
 
     @property
     def channel_root(self) -> Path:
@@ -89,11 +112,17 @@ class DAggerConfig:
         if unknown:
             raise ValueError(f"Unknown DAgger config keys {sorted(unknown)}; expected {sorted(known)}")
         d["offline"] = DatasetRef(**d["offline"])
+        if d.get("offline_force_data") is not None:
+            d["offline_force_data"] = DatasetRef(**d["offline_force_data"])
         d["learner"] = LearnerConfig(**d.get("learner", {}))
         actor = dict(d.get("actor", {}))
         actor["corrector"] = CorrectorConfig(**actor.get("corrector", {}))
         d["actor"] = ActorConfig(**actor)
         cfg = cls(**d)
+        if cfg.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
+        if cfg.mode == "online" and cfg.offline_force_data is not None:
+            raise ValueError("offline_force_data is for mode='offline'; an online run grows its own D_f")
         if cfg.learner.sampler not in ("symmetric", "adaptive"):
             raise ValueError(
                 f"learner.sampler must be 'symmetric' or 'adaptive', got {cfg.learner.sampler!r}"

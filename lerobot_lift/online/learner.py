@@ -53,12 +53,7 @@ def learner_args(cfg: DAggerConfig) -> list[str]:
         f"--dataset.repo_id={cfg.offline.repo_id}",
         *([f"--dataset.root={cfg.offline.root}"] if cfg.offline.root else []),
         "--dataset.video_backend=pyav",
-        f"--online.repo_id={cfg.online_repo_id}",
-        f"--online.root={cfg.online_root}",
-        f"--sampler.kind={lc.sampler}",
-        f"--sampler.online_ratio={lc.online_ratio}",
-        "--sampler.refresh_every=1",
-        f"--sampler.trace_path={cfg.learner_trace}",
+        *_mix_args(cfg),
         f"--steps={lc.steps}",
         f"--batch_size={lc.batch_size}",
         f"--save_freq={lc.push_every}",
@@ -70,6 +65,21 @@ def learner_args(cfg: DAggerConfig) -> list[str]:
         *lc.extra_args,
     ]
     return args
+
+
+def _mix_args(cfg: DAggerConfig) -> list[str]:
+    second = cfg.second_dataset()
+    if second is None:  # D_v alone (the offline handheld baseline)
+        return []
+    lc = cfg.learner
+    return [
+        f"--online.repo_id={second.repo_id}",
+        f"--online.root={second.root}",
+        f"--sampler.kind={lc.sampler}",
+        f"--sampler.online_ratio={lc.online_ratio}",
+        "--sampler.refresh_every=1",
+        f"--sampler.trace_path={cfg.learner_trace}",
+    ]
 
 
 def install_publisher(channel: CheckpointChannel) -> None:
@@ -125,6 +135,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", required=True)
     args = parser.parse_args(argv)
     cfg = DAggerConfig.load(args.config)
+    import torch
+
+    torch.set_num_threads(cfg.threads())
     prepare_restart(cfg)
     install_publisher(CheckpointChannel(cfg.channel_root))
     from lerobot_lift.data.train import main as lift_train_main
