@@ -4,8 +4,8 @@
   scripted expert's (pre-recorded) actions drive the task through its contacts. Goals: >= 20x for book_insertion
   and hanoi_ring, >= 2x for towel_fold.
 * **Env overhead** over raw ``mj_step`` for the same physics: each control step runs once through
-  ``env.step`` (no rendering) and once as 50 bare ``mj_step`` calls from the identical saved state. Goal: <= 1.3x
-  for the rigid tasks.
+  ``env.step`` (no rendering) and once as 50 bare ``mj_step`` calls from the identical saved state; the median
+  per-step ratio is reported. Goal: <= 1.3x for the rigid tasks.
 
 Run::
 
@@ -67,18 +67,21 @@ def rtf_with_rendering(task: str, actions: list[np.ndarray], image_size: int, se
 
 
 def env_overhead(task: str, actions: list[np.ndarray], seed: int) -> tuple[float, float, float]:
-    """(env ms, raw ms) per control step for identical physics, and their ratio."""
+    """Median env ms and raw ms per control step for identical physics, and the median per-step ratio.
+
+    Both are timed back to back on every step, and medians shrug off bursts from other processes.
+    """
     env = LiftEnv(task, obs_type="state")
     env.reset(seed=seed)
     m, d = env.model, env.data
     size = mujoco.mj_stateSize(m, STATE_SPEC)
     before, after = np.empty(size), np.empty(size)
-    t_env = t_raw = 0.0
+    t_env, t_raw = [], []
     for action in actions:
         mujoco.mj_getState(m, d, before, STATE_SPEC)
         start = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
-        t_env += time.perf_counter() - start
+        t_env.append(time.perf_counter() - start)
         mujoco.mj_getState(m, d, after, STATE_SPEC)
         ctrl = d.ctrl.copy()
         # Same start state, same controls: the bare physics of that control step.
@@ -86,14 +89,14 @@ def env_overhead(task: str, actions: list[np.ndarray], seed: int) -> tuple[float
         d.ctrl[:] = ctrl
         start = time.perf_counter()
         mujoco.mj_step(m, d, nstep=env.n_substeps)
-        t_raw += time.perf_counter() - start
+        t_raw.append(time.perf_counter() - start)
         mujoco.mj_setState(m, d, after, STATE_SPEC)
         mujoco.mj_forward(m, d)
         if terminated or truncated:
             env.reset(seed=seed)
     env.close()
-    n = len(actions)
-    return 1e3 * t_env / n, 1e3 * t_raw / n, t_env / t_raw
+    t_env, t_raw = np.array(t_env), np.array(t_raw)
+    return 1e3 * float(np.median(t_env)), 1e3 * float(np.median(t_raw)), float(np.median(t_env / t_raw))
 
 
 def main() -> None:
@@ -102,6 +105,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="control steps per measurement")
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 224], help="wrist image sizes")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3, help="real-time factors are the median of repeats")
     parser.add_argument("--core", type=int, default=0, help="CPU core to pin to (-1: do not pin)")
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
@@ -113,7 +117,12 @@ def main() -> None:
     print(header + f"{'env ms':>10}{'raw ms':>10}{'env/raw':>10}")
     for task in args.tasks:
         actions = expert_actions(task, args.steps, args.seed)
-        rtf = {s: rtf_with_rendering(task, actions, s, args.seed) for s in args.sizes}
+        rtf = {
+            s: float(
+                np.median([rtf_with_rendering(task, actions, s, args.seed) for _ in range(args.repeats)])
+            )
+            for s in args.sizes
+        }
         env_ms, raw_ms, ratio = env_overhead(task, actions, args.seed)
         results[task] = {"rtf": rtf, "env_ms_per_step": env_ms, "raw_ms_per_step": raw_ms, "overhead": ratio}
         row = f"{task:<16}" + "".join(f"{rtf[s]:>11.1f}x" for s in args.sizes)

@@ -1,1 +1,98 @@
-"""LeRobot EnvConfig registration for the sim (placeholder until the sim lands)."""
+"""LeRobot integration: the ``lift`` env type (``--env.type=lift --env.task=book_insertion``).
+
+LeRobot's ``preprocess_observation`` maps the env's ``pixels/<cam>`` to ``observation.images.<cam>``,
+``agent_pos`` to ``observation.state`` and passes any other array key through as ``observation.<key>``, so
+``wrench`` reaches the policy batch as ``observation.wrench`` (float32, (n_envs, 6)) with no env processor.
+
+The env's reward is the increment of the graded score, so in ``lerobot-eval``'s ``eval_info.json`` the
+``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import parse_camera_names
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+
+from lerobot_lift.sim.layout import ACTION_DIM, CAMERAS, STATE_DIM
+from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS
+
+OBS_WRENCH = "observation.wrench"
+
+
+@EnvConfig.register_subclass("lift")
+@dataclass
+class LiftEnvConfig(EnvConfig):
+    """The MuJoCo towel / book / Hanoi tasks. Every field is also a ``--env.<field>`` CLI option."""
+
+    task: str = "book_insertion"
+    fps: int = 10
+    episode_length: int = MAX_EPISODE_STEPS  # 2 minutes at 10 Hz
+    obs_type: str = "pixels_agent_pos"
+    render_mode: str = "rgb_array"
+    image_size: int = 224
+    render_size: int = 256
+    cameras: str = "wrist"  # comma separated subset of "wrist,front"
+    wrench_noise_std: float = 0.05
+    safety_wrench_threshold: float | None = 40.0
+    blue_towel: bool = False
+    alt_tablecloth: bool = False
+    purple_light: bool = False
+    grey_book: bool = False
+    features: dict[str, PolicyFeature] = field(
+        default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
+    )
+    features_map: dict[str, str] = field(
+        default_factory=lambda: {ACTION: ACTION, "agent_pos": OBS_STATE, "wrench": OBS_WRENCH}
+    )
+
+    def __post_init__(self) -> None:
+        if self.task not in GYM_IDS:
+            raise ValueError(f"Unknown lift task {self.task!r}; expected one of {list(GYM_IDS)}.")
+        if self.fps != 10:
+            raise ValueError(f"The lift sim runs at 10 Hz; got fps={self.fps}.")
+        cams = parse_camera_names(self.cameras)
+        unknown = sorted(set(cams) - set(CAMERAS))
+        if unknown:
+            raise ValueError(f"Unknown lift camera(s) {unknown}; expected a subset of {list(CAMERAS)}.")
+        if self.obs_type == "pixels_agent_pos":
+            for cam in cams:
+                self.features[f"pixels/{cam}"] = PolicyFeature(
+                    type=FeatureType.VISUAL, shape=(self.image_size, self.image_size, 3)
+                )
+                self.features_map[f"pixels/{cam}"] = f"{OBS_IMAGES}.{cam}"
+        elif self.obs_type != "state":
+            raise ValueError(
+                f"Unsupported obs_type {self.obs_type!r}; expected 'pixels_agent_pos' or 'state'."
+            )
+        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))
+        self.features["wrench"] = PolicyFeature(type=FeatureType.STATE, shape=(6,))
+
+    @property
+    def package_name(self) -> str:
+        return "lerobot_lift.sim"  # importing it registers the gymnasium ids
+
+    @property
+    def gym_id(self) -> str:
+        return GYM_IDS[self.task]
+
+    @property
+    def gym_kwargs(self) -> dict[str, Any]:
+        return {
+            "image_size": self.image_size,
+            "cameras": tuple(parse_camera_names(self.cameras)),
+            "obs_type": self.obs_type,
+            "render_mode": self.render_mode,
+            "render_size": self.render_size,
+            "wrench_noise_std": self.wrench_noise_std,
+            "safety_wrench_threshold": self.safety_wrench_threshold,
+            "blue_towel": self.blue_towel,
+            "alt_tablecloth": self.alt_tablecloth,
+            "purple_light": self.purple_light,
+            "grey_book": self.grey_book,
+            "max_episode_steps": self.episode_length,
+        }

@@ -1,0 +1,195 @@
+"""``lift-collect``: record scripted-expert episodes of a sim task into a LIFT (force-schema) LeRobotDataset.
+
+Two embodiments, as in the paper:
+
+- ``robot``: the stage-two force-enabled robot; ``observation.wrench`` is the sim's F/T reading, ``has_force`` = 1;
+- ``handheld``: the stage-one handheld device (vision only); the wrench is the zero placeholder, ``has_force`` = 0.
+
+Each frame stores the observation at step t and the command (relative action) sent at t, like the paper's
+"robot commands rather than robot states". Example::
+
+    lift-collect --task=book_insertion --embodiment=robot --num_episodes=20 --image_size=64 \\
+        --root=data/book_robot --repo_id=local/book_robot
+"""
+# No `from __future__ import annotations`: LeRobot's `parser.wrap` reads the config type from the annotation.
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from lerobot.configs import parser
+from lerobot.configs.video import RGBEncoderConfig
+from lerobot.utils.utils import init_logging
+from tqdm import tqdm
+
+from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, STATE_DIM, STATE_NAMES
+from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS, make_env
+from lerobot_lift.sim.scene import TIMESTEP
+
+logger = logging.getLogger(__name__)
+EMBODIMENTS = ("robot", "handheld")
+ROBOT_TYPE = "lift_sim"
+MIN_AV1_SIZE = 32  # SVT-AV1 (LeRobot's default codec) cannot encode smaller frames
+
+
+@dataclass
+class CollectConfig:
+    task: str = "book_insertion"
+    # "robot" (force recorded, has_force=1) or "handheld" (vision only: has_force=0, zero wrench).
+    embodiment: str = "robot"
+    num_episodes: int = 10
+    # Local dataset directory; with `append` it must hold a LIFT dataset, otherwise it must not exist.
+    root: str | None = None
+    repo_id: str = "local/lift_sim"
+    append: bool = False
+    # Episode i is reset with seed `seed + i` (add `num_episodes` when appending to keep seeds distinct).
+    seed: int = 0
+    image_size: int = 224
+    cameras: str = "wrist"
+    episode_length: int = MAX_EPISODE_STEPS
+    wrench_noise_std: float = 0.05
+    # Keep the expert's failed episodes too (default: only successes are saved).
+    keep_failures: bool = False
+    use_videos: bool = True
+    # Video codec; default LeRobot's (libsvtav1), or h264 for frames below 32 px, which SVT-AV1 cannot encode.
+    vcodec: str | None = None
+    blue_towel: bool = False
+    alt_tablecloth: bool = False
+    purple_light: bool = False
+    grey_book: bool = False
+    push_to_hub: bool = False
+    private: bool = False
+
+    def __post_init__(self) -> None:
+        if self.task not in GYM_IDS:
+            raise ValueError(f"task must be one of {list(GYM_IDS)}, got {self.task!r}")
+        if self.embodiment not in EMBODIMENTS:
+            raise ValueError(f"embodiment must be one of {EMBODIMENTS}, got {self.embodiment!r}")
+        if self.root is None:
+            raise ValueError("root is required: the local directory of the dataset to write")
+        if self.num_episodes < 1:
+            raise ValueError(f"num_episodes must be >= 1, got {self.num_episodes}")
+
+
+def _cameras(cfg: CollectConfig) -> tuple[str, ...]:
+    return tuple(c.strip() for c in cfg.cameras.split(",") if c.strip())
+
+
+def _open_recorder(cfg: CollectConfig):
+    from lerobot_lift.data.recorder import ForceEpisodeRecorder
+    from lerobot_lift.data.schema import lift_schema
+
+    vcodec = cfg.vcodec or ("h264" if cfg.image_size < MIN_AV1_SIZE else None)
+    encoder = RGBEncoderConfig(vcodec=vcodec) if vcodec else None
+    if cfg.append:
+        return ForceEpisodeRecorder.open(cfg.root, cfg.repo_id, video_encoder=encoder)
+    size = (cfg.image_size, cfg.image_size, 3)
+    features = lift_schema(
+        cameras={cam: size for cam in _cameras(cfg)},
+        state_dim=STATE_DIM,
+        action_dim=ACTION_DIM,
+        use_videos=cfg.use_videos,
+        state_names=list(STATE_NAMES),
+        action_names=list(ACTION_NAMES),
+    )
+    return ForceEpisodeRecorder.create(
+        cfg.repo_id,
+        cfg.root,
+        fps=10,
+        features=features,
+        robot_type=ROBOT_TYPE,
+        wrench_frame="end_effector",
+        # The control-rate wrench averages the physics-rate (500 Hz) sensor stream; none for the handheld.
+        sensor_rate_hz=1.0 / TIMESTEP if cfg.embodiment == "robot" else None,
+        video_encoder=encoder,
+    )
+
+
+def collect(cfg: CollectConfig) -> dict[str, float]:
+    """Record ``cfg.num_episodes`` expert episodes; return a summary (episodes saved, success rate, mean score)."""
+    from lerobot_lift.sim.experts import make_expert
+
+    env = make_env(
+        cfg.task,
+        image_size=cfg.image_size,
+        cameras=_cameras(cfg),
+        wrench_noise_std=cfg.wrench_noise_std,
+        blue_towel=cfg.blue_towel,
+        alt_tablecloth=cfg.alt_tablecloth,
+        purple_light=cfg.purple_light,
+        grey_book=cfg.grey_book,
+        max_episode_steps=cfg.episode_length,
+    )
+    expert = make_expert(cfg.task)
+    rec = _open_recorder(cfg)
+    has_force = np.array([1.0 if cfg.embodiment == "robot" else 0.0], dtype=np.float32)
+    no_intervention = np.zeros(1, dtype=np.float32)
+    zero_wrench = np.zeros(6, dtype=np.float32)
+    task_text = env.unwrapped.task_description
+    scores, successes, saved = [], [], 0
+    bar = tqdm(range(cfg.num_episodes), desc=f"lift-collect {cfg.task} ({cfg.embodiment})", unit="ep")
+    try:
+        for i in bar:
+            obs, info = env.reset(seed=cfg.seed + i)
+            expert.reset()
+            while True:
+                action = expert.act(env)
+                frame = {f"observation.images.{cam}": img for cam, img in obs["pixels"].items()}
+                frame.update(
+                    {
+                        "observation.state": obs["agent_pos"],
+                        "observation.wrench": obs["wrench"] if has_force[0] else zero_wrench,
+                        "action": action,
+                        "has_force": has_force,
+                        "intervention": no_intervention,
+                        "task": task_text,
+                    }
+                )
+                rec.add_frame(frame)
+                obs, _, terminated, truncated, info = env.step(action)
+                if terminated or truncated:
+                    break
+            scores.append(float(info["score"]))
+            successes.append(bool(info["is_success"]))
+            if info["is_success"] or cfg.keep_failures:
+                rec.save_episode(
+                    {
+                        "reason": info.get("reason"),
+                        "score": info["score"],
+                        "seed": cfg.seed + i,
+                        "embodiment": cfg.embodiment,
+                    }
+                )
+                saved += 1
+            else:
+                rec.discard_episode()
+            bar.set_postfix(saved=saved, success=f"{np.mean(successes):.0%}", score=f"{np.mean(scores):.2f}")
+    finally:
+        rec.finalize()
+        env.close()
+    summary = {
+        "episodes_saved": saved,
+        "success_rate": float(np.mean(successes)),
+        "mean_score": float(np.mean(scores)),
+    }
+    logger.info(f"Wrote {saved} episodes of {cfg.task} ({cfg.embodiment}) to {Path(cfg.root)}: {summary}")
+    if cfg.push_to_hub and saved:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        LeRobotDataset(cfg.repo_id, root=cfg.root).push_to_hub(private=cfg.private)
+    return summary
+
+
+@parser.wrap()
+def collect_cli(cfg: CollectConfig) -> dict[str, float]:
+    return collect(cfg)
+
+
+def main() -> None:
+    init_logging()
+    collect_cli()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,271 @@
+"""``LiftEnv``: the gymnasium env shared by the three tasks (control loop, observations, safety, rendering)."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from lerobot_lift.sim.ft_sensor import WristFTSensor
+from lerobot_lift.sim.layout import (
+    ACTION_DIM,
+    ACTION_NAMES,
+    CAMERAS,
+    OBS_TYPES,
+    STATE_DIM,
+    STATE_NAMES,
+    WRENCH_NAMES,
+)
+from lerobot_lift.sim.mjcf import to_string
+from lerobot_lift.sim.robot import ActionScaling, Robot, add_robot
+from lerobot_lift.sim.scene import CONTROL_HZ, TIMESTEP, ShiftFlags, new_scene
+from lerobot_lift.sim.tasks import TASKS, LiftTask
+from lerobot_lift.sim.tasks.base import Sim
+
+# The layout names are re-exported: callers use `lerobot_lift.sim.env.ACTION_NAMES` etc.
+__all__ = [
+    "ACTION_DIM",
+    "ACTION_NAMES",
+    "CAMERAS",
+    "OBS_TYPES",
+    "STATE_DIM",
+    "STATE_NAMES",
+    "WRENCH_NAMES",
+    "LiftEnv",
+    "validate_action",
+]
+
+WRENCH_WINDOW = 5  # physics substeps averaged into one control-rate wrench reading (10 ms)
+WRENCH_RANGE = (500.0, 50.0)  # N, N m: the simulated sensor saturates here, like a real one
+
+
+class LiftEnv(gym.Env):
+    """MuJoCo sim of one of the paper's three tasks, at 10 Hz over a 2 ms physics step.
+
+    Args:
+        task: ``"towel_fold"``, ``"book_insertion"`` or ``"hanoi_ring"``.
+        image_size: camera resolution, ``int`` (square) or ``(height, width)``.
+        cameras: observed cameras, a subset of ``("wrist", "front")``; ``"wrist"`` is the paper's setup.
+        obs_type: ``"pixels_agent_pos"`` (images, state, wrench) or ``"state"`` (no images: fast scripted use).
+        render_mode: ``None`` or ``"rgb_array"`` (the third-person ``front`` view, for videos).
+        render_size: resolution of :meth:`render`, ``int`` or ``(height, width)``.
+        wrench_noise_std: white noise on the control-rate wrench: one value for forces (N; torques get
+            ``0.05 m`` times it) or six values.
+        wrench_offset_std: std of the per-episode sensor zero error (N, N m) that the reset tare removes.
+        safety_wrench_threshold: the episode ends (``reason="safety_wrench"``) when the force norm exceeds it (N);
+            ``None`` disables the stop.
+        blue_towel, alt_tablecloth, purple_light, grey_book: the paper's shifted conditions.
+        max_episode_steps: truncate after this many steps (``reason="time_limit"``). Leave ``None`` under
+            ``gym.make``, whose ``TimeLimit`` wrapper applies the registered limit (1200 steps = 2 min).
+        action_scaling: motion per step of a unit action (default 2 cm and 0.1 rad).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
+
+    def __init__(
+        self,
+        task: str = "book_insertion",
+        image_size: int | Sequence[int] = 224,
+        cameras: Sequence[str] = ("wrist",),
+        obs_type: str = "pixels_agent_pos",
+        render_mode: str | None = None,
+        render_size: int | Sequence[int] = 256,
+        wrench_noise_std: float | Sequence[float] = 0.05,
+        wrench_offset_std: Sequence[float] = (0.5, 0.02),
+        safety_wrench_threshold: float | None = 40.0,
+        blue_towel: bool = False,
+        alt_tablecloth: bool = False,
+        purple_light: bool = False,
+        grey_book: bool = False,
+        max_episode_steps: int | None = None,
+        action_scaling: ActionScaling | None = None,
+    ) -> None:
+        if task not in TASKS:
+            raise ValueError(f"Unknown task {task!r}; expected one of {sorted(TASKS)}.")
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}.")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}.")
+        cameras = tuple(cameras)
+        unknown = set(cameras) - set(CAMERAS)
+        if unknown or not cameras:
+            raise ValueError(f"cameras must be a non-empty subset of {CAMERAS}, got {cameras}.")
+        self.image_hw = _hw(image_size, "image_size")
+        self.render_hw = _hw(render_size, "render_size")
+        self.cameras = cameras
+        self.obs_type = obs_type
+        self.render_mode = render_mode
+        self.noise_std = _noise_std(wrench_noise_std)
+        if len(wrench_offset_std) != 2:
+            raise ValueError(f"wrench_offset_std must be (force_std, torque_std), got {wrench_offset_std!r}.")
+        self.offset_std = (float(wrench_offset_std[0]), float(wrench_offset_std[1]))
+        if safety_wrench_threshold is not None and not safety_wrench_threshold > 0:
+            raise ValueError(
+                f"safety_wrench_threshold must be positive or None, got {safety_wrench_threshold!r}."
+            )
+        self.safety_wrench_threshold = safety_wrench_threshold
+        self._max_steps = max_episode_steps
+        self.flags = ShiftFlags(blue_towel, alt_tablecloth, purple_light, grey_book)
+
+        self.lift_task: LiftTask = TASKS[task](self.flags)
+        self.task = task
+        self.task_description = self.lift_task.description
+        self.xml = self._build_xml()
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self.n_substeps = round(1.0 / (CONTROL_HZ * TIMESTEP))
+        self.robot = Robot(self.model, self.data, self.lift_task.workspace, action_scaling)
+        self.ft = WristFTSensor(self.model, self.data)
+        self.sim = Sim(self.model, self.data, self.robot, self.ft)
+        self.lift_task.bind(self.sim)
+        self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
+
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
+        obs: dict[str, spaces.Space] = {}
+        if obs_type == "pixels_agent_pos":
+            obs["pixels"] = spaces.Dict(
+                {cam: spaces.Box(0, 255, shape=(*self.image_hw, 3), dtype=np.uint8) for cam in cameras}
+            )
+        obs["agent_pos"] = spaces.Box(*self.robot.state_bounds(), dtype=np.float32)
+        limit = np.array([WRENCH_RANGE[0]] * 3 + [WRENCH_RANGE[1]] * 3, dtype=np.float32)
+        obs["wrench"] = spaces.Box(-limit, limit, dtype=np.float32)
+        self.observation_space = spaces.Dict(obs)
+
+        self.score = 0.0
+        self.elapsed_steps = 0
+        self.wrench = np.zeros(6)  # last clean (noise-free) wrench, for the experts and the safety stop
+        self._obs_wrench = np.zeros(6, dtype=np.float32)
+
+    # ----------------------------------------------------------------- model
+    def _build_xml(self) -> str:
+        root: ET.Element = new_scene(self.task, self.flags, self.lift_task.front_target)
+        add_robot(root, self.lift_task.workspace)
+        self.lift_task.build(root)
+        return to_string(root)
+
+    # ----------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        model, data, rng = self.model, self.data, self.np_random
+        mujoco.mj_resetData(model, data)
+        pos, rpy, opening = self.lift_task.start_pose(rng)
+        self.robot.set_pose(pos, rpy, opening)
+        mujoco.mj_forward(model, data)
+        self.ft.new_episode(rng, self.offset_std)
+        self.ft.tare()  # hand empty and at rest: objects are still parked
+        self.lift_task.place_objects()
+        mujoco.mj_step(model, data, nstep=self.lift_task.settle_steps)
+        self._read_wrench(window=False)
+        self.score = 0.0
+        self.elapsed_steps = 0
+        return self._observation(), {"is_success": False, "score": 0.0}
+
+    def step(self, action):
+        act = validate_action(action)
+        self.lift_task.before_physics(act)
+        self.robot.apply_action(act)
+        self._advance()
+        self.lift_task.after_physics()
+        self._read_wrench(window=True)
+        status = self.lift_task.evaluate()
+        self.elapsed_steps += 1
+
+        previous = self.score
+        self.score = max(self.score, float(status.score))
+        info: dict[str, Any] = {"is_success": bool(status.success), "score": self.score}
+        terminated, truncated = False, False
+        force = float(np.linalg.norm(self.wrench[:3]))
+        if status.success:
+            terminated, info["reason"] = True, "success"
+        elif status.failure is not None:
+            terminated, info["reason"] = True, status.failure
+        elif self.safety_wrench_threshold is not None and force > self.safety_wrench_threshold:
+            terminated, info["reason"] = True, "safety_wrench"
+        elif self._max_steps is not None and self.elapsed_steps >= self._max_steps:
+            truncated, info["reason"] = True, "time_limit"
+        # The return of an episode is its graded score (lerobot-eval reports it as avg_sum_reward).
+        reward = self.score - previous
+        return self._observation(), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self._render("front", self.render_hw)
+
+    def close(self) -> None:
+        for renderer in self._renderers.values():
+            renderer.close()
+        self._renderers.clear()
+
+    # ----------------------------------------------------------------- internals
+    def _advance(self) -> None:
+        model, data = self.model, self.data
+        mujoco.mj_step(model, data, nstep=self.n_substeps - WRENCH_WINDOW)
+        self.ft.start_window()
+        for _ in range(WRENCH_WINDOW):
+            mujoco.mj_step(model, data)
+            self.ft.accumulate()
+
+    def _read_wrench(self, window: bool) -> None:
+        if not window:
+            self.ft.start_window()
+        self.wrench = self.ft.read()
+        noise = self.np_random.normal(0.0, 1.0, 6) * self.noise_std if self.noise_std.any() else 0.0
+        limit = np.repeat(WRENCH_RANGE, 3)
+        self._obs_wrench = np.clip(self.wrench + noise, -limit, limit).astype(np.float32)
+
+    def _observation(self) -> dict[str, Any]:
+        obs: dict[str, Any] = {}
+        if self.obs_type == "pixels_agent_pos":
+            obs["pixels"] = {cam: self._render(cam, self.image_hw) for cam in self.cameras}
+        obs["agent_pos"] = self.robot.agent_pos()
+        obs["wrench"] = self._obs_wrench.copy()
+        return obs
+
+    def _render(self, camera: str, hw: tuple[int, int]) -> np.ndarray:
+        renderer = self._renderers.get(hw)
+        if renderer is None:
+            renderer = self._renderers[hw] = mujoco.Renderer(self.model, height=hw[0], width=hw[1])
+        renderer.update_scene(self.data, camera=camera)
+        return renderer.render()
+
+
+def validate_action(action: Any) -> np.ndarray:
+    """Check an action and clip it to the unit box; raise a ``ValueError`` naming what is wrong."""
+    try:
+        act = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(
+            f"action must be a numeric array of shape ({ACTION_DIM},), got {type(action).__name__}"
+        ) from err
+    if act.shape != (ACTION_DIM,):
+        raise ValueError(
+            f"action must have shape ({ACTION_DIM},) = {list(ACTION_NAMES)}, got shape {act.shape}"
+        )
+    bad = ~np.isfinite(act)
+    if bad.any():
+        names = [ACTION_NAMES[i] for i in np.flatnonzero(bad)]
+        raise ValueError(f"action contains non-finite values in {names}: {act.tolist()}")
+    return np.clip(act, -1.0, 1.0)
+
+
+def _hw(size: int | Sequence[int], name: str) -> tuple[int, int]:
+    hw = (int(size), int(size)) if np.isscalar(size) else tuple(int(s) for s in size)
+    if len(hw) != 2 or min(hw) < 8 or max(hw) > 640:
+        raise ValueError(f"{name} must be an int or (height, width) between 8 and 640, got {size!r}.")
+    return hw
+
+
+def _noise_std(std: float | Sequence[float]) -> np.ndarray:
+    if np.isscalar(std):
+        out = np.array([std] * 3 + [0.05 * std] * 3, dtype=float)
+    else:
+        out = np.asarray(std, dtype=float)
+    if out.shape != (6,) or (out < 0).any() or not np.isfinite(out).all():
+        raise ValueError(f"wrench_noise_std must be a non-negative float or 6 values, got {std!r}.")
+    return out

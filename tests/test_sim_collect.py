@@ -1,0 +1,78 @@
+"""``lift-collect``: scripted-expert episodes in the force schema, for the robot and the handheld embodiment."""
+
+import sys
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_lift.data.recorder import episode_info
+from lerobot_lift.sim.collect import CollectConfig, collect, main
+
+
+def _load(root, repo_id="local/test") -> LeRobotDataset:
+    return LeRobotDataset(repo_id, root=root)
+
+
+def _column(ds: LeRobotDataset, key: str) -> np.ndarray:
+    return np.stack([np.asarray(v) for v in ds.hf_dataset[key]])
+
+
+def test_robot_embodiment_records_the_wrench_with_has_force(tmp_path):
+    root = tmp_path / "robot"
+    summary = collect(
+        CollectConfig(task="hanoi_ring", num_episodes=2, image_size=32, root=str(root), repo_id="local/test")
+    )
+    assert summary["episodes_saved"] == 2 and summary["success_rate"] == 1.0
+    ds = _load(root)
+    assert ds.num_episodes == 2
+    for key in (
+        "observation.images.wrist",
+        "observation.state",
+        "observation.wrench",
+        "action",
+        "has_force",
+        "intervention",
+    ):
+        assert key in ds.features
+    assert ds.features["observation.wrench"]["info"]["frame"] == "end_effector"
+    assert _column(ds, "has_force").min() == 1.0 and _column(ds, "intervention").max() == 0.0
+    wrench = _column(ds, "observation.wrench")
+    assert wrench.shape[1] == 6 and np.abs(wrench[:, 2]).max() > 0.2  # the ring's weight at least
+    frame = ds[0]
+    assert frame["observation.images.wrist"].shape == (3, 32, 32)
+    assert frame["task"] == "place the ring onto the pole"
+    info = episode_info(ds, 0)
+    assert info["reason"] == "success" and info["embodiment"] == "robot" and info["seed"] == 0
+
+
+def test_handheld_embodiment_is_vision_only_and_appends(tmp_path, monkeypatch):
+    root = tmp_path / "handheld"
+    base = [
+        "lift-collect",
+        "--task=book_insertion",
+        "--embodiment=handheld",
+        "--image_size=32",
+        f"--root={root}",
+        "--repo_id=local/test",
+        "--num_episodes=1",
+    ]
+    monkeypatch.setattr(sys, "argv", base)
+    main()
+    monkeypatch.setattr(sys, "argv", [*base, "--append=true", "--seed=1"])
+    main()
+    ds = _load(root)
+    assert ds.num_episodes == 2
+    assert _column(ds, "has_force").max() == 0.0
+    assert np.abs(_column(ds, "observation.wrench")).max() == 0.0  # the zero placeholder
+    assert [episode_info(ds, i)["seed"] for i in range(2)] == [0, 1]
+    assert episode_info(ds, 1)["embodiment"] == "handheld"
+
+
+def test_collect_config_rejects_bad_values_by_name():
+    with pytest.raises(ValueError, match="embodiment"):
+        CollectConfig(embodiment="teleop", root="x")
+    with pytest.raises(ValueError, match="task"):
+        CollectConfig(task="laundry", root="x")
+    with pytest.raises(ValueError, match="root"):
+        CollectConfig()

@@ -1,0 +1,214 @@
+"""The gymnasium contract of the lift sim: env checker, ids, observation layout, determinism, bad input, shifts."""
+
+import warnings
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from lerobot_lift.sim import GYM_IDS, MAX_EPISODE_STEPS, make_env
+from lerobot_lift.sim.env import LiftEnv
+
+TASKS = list(GYM_IDS)
+
+
+def _random_actions(n: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-0.3, 0.3, size=(n, 7)).astype(np.float32)
+    actions[:, 6] = 1.0  # keep held objects held
+    return list(actions)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_check_env_passes_with_rendering(task):
+    env = make_env(task, image_size=32, cameras=("wrist", "front"), render_mode="rgb_array", render_size=32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the checker's warnings count as failures too
+        check_env(env.unwrapped, skip_render_check=False)
+    env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_gym_ids_are_registered_with_the_two_minute_limit(task):
+    spec = gym.spec(GYM_IDS[task])
+    assert spec.max_episode_steps == MAX_EPISODE_STEPS == 120 * 10
+    env = make_env(task, obs_type="state")
+    assert env.get_wrapper_attr("_max_episode_steps") == 1200
+    assert env.unwrapped.task == task
+    env.close()
+
+
+def test_observation_and_info_contract():
+    env = make_env("hanoi_ring", image_size=48)
+    obs, info = env.reset(seed=3)
+    assert set(obs) == {"pixels", "agent_pos", "wrench"}
+    assert set(obs["pixels"]) == {"wrist"}
+    assert obs["pixels"]["wrist"].dtype == np.uint8 and obs["pixels"]["wrist"].shape == (48, 48, 3)
+    assert obs["agent_pos"].dtype == np.float32 and obs["agent_pos"].shape == (7,)
+    assert obs["wrench"].dtype == np.float32 and obs["wrench"].shape == (6,)
+    assert info == {"is_success": False, "score": 0.0}
+    assert env.action_space.shape == (7,) and env.action_space.dtype == np.float32
+    for action in _random_actions(3):
+        obs, _, terminated, truncated, info = env.step(action)
+        assert {"is_success", "score"} <= set(info)
+        assert ("reason" in info) == (terminated or truncated)
+    env.close()
+
+
+def test_time_limit_is_reported_as_the_reason():
+    env = make_env("book_insertion", obs_type="state", max_episode_steps=3)
+    env.reset(seed=0)
+    hold = np.array([0, 0, 0, 0, 0, 0, 1], np.float32)
+    results = [env.step(hold) for _ in range(3)]
+    assert [r[3] for r in results] == [False, False, True] and not results[-1][2]
+    info = results[-1][4]
+    assert info["reason"] == "time_limit"
+    env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_same_seed_gives_the_same_trajectory(task):
+    runs = []
+    for _ in range(2):
+        env = make_env(task, image_size=32, cameras=("wrist", "front"))
+        obs, _ = env.reset(seed=11)
+        trajectory = [obs]
+        for action in _random_actions(6, seed=5):
+            trajectory.append(env.step(action)[0])
+        runs.append(trajectory)
+        env.close()
+    for a, b in zip(*runs, strict=True):
+        for cam in a["pixels"]:
+            np.testing.assert_array_equal(a["pixels"][cam], b["pixels"][cam])
+        np.testing.assert_array_equal(a["agent_pos"], b["agent_pos"])
+        np.testing.assert_array_equal(a["wrench"], b["wrench"])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_different_seeds_give_different_starts(task):
+    env = make_env(task, obs_type="state")
+    starts = [env.reset(seed=s)[0]["agent_pos"] for s in (0, 1)]
+    assert not np.allclose(starts[0], starts[1])
+    env.close()
+
+
+def test_initial_state_stays_within_the_documented_ranges():
+    from lerobot_lift.sim.tasks import book, hanoi, towel
+
+    env = LiftEnv("hanoi_ring", obs_type="state")
+    for seed in range(8):
+        env.reset(seed=seed)
+        t = env.lift_task
+        offset = np.linalg.norm(env.robot.tcp_pos[:2] - t.pole_xy)
+        assert offset <= hanoi.START_OFFSET + 1e-3
+        assert hanoi.START_HEIGHT[0] - 3e-3 < t.ring_bottom() - t.pole_top < hanoi.START_HEIGHT[1] + 3e-3
+        assert np.abs(env.robot.rpy[:2]).max() <= hanoi.START_TILT + 1e-3
+        assert t.ring_in_hand()
+    env = LiftEnv("book_insertion", obs_type="state")
+    for seed in range(8):
+        env.reset(seed=seed)
+        t = env.lift_task
+        pos, _ = t.book_pose()
+        assert abs(pos[1] - book.SLOT_Y) <= book.START_LATERAL + 1e-3
+        assert (
+            book.START_PROTRUSION[0] - 1e-3 < book.SHELF_FRONT - t.spine_x() < book.START_PROTRUSION[1] + 1e-3
+        )
+        assert t.book_bottom() > t.neighbour_top
+        assert t.book_held()
+    env = LiftEnv("towel_fold", obs_type="state")
+    for seed in range(3):
+        env.reset(seed=seed)
+        corners = env.lift_task.corner_positions()
+        nearest = corners[np.argmin(corners[:, 0])]
+        np.testing.assert_allclose(env.robot.tcp_pos[:2], nearest[:2], atol=2e-3)
+        assert abs(env.robot.tcp_pos[2] - nearest[2] - towel.START_ABOVE) < 3e-3
+
+
+@pytest.mark.parametrize(
+    "action, match",
+    [
+        (np.zeros(6), r"shape \(7,\)"),
+        (np.zeros((1, 7)), r"shape \(7,\)"),
+        (np.array([0, 0, np.nan, 0, 0, 0, 0]), r"non-finite values in \['dz'\]"),
+        (np.array([0, 0, 0, 0, np.inf, 0, -np.inf]), r"non-finite values in \['dpitch', 'gripper'\]"),
+        ("forward", "numeric array"),
+    ],
+)
+def test_bad_actions_raise_and_never_step(action, match):
+    env = LiftEnv("hanoi_ring", obs_type="state")
+    env.reset(seed=0)
+    before = env.data.qpos.copy(), env.data.time, env.elapsed_steps
+    with pytest.raises(ValueError, match=match):
+        env.step(action)
+    np.testing.assert_array_equal(env.data.qpos, before[0])
+    assert env.data.time == before[1] and env.elapsed_steps == before[2]
+
+
+def test_unknown_task_names_the_valid_ones():
+    with pytest.raises(ValueError, match=r"towel_fold.*book_insertion.*hanoi_ring"):
+        make_env("tower_of_hanoi")
+    with pytest.raises(ValueError, match="Unknown task 'towel'"):
+        LiftEnv("towel")
+
+
+def test_bad_constructor_arguments_are_named():
+    with pytest.raises(ValueError, match="image_size"):
+        LiftEnv("hanoi_ring", image_size=(64, 64, 3))
+    with pytest.raises(ValueError, match="cameras"):
+        LiftEnv("hanoi_ring", cameras=("top",))
+    with pytest.raises(ValueError, match="wrench_noise_std"):
+        LiftEnv("hanoi_ring", wrench_noise_std=-1.0)
+    with pytest.raises(ValueError, match="safety_wrench_threshold"):
+        LiftEnv("hanoi_ring", safety_wrench_threshold=0.0)
+
+
+def _geometry(env: LiftEnv) -> tuple[np.ndarray, ...]:
+    m = env.model
+    return m.geom_size.copy(), m.geom_pos.copy(), m.body_pos.copy(), env.data.qpos.copy()
+
+
+@pytest.mark.parametrize(
+    "task, flag",
+    [
+        ("towel_fold", "blue_towel"),
+        ("towel_fold", "alt_tablecloth"),
+        ("book_insertion", "grey_book"),
+        ("hanoi_ring", "purple_light"),
+    ],
+)
+def test_shift_flags_change_appearance_only(task, flag):
+    images, geometry = [], []
+    for on in (False, True):
+        env = LiftEnv(task, image_size=48, cameras=("wrist", "front"), **{flag: on})
+        obs, _ = env.reset(seed=2)
+        images.append(obs["pixels"])
+        geometry.append(_geometry(env))
+        env.close()
+    for off_value, on_value in zip(*geometry, strict=True):
+        np.testing.assert_array_equal(off_value, on_value)
+    differs = [np.abs(images[0][c].astype(int) - images[1][c].astype(int)).mean() for c in ("wrist", "front")]
+    assert max(differs) > 1.0
+
+
+def test_the_purple_light_is_an_extra_light():
+    plain = LiftEnv("book_insertion", obs_type="state").model.nlight
+    shifted = LiftEnv("book_insertion", obs_type="state", purple_light=True)
+    assert shifted.model.nlight == plain + 1
+    assert mujoco.mj_name2id(shifted.model, mujoco.mjtObj.mjOBJ_LIGHT, "purple") >= 0
+
+
+def test_reward_sums_to_the_graded_score():
+    from lerobot_lift.sim.experts import make_expert
+
+    env = make_env("book_insertion", obs_type="state")
+    expert = make_expert(env)
+    env.reset(seed=1)
+    total = 0.0
+    while True:
+        _, reward, terminated, truncated, info = env.step(expert.act(env))
+        total += reward
+        if terminated or truncated:
+            break
+    assert total == pytest.approx(info["score"]) and info["score"] == 1.0

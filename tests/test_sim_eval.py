@@ -1,0 +1,133 @@
+"""LeRobot integration: the ``lift`` env type, the wrench in the policy batch, and ``lerobot-eval`` end to end."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs import FeatureType
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.factory import make_env, make_env_pre_post_processors
+from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+
+import lerobot_lift  # noqa: F401  # registers the env type
+from lerobot_lift.sim import GYM_IDS
+from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+
+TASKS = list(GYM_IDS)
+
+
+def test_env_type_lift_is_registered_with_the_policy_features():
+    cfg = EnvConfig.get_choice_class("lift")(task="book_insertion", image_size=64)
+    assert isinstance(cfg, LiftEnvConfig) and cfg.type == "lift"
+    assert cfg.gym_id == "lerobot_lift/BookInsertion-v0" and cfg.gym_kwargs["max_episode_steps"] == 1200
+    features = env_to_policy_features(cfg)
+    assert features["observation.images.wrist"].type is FeatureType.VISUAL
+    assert features["observation.images.wrist"].shape == (3, 64, 64)
+    assert features["observation.state"].shape == (7,)
+    assert features["observation.wrench"].type is FeatureType.STATE
+    assert features["observation.wrench"].shape == (6,)
+    assert features["action"].shape == (7,)
+
+
+def test_bad_env_config_is_rejected_by_name():
+    with pytest.raises(ValueError, match="Unknown lift task 'folding'"):
+        LiftEnvConfig(task="folding")
+    with pytest.raises(ValueError, match="camera"):
+        LiftEnvConfig(cameras="wrist,top")
+
+
+def test_the_wrench_arrives_in_the_policy_batch_as_observation_wrench():
+    cfg = LiftEnvConfig(task="hanoi_ring", image_size=32, cameras="wrist,front")
+    envs = make_env(cfg, n_envs=2)
+    vec = envs["lift"][0]
+    obs, _ = vec.reset(seed=[0, 1])
+    obs, *_ = vec.step(np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32), (2, 1)))
+    env_pre, _ = make_env_pre_post_processors(cfg, policy_cfg=None)
+    batch = env_pre(preprocess_observation(obs))
+    assert batch["observation.wrench"].shape == (2, 6) and batch["observation.wrench"].dtype == torch.float32
+    np.testing.assert_allclose(batch["observation.wrench"].numpy(), obs["wrench"])
+    assert batch["observation.state"].shape == (2, 7)
+    assert batch["observation.images.wrist"].shape == (2, 3, 32, 32)
+    assert batch["observation.images.front"].shape == (2, 3, 32, 32)
+    # The ring's weight (30 g) is in there: the sensor is live, not a placeholder.
+    assert 0.15 < float(batch["observation.wrench"][:, 2].mean()) < 0.5
+    assert list(vec.call("task_description")) == ["place the ring onto the pole"] * 2
+    vec.close()
+
+
+@pytest.fixture(scope="module")
+def trivial_policy(tmp_path_factory) -> Path:
+    """A tiny randomly initialised ACT policy (no pretrained backbone, nothing downloaded), saved to disk."""
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+
+    out = tmp_path_factory.mktemp("act_policy")
+    env_cfg = LiftEnvConfig(task="hanoi_ring", image_size=64)
+    features = env_to_policy_features(env_cfg)
+    cfg = ACTConfig(
+        input_features={k: v for k, v in features.items() if v.type is not FeatureType.ACTION},
+        output_features={"action": features["action"]},
+        pretrained_backbone_weights=None,
+        dim_model=32,
+        n_heads=2,
+        dim_feedforward=64,
+        n_encoder_layers=1,
+        n_decoder_layers=1,
+        chunk_size=4,
+        n_action_steps=4,
+        use_vae=False,
+        device="cpu",
+    )
+    torch.manual_seed(0)
+    policy = make_policy(cfg, env_cfg=env_cfg)
+    policy.save_pretrained(out)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=None)
+    pre.save_pretrained(out)
+    post.save_pretrained(out)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASKS)
+def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):
+    out = tmp_path / "eval"
+    cmd = [
+        str(Path(sys.executable).parent / "lerobot-eval"),
+        f"--policy.path={trivial_policy}",
+        "--policy.device=cpu",
+        "--env.type=lift",
+        f"--env.task={task}",
+        "--env.image_size=64",
+        "--env.render_size=64",
+        "--env.episode_length=4",
+        "--eval.n_episodes=2",
+        "--eval.batch_size=2",
+        f"--output_dir={out}",
+    ]
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert result.returncode == 0, result.stderr[-3000:]
+    info = json.loads((out / "eval_info.json").read_text())
+    overall = info["overall"]
+    assert overall["n_episodes"] == 2
+    # LeRobot's success rate, and beside it the mean graded score (the env's reward sums to the score).
+    assert 0.0 <= overall["pc_success"] <= 100.0
+    assert 0.0 <= overall["avg_sum_reward"] <= 1.0
+    videos = [Path(p) for p in overall["video_paths"]]
+    assert len(videos) == 2 and all(p.is_file() and p.stat().st_size > 0 for p in videos)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_protocol_configs_are_10_rollouts_of_at_most_2_minutes(task):
+    path = Path(__file__).parents[1] / "configs" / "env" / f"{task}.json"
+    cfg = json.loads(path.read_text())
+    env = dict(cfg["env"])
+    assert env.pop("type") == "lift" and env["task"] == task
+    env_cfg = LiftEnvConfig(**env)
+    assert env_cfg.episode_length / env_cfg.fps == 120.0
+    assert cfg["eval"]["n_episodes"] == 10
