@@ -110,6 +110,10 @@ class ActorSettings:
     seed: int = 0  # rollout r resets the env with seed + r
     max_steps: int | None = None  # per rollout; None: the env's own limit
     first_checkpoint_timeout_s: float = 0.0  # wait this long for the learner's first push (0: use initial)
+    # DAgger rounds: once this many samples were collected with one policy version, wait (up to
+    # round_timeout_s) for a newer one before the next rollout. None: free-running actor.
+    samples_per_checkpoint: int | None = None
+    round_timeout_s: float = 600.0
     device: str = "cpu"
     policy_overrides: dict = field(default_factory=dict)  # config overrides when loading checkpoints
 
@@ -139,9 +143,13 @@ class Actor:
         self.rejected: set[int] = set()
         self.task = env.unwrapped.task_description
         self.next_rollout = self._resume_index()
-        self.time_waiting_s = 0.0
+        self.time_waiting_s = 0.0  # for the first checkpoint
+        self.time_round_wait_s = 0.0  # for a newer checkpoint at the end of a DAgger round (by design)
         self.time_loading_s = 0.0
         self.time_rolling_s = 0.0
+        self._samples_at_load = self.online_samples()
+        self._session_start = (time.time(), self.online_samples())
+        self.loads = 0
 
     # ----- bookkeeping ------------------------------------------------------------------------------
     @property
@@ -199,8 +207,20 @@ class Actor:
                 raise RuntimeError("No checkpoint published yet and no initial policy given")
             self.bundle = self._timed_load(self.initial_policy, step=0)
 
+    def _wait_for_newer(self, ckpt: PublishedCheckpoint | None) -> PublishedCheckpoint | None:
+        start = time.perf_counter()
+        deadline = time.time() + self.settings.round_timeout_s
+        while (
+            ckpt is None or ckpt.step <= self.bundle.step or ckpt.step in self.rejected
+        ) and time.time() < deadline:
+            time.sleep(0.2)
+            ckpt = self.channel.latest()
+        self.time_round_wait_s += time.perf_counter() - start
+        return ckpt
+
     def _timed_load(self, path, step: int) -> PolicyBundle:
         start = time.perf_counter()
+        self.loads += 1
         try:
             return PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
         finally:
@@ -209,6 +229,7 @@ class Actor:
     def _load(self, ckpt: PublishedCheckpoint) -> None:
         try:
             self.bundle = self._timed_load(ckpt.path, ckpt.step)
+            self._samples_at_load = self.online_samples()
             logger.info("actor: running checkpoint step %d", ckpt.step)
         except Exception as e:  # verified files that still fail to load: keep the running policy
             self.rejected.add(ckpt.step)
@@ -293,12 +314,19 @@ class Actor:
         return self.recorder.save_episode({"rollout": rollout, "segment": segment, "reason": reason})
 
     def timing(self) -> dict[str, float]:
+        """Where the actor's time went. ``waiting_fraction``: loading checkpoints and waiting for the first
+        push, over all but the deliberate end-of-round waits (reported apart, as ``round_wait_s``)."""
         total = self.time_rolling_s + self.time_loading_s + self.time_waiting_s
         return {
             "rolling_s": self.time_rolling_s,
             "loading_s": self.time_loading_s,
             "waiting_s": self.time_waiting_s,
+            "round_wait_s": self.time_round_wait_s,
             "waiting_fraction": (self.time_loading_s + self.time_waiting_s) / total if total else 0.0,
+            "mean_rollout_s": self.time_rolling_s / max(1, len(self._logged())),
+            "mean_load_s": self.time_loading_s / max(1, self.loads),
+            "online_samples_per_minute": (self.online_samples() - self._session_start[1])
+            / max(1e-9, (time.time() - self._session_start[0]) / 60),
         }
 
 
@@ -321,6 +349,7 @@ def build_actor(cfg) -> Actor:
         max_online_samples=cfg.actor.max_online_samples,
         seed=cfg.actor.seed,
         first_checkpoint_timeout_s=cfg.actor.first_checkpoint_timeout_s,
+        samples_per_checkpoint=cfg.actor.samples_per_checkpoint,
         device=cfg.device,
         policy_overrides=dict(cfg.policy_overrides),
     )

@@ -179,9 +179,14 @@ def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval:
     if summary.exists():
         s = json.loads(summary.read_text())
         print(
-            f"actor: {s['online_samples']} online samples, time waiting on checkpoints "
-            f"{s['waiting_fraction']:.1%} (loading {s['loading_s']:.1f} s, waiting {s['waiting_s']:.1f} s, "
-            f"rolling out {s['rolling_s']:.1f} s)"
+            f"actor: {s['online_samples']} online samples; time blocked on checkpoints "
+            f"{s['waiting_fraction']:.1%} (loading {s['loading_s']:.1f} s, first push {s['waiting_s']:.1f} s, "
+            f"rolling out {s['rolling_s']:.1f} s, mean rollout {s['mean_rollout_s']:.2f} s); "
+            f"end-of-round waits for a newer policy {s['round_wait_s']:.1f} s"
+        )
+        print(
+            f"throughput: {s['online_samples_per_minute']:.0f} online samples per minute; a checkpoint swap takes "
+            f"{s['mean_load_s']:.2f} s = {s['mean_load_s'] / max(1e-9, s['mean_rollout_s']):.1%} of a mean rollout"
         )
     return code
 

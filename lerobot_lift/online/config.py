@@ -38,6 +38,8 @@ class ActorConfig:
     seed: int = 1000
     max_steps: int | None = None  # per rollout; None: the task's 2-minute limit
     first_checkpoint_timeout_s: float = 0.0
+    # DAgger rounds: after this many samples with one checkpoint, wait for the next push. None: free-running.
+    samples_per_checkpoint: int | None = None
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
 
 

@@ -43,6 +43,9 @@ class CorrectorConfig:
     # plan for `deviation_steps` consecutive steps.
     deviation_tol: float = 0.6
     deviation_steps: int = 3
+    # ...or at once when it is farther than `critical_tol` (e.g. releasing a held object: a flipped
+    # gripper command counts about 1), as an operator stops an irreversible mistake.
+    critical_tol: float = 0.9
     # Safety: the force norm exceeds this fraction of the env's safety stop threshold.
     safety_fraction: float = 0.7
     # Once in control the corrector keeps it for at least `min_takeover_steps`, then hands back when
