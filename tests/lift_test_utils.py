@@ -76,3 +76,48 @@ def run_cli(args: list[str], cwd: Path, timeout: int = 600) -> subprocess.Comple
             f"{' '.join(args)} failed ({proc.returncode}):\n{proc.stdout[-4000:]}\n{proc.stderr[-6000:]}"
         )
     return proc
+
+
+def sim_dataset(
+    root: Path, task: str = "book_insertion", embodiment: str = "handheld", episodes: int = 3, seed: int = 0
+):
+    """Scripted-expert episodes of the sim in the LIFT schema (32 px, png frames)."""
+    from lerobot_lift.sim.collect import CollectConfig, collect
+
+    collect(
+        CollectConfig(
+            task=task,
+            embodiment=embodiment,
+            num_episodes=episodes,
+            root=str(root),
+            repo_id=f"local/{root.name}",
+            seed=seed,
+            image_size=32,
+            use_videos=False,
+        )
+    )
+    return root
+
+
+def untrained_stage_one(out: Path, dataset_root: Path, **overrides):
+    """A tiny LIFT policy with processors normalised by ``dataset_root``'s stats, saved as a checkpoint."""
+    from lerobot.configs import FeatureType, PolicyFeature
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_lift import LIFTPolicy
+    from lerobot_lift.policy.tiny import tiny_lift_config
+
+    inputs = {
+        "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (7,)),
+        "observation.wrench": PolicyFeature(FeatureType.STATE, (6,)),
+    }
+    outputs = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+    config = tiny_lift_config(input_features=inputs, output_features=outputs, force_scale=10.0, **overrides)
+    policy = LIFTPolicy(config)
+    stats = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root).stats
+    pre, post = make_pre_post_processors(config, dataset_stats=stats)
+    for obj in (policy, pre, post):
+        obj.save_pretrained(out)
+    return out

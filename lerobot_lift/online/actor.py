@@ -142,6 +142,7 @@ class Actor:
         self.bundle: PolicyBundle | None = None
         self.rejected: set[int] = set()
         self.task = env.unwrapped.task_description
+        self._repair_log()
         self.next_rollout = self._resume_index()
         self.time_waiting_s = 0.0  # for the first checkpoint
         self.time_round_wait_s = 0.0  # for a newer checkpoint at the end of a DAgger round (by design)
@@ -166,6 +167,13 @@ class Actor:
             except json.JSONDecodeError:  # a line cut by a kill: that rollout never finished
                 continue
         return lines
+
+    def _repair_log(self) -> None:
+        """Drop a last line cut by a kill, so that the next record starts on a line of its own."""
+        if self.log_path.exists():
+            text = self.log_path.read_text()
+            if text and not text.endswith("\n"):
+                self.log_path.write_text(text[: text.rfind("\n") + 1])
 
     def _resume_index(self) -> int:
         from lerobot_lift.data.recorder import episode_info
@@ -196,6 +204,13 @@ class Actor:
                 time.sleep(0.5)
                 ckpt = self.channel.latest()
             self.time_waiting_s += time.perf_counter() - start
+        round_size = self.settings.samples_per_checkpoint
+        if (
+            self.bundle is not None
+            and round_size
+            and self.online_samples() - self._samples_at_load >= round_size
+        ):
+            ckpt = self._wait_for_newer(ckpt)
         if (
             ckpt is not None
             and (self.bundle is None or ckpt.step > self.bundle.step)

@@ -21,6 +21,7 @@ class LearnerConfig:
     steps: int = 2000  # learner optimiser steps in total (across restarts)
     batch_size: int = 16
     push_every: int = 100  # publish a checkpoint to the actor every N steps (the paper's 100)
+    keep_checkpoints: int = 5  # published checkpoints kept in the channel (0: all, e.g. to score each later)
     sampler: str = "symmetric"  # "symmetric" (1:1, RLPD) or "adaptive" (SOP)
     online_ratio: float = 0.5
     num_workers: int = 0

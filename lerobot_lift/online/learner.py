@@ -82,7 +82,7 @@ def _mix_args(cfg: DAggerConfig) -> list[str]:
     ]
 
 
-def install_publisher(channel: CheckpointChannel) -> None:
+def install_publisher(channel: CheckpointChannel, keep: int = 5) -> None:
     """After LeRobot updates its ``last`` checkpoint link, publish that checkpoint to the actor."""
     from lerobot.scripts import lerobot_train
 
@@ -93,7 +93,9 @@ def install_publisher(channel: CheckpointChannel) -> None:
     def update_last_checkpoint(checkpoint_dir: Path):
         result = original(checkpoint_dir)
         checkpoint_dir = Path(checkpoint_dir)
-        published = channel.publish(checkpoint_dir / "pretrained_model", step=int(checkpoint_dir.name))
+        published = channel.publish(
+            checkpoint_dir / "pretrained_model", step=int(checkpoint_dir.name), keep=keep
+        )
         logger.info("learner: published checkpoint step %d to %s", published.step, channel.root)
         return result
 
@@ -139,7 +141,7 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.set_num_threads(cfg.threads())
     prepare_restart(cfg)
-    install_publisher(CheckpointChannel(cfg.channel_root))
+    install_publisher(CheckpointChannel(cfg.channel_root), keep=cfg.learner.keep_checkpoints)
     from lerobot_lift.data.train import main as lift_train_main
 
     sys.argv = ["lift-train", *learner_args(cfg)]

@@ -1,0 +1,89 @@
+"""Evaluating checkpoints in the sim: the paper's protocol of ten autonomous rollouts per checkpoint.
+
+The same loop as the actor without a corrector (reactive inference, no intervention). ``lerobot-eval
+--env.type=lift`` does the same with videos; this in-process version is what the experiment uses to score
+many checkpoints quickly. Reported: the mean graded score (the paper's metric) and the success rate.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lerobot_lift.online.actor import PolicyBundle
+
+EVAL_SEED = 10_000  # evaluation seeds are far from any collection / rollout seed
+
+
+@dataclass
+class EvalResult:
+    mean_score: float
+    success_rate: float
+    scores: list[float]
+    reasons: list[str]
+    steps: list[int]
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def evaluate_policy(
+    bundle: PolicyBundle,
+    task: str,
+    env_kwargs: dict[str, Any] | None = None,
+    n_rollouts: int = 10,
+    seed: int = EVAL_SEED,
+    max_steps: int | None = None,
+) -> EvalResult:
+    from lerobot_lift.sim import make_env
+
+    kwargs = dict(env_kwargs or {})
+    if max_steps is not None:
+        kwargs["max_episode_steps"] = max_steps
+    env = make_env(task, **kwargs)
+    text = env.unwrapped.task_description
+    scores, reasons, steps = [], [], []
+    start = time.perf_counter()
+    try:
+        for i in range(n_rollouts):
+            obs, info = env.reset(seed=seed + i)
+            bundle.policy.reset()
+            n = 0
+            while True:
+                obs, _, terminated, truncated, info = env.step(bundle.act(obs, text))
+                n += 1
+                if terminated or truncated:
+                    break
+            scores.append(float(info.get("score", 0.0)))
+            reasons.append(str(info.get("reason", "")))
+            steps.append(n)
+    finally:
+        env.close()
+    successes = [r == "success" for r in reasons]
+    return EvalResult(
+        mean_score=float(np.mean(scores)),
+        success_rate=float(np.mean(successes)),
+        scores=scores,
+        reasons=reasons,
+        steps=steps,
+        seconds=time.perf_counter() - start,
+    )
+
+
+def evaluate_checkpoint(
+    path: str | Path,
+    task: str,
+    env_kwargs: dict[str, Any] | None = None,
+    n_rollouts: int = 10,
+    overrides: dict[str, Any] | None = None,
+    device: str = "cpu",
+    **kwargs: Any,
+) -> EvalResult:
+    """Load a checkpoint (``pretrained_model`` directory) and run ``n_rollouts`` evaluation rollouts."""
+    bundle = PolicyBundle.load(path, step=-1, device=device, overrides=overrides)
+    return evaluate_policy(bundle, task, env_kwargs, n_rollouts, **kwargs)

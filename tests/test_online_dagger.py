@@ -1,0 +1,290 @@
+"""Issue 6: the online DAgger system end to end (actor + learner processes), faults, sampler, presets."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lift_test_utils import REPO_ROOT, sim_dataset, untrained_stage_one
+
+from lerobot_lift.online.checkpoints import CheckpointChannel
+from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.status import read_jsonl
+
+pytestmark = pytest.mark.slow
+
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
+
+
+@pytest.fixture(scope="module")
+def assets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dagger_assets")
+    dv = sim_dataset(root / "dv", embodiment="handheld", episodes=3)
+    demos = sim_dataset(root / "demos", embodiment="robot", episodes=2, seed=100)
+    extra = sim_dataset(root / "extra", embodiment="handheld", episodes=2, seed=200)
+    stage1 = untrained_stage_one(root / "stage1", dv)
+    return {"dv": dv, "demos": demos, "extra": extra, "stage1": stage1}
+
+
+def _config(assets, workdir: Path, preset: str = "lift", **changes) -> Path:
+    data = json.loads((REPO_ROOT / "configs" / "dagger" / f"{preset}.json").read_text())
+    data.update(
+        workdir=str(workdir),
+        offline={"repo_id": "local/dv", "root": str(assets["dv"])},
+        initial_policy=str(assets["stage1"]),
+        env={"image_size": 32},
+    )
+    data["learner"].update(steps=60, batch_size=4, push_every=15, extra_args=["--policy.optimizer_lr=1e-3"])
+    data["actor"].update(max_online_samples=150, max_steps=80, samples_per_checkpoint=50)
+    if data.get("offline_force_data"):
+        ref = assets["demos"] if preset == "lift_offline" else assets["extra"]
+        data["offline_force_data"] = {"repo_id": f"local/{ref.name}", "root": str(ref)}
+    for key, value in changes.items():
+        node = data
+        *path, last = key.split("__")
+        for k in path:
+            node = node[k]
+        node[last] = value
+    path = workdir.parent / f"{workdir.name}.json"
+    workdir.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _dagger(config: Path, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    exe = Path(sys.executable).parent / "lift-dagger"
+    return subprocess.run(
+        [str(exe), f"--config={config}", "--interval=2", *args],
+        capture_output=True,
+        text=True,
+        env=ENV,
+        timeout=timeout,
+    )
+
+
+def _online_frames(workdir: Path):
+    from lerobot.datasets import LeRobotDataset
+
+    ds = LeRobotDataset("local/x", root=workdir / "online")
+    return (
+        ds,
+        np.asarray(ds.hf_dataset["intervention"]).reshape(-1),
+        np.asarray(ds.hf_dataset["has_force"]).reshape(-1),
+    )
+
+
+def test_short_online_run_records_only_interventions_and_swaps_to_newer_checkpoints(assets, tmp_path):
+    workdir = tmp_path / "run"
+    proc = _dagger(_config(assets, workdir))
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    out = proc.stdout
+    assert "online samples" in out and "w_on" in out  # the live progress line
+    assert "online samples per minute" in out and "of a mean rollout" in out
+
+    ds, intervention, has_force = _online_frames(workdir)
+    assert ds.num_frames >= 150
+    assert (intervention == 1).all() and (has_force == 1).all()
+
+    pushes = sorted(p.name for p in (workdir / "checkpoints").glob("step_*"))
+    assert len(pushes) >= 2
+    rollouts = read_jsonl(workdir / "actor" / "rollouts.jsonl")
+    steps = [r["checkpoint_step"] for r in rollouts]
+    assert (
+        steps == sorted(steps) and steps[0] == 0 and max(steps) >= 15
+    )  # swapped between rollouts, forward only
+    assert {s for s in steps if s} <= {int(p.split("_")[1]) for p in pushes}
+    assert all(r["reason"] for r in rollouts)
+    summary = json.loads((workdir / "actor" / "actor_summary.json").read_text())
+    assert (
+        summary["online_samples"] == ds.num_frames and summary["mean_load_s"] > 0
+    )  # figures are printed above
+
+
+def _wait_for(predicate, timeout: float = 300) -> None:
+    deadline = time.time() + timeout
+    while not predicate():
+        if time.time() > deadline:
+            raise TimeoutError("condition not reached")
+        time.sleep(0.5)
+
+
+def test_actor_killed_and_restarted_loses_and_duplicates_nothing(assets, tmp_path):
+    workdir = tmp_path / "run"
+    config = _config(assets, workdir, actor__max_online_samples=250, actor__samples_per_checkpoint=None)
+    exe = Path(sys.executable).parent / "lift-dagger"
+    first = subprocess.Popen(
+        [str(exe), f"--config={config}", "--only=actor", "--interval=1"],
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    log = workdir / "actor" / "rollouts.jsonl"
+    _wait_for(lambda: len(read_jsonl(log)) >= 2)
+    os.killpg(first.pid, signal.SIGKILL)  # the CLI and its actor, mid-rollout
+    first.wait()
+    before = read_jsonl(log)
+    proc = _dagger(config, "--only=actor")
+    assert proc.returncode == 0, proc.stdout[-3000:]
+    after = read_jsonl(log)
+    indices = [r["rollout"] for r in after]
+    assert indices == list(range(len(after)))  # continues where it was, no rollout repeated
+    assert after[: len(before)] == before
+    samples = [r["online_samples"] for r in after]
+    assert samples == sorted(samples) and samples[-1] >= 250  # the sample count continues
+
+    from lerobot_lift.data.recorder import episode_info
+
+    ds, intervention, _ = _online_frames(workdir)
+    keys = [
+        (episode_info(ds.meta, e)["rollout"], episode_info(ds.meta, e)["segment"])
+        for e in range(ds.num_episodes)
+    ]
+    assert len(keys) == len(set(keys))  # no episode duplicated
+    logged = {(r["rollout"], s) for r in after for s in range(len(r["episodes"]))}
+    assert logged <= set(keys)  # every episode a finished rollout reported is there
+    assert ds.num_frames == sum(ds.meta.episodes["length"]) == len(intervention)
+
+
+def test_learner_killed_and_restarted_resumes_from_its_checkpoint(assets, tmp_path):
+    workdir = tmp_path / "run"
+    config = _config(assets, workdir, preset="lift_offline", mode="offline", learner__steps=45)
+    cfg = DAggerConfig.load(config)
+    first = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    channel = CheckpointChannel(cfg.channel_root)
+    _wait_for(lambda: channel.latest() is not None and channel.latest().step >= 15)
+    _wait_for(lambda: any(r["step"] > 16 for r in read_jsonl(cfg.learner_trace)))
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait()
+    resumed_from = int((cfg.learner_dir / "checkpoints" / "last").resolve().name)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    steps = [r["step"] for r in read_jsonl(cfg.learner_trace)]
+    assert steps == list(range(1, 46))  # each step once: the killed tail was dropped and redone
+    assert resumed_from >= 15 and "Resuming" in proc.stdout + proc.stderr
+    assert channel.latest().step == 45
+
+
+def test_corrupt_or_unloadable_checkpoints_are_never_loaded(assets, tmp_path):
+    from lerobot_lift.data.recorder import ForceEpisodeRecorder
+    from lerobot_lift.online.actor import Actor, ActorSettings
+    from lerobot_lift.online.cli import ensure_online_dataset
+    from lerobot_lift.online.corrector import ScriptedCorrector
+    from lerobot_lift.sim import make_env
+    from lerobot_lift.sim.experts import make_expert
+
+    cfg = DAggerConfig.load(_config(assets, tmp_path / "run"))
+    ensure_online_dataset(cfg)
+    channel = CheckpointChannel(cfg.channel_root)
+    channel.publish(assets["stage1"], step=10)
+    env = make_env("book_insertion", image_size=32)
+    actor = Actor(
+        env,
+        ScriptedCorrector(make_expert(env)),
+        ForceEpisodeRecorder.open(cfg.online_root),
+        channel,
+        cfg.actor_dir,
+        assets["stage1"],
+        ActorSettings(),
+    )
+    actor.maybe_swap_policy()
+    assert actor.bundle.step == 10
+    newer = channel.publish(assets["stage1"], step=20)
+    weights = newer.path / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:-10] + b"corruption")  # same size, other bytes
+    actor.maybe_swap_policy()
+    assert actor.bundle.step == 10
+    # A checkpoint whose files match its manifest but that cannot be loaded is rejected too.
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for f in assets["stage1"].iterdir():
+        (broken / f.name).write_bytes(f.read_bytes())
+    (broken / "config.json").write_text('{"type": "lift", "force_mode": "no such mode"}')
+    channel.publish(broken, step=30)
+    actor.maybe_swap_policy()
+    assert actor.bundle.step == 10 and 30 in actor.rejected
+    actor.recorder.finalize()
+
+
+def _adaptive_w_on(l_on: float, l_off: float, alpha: float = 1.5) -> float:
+    w = math.exp(alpha * l_on) / (math.exp(alpha * l_on) + math.exp(l_off))
+    return min(0.8, max(0.2, w))
+
+
+def test_learner_w_on_follows_the_adaptive_formula_on_its_logged_losses(assets, tmp_path):
+    window = 5
+    config = _config(
+        assets,
+        tmp_path / "run",
+        preset="lift_offline",
+        mode="offline",
+        learner__steps=25,
+        learner__sampler="adaptive",
+        learner__extra_args=["--policy.optimizer_lr=1e-3", f"--sampler.window={window}"],
+    )
+    cfg = DAggerConfig.load(config)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    trace = read_jsonl(cfg.learner_trace)
+    assert len(trace) == 25
+    checked = 0
+    for j, entry in enumerate(trace):
+        past = trace[max(0, j - window) : j]
+        on = [e["loss_online"] for e in past if "loss_online" in e]
+        off = [e["loss_offline"] for e in past if "loss_offline" in e]
+        if not on or not off:
+            assert entry["w_on"] == pytest.approx(0.5)  # initial_w_on until both sources reported
+            continue
+        assert entry["w_on"] == pytest.approx(_adaptive_w_on(np.mean(on), np.mean(off)), abs=1e-6), j
+        checked += 1
+    assert checked >= 15
+
+
+@pytest.mark.parametrize(
+    "preset", ["pi05_dagger", "lift_single_frame", "lift_offline", "pi05_offline", "lift"]
+)
+def test_each_preset_loads_and_runs_one_learner_step(assets, tmp_path, preset):
+    config = _config(assets, tmp_path / preset, preset=preset, learner__steps=1, learner__push_every=1)
+    cfg = DAggerConfig.load(config)
+    if cfg.mode == "online":
+        from lerobot_lift.online.cli import ensure_online_dataset
+
+        ensure_online_dataset(cfg)
+    proc = subprocess.run(
+        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    latest = CheckpointChannel(cfg.channel_root).latest()
+    assert latest is not None and latest.step == 1
+    saved = json.loads((latest.path / "config.json").read_text())
+    assert saved["force_mode"] == cfg.policy_overrides["force_mode"]
