@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-TRIGGERS = ("stall", "safety_wrench", "deviation", "operator")
+TRIGGERS = ("stall", "safety_wrench", "deviation", "gripper", "operator")
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,9 @@ class CorrectorConfig:
     # ...or at once when it is farther than `critical_tol` (e.g. releasing a held object: a flipped
     # gripper command counts about 1), as an operator stops an irreversible mistake.
     critical_tol: float = 0.9
+    # ...or at once when the gripper command differs from the plan's by more than this (of 2): about to
+    # release a held object or to close on nothing.
+    gripper_tol: float = 0.6
     # Safety: the force norm exceeds this fraction of the env's safety stop threshold.
     safety_fraction: float = 0.7
     # Once in control the corrector keeps it for at least `min_takeover_steps`, then hands back when
@@ -79,10 +82,11 @@ class ScriptedCorrector:
             and np.linalg.norm(wrench[:3]) > cfg.safety_fraction * self.safety_threshold
         ):
             return "safety_wrench"
-        self._deviating = (
-            self._deviating + 1 if self.expert.deviation(env, policy_action) > cfg.deviation_tol else 0
-        )
-        if self._deviating >= cfg.deviation_steps:
+        if abs(float(policy_action[-1]) - float(self.expert.act(env)[-1])) > cfg.gripper_tol:
+            return "gripper"
+        deviation = self.expert.deviation(env, policy_action)
+        self._deviating = self._deviating + 1 if deviation > cfg.deviation_tol else 0
+        if self._deviating >= cfg.deviation_steps or deviation > cfg.critical_tol:
             return "deviation"
         self._history.append(
             (float(info.get("score", 0.0)), np.asarray(observation["agent_pos"][:3], np.float64))
