@@ -254,8 +254,10 @@ def test_learner_w_on_follows_the_adaptive_formula_on_its_logged_losses(assets, 
     trace = read_jsonl(cfg.learner_trace)
     assert len(trace) == 25
     checked = 0
+    # accelerate's DataLoaderShard reads one batch ahead, so step s's batch is drawn when the losses of
+    # steps <= s - 2 are committed: the window of trace entry j (step j + 1) ends at entry j - 2.
     for j, entry in enumerate(trace):
-        past = trace[max(0, j - window) : j]
+        past = trace[max(0, j - 1 - window) : max(0, j - 1)]
         on = [e["loss_online"] for e in past if "loss_online" in e]
         off = [e["loss_offline"] for e in past if "loss_offline" in e]
         if not on or not off:
