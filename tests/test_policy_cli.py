@@ -41,7 +41,8 @@ def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
     assert (out / "checkpoints" / "000002").is_dir() and (out / "checkpoints" / "000004").is_dir()
 
     resumed = run_cli(
-        ["lerobot-train", f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=6"], cwd=tmp_path
+        ["lerobot-train", f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=6"],
+        cwd=tmp_path,
     )
     log = resumed.stdout + resumed.stderr
     assert "step:5" in log and "step:6" in log and "step:1 " not in log
@@ -65,3 +66,30 @@ def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
     assert policy.config.paligemma_variant == "dummy" and policy.config.force_mode == "reactive"
     trained = {k: v for k, v in policy.state_dict().items() if "force_cross_attn" in k and "o_proj" in k}
     assert any(torch.count_nonzero(v) > 0 for v in trained.values())  # 6 steps moved the zero projection
+
+
+def test_lerobot_eval_runs_the_reactive_lift_policy_on_the_sim(tmp_path):
+    """`lerobot-eval --env.type=lift` with a LIFT checkpoint: vectorised envs, reactive select_action."""
+    from lift_test_utils import sim_dataset, untrained_stage_one
+
+    ckpt = untrained_stage_one(tmp_path / "ckpt", sim_dataset(tmp_path / "dv", episodes=2))
+    out = tmp_path / "eval"
+    run_cli(
+        [
+            "lerobot-eval",
+            f"--policy.path={ckpt}",
+            "--policy.device=cpu",
+            "--env.type=lift",
+            "--env.task=book_insertion",
+            "--env.image_size=32",
+            "--env.episode_length=30",
+            "--eval.n_episodes=2",
+            "--eval.batch_size=2",
+            f"--output_dir={out}",
+        ],
+        cwd=tmp_path,
+    )
+    info = json.loads((out / "eval_info.json").read_text())
+    overall = info["overall"]
+    assert overall["n_episodes"] == 2 and 0.0 <= overall["avg_sum_reward"] <= 1.0  # the mean graded score
+    assert len(list((out / "videos").rglob("*.mp4"))) == 2
