@@ -71,6 +71,12 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         for refresh in ("naive", "incremental"):
             policy.config.refresh = refresh
             out[f"{refresh}_refresh_s"] = median_time(lambda: runtime._refresh(None, i), repeats)
+
+        def first_refresh():  # the chunk's first refresh also computes its adaRMS modulations
+            runtime._chunk_conditions = None
+            runtime._refresh(None, i)
+
+        out["incremental_first_refresh_s"] = median_time(first_refresh, repeats)
     return out
 
 
@@ -113,6 +119,7 @@ def report(label: str, r: dict[str, float]) -> None:
             ("LIFT chunk start (prefix + cached base)", ms(r["lift_chunk_start_s"])),
             ("naive refresh (2H tokens x N steps)", ms(r["naive_refresh_s"])),
             ("incremental refresh (1 token x N steps)", ms(r["incremental_refresh_s"])),
+            ("  the chunk's first (+ adaRMS modulations)", ms(r["incremental_first_refresh_s"])),
             ("ratio full / naive", f"{r['full_over_naive']:9.2f} x"),
             ("ratio full / incremental", f"{r['full_over_incremental']:9.2f} x"),
             ("ratio naive / incremental", f"{r['naive_over_incremental']:9.2f} x"),
@@ -125,7 +132,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--real-repeats", type=int, default=3)
     parser.add_argument("--skip-real", action="store_true")
     parser.add_argument("--layers", type=int, default=None, help="cut both transformers to this depth")

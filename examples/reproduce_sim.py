@@ -47,7 +47,7 @@ def budget(quick: bool) -> dict[str, int]:
     if quick:
         return dict(dv_episodes=6, stage1_steps=60, online=120, per_ckpt=40, push_every=20, steps=80, evals=2)
     return dict(
-        dv_episodes=40, stage1_steps=1500, online=600, per_ckpt=100, push_every=100, steps=700, evals=10
+        dv_episodes=40, stage1_steps=1500, online=1200, per_ckpt=150, push_every=100, steps=1400, evals=20
     )
 
 

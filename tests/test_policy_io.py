@@ -1,6 +1,7 @@
 """Issue 2: round trips, grafting from disk, strict loading, tokenizer, variants, delta indices."""
 
 import json
+import types
 from pathlib import Path
 
 import pytest
@@ -193,10 +194,28 @@ def test_joint_layer_matches_lerobots_two_expert_layer():
         embs, mask, pos, conds, layers=layers, rotary_emb=pwe.paligemma.model.language_model.rotary_emb
     )
     cos, sin = rotary(pwe.paligemma.model.language_model.rotary_emb, pos, torch.float32)
-    got, (k, v) = joint_layer([Stream(e, layer, c) for e, layer, c in zip(embs, layers, conds)], cos, sin, mask)
+    got, (k, v) = joint_layer(
+        [Stream(e, layer, c) for e, layer, c in zip(embs, layers, conds)], cos, sin, mask
+    )
     for a, b in zip(got, expected):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=0)
     assert k.shape == v.shape == (2, 1, 12, 16)
+
+
+@pytest.mark.parametrize("kv_heads", [1, 2, 8])
+def test_grouped_attention_matches_gemmas_eager_attention(kv_heads):
+    from transformers.models.gemma import modeling_gemma
+
+    from lerobot_lift.policy.streams import grouped_attention
+
+    g = torch.Generator().manual_seed(kv_heads)
+    q = torch.randn(2, 8, 5, 16, generator=g)
+    k, v = torch.randn(2, 2, kv_heads, 13, 16, generator=g).unbind(0)
+    mask = torch.where(torch.rand(2, 1, 5, 13, generator=g) < 0.3, -2.3819763e38, 0.0)
+    mask[..., 0] = 0.0  # every query sees at least one key
+    module = types.SimpleNamespace(num_key_value_groups=8 // kv_heads, training=False)
+    expected, _ = modeling_gemma.eager_attention_forward(module, q, k, v, mask, 0.25)
+    torch.testing.assert_close(grouped_attention(q, k, v, mask, 0.25), expected, atol=1e-6, rtol=0)
 
 
 class _Meta:

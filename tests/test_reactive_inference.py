@@ -113,6 +113,38 @@ def test_refresh_never_calls_the_vision_language_model_inside_a_chunk(setup, mon
             h.remove()
 
 
+def test_incremental_refresh_computes_time_modulation_once_per_chunk_and_force_keys_once_per_refresh(setup):
+    """The adaRMS denses depend only on the denoising time, the force keys only on the memory so far."""
+    policy, batch, _, _ = setup
+    reactive = policy.model.paligemma_with_expert.reactive_expert.model
+    block = policy.model.force_cross_attn["0"]
+    calls = {"input_norm": 0, "post_norm": 0, "final_norm": 0, "force_k": 0, "force_q": 0}
+    modules = {
+        "input_norm": reactive.layers[0].input_layernorm.dense,
+        "post_norm": reactive.layers[0].post_attention_layernorm.dense,
+        "final_norm": reactive.norm.dense,
+        "force_k": block.k_proj,
+        "force_q": block.q_proj,
+    }
+    hooks = [
+        m.register_forward_hook(lambda *a, name=name: calls.__setitem__(name, calls[name] + 1))
+        for name, m in modules.items()
+    ]
+    n = policy.config.num_inference_steps
+    try:
+        policy.config.refresh = "incremental"
+        for _chunk in range(2):
+            calls.update({k: 0 for k in calls})
+            _rollout(policy, batch, batch["observation.wrench"])
+            assert calls["input_norm"] == calls["post_norm"] == calls["final_norm"] == n
+            # r_0..r_{L-1} read no force, so they skip the cross attention (its update is exactly zero).
+            assert calls["force_k"] == H - L
+            assert calls["force_q"] == (H - L) * n
+    finally:
+        for h in hooks:
+            h.remove()
+
+
 @pytest.mark.parametrize("j", [0, 3, 6])
 def test_force_spike_changes_executed_actions_from_j_plus_latency_on(setup, j):
     policy, batch, _, _ = setup

@@ -33,7 +33,7 @@ def staging_path(root: Path, name: str) -> Path:
     return staging_dir(root) / f"{uuid.uuid4().hex}-{name}"
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
     with contextlib.suppress(OSError):  # not every filesystem allows opening a directory
         fd = os.open(path, os.O_RDONLY)
         try:
@@ -42,7 +42,7 @@ def _fsync_dir(path: Path) -> None:
             os.close(fd)
 
 
-def _fsync_file(path: Path) -> None:
+def fsync_file(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -54,10 +54,10 @@ def publish(src: Path, dst: Path, durable: bool = True) -> None:
     """Atomically move a finished file ``src`` to ``dst`` (replacing it), optionally fsync'd first."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     if durable:
-        _fsync_file(src)
+        fsync_file(src)
     os.replace(src, dst)
     if durable:
-        _fsync_dir(dst.parent)
+        fsync_dir(dst.parent)
 
 
 def write_bytes(root: Path, dst: Path, data: bytes, durable: bool = True) -> None:
@@ -70,12 +70,16 @@ def write_json(root: Path, dst: Path, obj: Any, durable: bool = True) -> None:
     write_bytes(root, dst, json.dumps(obj, indent=4, ensure_ascii=False).encode(), durable)
 
 
-def write_json_beside(dst: Path, obj: Any) -> None:
-    """Atomically write ``obj`` to ``dst`` outside a dataset, staging it in the same directory."""
+def write_text_beside(dst: Path, text: str, durable: bool = False) -> None:
+    """Atomically write ``text`` to ``dst`` outside a dataset, staging it in the same directory."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
-    tmp.write_text(json.dumps(obj, indent=4))
-    os.replace(tmp, dst)
+    tmp.write_text(text)
+    publish(tmp, dst, durable)
+
+
+def write_json_beside(dst: Path, obj: Any, durable: bool = False) -> None:
+    write_text_beside(dst, json.dumps(obj, indent=4), durable)
 
 
 def write_parquet(root: Path, dst: Path, table: pa.Table, durable: bool = True) -> None:

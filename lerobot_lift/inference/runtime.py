@@ -27,6 +27,7 @@ from torch import Tensor
 
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs
 from lerobot_lift.policy.modeling_lift import ForceMemory, PrefixCache, euler_times
+from lerobot_lift.policy.streams import TimeCondition
 
 
 @dataclass
@@ -68,6 +69,7 @@ class ReactiveRuntime:
         self.state: ChunkState | None = None
         self._executor: ThreadPoolExecutor | None = None
         self._pending: dict[int, Future] = {}
+        self._chunk_conditions: list[TimeCondition] | None = None
         # Counters for tests and benchmarks.
         self.chunks_started = 0
         self.refreshes = 0
@@ -75,6 +77,7 @@ class ReactiveRuntime:
     # ----- lifecycle ----------------------------------------------------------------------------------
     def reset(self, env_indices: list[int] | None = None) -> None:
         self._drain()
+        self._chunk_conditions = None
         if self.state is None:
             return
         if env_indices is None:
@@ -161,6 +164,7 @@ class ReactiveRuntime:
     def _start_chunk(self, batch: dict, idx: Tensor | None, bsz: int) -> None:
         """Prefix KV, noise, empty force history and the full base stream, for envs ``idx`` (None: all)."""
         self._drain()
+        self._chunk_conditions = None  # recomputed lazily: the weights may have changed between chunks
         sub = batch if idx is None else _batch_subset(batch, idx, bsz)
         prefix = self.model.encode_prefix(*self.policy._prefix_inputs(sub))
         n = prefix.pad.shape[0]
@@ -256,20 +260,33 @@ class ReactiveRuntime:
         self._store_action(idx, i, action)
         return action
 
+    def _conditions(self, device: torch.device) -> list[TimeCondition]:
+        """The reactive stream's adaRMS conditions per denoising step, memoised for the chunk."""
+        if self._chunk_conditions is None:
+            times = euler_times(self.config.num_inference_steps)
+            self._chunk_conditions = [self.model.reactive_condition(t, device) for t in times]
+        return self._chunk_conditions
+
     def _refresh_incremental(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
         st = self.state
         prefix = self._prefix(idx)
-        mem = self._memory_for_token(idx, i, memory)
+        if self.config.force_mode == "reactive" and i < self.config.latency_offset:
+            crosses = self.model.reactive_crosses(None)  # nothing admissible: the update is exactly zero
+        else:  # force keys/values once per refresh, shared by the N denoising steps
+            crosses = self.model.reactive_crosses(self._memory_for_token(idx, i, memory))
         x_tok = _take(st.reactive_noise, idx)[:, i : i + 1]
         dt = -1.0 / self.config.num_inference_steps
-        for step, time in enumerate(euler_times(self.config.num_inference_steps)):
+        conditions = self._conditions(x_tok.device)
+        for step, condition in enumerate(conditions):
             base_k = _take(st.base_k[step], idx, 1)
             base_v = _take(st.base_v[step], idx, 1)
             base_kv = list(zip(base_k.unbind(0), base_v.unbind(0), strict=True))
             react_k = _take(st.react_k[step], idx, 1)[:, :, :, :i]
             react_v = _take(st.react_v[step], idx, 1)[:, :, :, :i]
             reactive_kv = list(zip(react_k.unbind(0), react_v.unbind(0), strict=True))
-            v_t, kvs = self.model.velocity_reactive_token(prefix, base_kv, reactive_kv, x_tok, i, time, mem)
+            v_t, kvs = self.model.velocity_reactive_token(
+                prefix, base_kv, reactive_kv, x_tok, i, condition, crosses
+            )
             new_k = torch.stack([k[:, :, 0] for k, _ in kvs])  # (depth, B_idx, kv, hd)
             new_v = torch.stack([v[:, :, 0] for _, v in kvs])
             if idx is None:

@@ -20,6 +20,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from lerobot_lift.data.fsutil import fsync_dir, fsync_file, write_text_beside
+
 MANIFEST = "manifest.json"
 LATEST = "LATEST"
 
@@ -30,24 +32,6 @@ def _sha256(path: Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path.parent)
 
 
 @dataclass(frozen=True)
@@ -84,19 +68,18 @@ class CheckpointChannel:
         shutil.copytree(src, model_dir)
         files = {}
         for path in sorted(p for p in model_dir.rglob("*") if p.is_file()):
-            with open(path, "rb") as f:
-                os.fsync(f.fileno())
+            fsync_file(path)
             files[str(path.relative_to(tmp))] = {"size": path.stat().st_size, "sha256": _sha256(path)}
         manifest = {"step": step, "published_at": time.time(), "files": files}
-        _write_atomic(tmp / MANIFEST, json.dumps(manifest, indent=1))
+        write_text_beside(tmp / MANIFEST, json.dumps(manifest, indent=1), durable=True)
         os.rename(tmp, final)
-        _fsync_dir(self.root)
+        fsync_dir(self.root)
         self._point_latest(final)
         self.prune(keep)
         return PublishedCheckpoint(step, final / "pretrained_model", manifest["published_at"])
 
     def _point_latest(self, ckpt_dir: Path) -> None:
-        _write_atomic(self.root / LATEST, ckpt_dir.name)
+        write_text_beside(self.root / LATEST, ckpt_dir.name, durable=True)
 
     def verify(self, ckpt_dir: str | Path) -> PublishedCheckpoint | None:
         """The checkpoint if its manifest is present and every file matches it, else None."""

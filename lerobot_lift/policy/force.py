@@ -58,19 +58,28 @@ class ForceCrossAttention(nn.Module):
         self.o_proj = nn.Linear(width, width, bias=False)
         nn.init.zeros_(self.o_proj.weight)
 
-    def forward(self, hidden: Tensor, memory: Tensor, allowed: Tensor) -> Tensor:
-        """hidden (B, T, W), memory (B, M, D), allowed (B, T, M) bool -> hidden + update."""
-        dtype = hidden.dtype
-        bsz, t, _ = hidden.shape
-        m = memory.shape[1]
-        x, _ = self.norm(hidden.to(self.q_proj.weight.dtype))
-        q = self.q_proj(x).view(bsz, t, self.num_heads, self.head_dim).transpose(1, 2)
+    def memory_kv(self, memory: Tensor) -> tuple[Tensor, Tensor]:
+        """Keys and values of memory (B, M, D), (B, heads, M, head_dim): reusable while the memory is."""
+        bsz, m = memory.shape[:2]
         mem = memory.to(self.k_proj.weight.dtype)
         k = self.k_proj(mem).view(bsz, m, self.num_heads, self.head_dim).transpose(1, 2)
         v = self.v_proj(mem).view(bsz, m, self.num_heads, self.head_dim).transpose(1, 2)
+        return k, v
+
+    def attend(self, hidden: Tensor, kv: tuple[Tensor, Tensor], allowed: Tensor) -> Tensor:
+        """hidden (B, T, W), ``memory_kv`` output, allowed (B, T, M) bool -> hidden + update."""
+        dtype = hidden.dtype
+        bsz, t, _ = hidden.shape
+        k, v = kv
+        x, _ = self.norm(hidden.to(self.q_proj.weight.dtype))
+        q = self.q_proj(x).view(bsz, t, self.num_heads, self.head_dim).transpose(1, 2)
         scores = torch.matmul(q, k.transpose(-1, -2)) * self.head_dim**-0.5
         allowed4 = allowed[:, None, :, :]
         scores = scores.masked_fill(~allowed4, torch.finfo(scores.dtype).min)
         probs = torch.softmax(scores.float(), dim=-1).to(v.dtype) * allowed4.to(v.dtype)
         out = torch.matmul(probs, v).transpose(1, 2).reshape(bsz, t, -1)
         return hidden + self.o_proj(out).to(dtype)
+
+    def forward(self, hidden: Tensor, memory: Tensor, allowed: Tensor) -> Tensor:
+        """hidden (B, T, W), memory (B, M, D), allowed (B, T, M) bool -> hidden + update."""
+        return self.attend(hidden, self.memory_kv(memory), allowed)

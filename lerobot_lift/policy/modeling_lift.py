@@ -34,7 +34,7 @@ from lerobot_lift.policy import masks as M
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask
 from lerobot_lift.policy.inputs import force_inputs, source_ids
-from lerobot_lift.policy.streams import KV, joint_forward, rotary
+from lerobot_lift.policy.streams import KV, TimeCondition, joint_forward, rotary
 
 # Prefixes of the parameters LIFT adds on top of pi0.5.
 LIFT_ONLY_PREFIXES: tuple[str, ...] = (
@@ -111,6 +111,10 @@ class LIFTPytorch(PI05Pytorch):
     # ----- embeddings -------------------------------------------------------------------------------
     def embed_reactive_suffix(self, noisy_actions: Tensor, timestep: Tensor) -> tuple[Tensor, Tensor]:
         """The reactive stream's ``embed_suffix``: its own action projection and adaRMS time condition."""
+        return self.reactive_action_in_proj(noisy_actions), self.reactive_time_cond(timestep)
+
+    def reactive_time_cond(self, timestep: Tensor) -> Tensor:
+        """The reactive expert's adaRMS condition for timestep (B,), as pi0.5's ``embed_suffix``."""
         time_emb = create_sinusoidal_pos_embedding(
             timestep,
             self.reactive_action_in_proj.out_features,
@@ -118,9 +122,13 @@ class LIFTPytorch(PI05Pytorch):
             max_period=self.config.max_period,
             device=timestep.device,
         ).type(dtype=timestep.dtype)
-        action_emb = self.reactive_action_in_proj(noisy_actions)
-        cond = F.silu(self.reactive_time_mlp_out(F.silu(self.reactive_time_mlp_in(time_emb))))
-        return action_emb, cond
+        return F.silu(self.reactive_time_mlp_out(F.silu(self.reactive_time_mlp_in(time_emb))))
+
+    def reactive_condition(self, time: float, device: torch.device) -> TimeCondition:
+        """The reactive stream's condition at one denoising time, memoising its adaRMS modulations."""
+        return TimeCondition(
+            self.reactive_time_cond(torch.full((1,), time, dtype=torch.float32, device=device))
+        )
 
     def _expert_dtype(self) -> torch.dtype:
         return self.paligemma_with_expert.gemma_expert.model.layers[0].self_attn.q_proj.weight.dtype
@@ -163,7 +171,9 @@ class LIFTPytorch(PI05Pytorch):
         if memory is None:
             return crosses
         for key, block in self.force_cross_attn.items():
-            crosses[int(key)] = lambda h, block=block: block(h, memory.memory, memory.allowed)
+            # Keys/values once per call, not per use: the incremental refresh reuses them across steps.
+            kv = block.memory_kv(memory.memory)
+            crosses[int(key)] = lambda h, block=block, kv=kv: block.attend(h, kv, memory.allowed)
         return crosses
 
     # ----- training -----------------------------------------------------------------------------------
@@ -304,17 +314,18 @@ class LIFTPytorch(PI05Pytorch):
         reactive_kv: list[KV],
         x_tok: Tensor,
         index: int,
-        time: float,
-        memory: ForceMemory | None,
+        condition: TimeCondition,
+        crosses: list[Callable[[Tensor], Tensor] | None],
     ) -> tuple[Tensor, list[KV]]:
         """Velocity of reactive token ``index`` alone, reading cached keys/values.
 
         base_kv: the base stream's per-layer KV at this denoising step (all H tokens); reactive_kv: the
         reactive tokens 0..index-1 at this step. Only a_{index+1..} of the base are visible, as in training.
+        condition: ``reactive_condition`` at this step's time; crosses: ``reactive_crosses`` of the
+        token's force memory (both reused across calls).
         """
         bsz = x_tok.shape[0]
-        t = torch.full((bsz,), time, dtype=torch.float32, device=x_tok.device)
-        embs, cond = self.embed_reactive_suffix(x_tok, t)
+        embs = self.reactive_action_in_proj(x_tok)
         pwe = self.paligemma_with_expert
         offsets = torch.sum(prefix.pad, dim=-1)[:, None]
         cos, sin = self._suffix_rotary(offsets + index)
@@ -331,12 +342,12 @@ class LIFTPytorch(PI05Pytorch):
             [pwe.reactive_expert.model.layers],
             [pwe.reactive_expert.model.norm],
             [embs.to(self._expert_dtype())],
-            [cond],
+            [condition],
             cos,
             sin,
             prepare_attention_masks_4d(mask),
             past_kvs=past,
-            crosses=[self.reactive_crosses(memory)],
+            crosses=[crosses],
             collect_kv=True,
         )
         return self.reactive_action_out_proj(outs[0].to(torch.float32)), kvs

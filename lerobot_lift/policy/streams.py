@@ -20,13 +20,52 @@ from transformers.models.gemma import modeling_gemma
 KV = tuple[Tensor, Tensor]
 
 
+class TimeCondition:
+    """A stream's adaRMS condition for one denoising time, with each norm's modulation memoised.
+
+    Every token of a stream shares the time, so ``norm.dense(cond)`` is the same for all the reactive
+    refreshes of a chunk at a given denoising step; the incremental refresh computes it once per chunk
+    instead of once per refresh (the adaRMS denses are about a quarter of gemma_300m's weights). The
+    batch rows of ``cond`` must be equal (one time for the batch). Same math as
+    ``PiGemmaRMSNorm.forward`` with the modulation given.
+    """
+
+    def __init__(self, cond: Tensor):
+        self.cond = cond[:1]
+        self._modulation: dict[nn.Module, Tensor] = {}
+
+    def __call__(self, norm: nn.Module, x: Tensor) -> tuple[Tensor, Tensor | None]:
+        if getattr(norm, "dense", None) is None:
+            return layernorm_forward(norm, x)
+        modulation = self._modulation.get(norm)
+        if modulation is None:
+            modulation = self._modulation[norm] = norm.dense(self.cond)
+        modulation = modulation.expand(x.shape[0], -1)
+        if x.dim() == 3:
+            modulation = modulation.unsqueeze(1)
+        scale, shift, gate = modulation.chunk(3, dim=-1)
+        normed = norm._norm(x) * (1 + scale.float()) + shift.float()
+        return normed.to(x.dtype), gate.to(x.dtype)
+
+    @property
+    def cached_norms(self) -> int:
+        return len(self._modulation)
+
+
+def ada_norm(norm: nn.Module, x: Tensor, cond: Tensor | TimeCondition | None) -> tuple[Tensor, Tensor | None]:
+    """pi0.5's ``layernorm_forward``, or the memoised modulation of a ``TimeCondition``."""
+    if isinstance(cond, TimeCondition):
+        return cond(norm, x)
+    return layernorm_forward(norm, x, cond)
+
+
 @dataclass
 class Stream:
     """One stream's tokens in a layer: hidden (B, T, W), its decoder layer and adaRMS condition."""
 
     hidden: Tensor
     layer: nn.Module
-    cond: Tensor | None = None
+    cond: Tensor | TimeCondition | None = None
     # Residual applied after the self-attention residual, e.g. the force cross attention.
     cross: Callable[[Tensor], Tensor] | None = None
 
@@ -35,6 +74,24 @@ def rotary(rotary_emb: nn.Module, position_ids: Tensor, dtype: torch.dtype) -> t
     """cos/sin for ``position_ids`` (B, T), in ``dtype``."""
     dummy = torch.zeros(1, dtype=dtype, device=position_ids.device)
     return rotary_emb(dummy, position_ids)
+
+
+def grouped_attention(q: Tensor, k: Tensor, v: Tensor, attention_mask: Tensor, scaling: float) -> Tensor:
+    """Gemma's eager attention (float32 softmax, no dropout) without materialising repeated keys/values.
+
+    q (B, H, T, hd); k, v (B, H_kv, S, hd); attention_mask additive (B, 1, T, S). Returns (B, T, H, hd).
+    ``eager_attention_forward`` copies k and v ``H / H_kv`` times (``repeat_kv``); with pi0.5's single KV
+    head and a few query tokens against a long cached prefix, those copies cost more than the attention
+    itself. Grouping the query heads that share a KV head is the same arithmetic (tested against it).
+    """
+    bsz, heads, t, hd = q.shape
+    kv_heads = k.shape[1]
+    rep = heads // kv_heads
+    scores = torch.matmul(q.reshape(bsz, kv_heads, rep * t, hd), k.transpose(2, 3)) * scaling
+    scores = scores.view(bsz, kv_heads, rep, t, -1) + attention_mask[:, :, None]
+    probs = torch.softmax(scores, dim=-1, dtype=torch.float32).to(q.dtype)
+    out = torch.matmul(probs.view(bsz, kv_heads, rep * t, -1), v)
+    return out.view(bsz, heads, t, hd).transpose(1, 2).contiguous()
 
 
 def joint_layer(
@@ -51,7 +108,7 @@ def joint_layer(
     """
     queries, keys, values, gates = [], [], [], []
     for s in streams:
-        hidden, gate = layernorm_forward(s.layer.input_layernorm, s.hidden, s.cond)
+        hidden, gate = ada_norm(s.layer.input_layernorm, s.hidden, s.cond)
         gates.append(gate)
         attn = s.layer.self_attn
         shape = (*hidden.shape[:-1], -1, attn.head_dim)
@@ -67,8 +124,7 @@ def joint_layer(
         k = torch.cat([past_kv[0].to(k.dtype), k], dim=2)
         v = torch.cat([past_kv[1].to(v.dtype), v], dim=2)
 
-    first = streams[0].layer.self_attn
-    att, _ = modeling_gemma.eager_attention_forward(first, q, k, v, attention_mask, first.scaling)
+    att = grouped_attention(q, k, v, attention_mask, streams[0].layer.self_attn.scaling)
     att = att.reshape(att.shape[0], att.shape[1], -1)
 
     outputs = []
@@ -82,7 +138,7 @@ def joint_layer(
         out = _gated_residual(s.hidden, layer.self_attn.o_proj(out), gate)
         if s.cross is not None:
             out = s.cross(out)
-        normed, gate2 = layernorm_forward(layer.post_attention_layernorm, out, s.cond)
+        normed, gate2 = ada_norm(layer.post_attention_layernorm, out, s.cond)
         if layer.mlp.up_proj.weight.dtype == torch.bfloat16:
             normed = normed.to(torch.bfloat16)
         outputs.append(_gated_residual(out, layer.mlp(normed), gate2))
@@ -94,7 +150,7 @@ def joint_forward(
     layer_stacks: Sequence[Sequence[nn.Module]],
     final_norms: Sequence[nn.Module | None],
     hiddens: Sequence[Tensor],
-    conds: Sequence[Tensor | None],
+    conds: Sequence[Tensor | TimeCondition | None],
     cos: Tensor,
     sin: Tensor,
     attention_mask: Tensor,
@@ -130,5 +186,5 @@ def joint_forward(
             kvs.append((result[-2], result[-1]))
     outputs: list[Tensor | None] = []
     for h, norm, cond in zip(hiddens, final_norms, conds, strict=True):
-        outputs.append(None if norm is None else layernorm_forward(norm, h, cond)[0])
+        outputs.append(None if norm is None else ada_norm(norm, h, cond)[0])
     return outputs, kvs
