@@ -34,6 +34,7 @@ from lerobot_lift.online.corrector import Corrector
 logger = logging.getLogger(__name__)
 
 ROLLOUT_LOG = "rollouts.jsonl"
+WEIGHTS_FILE = "model.safetensors"
 
 
 @dataclass
@@ -67,11 +68,66 @@ class PolicyBundle:
         )
         return cls(policy, pre, post, step, str(path))
 
+    def swap_weights(self, path: str | Path, step: int) -> PolicyBundle | None:
+        """This bundle running checkpoint ``path``'s weights, copied in place; None if it cannot be.
+
+        A learner's checkpoints share one config and one set of normaliser stats, so between them only
+        ``model.safetensors`` changes: copying the weights into the running policy skips rebuilding the
+        model, the config parse and the processors (about 6x faster at the tiny size). Any other file
+        differing from the running checkpoint's means a whole ``load``.
+        """
+        new = Path(path)
+        if not _same_except_weights(new, Path(self.source)):
+            return None
+        load_weights_in_place(self.policy, new / WEIGHTS_FILE)
+        return PolicyBundle(self.policy, self.preprocessor, self.postprocessor, step, str(new))
+
     @torch.no_grad()
     def act(self, observation: dict, task: str) -> np.ndarray:
         batch = self.preprocessor(observation_to_batch(observation, task))
         action = self.postprocessor(self.policy.select_action(batch))
         return action[0].cpu().numpy().astype(np.float32)
+
+
+def _same_except_weights(new: Path, old: Path) -> bool:
+    """Whether two checkpoint directories hold the same config and processor files."""
+    try:  # the old directory may have been pruned from the channel meanwhile
+        names = {f.name for f in new.iterdir() if f.is_file()} - {WEIGHTS_FILE, "train_config.json"}
+        return all((old / n).read_bytes() == (new / n).read_bytes() for n in names)
+    except OSError:
+        return False
+
+
+def load_weights_in_place(policy: torch.nn.Module, weights: str | Path) -> None:
+    """Copy a safetensors state dict into ``policy``, checking every name and shape before any copy.
+
+    A file that does not fit raises ``CheckpointKeyError`` and leaves the running weights untouched.
+    Tied tensors are saved once (safetensors' ``save_model``), so one name per shared storage suffices.
+    """
+    from safetensors.torch import load_file
+
+    from lerobot_lift.policy.grafting import CheckpointKeyError
+
+    state = load_file(str(weights))
+    current = policy.state_dict()
+    unexpected = sorted(k for k in state if k not in current)
+    wrong = sorted(
+        f"{k}: {tuple(v.shape)} in the file, {tuple(current[k].shape)} in the policy"
+        for k, v in state.items()
+        if k in current and v.shape != current[k].shape
+    )
+    shared: dict[int, list[str]] = {}
+    for k, v in current.items():
+        shared.setdefault((v.data_ptr(), tuple(v.shape)) if v.numel() else (id(v), ()), []).append(k)
+    missing = sorted(names[0] for names in shared.values() if not any(n in state for n in names))
+    if unexpected or wrong or missing:
+        raise CheckpointKeyError(
+            f"{weights} does not fit the running policy: missing {missing[:5]}, unexpected "
+            f"{unexpected[:5]}, mismatched shapes {wrong[:5]}"
+        )
+    with torch.no_grad():
+        policy.load_state_dict(state, strict=False)
+    policy.reset()
 
 
 def observation_to_batch(observation: dict, task: str) -> dict[str, Any]:
@@ -237,6 +293,9 @@ class Actor:
         start = time.perf_counter()
         self.loads += 1
         try:
+            swapped = None if self.bundle is None else self.bundle.swap_weights(path, step)
+            if swapped is not None:
+                return swapped
             return PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
         finally:
             self.time_loading_s += time.perf_counter() - start

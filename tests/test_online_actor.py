@@ -1,0 +1,82 @@
+"""Issue 6: the actor's policy swap between rollouts (weights copied in place when only they changed)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import torch
+from lift_test_utils import sim_dataset, untrained_stage_one
+from safetensors.torch import save_file, save_model
+
+from lerobot_lift.online.actor import PolicyBundle
+from lerobot_lift.policy.grafting import CheckpointKeyError
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """a: a tiny stage-one checkpoint; b: the same config and processors with other weights."""
+    root = tmp_path_factory.mktemp("swap")
+    a = untrained_stage_one(root / "a", sim_dataset(root / "dv", episodes=2))
+    b = root / "b"
+    shutil.copytree(a, b)
+    policy = PolicyBundle.load(a, 0).policy
+    torch.manual_seed(1)
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    save_model(policy, str(b / "model.safetensors"))  # what a learner's next checkpoint changes
+    return a, b
+
+
+def _state(policy) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in policy.state_dict().items()}
+
+
+def test_swap_copies_the_weights_in_place_and_equals_a_fresh_load(checkpoints):
+    a, b = checkpoints
+    bundle = PolicyBundle.load(a, 0)
+    before = _state(bundle.policy)
+    swapped = bundle.swap_weights(b, 2)
+    assert swapped is not None and swapped.policy is bundle.policy and swapped.step == 2
+    assert swapped.preprocessor is bundle.preprocessor and swapped.source == str(b)
+    fresh = PolicyBundle.load(b, 2).policy.state_dict()
+    after = swapped.policy.state_dict()
+    assert after.keys() == fresh.keys()
+    assert all(torch.equal(after[k], fresh[k]) for k in fresh)
+    assert any(not torch.equal(after[k], before[k]) for k in before)  # the weights did change
+
+
+def test_a_checkpoint_with_another_config_is_not_swapped_in_place(checkpoints, tmp_path):
+    a, b = checkpoints
+    other = tmp_path / "other"
+    shutil.copytree(b, other)
+    config = json.loads((other / "config.json").read_text())
+    config["latency_offset"] = 2
+    (other / "config.json").write_text(json.dumps(config))
+    bundle = PolicyBundle.load(a, 0)
+    before = _state(bundle.policy)
+    assert bundle.swap_weights(other, 3) is None  # the actor then loads it whole
+    assert all(torch.equal(v, before[k]) for k, v in bundle.policy.state_dict().items())
+
+
+@pytest.mark.parametrize("defect", ["wrong_shape", "missing_key", "unexpected_key"])
+def test_weights_that_do_not_fit_raise_and_leave_the_running_policy_untouched(checkpoints, tmp_path, defect):
+    a, _ = checkpoints
+    bad = tmp_path / "bad"
+    shutil.copytree(a, bad)
+    bundle = PolicyBundle.load(a, 0)
+    before = _state(bundle.policy)
+    state = {k: v.clone().add_(1.0) for k, v in before.items()}
+    key = next(k for k in state if "force_cross_attn" in k and k.endswith("o_proj.weight"))
+    if defect == "wrong_shape":
+        state[key] = torch.zeros(3, 3)
+    elif defect == "missing_key":
+        del state[key]
+    else:
+        state["model.no_such_module.weight"] = torch.zeros(2)
+    save_file(state, str(bad / "model.safetensors"))
+    with pytest.raises(CheckpointKeyError, match="no_such_module" if defect == "unexpected_key" else key):
+        bundle.swap_weights(bad, 5)
+    assert all(torch.equal(v, before[k]) for k, v in bundle.policy.state_dict().items())
