@@ -10,7 +10,7 @@ Pipeline, all with the tiny model and 32 px wrist images:
 2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
 3. stage two, the five variants with the same budget and seeds (presets in configs/dagger/):
    pi0.5 + online DAgger, LIFT single-frame + online DAgger, LIFT offline, pi0.5 offline, LIFT;
-4. every published checkpoint scored with ten rollouts, against the online samples it was trained on;
+4. every published checkpoint scored with twenty rollouts (the paper: ten), against its online samples;
 5. the final LIFT checkpoint under the shifted conditions.
 
 Writes results/<task>_curves.png, results/<task>_summary.md and results/<task>.json. Resumable: finished
@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -187,7 +189,7 @@ def score(path: Path, task: str, overrides: dict[str, Any], n: int, cache: dict,
     return cache[key]
 
 
-def plot(task: str, curves: dict, markers: dict, path: Path) -> None:
+def plot(task: str, curves: dict, markers: dict, path: Path, evals: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -200,7 +202,7 @@ def plot(task: str, curves: dict, markers: dict, path: Path) -> None:
     for name, (x, y) in markers.items():
         ax.scatter([x], [y], marker="*", s=160, zorder=5, label=VARIANTS[name][0] + " (offline)")
     ax.set_xlabel("online samples (#)")
-    ax.set_ylabel("graded score (10 rollouts)")
+    ax.set_ylabel(f"graded score (mean of {evals} rollouts)")
     ax.set_ylim(-0.05, 1.05)
     ax.set_title(f"{task}: score vs online samples (sim, tiny model)")
     ax.grid(alpha=0.3)
@@ -291,15 +293,25 @@ def main() -> None:
         cache_path.write_text(json.dumps(cache, indent=1))
 
     tag = task + ("_quick" if args.quick else "")
-    plot(task, curves, markers, results / f"{tag}_curves.png")
+    plot(task, curves, markers, results / f"{tag}_curves.png", b["evals"])
     table = summary_table(curves, markers)
     gen = "\n".join(f"| {k} | {v:.2f} |" for k, v in generalisation.items())
+    errors = [
+        statistics.stdev(r["scores"]) / math.sqrt(len(r["scores"]))
+        for r in cache.values()
+        if len(r["scores"]) > 1
+    ]
+    noise = (
+        f"Standard error of one checkpoint's score: {statistics.mean(errors):.2f} on average.\n\n"
+        if errors
+        else ""
+    )
     md = (
         f"# {task}: the five variants in sim ({'quick smoke budget' if args.quick else 'full budget'})\n\n"
         f"Budget: {b['online']} online samples, {b['per_ckpt']} per checkpoint, learner push every "
         f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint; D_v {frames_of(data / 'handheld')} "
         f"handheld frames; stage one {b['stage1_steps']} steps. Tiny model (dummy variant), 32 px wrist camera.\n\n"
-        f"![curves]({tag}_curves.png)\n\n{table}\n\n"
+        f"![curves]({tag}_curves.png)\n\n{table}\n\n{noise}"
         + (
             f"## Generalisation of the final LIFT checkpoint\n\n| condition | score |\n| --- | --- |\n{gen}\n\n"
             if gen
