@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 import torch
 from lift_test_utils import sim_dataset, untrained_stage_one
@@ -80,3 +81,24 @@ def test_weights_that_do_not_fit_raise_and_leave_the_running_policy_untouched(ch
     with pytest.raises(CheckpointKeyError, match="no_such_module" if defect == "unexpected_key" else key):
         bundle.swap_weights(bad, 5)
     assert all(torch.equal(v, before[k]) for k, v in bundle.policy.state_dict().items())
+
+
+def test_evaluation_repeats_exactly_and_leaves_the_global_rng_alone(checkpoints):
+    """Common random numbers: the same checkpoint acts and scores the same, rollout for rollout."""
+    from lerobot_lift.online.evaluate import evaluate_policy
+
+    bundle = PolicyBundle.load(checkpoints[0], 0)
+    actions: list[list] = []
+    act = bundle.act
+    bundle.act = lambda obs, task: actions[-1].append(act(obs, task)) or actions[-1][-1]
+    torch.manual_seed(123)
+    state = torch.random.get_rng_state()
+    runs = []
+    for _ in range(2):
+        actions.append([])
+        runs.append(evaluate_policy(bundle, "book_insertion", {"image_size": 32}, n_rollouts=2, max_steps=15))
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert len(actions[0]) == len(actions[1]) == sum(runs[0].steps)
+    assert all(np.array_equal(x, y) for x, y in zip(actions[0], actions[1], strict=True))
+    assert runs[0].steps == runs[1].steps and runs[0].scores == runs[1].scores
+    assert not np.array_equal(actions[0][0], actions[0][runs[0].steps[0]])  # rollouts differ (seed + i)

@@ -1,4 +1,4 @@
-"""Evaluating checkpoints in the sim: the paper's protocol of ten autonomous rollouts per checkpoint.
+"""Evaluating checkpoints in the sim: the paper's protocol of autonomous rollouts per checkpoint (ten).
 
 The same loop as the actor without a corrector (reactive inference, no intervention). ``lerobot-eval
 --env.type=lift`` does the same with videos; this in-process version is what the experiment uses to score
@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from lerobot_lift.online.actor import PolicyBundle
 
@@ -50,18 +51,22 @@ def evaluate_policy(
     scores, reasons, steps = [], [], []
     start = time.perf_counter()
     try:
-        for i in range(n_rollouts):
-            obs, info = env.reset(seed=seed + i)
-            bundle.policy.reset()
-            n = 0
-            while True:
-                obs, _, terminated, truncated, info = env.step(bundle.act(obs, text))
-                n += 1
-                if terminated or truncated:
-                    break
-            scores.append(float(info.get("score", 0.0)))
-            reasons.append(str(info.get("reason", "")))
-            steps.append(n)
+        with torch.random.fork_rng():
+            for i in range(n_rollouts):
+                obs, info = env.reset(seed=seed + i)
+                # Rollout i draws the same policy noise for every checkpoint (common random numbers), so two
+                # checkpoints' scores differ by their weights, not by luck, and a rescore repeats exactly.
+                torch.manual_seed(seed + i)
+                bundle.policy.reset()
+                n = 0
+                while True:
+                    obs, _, terminated, truncated, info = env.step(bundle.act(obs, text))
+                    n += 1
+                    if terminated or truncated:
+                        break
+                scores.append(float(info.get("score", 0.0)))
+                reasons.append(str(info.get("reason", "")))
+                steps.append(n)
     finally:
         env.close()
     successes = [r == "success" for r in reasons]
