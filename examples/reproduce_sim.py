@@ -213,13 +213,17 @@ def plot(task: str, curves: dict, markers: dict, path: Path, evals: int) -> None
 
 
 def summary_table(curves: dict, markers: dict) -> str:
-    rows = ["| variant | peak score | samples to reach the peak | final score |", "| --- | --- | --- | --- |"]
+    rows = [
+        "| variant | peak score | samples to reach the peak | final score | mean over the online checkpoints |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for name, pts in curves.items():
         peak = max(y for _, y in pts)
         first = min(x for x, y in pts if y == peak)
-        rows.append(f"| {VARIANTS[name][0]} | {peak:.2f} | {first} | {pts[-1][1]:.2f} |")
+        mean = statistics.mean(y for _, y in pts[1:]) if len(pts) > 1 else pts[0][1]
+        rows.append(f"| {VARIANTS[name][0]} | {peak:.2f} | {first} | {pts[-1][1]:.2f} | {mean:.2f} |")
     for name, (x, y) in markers.items():
-        rows.append(f"| {VARIANTS[name][0]} | {y:.2f} | {x} (offline, same budget) | {y:.2f} |")
+        rows.append(f"| {VARIANTS[name][0]} | {y:.2f} | {x} (offline, same budget) | {y:.2f} | - |")
     return "\n".join(rows)
 
 
@@ -317,7 +321,8 @@ def main() -> None:
             if gen
             else ""
         )
-        + f"Wall time: {(time.time() - start) / 60:.0f} min.\n"
+        + f"Wall time of this invocation: {(time.time() - start) / 60:.0f} min (steps whose outputs existed "
+        "were skipped).\n"
     )
     (results / f"{tag}_summary.md").write_text(md)
     (results / f"{tag}.json").write_text(
