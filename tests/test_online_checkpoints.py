@@ -56,26 +56,29 @@ def test_publisher_killed_mid_copy_leaves_the_previous_checkpoint(tmp_path):
     channel = CheckpointChannel(tmp_path / "ckpts")
     channel.publish(_model_dir(tmp_path, "a"), step=100)
     src = _model_dir(tmp_path, "b", n_files=20)
+    marker = tmp_path / "copying"
+    # The publisher fsyncs each copied file before writing the manifest: slow that down and say when it
+    # starts, so the kill lands deterministically between the copy and the manifest.
     script = textwrap.dedent(
         f"""
-        import shutil, time
-        from lerobot_lift.online.checkpoints import CheckpointChannel
-        real_copy = shutil.copy2
-        def slow_copy(a, b, **kw):
-            real_copy(a, b, **kw)
+        import pathlib, time
+        from lerobot_lift.online import checkpoints
+        real_fsync = checkpoints.fsync_file
+        def slow_fsync(path):
+            real_fsync(path)
+            pathlib.Path({str(marker)!r}).touch()
             time.sleep(0.5)
-        shutil.copy2 = slow_copy
-        CheckpointChannel({str(tmp_path / "ckpts")!r}).publish({str(src)!r}, step=200)
+        checkpoints.fsync_file = slow_fsync
+        checkpoints.CheckpointChannel({str(tmp_path / "ckpts")!r}).publish({str(src)!r}, step=200)
         """
     )
     proc = subprocess.Popen([sys.executable, "-c", script])
-    deadline = time.time() + 60
-    while (
-        not list((tmp_path / "ckpts").glob(".tmp_step_*/pretrained_model/part*")) and time.time() < deadline
-    ):
+    deadline = time.time() + 120
+    while not marker.exists() and time.time() < deadline:
         time.sleep(0.05)
     proc.kill()
     proc.wait()
+    assert marker.exists() and list((tmp_path / "ckpts").glob(".tmp_step_*/pretrained_model/part*"))
     assert channel.latest().step == 100
     # A later publish of the same step (the restarted learner) completes normally.
     assert channel.publish(src, step=200).step == 200
