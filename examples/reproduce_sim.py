@@ -315,7 +315,10 @@ def main() -> None:
         f"Budget: {b['online']} online samples, {b['per_ckpt']} per checkpoint, learner push every "
         f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint; D_v {frames_of(data / 'handheld')} "
         f"handheld frames; stage one {b['stage1_steps']} steps. Tiny model (dummy variant), 32 px wrist camera.\n\n"
-        f"![curves]({tag}_curves.png)\n\n{table}\n\n{noise}"
+        f"![curves]({tag}_curves.png)\n\n"
+        "Points stacked at an online variant's last sample count are the learner's later checkpoints on the "
+        "same data, published before the run ended.\n\n"
+        f"{table}\n\n{noise}"
         + (
             f"## Generalisation of the final LIFT checkpoint\n\n| condition | score |\n| --- | --- |\n{gen}\n\n"
             if gen
