@@ -35,14 +35,18 @@ def _state(policy) -> dict[str, torch.Tensor]:
     return {k: v.clone() for k, v in policy.state_dict().items()}
 
 
-def test_swap_copies_the_weights_in_place_and_equals_a_fresh_load(checkpoints):
+@pytest.mark.parametrize(
+    "overrides", [None, {"force_mode": "none"}], ids=["as_saved", "vision_only_override"]
+)
+def test_swap_copies_the_weights_in_place_and_equals_a_fresh_load(checkpoints, overrides):
+    """Also when the actor overrides the force mode: the swap loads by from_pretrained's rule."""
     a, b = checkpoints
-    bundle = PolicyBundle.load(a, 0)
+    bundle = PolicyBundle.load(a, 0, overrides=overrides)
     before = _state(bundle.policy)
     swapped = bundle.swap_weights(b, 2)
     assert swapped is not None and swapped.policy is bundle.policy and swapped.step == 2
     assert swapped.preprocessor is bundle.preprocessor and swapped.source == str(b)
-    fresh = PolicyBundle.load(b, 2).policy.state_dict()
+    fresh = PolicyBundle.load(b, 2, overrides=overrides).policy.state_dict()
     after = swapped.policy.state_dict()
     assert after.keys() == fresh.keys()
     assert all(torch.equal(after[k], fresh[k]) for k in fresh)

@@ -228,8 +228,13 @@ class ReactiveRuntime:
         memory, st.hidden = self.model.encode_force(frame[:, None], st.valid, st.hidden)
         st.memory[rows, st.index] = memory[:, 0]
 
-    def _memory_for_token(self, idx: Tensor | None, i: int, memory: Tensor) -> ForceMemory:
-        """What token i may read: m_0..m_i known so far, admissible where j <= i - L."""
+    def _memory_for_token(self, idx: Tensor | None, i: int, memory: Tensor) -> ForceMemory | None:
+        """What token i may read: m_0..m_i known so far, admissible where j <= i - L.
+
+        None for i < L: no frame is admissible, so the cross attention's update would be exactly zero.
+        """
+        if i < self.config.latency_offset:
+            return None
         valid = _take(self.state.valid, idx)
         admissible = torch.arange(i + 1, device=memory.device) <= i - self.config.latency_offset
         allowed = admissible[None, None, :] & valid[:, None, None]
@@ -270,10 +275,8 @@ class ReactiveRuntime:
     def _refresh_incremental(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
         st = self.state
         prefix = self._prefix(idx)
-        if self.config.force_mode == "reactive" and i < self.config.latency_offset:
-            crosses = self.model.reactive_crosses(None)  # nothing admissible: the update is exactly zero
-        else:  # force keys/values once per refresh, shared by the N denoising steps
-            crosses = self.model.reactive_crosses(self._memory_for_token(idx, i, memory))
+        # Force keys/values once per refresh, shared by the N denoising steps.
+        crosses = self.model.reactive_crosses(self._memory_for_token(idx, i, memory))
         x_tok = _take(st.reactive_noise, idx)[:, i : i + 1]
         dt = -1.0 / self.config.num_inference_steps
         conditions = self._conditions(x_tok.device)

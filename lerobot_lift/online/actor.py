@@ -16,6 +16,7 @@ or a log line): nothing saved is lost or repeated, and the online sample count i
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -34,7 +35,6 @@ from lerobot_lift.online.corrector import Corrector
 logger = logging.getLogger(__name__)
 
 ROLLOUT_LOG = "rollouts.jsonl"
-WEIGHTS_FILE = "model.safetensors"
 
 
 @dataclass
@@ -46,6 +46,7 @@ class PolicyBundle:
     postprocessor: Any
     step: int
     source: str
+    saved_config: Any = None  # the checkpoint's own config, before overrides: how its weights load
 
     @classmethod
     def load(
@@ -57,6 +58,7 @@ class PolicyBundle:
         from lerobot_lift import LIFTPolicy
 
         config = PreTrainedConfig.from_pretrained(path)
+        saved = copy.deepcopy(config)
         for key, value in (overrides or {}).items():
             setattr(config, key, value)
         config.device = device
@@ -66,7 +68,7 @@ class PolicyBundle:
             pretrained_path=str(path),
             preprocessor_overrides={"device_processor": {"device": device}},
         )
-        return cls(policy, pre, post, step, str(path))
+        return cls(policy, pre, post, step, str(path), saved)
 
     def swap_weights(self, path: str | Path, step: int) -> PolicyBundle | None:
         """This bundle running checkpoint ``path``'s weights, copied in place; None if it cannot be.
@@ -74,13 +76,23 @@ class PolicyBundle:
         A learner's checkpoints share one config and one set of normaliser stats, so between them only
         ``model.safetensors`` changes: copying the weights into the running policy skips rebuilding the
         model, the config parse and the processors (about 6x faster at the tiny size). Any other file
-        differing from the running checkpoint's means a whole ``load``.
+        differing from the running checkpoint's means a whole ``load``. The weights load by the same
+        rule as ``from_pretrained`` (``grafting.load_weights``), which checks every name and shape
+        before copying, so a file that does not fit raises and leaves the running weights untouched.
         """
+        from safetensors.torch import load_file
+
+        from lerobot_lift.policy.grafting import SAFETENSORS_FILE, load_weights
+
         new = Path(path)
-        if not _same_except_weights(new, Path(self.source)):
+        if self.saved_config is None or not _same_except_weights(new, Path(self.source)):
             return None
-        load_weights_in_place(self.policy, new / WEIGHTS_FILE)
-        return PolicyBundle(self.policy, self.preprocessor, self.postprocessor, step, str(new))
+        with torch.no_grad():
+            load_weights(self.policy, self.saved_config, load_file(str(new / SAFETENSORS_FILE)))
+        self.policy.reset()
+        return PolicyBundle(
+            self.policy, self.preprocessor, self.postprocessor, step, str(new), self.saved_config
+        )
 
     @torch.no_grad()
     def act(self, observation: dict, task: str) -> np.ndarray:
@@ -91,43 +103,15 @@ class PolicyBundle:
 
 def _same_except_weights(new: Path, old: Path) -> bool:
     """Whether two checkpoint directories hold the same config and processor files."""
+    from lerobot.configs.train import TRAIN_CONFIG_NAME
+
+    from lerobot_lift.policy.grafting import SAFETENSORS_FILE
+
     try:  # the old directory may have been pruned from the channel meanwhile
-        names = {f.name for f in new.iterdir() if f.is_file()} - {WEIGHTS_FILE, "train_config.json"}
+        names = {f.name for f in new.iterdir() if f.is_file()} - {SAFETENSORS_FILE, TRAIN_CONFIG_NAME}
         return all((old / n).read_bytes() == (new / n).read_bytes() for n in names)
     except OSError:
         return False
-
-
-def load_weights_in_place(policy: torch.nn.Module, weights: str | Path) -> None:
-    """Copy a safetensors state dict into ``policy``, checking every name and shape before any copy.
-
-    A file that does not fit raises ``CheckpointKeyError`` and leaves the running weights untouched.
-    Tied tensors are saved once (safetensors' ``save_model``), so one name per shared storage suffices.
-    """
-    from safetensors.torch import load_file
-
-    from lerobot_lift.policy.grafting import CheckpointKeyError
-
-    state = load_file(str(weights))
-    current = policy.state_dict()
-    unexpected = sorted(k for k in state if k not in current)
-    wrong = sorted(
-        f"{k}: {tuple(v.shape)} in the file, {tuple(current[k].shape)} in the policy"
-        for k, v in state.items()
-        if k in current and v.shape != current[k].shape
-    )
-    shared: dict[int, list[str]] = {}
-    for k, v in current.items():
-        shared.setdefault((v.data_ptr(), tuple(v.shape)) if v.numel() else (id(v), ()), []).append(k)
-    missing = sorted(names[0] for names in shared.values() if not any(n in state for n in names))
-    if unexpected or wrong or missing:
-        raise CheckpointKeyError(
-            f"{weights} does not fit the running policy: missing {missing[:5]}, unexpected "
-            f"{unexpected[:5]}, mismatched shapes {wrong[:5]}"
-        )
-    with torch.no_grad():
-        policy.load_state_dict(state, strict=False)
-    policy.reset()
 
 
 def observation_to_batch(observation: dict, task: str) -> dict[str, Any]:

@@ -156,6 +156,26 @@ def graft(cls, pi05: PI05Policy | str | Path, **overrides: Any):
     return policy.to(next(pi05.parameters()).device)
 
 
+def load_weights(policy, saved: PreTrainedConfig, weights: Mapping[str, Tensor]) -> None:
+    """Load weights saved under config ``saved`` into ``policy``: strictly, or grafted when force modes differ.
+
+    The one rule for ``from_pretrained`` and for swapping a running policy's weights in place.
+    """
+    if saved.type == "pi05":
+        load_pi05_weights(policy, weights)
+    elif policy.config.force_mode == "none" and saved.force_mode != "none":
+        # A vision-only run from a LIFT checkpoint: its pi0.5 part, without the reactive modules.
+        from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
+
+        logging.info("force_mode='none': the checkpoint's reactive expert and force path are not loaded")
+        load_state_dict_strict(policy, weights, ignore_unexpected_prefixes=LIFT_ONLY_PREFIXES)
+    elif policy.config.uses_force and saved.force_mode == "none":
+        # A vision-only LIFT checkpoint is a pi0.5: graft the reactive expert onto it.
+        load_pi05_weights(policy, weights)
+    else:
+        load_state_dict_strict(policy, weights)
+
+
 def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **kwargs: Any):
     """``LIFTPolicy.from_pretrained``: a ``lift`` checkpoint strictly, or a ``pi05`` one grafted."""
     revision = kwargs.get("revision")
@@ -171,23 +191,10 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
                 if getattr(config, name) != getattr(saved, name):
                     logging.info("Grafting: %s=%r taken from the pi05 checkpoint", name, getattr(saved, name))
                     setattr(config, name, getattr(saved, name))
-        policy = cls(config)
-        load_pi05_weights(policy, weights)
-    elif saved.type == "lift":
-        policy = cls(config if config is not None else saved)
-        if policy.config.force_mode == "none" and saved.force_mode != "none":
-            # A vision-only run from a LIFT checkpoint: its pi0.5 part, without the reactive modules.
-            from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
-
-            logging.info("force_mode='none': the checkpoint's reactive expert and force path are not loaded")
-            load_state_dict_strict(policy, weights, ignore_unexpected_prefixes=LIFT_ONLY_PREFIXES)
-        elif policy.config.uses_force and saved.force_mode == "none":
-            # A vision-only LIFT checkpoint is a pi0.5: graft the reactive expert onto it.
-            load_pi05_weights(policy, weights)
-        else:
-            load_state_dict_strict(policy, weights)
-    else:
+    elif saved.type != "lift":
         raise ValueError(f"'{path}' is a '{saved.type}' checkpoint; LIFT loads 'lift' or 'pi05' checkpoints")
+    policy = cls(config if config is not None else saved)
+    load_weights(policy, saved, weights)
     policy.to(policy.config.device)
     policy.eval()
     return policy

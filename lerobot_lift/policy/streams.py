@@ -47,10 +47,6 @@ class TimeCondition:
         normed = norm._norm(x) * (1 + scale.float()) + shift.float()
         return normed.to(x.dtype), gate.to(x.dtype)
 
-    @property
-    def cached_norms(self) -> int:
-        return len(self._modulation)
-
 
 def ada_norm(norm: nn.Module, x: Tensor, cond: Tensor | TimeCondition | None) -> tuple[Tensor, Tensor | None]:
     """pi0.5's ``layernorm_forward``, or the memoised modulation of a ``TimeCondition``."""
