@@ -70,6 +70,19 @@ def _dagger(config: Path, *args: str, timeout: int = 600) -> subprocess.Complete
     )
 
 
+def _learner(config: Path) -> subprocess.CompletedProcess:
+    """The learner alone, to completion."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
 def _online_frames(workdir: Path):
     from lerobot.datasets import LeRobotDataset
 
@@ -171,14 +184,7 @@ def test_learner_killed_and_restarted_resumes_from_its_checkpoint(assets, tmp_pa
     os.killpg(first.pid, signal.SIGKILL)
     first.wait()
     resumed_from = int((cfg.learner_dir / "checkpoints" / "last").resolve().name)
-    proc = subprocess.run(
-        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    proc = _learner(config)
     steps = [r["step"] for r in read_jsonl(cfg.learner_trace)]
     assert steps == list(range(1, 46))  # each step once: the killed tail was dropped and redone
     assert resumed_from >= 15 and "Resuming" in proc.stdout + proc.stderr
@@ -243,14 +249,7 @@ def test_learner_w_on_follows_the_adaptive_formula_on_its_logged_losses(assets, 
         learner__extra_args=["--policy.optimizer_lr=1e-3", f"--sampler.window={window}"],
     )
     cfg = DAggerConfig.load(config)
-    proc = subprocess.run(
-        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _learner(config)
     trace = read_jsonl(cfg.learner_trace)
     assert len(trace) == 25
     checked = 0
@@ -278,14 +277,7 @@ def test_each_preset_loads_and_runs_one_learner_step(assets, tmp_path, preset):
         from lerobot_lift.online.cli import ensure_online_dataset
 
         ensure_online_dataset(cfg)
-    proc = subprocess.run(
-        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    _learner(config)
     latest = CheckpointChannel(cfg.channel_root).latest()
     assert latest is not None and latest.step == 1
     saved = json.loads((latest.path / "config.json").read_text())

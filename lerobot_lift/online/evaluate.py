@@ -1,4 +1,4 @@
-"""Evaluating checkpoints in the sim: the paper's protocol of autonomous rollouts per checkpoint (ten).
+"""Evaluating checkpoints in the sim: autonomous rollouts per checkpoint (the paper's protocol: ten).
 
 The same loop as the actor without a corrector (reactive inference, no intervention). ``lerobot-eval
 --env.type=lift`` does the same with videos; this in-process version is what the experiment uses to score
