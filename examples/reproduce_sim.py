@@ -3,6 +3,8 @@
     .venv/bin/python examples/reproduce_sim.py                         # book_insertion, ~1 hour on 2 CPU cores
     .venv/bin/python examples/reproduce_sim.py --task hanoi_ring
     .venv/bin/python examples/reproduce_sim.py --quick                 # smoke-test budget, a few minutes
+    .venv/bin/python examples/reproduce_sim.py --seed 1                # another training seed
+    .venv/bin/python examples/reproduce_sim.py --aggregate             # pool the seeds in results/
 
 Pipeline, all with the tiny model and 32 px wrist images:
 1. data: scripted-expert episodes -- D_v in the *handheld* embodiment (vision only, has_force = 0), extra
@@ -13,8 +15,13 @@ Pipeline, all with the tiny model and 32 px wrist images:
 4. every published checkpoint scored with twenty rollouts (the paper: ten), against its online samples;
 5. the final LIFT checkpoint under the shifted conditions.
 
-Writes results/<task>_curves.png, results/<task>_summary.md and results/<task>.json. Resumable: finished
-steps are skipped when their outputs exist (delete --out to start over).
+Writes results/<task>_curves.png, results/<task>_summary.md and results/<task>.json (`<task>_seed<S>_*` for
+seed S > 0). Resumable: finished steps are skipped when their outputs exist (delete --out to start over).
+
+`--seed S` is a training seed: it shifts the seeds of stage one, the learners and the actors' rollouts. The
+data (collected with fixed seeds, so identical for every S) and the evaluation episodes stay the same, so
+seeds differ only in training. `--aggregate` pools every seed found in results/ into
+results/<task>_seeds_summary.md and results/<task>_seeds_curves.png.
 """
 
 from __future__ import annotations
@@ -96,7 +103,7 @@ def frames_of(root: Path) -> int:
     return int(json.loads((root / "meta" / "info.json").read_text())["total_frames"])
 
 
-def stage_one(task: str, data: Path, out: Path, steps: int, logs: Path) -> Path:
+def stage_one(task: str, data: Path, out: Path, steps: int, logs: Path, seed: int) -> Path:
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
     if ckpt.exists():
         return ckpt
@@ -109,6 +116,7 @@ def stage_one(task: str, data: Path, out: Path, steps: int, logs: Path) -> Path:
             f"--dataset.root={data / 'handheld'}",
             "--dataset.video_backend=pyav",
             f"--steps={steps}",
+            f"--seed={1000 + seed}",  # lerobot-train's default is 1000
             f"--save_freq={steps}",
             "--batch_size=16",
             "--policy.optimizer_lr=1e-3",
@@ -123,7 +131,9 @@ def stage_one(task: str, data: Path, out: Path, steps: int, logs: Path) -> Path:
     return ckpt
 
 
-def run_variant(name: str, task: str, base: Path, b: dict[str, int], stage1: Path, logs: Path) -> Path:
+def run_variant(
+    name: str, task: str, base: Path, b: dict[str, int], stage1: Path, logs: Path, seed: int
+) -> Path:
     workdir = base / "runs" / name
     data = base / "data"
     sets = {
@@ -140,6 +150,9 @@ def run_variant(name: str, task: str, base: Path, b: dict[str, int], stage1: Pat
         "actor.max_steps": 300,
     }
     preset = json.loads((REPO / "configs" / "dagger" / f"{name}.json").read_text())
+    if seed:  # seed 0 keeps the presets' seeds; rollout seeds stay clear of collection and evaluation ones
+        sets["learner.seed"] = preset["learner"]["seed"] + seed
+        sets["actor.seed"] = preset["actor"]["seed"] + 20_000 * seed
     if preset.get("offline_force_data"):
         kind = "robot_demos" if name == "lift_offline" else "handheld_extra"
         sets["offline_force_data"] = {"repo_id": f"local/{task}_{kind}", "root": str(data / kind)}
@@ -227,6 +240,143 @@ def summary_table(curves: dict, markers: dict) -> str:
     return "\n".join(rows)
 
 
+def _add_wall_time(base: Path, seconds: float) -> float:
+    """Wall time summed over the invocations that built `base` (a resumed run skips finished steps)."""
+    path = base / "wall_time.json"
+    total = (json.loads(path.read_text())["seconds"] if path.exists() else 0.0) + seconds
+    path.write_text(json.dumps({"seconds": total}))
+    return total
+
+
+def _seed_results(tag: str, results: Path) -> dict[int, dict]:
+    found = {}
+    for path in [results / f"{tag}.json", *sorted(results.glob(f"{tag}_seed*.json"))]:
+        if path.exists():
+            data = json.loads(path.read_text())
+            found[int(data.get("seed", 0))] = data
+    return found
+
+
+def _on_grid(pts: list, grid: list[int]) -> list[float]:
+    """A curve (samples, score) with repeated sample counts averaged, interpolated linearly onto `grid`."""
+    import numpy as np
+
+    by_x: dict[int, list[float]] = {}
+    for x, y in pts:
+        by_x.setdefault(int(x), []).append(float(y))
+    xs = sorted(by_x)
+    return [float(v) for v in np.interp(grid, xs, [statistics.mean(by_x[x]) for x in xs])]
+
+
+def _mean_sd(values: list[float]) -> str:
+    if len(values) < 2:
+        return f"{values[0]:.2f}"
+    return f"{statistics.mean(values):.2f} ± {statistics.stdev(values):.2f}"
+
+
+def aggregate(tag: str, results: Path) -> None:
+    """Pool every training seed of one task: per-seed and across-seed statistics, and a plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = _seed_results(tag, results)
+    if not runs:
+        raise SystemExit(
+            f"no results/{tag}.json or results/{tag}_seed*.json in {results}: run the seeds first"
+        )
+    seeds = sorted(runs)
+    online = max(r["budget"]["online"] for r in runs.values())
+    grid = list(range(0, online + 1, max(1, online // 8)))
+    rows = [
+        "| variant | mean over online checkpoints | peak | final | per seed (mean over online checkpoints) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    per_seed_mean: dict[str, dict[int, float]] = {}
+    for k, name in enumerate(VARIANTS):
+        label, is_online = VARIANTS[name]
+        colour = colours[k % len(colours)]
+        if is_online:
+            have = [s for s in seeds if name in runs[s]["curves"]]
+            if not have:
+                continue
+            stats = {
+                s: (
+                    statistics.mean(y for _, y in runs[s]["curves"][name][1:]),
+                    max(y for _, y in runs[s]["curves"][name]),
+                    runs[s]["curves"][name][-1][1],
+                )
+                for s in have
+            }
+            per_seed_mean[name] = {s: v[0] for s, v in stats.items()}
+            cells = [_mean_sd([stats[s][i] for s in have]) for i in range(3)]
+            each = ", ".join(f"seed {s}: {stats[s][0]:.2f}" for s in have)
+            rows.append(f"| {label} | {cells[0]} | {cells[1]} | {cells[2]} | {each} |")
+            curves = [_on_grid(runs[s]["curves"][name], grid) for s in have]
+            for c in curves:
+                ax.plot(grid, c, color=colour, alpha=0.3, linewidth=1)
+            ax.plot(
+                grid,
+                [statistics.mean(v) for v in zip(*curves, strict=True)],
+                color=colour,
+                marker="o",
+                label=f"{label} (mean of {len(have)})",
+            )
+        else:
+            have = [s for s in seeds if name in runs[s]["markers"]]
+            if not have:
+                continue
+            vals = [runs[s]["markers"][name][1] for s in have]
+            each = ", ".join(f"seed {s}: {v:.2f}" for s, v in zip(have, vals, strict=True))
+            rows.append(f"| {label} (offline, same budget) | - | - | {_mean_sd(vals)} | {each} |")
+            ax.scatter([online] * len(vals), vals, color=colour, marker="*", s=90, alpha=0.5)
+            ax.scatter(
+                [online],
+                [statistics.mean(vals)],
+                color=colour,
+                marker="*",
+                s=200,
+                zorder=5,
+                label=f"{label} (offline, mean)",
+            )
+    ax.set_xlabel("online samples (#)")
+    ax.set_ylabel("graded score")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"{tag}: {len(seeds)} training seeds (faint: each seed, bold: their mean)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(results / f"{tag}_seeds_curves.png", dpi=120)
+    plt.close(fig)
+
+    paired = []
+    if "lift" in per_seed_mean:
+        for other in ("pi05_dagger", "lift_single_frame"):
+            common = sorted(set(per_seed_mean["lift"]) & set(per_seed_mean.get(other, {})))
+            if common:
+                diffs = [per_seed_mean["lift"][s] - per_seed_mean[other][s] for s in common]
+                paired.append(
+                    f"- LIFT minus {VARIANTS[other][0]}, mean over online checkpoints, per seed: "
+                    + ", ".join(f"{d:+.2f}" for d in diffs)
+                    + f" (mean {statistics.mean(diffs):+.2f}; LIFT ahead in {sum(d > 0 for d in diffs)} of {len(diffs)})"
+                )
+    evals = sorted({r["budget"]["evals"] for r in runs.values()})
+    md = (
+        f"# {tag}: the five variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
+        f"Per-seed runs: {', '.join(f'[seed {s}]({tag}{f"_seed{s}" if s else ""}_summary.md)' for s in seeds)}. "
+        f"Every seed shares the data and the evaluation episodes ({'/'.join(map(str, evals))} rollouts per "
+        "checkpoint); seeds differ in stage one, the learners and the actors' rollouts. Cells are mean ± "
+        "standard deviation across seeds.\n\n"
+        f"![curves]({tag}_seeds_curves.png)\n\n" + "\n".join(rows) + "\n\n" + "\n".join(paired) + "\n"
+    )
+    (results / f"{tag}_seeds_summary.md").write_text(md)
+    log(f"done: {results / (tag + '_seeds_summary.md')}")
+    print(md)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -236,10 +386,18 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="work directory (default outputs/sim/<task>[_quick])")
     parser.add_argument("--results", default=str(REPO / "results"))
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
+    parser.add_argument("--seed", type=int, default=0, help="training seed (0: the presets' seeds)")
+    parser.add_argument("--aggregate", action="store_true", help="pool the seeds in --results, run nothing")
     args = parser.parse_args()
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0, got {args.seed}")
+    if args.aggregate:
+        aggregate(args.task + ("_quick" if args.quick else ""), Path(args.results))
+        return
     b = budget(args.quick)
     task = args.task
-    base = Path(args.out or REPO / "outputs" / "sim" / (task + ("_quick" if args.quick else "")))
+    tag = task + ("_quick" if args.quick else "") + (f"_seed{args.seed}" if args.seed else "")
+    base = Path(args.out or REPO / "outputs" / "sim" / tag)
     logs = base / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     results = Path(args.results)
@@ -255,7 +413,7 @@ def main() -> None:
     collect(task, "handheld", data / "handheld_extra", f"local/{task}_handheld_extra", extra, 60_000, logs)
 
     log("2/5 stage one (LIFT on D_v, force masked)")
-    stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs)
+    stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, args.seed)
 
     cache_path = base / "scores.json"
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
@@ -264,7 +422,7 @@ def main() -> None:
     for name in args.variants:
         label, online = VARIANTS[name]
         log(f"3/5 {label}")
-        workdir = run_variant(name, task, base, b, stage1, logs)
+        workdir = run_variant(name, task, base, b, stage1, logs, args.seed)
         overrides = json.loads((REPO / "configs" / "dagger" / f"{name}.json").read_text())["policy_overrides"]
         log(f"4/5 scoring {label}")
         s0 = score(stage1, task, overrides, b["evals"], cache, f"{name}@0")
@@ -296,7 +454,7 @@ def main() -> None:
             )["mean_score"]
         cache_path.write_text(json.dumps(cache, indent=1))
 
-    tag = task + ("_quick" if args.quick else "")
+    wall = _add_wall_time(base, time.time() - start)
     plot(task, curves, markers, results / f"{tag}_curves.png", b["evals"])
     table = summary_table(curves, markers)
     gen = "\n".join(f"| {k} | {v:.2f} |" for k, v in generalisation.items())
@@ -311,7 +469,8 @@ def main() -> None:
         else ""
     )
     md = (
-        f"# {task}: the five variants in sim ({'quick smoke budget' if args.quick else 'full budget'})\n\n"
+        f"# {task}: the five variants in sim ({'quick smoke budget' if args.quick else 'full budget'}, "
+        f"training seed {args.seed})\n\n"
         f"Budget: {b['online']} online samples, {b['per_ckpt']} per checkpoint, learner push every "
         f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint; D_v {frames_of(data / 'handheld')} "
         f"handheld frames; stage one {b['stage1_steps']} steps. Tiny model (dummy variant), 32 px wrist camera.\n\n"
@@ -324,14 +483,16 @@ def main() -> None:
             if gen
             else ""
         )
-        + f"Wall time of this invocation: {(time.time() - start) / 60:.0f} min (steps whose outputs existed "
-        "were skipped).\n"
+        + f"Wall time: {wall / 60:.0f} min on this machine, summed over the invocations that built "
+        f"{base.name}.\n"
     )
     (results / f"{tag}_summary.md").write_text(md)
     (results / f"{tag}.json").write_text(
         json.dumps(
             {
                 "budget": b,
+                "seed": args.seed,
+                "wall_minutes": round(wall / 60, 1),
                 "curves": curves,
                 "markers": markers,
                 "generalisation": generalisation,

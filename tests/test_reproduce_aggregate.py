@@ -1,0 +1,72 @@
+"""examples/reproduce_sim.py --aggregate: pooling training seeds, checked against numbers worked by hand."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "reproduce_sim.py"
+
+
+@pytest.fixture(scope="module")
+def reproduce():
+    spec = importlib.util.spec_from_file_location("reproduce_sim", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(seed: int, lift: list, pi05: list, offline: float) -> dict:
+    return {
+        "budget": {"online": 400, "evals": 20},
+        "seed": seed,
+        "curves": {"lift": lift, "pi05_dagger": pi05},
+        "markers": {"lift_offline": [400, offline]},
+        "generalisation": {},
+        "scores": {},
+    }
+
+
+def test_on_grid_averages_repeated_counts_and_interpolates(reproduce):
+    # Two checkpoints at 200 samples (0.4 and 0.6) average to 0.5; 100 lies halfway between 0.0 and 0.5.
+    pts = [(0, 0.0), (200, 0.4), (200, 0.6), (400, 1.0)]
+    assert reproduce._on_grid(pts, [0, 100, 200, 300, 400]) == pytest.approx([0.0, 0.25, 0.5, 0.75, 1.0])
+
+
+def test_aggregate_pools_seeds(tmp_path, reproduce):
+    # Seed 0 is the legacy file without a "seed" field; seed 1 the `_seed1` file.
+    seed0 = _run(0, [(0, 0.1), (200, 0.5), (400, 0.7)], [(0, 0.1), (200, 0.2), (400, 0.4)], 0.5)
+    del seed0["seed"]
+    (tmp_path / "book_insertion.json").write_text(json.dumps(seed0))
+    seed1 = _run(1, [(0, 0.2), (200, 0.3), (400, 0.3)], [(0, 0.2), (200, 0.4), (400, 0.4)], 0.3)
+    (tmp_path / "book_insertion_seed1.json").write_text(json.dumps(seed1))
+
+    reproduce.aggregate("book_insertion", tmp_path)
+    md = (tmp_path / "book_insertion_seeds_summary.md").read_text()
+    assert (tmp_path / "book_insertion_seeds_curves.png").stat().st_size > 0
+    # LIFT, mean over the online checkpoints (the step-0 point excluded): seed 0 (0.5 + 0.7) / 2 = 0.6,
+    # seed 1 0.3; across seeds 0.45 with sample sd |0.6 - 0.3| / sqrt(2) = 0.21.
+    assert "| LIFT | 0.45 ± 0.21 | 0.50 ± 0.28 | 0.50 ± 0.28 | seed 0: 0.60, seed 1: 0.30 |" in md
+    # pi0.5 DAgger: seeds 0.3 and 0.4; LIFT minus it per seed: +0.30 and -0.10, mean +0.10, ahead once.
+    assert "seed 0: 0.30, seed 1: 0.40" in md
+    assert "+0.30, -0.10 (mean +0.10; LIFT ahead in 1 of 2)" in md
+    # Offline marker: 0.5 and 0.3 -> 0.40 ± 0.14.
+    assert "| 0.40 ± 0.14 | seed 0: 0.50, seed 1: 0.30 |" in md
+
+
+def test_aggregate_without_results_names_what_is_missing(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--aggregate", f"--results={tmp_path}"], capture_output=True, text=True
+    )
+    assert proc.returncode != 0
+    assert "book_insertion_seed*.json" in proc.stderr
+
+
+def test_negative_seed_is_refused(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--seed=-1", f"--results={tmp_path}"], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and "--seed must be >= 0, got -1" in proc.stderr
