@@ -8,7 +8,10 @@ Same size, same batch, side by side in one run. The tiny size trains (forward + 
 at pi0.5's real shapes (gemma_2b + gemma_300m, 224px, H = 10) this 2-core CPU gives a forward-only,
 no-grad figure. Parameter counts at full size come from models built on the meta device (no memory).
 Step memory: weights + gradients + AdamW state + the activations autograd saves for backward (counted
-exactly with saved-tensor hooks).
+exactly with saved-tensor hooks). At the real shapes the step is too big to run here, so it is counted
+exactly at 1, 2 and 3 layers (real widths, batch 1, bf16) and extrapolated to 18: every layer holds the same
+weights and saves the same tensors, so each term is affine in depth (checked on the three depths, and the
+extrapolated parameter count against the full-depth model built on the meta device).
 """
 
 from __future__ import annotations
@@ -122,22 +125,24 @@ def param_counts(kwargs: dict[str, Any]) -> dict[str, int]:
 def step_memory(kind: str, kwargs: dict[str, Any], bsz: int) -> dict[str, int]:
     """Bytes a training step holds at its peak: weights, gradients, AdamW state, activations saved for backward.
 
-    Activations are counted exactly with autograd's saved-tensor hooks (unique storages), which on a CPU
+    Activations are counted exactly with autograd's saved-tensor hooks (unique storages other than the
+    parameters', which autograd saves for the weight gradients but which are already counted), which on a CPU
     is more telling than process RSS (dominated by the libraries at this size).
     """
     torch.manual_seed(0)
     policy = _build(kind, kwargs).train()
     batch = _batch(policy, bsz, kwargs["device"])
     seen: dict[int, int] = {}
+    weights_at = {p.untyped_storage().data_ptr() for p in policy.parameters()}  # counted as weights
 
     def pack(t: torch.Tensor):
         storage = t.untyped_storage()
-        seen.setdefault(storage.data_ptr(), storage.nbytes())
+        if storage.data_ptr() not in weights_at:
+            seen.setdefault(storage.data_ptr(), storage.nbytes())
         return t
 
     with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
-        loss, _ = policy.forward(batch)
-    loss.backward()
+        policy.forward(batch)  # what backward needs is saved here; gradients are sized from the parameters
     trainable = [p for p in policy.parameters() if p.requires_grad]
     weights = sum(p.numel() * p.element_size() for p in policy.parameters())
     grads = sum(p.numel() * p.element_size() for p in trainable)
@@ -148,6 +153,28 @@ def step_memory(kind: str, kwargs: dict[str, Any], bsz: int) -> dict[str, int]:
         "activations": sum(seen.values()),
         "total": weights + 3 * grads + sum(seen.values()),
     }
+
+
+def real_step_memory(kind: str, device: str, depth: int = 18) -> dict[str, Any]:
+    """Training-step bytes at pi0.5's real shapes, from exact counts at depths 1-3 extrapolated to `depth`."""
+    counts = {}
+    for d in (1, 2, 3):
+        counts[d] = {**step_memory(kind, _kwargs(True, d, device), 1), "params": _num_params(kind, d, device)}
+        gc.collect()
+    out: dict[str, Any] = {}
+    for key in ("weights", "grads", "adamw_state", "activations", "params"):
+        slope = counts[2][key] - counts[1][key]
+        if counts[3][key] - counts[2][key] != slope:
+            raise RuntimeError(f"{kind} {key} is not affine in depth: {[counts[d][key] for d in (1, 2, 3)]}")
+        out[key] = counts[1][key] + (depth - 1) * slope
+    out["total"] = out["weights"] + out["grads"] + out["adamw_state"] + out["activations"]
+    return out
+
+
+def _num_params(kind: str, layers: int, device: str) -> int:
+    with torch.device("meta"), mock.patch.object(torch.nn.Module, "to", lambda self, *a, **k: self):
+        policy = _build(kind, {**_kwargs(True, layers, device), "device": "cpu"})
+    return sum(p.numel() for p in policy.parameters())
 
 
 def main() -> None:
@@ -204,12 +231,23 @@ def main() -> None:
         f_pi05 = median_time(_forward_fn("pi05", real, 1), 3)
         gc.collect()
         f_lift = median_time(_forward_fn("lift", real, 1), 3)
+        gc.collect()
+        mem_real = {kind: real_step_memory(kind, device) for kind in ("pi05", "lift")}
+        for kind in ("pi05", "lift"):
+            if mem_real[kind].pop("params") != params[kind]:
+                raise RuntimeError(
+                    f"{kind}: depth extrapolation disagrees with the full-depth parameter count"
+                )
         res["real"] = {
             "label": label,
             "pi05_forward_s": f_pi05,
             "lift_forward_s": f_lift,
             "ratio": f_lift / f_pi05,
             "params_full_depth": params,
+            "step_bytes_full_depth": {
+                "label": "training step at 18 layers, batch 1, bf16, from exact counts at 1-3 layers",
+                **mem_real,
+            },
         }
         print_table(
             label + f", {res['device']}",
@@ -224,6 +262,15 @@ def main() -> None:
                 (
                     "added by LIFT",
                     f"{params['lift_added'] / 1e6:.1f} M ({params['lift_added'] / params['pi05']:.1%})",
+                ),
+                (
+                    "train step memory, 18 layers, batch 1 (extrapolated) pi05 / lift",
+                    f"{mem_real['pi05']['total'] / 2**30:.2f} GiB / {mem_real['lift']['total'] / 2**30:.2f} GiB",
+                ),
+                (
+                    "  of which activations",
+                    f"{mem_real['pi05']['activations'] / 2**30:.2f} GiB / "
+                    f"{mem_real['lift']['activations'] / 2**30:.2f} GiB",
                 ),
             ],
         )
