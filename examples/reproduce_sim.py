@@ -274,6 +274,39 @@ def _mean_sd(values: list[float]) -> str:
     return f"{statistics.mean(values):.2f} ± {statistics.stdev(values):.2f}"
 
 
+def _outcomes_table(runs: dict[int, dict], early: int = 5) -> str:
+    """How rollouts ended, per variant, pooled over seeds: online checkpoints (step > 0), or offline finals."""
+    counts: dict[str, dict[str, int]] = {}
+    early_sides: dict[str, int] = {}
+    for run in runs.values():
+        for key, res in run["scores"].items():
+            name, _, at = key.partition("@")
+            if name not in VARIANTS or not (at == "final" or (at.isdigit() and int(at) > 0)):
+                continue
+            c = counts.setdefault(name, {})
+            for reason, steps in zip(res.get("reasons", []), res.get("steps", []), strict=True):
+                c[reason] = c.get(reason, 0) + 1
+                if reason == "side_collision" and steps <= early:
+                    early_sides[name] = early_sides.get(name, 0) + 1
+    if not counts:
+        return ""
+    reasons = sorted({r for c in counts.values() for r in c}, key=lambda r: (r != "success", r))
+    rows = [
+        "| variant | rollouts | " + " | ".join(reasons) + f" | side collisions by step {early} |",
+        "| --- | --- |" + " --- |" * (len(reasons) + 1),
+    ]
+    for name in (n for n in VARIANTS if n in counts):
+        c = counts[name]
+        n = sum(c.values())
+        cells = " | ".join(f"{c.get(r, 0) / n:.0%}" for r in reasons)
+        rows.append(f"| {VARIANTS[name][0]} | {n} | {cells} | {early_sides.get(name, 0) / n:.0%} |")
+    return (
+        "\n## How the rollouts ended (all seeds, online checkpoints or offline finals)\n\n"
+        + "\n".join(rows)
+        + "\n"
+    )
+
+
 def aggregate(tag: str, results: Path) -> None:
     """Pool every training seed of one task: per-seed and across-seed statistics, and a plot."""
     import matplotlib
@@ -370,7 +403,12 @@ def aggregate(tag: str, results: Path) -> None:
         f"Every seed shares the data and the evaluation episodes ({'/'.join(map(str, evals))} rollouts per "
         "checkpoint); seeds differ in stage one, the learners and the actors' rollouts. Cells are mean ± "
         "standard deviation across seeds.\n\n"
-        f"![curves]({tag}_seeds_curves.png)\n\n" + "\n".join(rows) + "\n\n" + "\n".join(paired) + "\n"
+        f"![curves]({tag}_seeds_curves.png)\n\n"
+        + "\n".join(rows)
+        + "\n\n"
+        + "\n".join(paired)
+        + "\n"
+        + _outcomes_table(runs)
     )
     (results / f"{tag}_seeds_summary.md").write_text(md)
     log(f"done: {results / (tag + '_seeds_summary.md')}")

@@ -40,8 +40,13 @@ def test_aggregate_pools_seeds(tmp_path, reproduce):
     # Seed 0 is the legacy file without a "seed" field; seed 1 the `_seed1` file.
     seed0 = _run(0, [(0, 0.1), (200, 0.5), (400, 0.7)], [(0, 0.1), (200, 0.2), (400, 0.4)], 0.5)
     del seed0["seed"]
+    seed0["scores"] = {
+        "lift@0": {"reasons": ["success"] * 5, "steps": [50] * 5},  # the stage-one point: not counted
+        "lift@100": {"reasons": ["success", "side_collision"], "steps": [40, 3]},
+    }
     (tmp_path / "book_insertion.json").write_text(json.dumps(seed0))
     seed1 = _run(1, [(0, 0.2), (200, 0.3), (400, 0.3)], [(0, 0.2), (200, 0.4), (400, 0.4)], 0.3)
+    seed1["scores"] = {"lift@200": {"reasons": ["safety_wrench", "side_collision"], "steps": [20, 9]}}
     (tmp_path / "book_insertion_seed1.json").write_text(json.dumps(seed1))
 
     reproduce.aggregate("book_insertion", tmp_path)
@@ -55,6 +60,12 @@ def test_aggregate_pools_seeds(tmp_path, reproduce):
     assert "+0.30, -0.10 (mean +0.10; LIFT ahead in 1 of 2)" in md
     # Offline marker: 0.5 and 0.3 -> 0.40 ± 0.14.
     assert "| 0.40 ± 0.14 | seed 0: 0.50, seed 1: 0.30 |" in md
+    # Outcomes over both seeds' online checkpoints: 4 rollouts, one success, one safety stop, two side
+    # collisions of which one (step 3) is by step 5.
+    assert (
+        "| variant | rollouts | success | safety_wrench | side_collision | side collisions by step 5 |" in md
+    )
+    assert "| LIFT | 4 | 25% | 25% | 50% | 25% |" in md
 
 
 def test_aggregate_without_results_names_what_is_missing(tmp_path):
