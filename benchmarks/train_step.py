@@ -177,6 +177,25 @@ def _num_params(kind: str, layers: int, device: str) -> int:
     return sum(p.numel() for p in policy.parameters())
 
 
+def _return_freed_memory() -> None:
+    """Have glibc give freed blocks of 64 KiB and more back to the OS from here on.
+
+    The full-size models are built in float32 and cast to bf16 (PI05Policy's own path), one after the
+    other; with glibc's default thresholds the first model's freed heap stays mapped and the second build
+    runs out of a 24 GB machine. Set only before the real shapes, so that the tiny timings are unaffected.
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name is None or sys.platform != "linux":
+        return
+    libc = ctypes.CDLL(name)
+    m_trim_threshold, m_mmap_threshold = -1, -3
+    libc.mallopt(m_mmap_threshold, 64 * 1024)
+    libc.mallopt(m_trim_threshold, 0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -224,6 +243,7 @@ def main() -> None:
         ],
     )
     if not args.skip_real:
+        _return_freed_memory()
         real = _kwargs(True, args.layers, device)
         params = param_counts(_kwargs(True, None, device))  # full depth, on the meta device
         label = f"real shapes, forward only, batch 1, bf16, {args.layers or 18} layers"
