@@ -8,10 +8,8 @@ Same size, same batch, side by side in one run. The tiny size trains (forward + 
 at pi0.5's real shapes (gemma_2b + gemma_300m, 224px, H = 10) this 2-core CPU gives a forward-only,
 no-grad figure. Parameter counts at full size come from models built on the meta device (no memory).
 Step memory: weights + gradients + AdamW state + the activations autograd saves for backward (counted
-exactly with saved-tensor hooks). At the real shapes the step is too big to run here, so it is counted
-exactly at 1, 2 and 3 layers (real widths, batch 1, bf16) and extrapolated to 18: every layer holds the same
-weights and saves the same tensors, so each term is affine in depth (checked on the three depths, and the
-extrapolated parameter count against the full-depth model built on the meta device).
+exactly with saved-tensor hooks), at the tiny size only: at the real shapes a training step does not fit
+this 24 GB machine.
 """
 
 from __future__ import annotations
@@ -155,34 +153,12 @@ def step_memory(kind: str, kwargs: dict[str, Any], bsz: int) -> dict[str, int]:
     }
 
 
-def real_step_memory(kind: str, device: str, depth: int = 18) -> dict[str, Any]:
-    """Training-step bytes at pi0.5's real shapes, from exact counts at depths 1-3 extrapolated to `depth`."""
-    counts = {}
-    for d in (1, 2, 3):
-        counts[d] = {**step_memory(kind, _kwargs(True, d, device), 1), "params": _num_params(kind, d, device)}
-        gc.collect()
-    out: dict[str, Any] = {}
-    for key in ("weights", "grads", "adamw_state", "activations", "params"):
-        slope = counts[2][key] - counts[1][key]
-        if counts[3][key] - counts[2][key] != slope:
-            raise RuntimeError(f"{kind} {key} is not affine in depth: {[counts[d][key] for d in (1, 2, 3)]}")
-        out[key] = counts[1][key] + (depth - 1) * slope
-    out["total"] = out["weights"] + out["grads"] + out["adamw_state"] + out["activations"]
-    return out
-
-
-def _num_params(kind: str, layers: int, device: str) -> int:
-    with torch.device("meta"), mock.patch.object(torch.nn.Module, "to", lambda self, *a, **k: self):
-        policy = _build(kind, {**_kwargs(True, layers, device), "device": "cpu"})
-    return sum(p.numel() for p in policy.parameters())
-
-
 def _return_freed_memory() -> None:
     """Have glibc give freed blocks of 64 KiB and more back to the OS from here on.
 
     The full-size models are built in float32 and cast to bf16 (PI05Policy's own path), one after the
-    other; with glibc's default thresholds the first model's freed heap stays mapped and the second build
-    runs out of a 24 GB machine. Set only before the real shapes, so that the tiny timings are unaffected.
+    other; with glibc's default thresholds the first model's freed heap can stay mapped, and a run here was
+    killed for memory. Set only before the real shapes, so that the tiny timings are unaffected.
     """
     import ctypes
     import ctypes.util
@@ -251,23 +227,12 @@ def main() -> None:
         f_pi05 = median_time(_forward_fn("pi05", real, 1), 3)
         gc.collect()
         f_lift = median_time(_forward_fn("lift", real, 1), 3)
-        gc.collect()
-        mem_real = {kind: real_step_memory(kind, device) for kind in ("pi05", "lift")}
-        for kind in ("pi05", "lift"):
-            if mem_real[kind].pop("params") != params[kind]:
-                raise RuntimeError(
-                    f"{kind}: depth extrapolation disagrees with the full-depth parameter count"
-                )
         res["real"] = {
             "label": label,
             "pi05_forward_s": f_pi05,
             "lift_forward_s": f_lift,
             "ratio": f_lift / f_pi05,
             "params_full_depth": params,
-            "step_bytes_full_depth": {
-                "label": "training step at 18 layers, batch 1, bf16, from exact counts at 1-3 layers",
-                **mem_real,
-            },
         }
         print_table(
             label + f", {res['device']}",
@@ -282,15 +247,6 @@ def main() -> None:
                 (
                     "added by LIFT",
                     f"{params['lift_added'] / 1e6:.1f} M ({params['lift_added'] / params['pi05']:.1%})",
-                ),
-                (
-                    "train step memory, 18 layers, batch 1 (extrapolated) pi05 / lift",
-                    f"{mem_real['pi05']['total'] / 2**30:.2f} GiB / {mem_real['lift']['total'] / 2**30:.2f} GiB",
-                ),
-                (
-                    "  of which activations",
-                    f"{mem_real['pi05']['activations'] / 2**30:.2f} GiB / "
-                    f"{mem_real['lift']['activations'] / 2**30:.2f} GiB",
                 ),
             ],
         )
