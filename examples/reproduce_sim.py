@@ -202,27 +202,43 @@ def score(path: Path, task: str, overrides: dict[str, Any], n: int, cache: dict,
     return cache[key]
 
 
-def plot(task: str, curves: dict, markers: dict, path: Path, evals: int) -> None:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    return plt
+
+
+def _save_plot(fig, ax, title: str, ylabel: str, path: Path, legend_size: int) -> None:
+    """The axes and file settings every score-vs-samples plot shares."""
+    ax.set_xlabel("online samples (#)")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=legend_size, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    _pyplot().close(fig)
+
+
+def plot(task: str, curves: dict, markers: dict, path: Path, evals: int) -> None:
+    fig, ax = _pyplot().subplots(figsize=(7, 4.2))
     for name, pts in curves.items():
         xs, ys = zip(*pts, strict=True)
         ax.plot(xs, ys, marker="o", label=VARIANTS[name][0])
     for name, (x, y) in markers.items():
         ax.scatter([x], [y], marker="*", s=160, zorder=5, label=VARIANTS[name][0] + " (offline)")
-    ax.set_xlabel("online samples (#)")
-    ax.set_ylabel(f"graded score (mean of {evals} rollouts)")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"{task}: score vs online samples (sim, tiny model)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    title = f"{task}: score vs online samples (sim, tiny model)"
+    _save_plot(fig, ax, title, f"graded score (mean of {evals} rollouts)", path, legend_size=8)
+
+
+def _curve_stats(pts: list) -> tuple[float, float, float]:
+    """(mean over the online checkpoints, peak, final) of one curve; its first point is stage one."""
+    mean = statistics.mean(y for _, y in pts[1:]) if len(pts) > 1 else pts[0][1]
+    return mean, max(y for _, y in pts), pts[-1][1]
 
 
 def summary_table(curves: dict, markers: dict) -> str:
@@ -231,10 +247,9 @@ def summary_table(curves: dict, markers: dict) -> str:
         "| --- | --- | --- | --- | --- |",
     ]
     for name, pts in curves.items():
-        peak = max(y for _, y in pts)
+        mean, peak, final = _curve_stats(pts)
         first = min(x for x, y in pts if y == peak)
-        mean = statistics.mean(y for _, y in pts[1:]) if len(pts) > 1 else pts[0][1]
-        rows.append(f"| {VARIANTS[name][0]} | {peak:.2f} | {first} | {pts[-1][1]:.2f} | {mean:.2f} |")
+        rows.append(f"| {VARIANTS[name][0]} | {peak:.2f} | {first} | {final:.2f} | {mean:.2f} |")
     for name, (x, y) in markers.items():
         rows.append(f"| {VARIANTS[name][0]} | {y:.2f} | {x} (offline, same budget) | {y:.2f} | - |")
     return "\n".join(rows)
@@ -309,11 +324,7 @@ def _outcomes_table(runs: dict[int, dict], early: int = 5) -> str:
 
 def aggregate(tag: str, results: Path) -> None:
     """Pool every training seed of one task: per-seed and across-seed statistics, and a plot."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     runs = _seed_results(tag, results)
     if not runs:
         raise SystemExit(
@@ -336,14 +347,7 @@ def aggregate(tag: str, results: Path) -> None:
             have = [s for s in seeds if name in runs[s]["curves"]]
             if not have:
                 continue
-            stats = {
-                s: (
-                    statistics.mean(y for _, y in runs[s]["curves"][name][1:]),
-                    max(y for _, y in runs[s]["curves"][name]),
-                    runs[s]["curves"][name][-1][1],
-                )
-                for s in have
-            }
+            stats = {s: _curve_stats(runs[s]["curves"][name]) for s in have}
             per_seed_mean[name] = {s: v[0] for s, v in stats.items()}
             cells = [_mean_sd([stats[s][i] for s in have]) for i in range(3)]
             each = ", ".join(f"seed {s}: {stats[s][0]:.2f}" for s in have)
@@ -375,15 +379,8 @@ def aggregate(tag: str, results: Path) -> None:
                 zorder=5,
                 label=f"{label} (offline, mean)",
             )
-    ax.set_xlabel("online samples (#)")
-    ax.set_ylabel("graded score")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"{tag}: {len(seeds)} training seeds (faint: each seed, bold: their mean)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    fig.savefig(results / f"{tag}_seeds_curves.png", dpi=120)
-    plt.close(fig)
+    title = f"{tag}: {len(seeds)} training seeds (faint: each seed, bold: their mean)"
+    _save_plot(fig, ax, title, "graded score", results / f"{tag}_seeds_curves.png", legend_size=7)
 
     paired = []
     if "lift" in per_seed_mean:
@@ -429,12 +426,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed}")
+    budget_tag = args.task + ("_quick" if args.quick else "")
     if args.aggregate:
-        aggregate(args.task + ("_quick" if args.quick else ""), Path(args.results))
+        aggregate(budget_tag, Path(args.results))
         return
     b = budget(args.quick)
     task = args.task
-    tag = task + ("_quick" if args.quick else "") + (f"_seed{args.seed}" if args.seed else "")
+    tag = budget_tag + (f"_seed{args.seed}" if args.seed else "")
     base = Path(args.out or REPO / "outputs" / "sim" / tag)
     logs = base / "logs"
     logs.mkdir(parents=True, exist_ok=True)
