@@ -13,7 +13,7 @@ if [ ! -x .venv/bin/python ]; then
   if [ -z "$py" ] && command -v pyenv >/dev/null; then
     py="$(pyenv root)/versions/$(pyenv versions --bare | grep '^3\.12' | tail -1)/bin/python3.12"
   fi
-  [ -n "$py" ] || { echo "setup_env.sh: no Python 3.12 found (lerobot 0.6.1 needs >= 3.12)" >&2; exit 1; }
+  [ -n "$py" ] || { echo "setup_env.sh: no Python 3.12 found (lerobot 0.7 needs >= 3.12)" >&2; exit 1; }
   PYENV_VERSION=3.12.1 "$py" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip

@@ -15,7 +15,7 @@ from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.envs.utils import parse_camera_names
+from lerobot.sim.integrations.utils import parse_camera_names
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_lift.sim.layout import ACTION_DIM, CAMERAS, STATE_DIM
