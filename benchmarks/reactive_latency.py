@@ -30,7 +30,7 @@ def _real_config_kwargs(layers: int | None, dtype: str, device: str) -> dict[str
     inputs, outputs = tiny_features(state_dim=8, action_dim=7, image_size=224)
     return {
         **depth_variants(layers),
-        "dtype": dtype,
+        "dtype": getattr(torch, dtype),  # PI05Config.dtype is a torch.dtype since LeRobot 0.7
         "device": device,
         "image_resolution": (224, 224),
         "chunk_size": 10,
@@ -88,7 +88,7 @@ def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str
     from lerobot.policies.pi05 import PI05Config
 
     device = config_kwargs["device"]
-    pi05_kwargs = {k: v for k, v in config_kwargs.items() if k not in ("custom_variants", "tokenizer_name")}
+    pi05_kwargs = {k: v for k, v in config_kwargs.items() if k != "custom_variants"}
     pi05_kwargs["input_features"] = {
         k: v for k, v in config_kwargs["input_features"].items() if k != "observation.wrench"
     }

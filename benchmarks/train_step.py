@@ -52,7 +52,7 @@ def _kwargs(real: bool, layers: int | None, device: str) -> dict[str, Any]:
     inputs, outputs = tiny_features(image_size=224)
     return {
         **depth_variants(layers),
-        "dtype": "bfloat16",
+        "dtype": torch.bfloat16,
         "device": device,
         "image_resolution": (224, 224),
         "chunk_size": 10,
@@ -68,7 +68,7 @@ def _build(kind: str, kwargs: dict[str, Any]):
 
     if kind == "lift":
         return LIFTPolicy(LIFTConfig(**kwargs))
-    pi05_kwargs = {k: v for k, v in kwargs.items() if k not in ("custom_variants", "tokenizer_name")}
+    pi05_kwargs = {k: v for k, v in kwargs.items() if k != "custom_variants"}
     pi05_kwargs["input_features"] = {
         k: v for k, v in kwargs["input_features"].items() if k != "observation.wrench"
     }

@@ -123,7 +123,7 @@ def stage_one(task: str, data: Path, out: Path, steps: int, logs: Path, seed: in
             "--policy.force_scale=10.0",
             f"--output_dir={out}",
             "--log_freq=100",
-            "--wandb.enable=false",
+            "--trackio.enable=false",
             "--num_workers=0",
         ],
         logs / "stage1.log",

@@ -3,13 +3,19 @@
 Importing this package registers, with LeRobot's registries:
 - the ``lift`` policy type (``LIFTConfig`` / ``LIFTPolicy``, wrapping LeRobot's pi0.5) and its
   processor steps (needed when a saved pipeline is loaded);
-- the ``lift`` env type (the MuJoCo towel / book / Hanoi tasks) and the gymnasium ids.
+- the ``lift`` env type (the MuJoCo towel / book / Hanoi tasks) and the gymnasium ids;
+
+and applies the few patches to LeRobot's internals that the policy and data layer need
+(:func:`lerobot_lift.compat.install`).
 """
 
+from lerobot_lift import compat
 from lerobot_lift.policy import processor_lift as _processor_lift  # noqa: F401  # registers processor steps
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.modeling_lift import LIFTPolicy
 from lerobot_lift.sim import lerobot_env as _lerobot_env  # noqa: F401  # registers env type "lift"
+
+compat.install()
 
 __all__ = ["LIFTConfig", "LIFTPolicy"]
 __version__ = "0.1.0"

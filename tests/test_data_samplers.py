@@ -246,3 +246,13 @@ def test_empty_online_dataset_then_first_episode(tmp_path):
     second = list(itertools.islice(it, 4))
     assert is_online(mixed, second).sum() == 2
     assert mixed[second[int(np.flatnonzero(is_online(mixed, second))[0])]]["source"].item() == 1
+
+
+def test_state_names_the_offline_epoch_that_lerobot_train_reads_on_resume(mixed):
+    sampler = SymmetricMixSampler(mixed, 8, seed=3)
+    assert sampler.offline_frames == sum(DV_LENGTHS) == 75
+    it = iter(sampler)
+    for _ in range(8 * 25):  # 4 offline samples per batch: 100 offline frames, into the second epoch
+        next(it)
+    state = sampler.state_dict()
+    assert state["offline_cursor"] == 100 and state["epoch"] == 1

@@ -53,6 +53,7 @@ def lift_train_args(tmp_path, *extra):
         "--batch_size=8",
         "--num_workers=0",
         "--log_freq=1",
+        "--trackio.enable=false",
         *ACT,
         *extra,
     ]
@@ -268,7 +269,8 @@ def test_two_ranks_shard_the_global_sequence(datasets):
         timeout=400,
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
-    assert "Effective batch size: 8 x 2 = 16" in proc.stdout + proc.stderr
+    # LeRobot 0.7 words it with its dp workers and gradient accumulation.
+    assert "Effective batch size: 8 x 2 dp workers x 1 grad accum = 16" in proc.stdout + proc.stderr
     trace = read_trace(tmp_path / "trace.jsonl")  # written by rank 0
 
     dv = LeRobotDataset("synthetic/d_v", root=tmp_path / "dv", video_backend="pyav")

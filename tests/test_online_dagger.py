@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -222,9 +223,7 @@ def test_corrupt_or_unloadable_checkpoints_are_never_loaded(assets, tmp_path):
     assert actor.bundle.step == 10
     # A checkpoint whose files match its manifest but that cannot be loaded is rejected too.
     broken = tmp_path / "broken"
-    broken.mkdir()
-    for f in assets["stage1"].iterdir():
-        (broken / f.name).write_bytes(f.read_bytes())
+    shutil.copytree(assets["stage1"], broken)  # a LeRobot 0.7 checkpoint holds a tokenizer/ folder
     (broken / "config.json").write_text('{"type": "lift", "force_mode": "no such mode"}')
     channel.publish(broken, step=30)
     actor.maybe_swap_policy()
@@ -282,3 +281,22 @@ def test_each_preset_loads_and_runs_one_learner_step(assets, tmp_path, preset):
     assert latest is not None and latest.step == 1
     saved = json.loads((latest.path / "config.json").read_text())
     assert saved["force_mode"] == cfg.policy_overrides["force_mode"]
+
+
+@pytest.mark.parametrize("trackio", [False, True])
+def test_learner_turns_lerobots_trackio_off_unless_asked(tmp_path, trackio):
+    from lerobot_lift.online.learner import learner_args
+
+    cfg = DAggerConfig.from_dict(
+        {
+            "name": "t",
+            "task": "book_insertion",
+            "workdir": str(tmp_path),
+            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
+            "initial_policy": str(tmp_path / "stage1"),
+            "learner": {"trackio": trackio},
+        }
+    )
+    args = learner_args(cfg)
+    assert f"--trackio.enable={str(trackio).lower()}" in args
+    assert not any(a.startswith("--wandb") for a in args)

@@ -17,7 +17,7 @@ def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
         "--dataset.repo_id=local/lift_tiny",
         f"--dataset.root={tmp_path / 'ds'}",
         "--dataset.video_backend=pyav",
-        "--wandb.enable=false",
+        "--trackio.enable=false",
         "--log_freq=1",
     ]
     out = tmp_path / "out"

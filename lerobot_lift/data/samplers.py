@@ -366,6 +366,8 @@ class MixSampler(torch.utils.data.Sampler[int]):
 
         Training passes the number of batches it has consumed (``step * num_processes``); batches
         drawn beyond that (prefetched, never trained on) are recorded and redrawn identically.
+        ``epoch`` is the offline stream's: ``lerobot-train`` reads it on resume, as it reads
+        ``EpisodeAwareSampler``'s.
         """
         g0 = self._next_batch if consumed_batches is None else int(consumed_batches)
         if g0 > self._next_batch:
@@ -383,6 +385,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
             "batch_size": self.batch_size,
             "next_batch": g0,
             "offline_cursor": cursor,
+            "epoch": cursor // self._offline.size,
             "inflight": inflight,
         }
 

@@ -7,20 +7,21 @@
   ``--sampler.window``, ``--sampler.alpha``, ``--sampler.w_min``, ``--sampler.w_max``, ...).
 
 It runs LeRobot's unmodified ``lerobot.scripts.lerobot_train.train``. :class:`LiftTrainingHooks`
-swaps, for the duration of the run, five names that loop looks up in its module:
+swaps, for the duration of the run, five names that loop looks up in its module
+(:func:`lerobot_lift.compat.train_loop.hooked`):
 
 ========================== ============================================================================
 ``make_train_eval_datasets`` builds D_v as LeRobot does, D_f as a :class:`GrowingLeRobotDataset`, and
                            returns their :class:`LiftMixedDataset` (mixed stats feed the normaliser)
 ``EpisodeAwareSampler``    returns the symmetric or adaptive :mod:`~lerobot_lift.data.samplers` sampler
 ``compute_sampler_state``  returns the sampler state saved with the checkpoint (exact resume)
-``save_checkpoint``        also saves the sampler state in ``training_state/lift_sampler.json``
+``save_checkpoint``        also saves the sampler state in ``training_state/lift_sampler.json`` (main process)
 ``update_policy``          after each optimiser step: publishes per-source losses, polls D_f (multi-GPU:
                            rank 0's view is broadcast), logs ``w_on`` / ``frac_online`` / D_f size
 ========================== ============================================================================
 
-Checkpointing, ``--resume``, ``accelerate launch``, wandb and the console log are LeRobot's. Without
-``--online``, ``lift-train`` is ``lerobot-train`` (plus the LIFT batch keys reaching the policy).
+Checkpointing, ``--resume``, ``accelerate launch``, trackio and the console log are LeRobot's. Without
+``--online``, ``lift-train`` is ``lerobot-train``.
 """
 
 import contextlib
@@ -36,17 +37,18 @@ import torch
 from lerobot.configs import parser
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-from lerobot.scripts import lerobot_train
+from lerobot.distributed import is_main_process
 from lerobot.transforms import ImageTransforms
 from lerobot.utils.constants import TRAINING_STATE_DIR
 from lerobot.utils.import_utils import register_third_party_plugins
 
+from lerobot_lift.compat import datasets as compat_datasets
+from lerobot_lift.compat import train_loop
 from lerobot_lift.data import feedback, fsutil
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.mixing import LiftMixedDataset
 from lerobot_lift.data.samplers import AdaptiveMixSampler, MixSampler, SymmetricMixSampler
 from lerobot_lift.data.schema import SOURCE_KEY, SOURCE_ONLINE
-from lerobot_lift.policy import batch_keys, delta_indices
 
 logger = logging.getLogger(__name__)
 
@@ -149,9 +151,6 @@ class LiftTrainingHooks:
 
     @contextlib.contextmanager
     def installed(self) -> Iterator["LiftTrainingHooks"]:
-        # source / has_force / intervention must survive LeRobot's preprocessor to reach policy.forward.
-        batch_keys.register_complementary_keys(*batch_keys.LIFT_BATCH_KEYS)
-        delta_indices.install()  # per-key frame offsets for D_v too (LeRobot's factory resolves them)
         replacements = {"update_policy": self.update_policy}
         if self.cfg.online is not None:
             replacements.update(
@@ -160,14 +159,10 @@ class LiftTrainingHooks:
                 compute_sampler_state=self.compute_sampler_state,
                 save_checkpoint=self.save_checkpoint,
             )
-        self._orig = {name: getattr(lerobot_train, name) for name in replacements}
-        for name, fn in replacements.items():
-            setattr(lerobot_train, name, fn)
         try:
-            yield self
+            with train_loop.hooked(replacements) as self._orig:
+                yield self
         finally:
-            for name, fn in self._orig.items():
-                setattr(lerobot_train, name, fn)
             if isinstance(self.sampler, AdaptiveMixSampler):
                 self.sampler.close()
 
@@ -183,7 +178,9 @@ class LiftTrainingHooks:
         online = GrowingLeRobotDataset(
             online_cfg.repo_id,
             online_cfg.root,
-            delta_timestamps=delta_indices.resolve_delta_timestamps(cfg.trainable_config, online_meta),
+            delta_timestamps=compat_datasets.resolve_delta_timestamps(
+                cfg.trainable_config, online_meta, cfg.rename_map
+            ),
             image_transforms=transforms,
             video_backend=cfg.dataset.video_backend,
             return_uint8=True,
@@ -199,8 +196,11 @@ class LiftTrainingHooks:
         return self.dataset, eval_dataset
 
     def make_sampler(self, *args: Any, **kwargs: Any) -> MixSampler:
-        """Stands in for ``EpisodeAwareSampler(...)``; takes the loop's seed and frame-drop settings."""
+        """Stands in for the training ``EpisodeAwareSampler(...)``; takes the loop's seed and frame drops."""
         from accelerate.state import PartialState
+
+        if "seed" not in kwargs:  # the eval split's frame filter, not the training order
+            return self._orig["EpisodeAwareSampler"](*args, **kwargs)
 
         s = self.cfg.sampler
         state = PartialState()
@@ -242,13 +242,17 @@ class LiftTrainingHooks:
     # ── Checkpoints ──────────────────────────────────────────────────────────────────────────────
 
     def save_checkpoint(self, *args: Any, **kwargs: Any) -> None:
+        # Called on every rank; LeRobot writes from the main process, and so does this.
         original = self._orig["save_checkpoint"]
         original(*args, **kwargs)
+        if not is_main_process():
+            return
         bound = inspect.signature(original).bind(*args, **kwargs)
         bound.apply_defaults()
         checkpoint_dir = Path(bound.arguments["checkpoint_dir"])
-        consumed = int(bound.arguments["step"]) * int(bound.arguments.get("num_processes") or 1)
-        state = self.sampler.state_dict(consumed_batches=consumed)
+        accelerator = bound.arguments["accelerator"]
+        num_processes = accelerator.num_processes if accelerator is not None else 1
+        state = self.sampler.state_dict(consumed_batches=int(bound.arguments["step"]) * num_processes)
         fsutil.write_json_beside(checkpoint_dir / TRAINING_STATE_DIR / SAMPLER_STATE_FILE, state)
 
     def compute_sampler_state(self, step: int, num_frames: int, batch_size: int, num_processes: int) -> dict:
@@ -340,10 +344,10 @@ class LiftTrainingHooks:
                 f.write(json.dumps(entry) + "\n")
 
 
-def run(cfg: LiftTrainPipelineConfig, accelerator=None) -> None:
+def run(cfg: LiftTrainPipelineConfig) -> None:
     """Train with ``cfg`` (LeRobot's loop, LIFT hooks installed)."""
     with LiftTrainingHooks(cfg).installed():
-        lerobot_train.train.__wrapped__(cfg, accelerator=accelerator)
+        train_loop.run(cfg)
 
 
 @parser.wrap()

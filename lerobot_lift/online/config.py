@@ -26,6 +26,8 @@ class LearnerConfig:
     online_ratio: float = 0.5
     num_workers: int = 0
     seed: int = 0
+    # LeRobot's trackio run tracking (on by default in lerobot-train; off here unless asked for).
+    trackio: bool = False
     # Any further lerobot-train / lift-train options, e.g. ["--policy.optimizer_lr=1e-4"].
     extra_args: list[str] = field(default_factory=list)
     # Multi-GPU: run the learner under `accelerate launch` with these arguments (e.g. ["--num_processes=8"]).

@@ -2,8 +2,10 @@
 
 It polls D_f for new episodes at every step (``--sampler.refresh_every=1``) and publishes a checkpoint to
 the actor's channel every ``push_every`` steps: LeRobot saves a checkpoint at ``save_freq`` and then
-points its ``last`` link at it (``update_last_checkpoint``); the one hook added here publishes that
-checkpoint to the :class:`~lerobot_lift.online.checkpoints.CheckpointChannel` right after.
+points its ``last`` link at it (``update_last_checkpoint``); the one hook added here
+(:func:`lerobot_lift.compat.train_loop.after_last_checkpoint`) publishes that checkpoint to the
+:class:`~lerobot_lift.online.checkpoints.CheckpointChannel` right after. LeRobot's trackio logging is off
+unless ``learner.trackio`` is set.
 
 Restarting resumes LeRobot's own checkpoint (``--resume``): optimiser, scheduler, step and the sampler's
 position continue. Multi-GPU: ``accelerate launch ... -m lerobot_lift.online.learner --config ...``
@@ -61,7 +63,7 @@ def learner_args(cfg: DAggerConfig) -> list[str]:
         f"--seed={lc.seed}",
         f"--output_dir={cfg.learner_dir}",
         "--log_freq=10",
-        "--wandb.enable=false",
+        f"--trackio.enable={_cli_value(lc.trackio)}",
         *lc.extra_args,
     ]
     return args
@@ -84,23 +86,15 @@ def _mix_args(cfg: DAggerConfig) -> list[str]:
 
 def install_publisher(channel: CheckpointChannel, keep: int = 5) -> None:
     """After LeRobot updates its ``last`` checkpoint link, publish that checkpoint to the actor."""
-    from lerobot.scripts import lerobot_train
+    from lerobot_lift.compat.train_loop import after_last_checkpoint
 
-    original = lerobot_train.update_last_checkpoint
-    if getattr(original, "__lift_publisher__", False):
-        return
-
-    def update_last_checkpoint(checkpoint_dir: Path):
-        result = original(checkpoint_dir)
-        checkpoint_dir = Path(checkpoint_dir)
+    def publish(checkpoint_dir: Path) -> None:
         published = channel.publish(
             checkpoint_dir / "pretrained_model", step=int(checkpoint_dir.name), keep=keep
         )
         logger.info("learner: published checkpoint step %d to %s", published.step, channel.root)
-        return result
 
-    update_last_checkpoint.__lift_publisher__ = True  # type: ignore[attr-defined]
-    lerobot_train.update_last_checkpoint = update_last_checkpoint
+    after_last_checkpoint(publish)
 
 
 def prepare_restart(cfg: DAggerConfig) -> None:

@@ -9,16 +9,11 @@ from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 
 from lerobot_lift.policy import variants
-from lerobot_lift.policy.batch_keys import register_complementary_keys
-from lerobot_lift.policy.delta_indices import install as _install_per_key_delta_indices
 
 FORCE_MODES = ("reactive", "single_frame", "none")
 REACTIVE_NOISE_MODES = ("independent", "shared")
 REFRESH_MODES = ("incremental", "naive")
 EXECUTION_MODES = ("sync", "async")
-PALIGEMMA_TOKENIZER = "google/paligemma-3b-pt-224"
-
-_install_per_key_delta_indices()
 
 
 @PreTrainedConfig.register_subclass("lift")
@@ -59,9 +54,10 @@ class LIFTConfig(PI05Config):
     # that reads force up to frame k runs while earlier actions execute; its action is used at step k + L.
     execution: str = "sync"
 
-    # Tokenizer: PaliGemma's by name (gated, needs the hub) or a local directory; "lift-tiny" is the small
-    # offline tokenizer this package builds (tests and the sim).
-    tokenizer_name: str = PALIGEMMA_TOKENIZER
+    # The tokenizer is pi0.5's `text_tokenizer_name`: PaliGemma's by name (gated, needs the hub) or a local
+    # directory; "lift-tiny" is the small offline tokenizer this package builds (tests and the sim).
+    # `tokenizer_name` is its name before LeRobot 0.7, still read from older checkpoints and the CLI.
+    tokenizer_name: str | None = None
 
     # Sizes not in the variant registry (e.g. read from a non-standard pi0.5 instance when grafting),
     # name -> flat spec (see variants.VariantSpec.to_dict); registered when the config is built.
@@ -75,8 +71,10 @@ class LIFTConfig(PI05Config):
     def __post_init__(self):
         for name, spec in self.custom_variants.items():
             variants.register_variant(name, variants.VariantSpec.from_dict(spec))
-        super().__post_init__()  # pi0.5's checks; variants.install() lets it accept the extra sizes
-        register_complementary_keys(self.has_force_key)
+        if self.tokenizer_name is not None:
+            self.text_tokenizer_name, self.tokenizer_name = self.tokenizer_name, None
+        super().__post_init__()  # pi0.5's checks; lerobot_lift.compat lets it accept the extra sizes
+        self._refuse_unsupported_pi05_options()
         for name, value, allowed in (
             ("force_mode", self.force_mode, FORCE_MODES),
             ("reactive_noise", self.reactive_noise, REACTIVE_NOISE_MODES),
@@ -102,6 +100,29 @@ class LIFTConfig(PI05Config):
                     f"force_cross_attn_layers has {layer}, but {self.action_expert_variant} has {depth} layers"
                 )
 
+    def _refuse_unsupported_pi05_options(self) -> None:
+        """pi0.5 options that LIFT's training and sampling paths do not implement: an error, not a no-op."""
+        unsupported = {
+            "use_visual_memory": (self.use_visual_memory, "MEM observation memory"),
+            "use_proprioceptive_memory": (self.use_proprioceptive_memory, "MEM observation memory"),
+            "rtc_training_max_delay": (
+                self.rtc_training_max_delay != 0,
+                "trained RTC (per-token flow times)",
+            ),
+        }
+        for name, (is_set, what) in unsupported.items():
+            if is_set:
+                raise ValueError(
+                    f"LIFT does not support pi0.5's {name}={getattr(self, name)!r} ({what}); leave it at its "
+                    "default"
+                )
+        if self.uses_force and self.rtc_config is not None and self.rtc_config.enabled:
+            raise ValueError(
+                f"rtc_config.enabled: pi0.5's real-time chunking guides the base stream only; with "
+                f"force_mode={self.force_mode!r} the reactive stream would ignore it. Use force_mode='none' "
+                "for RTC, or leave rtc_config unset"
+            )
+
     @property
     def expert_width(self) -> int:
         return variants.get_gemma_config(self.action_expert_variant).width
@@ -125,7 +146,7 @@ class LIFTConfig(PI05Config):
         """Frame offsets for single observation keys, on top of ``observation_delta_indices``.
 
         The reactive stream trains on the wrench of frames t..t+H-1; only that key is stacked, so the
-        images are not decoded H times. Read by :mod:`lerobot_lift.policy.delta_indices`.
+        images are not decoded H times. Read by :mod:`lerobot_lift.compat.datasets`.
         """
         if self.force_mode == "reactive":
             return {self.force_key: list(range(self.chunk_size))}
@@ -138,6 +159,7 @@ class LIFTConfig(PI05Config):
             eps=self.optimizer_eps,
             weight_decay=self.optimizer_weight_decay,
             grad_clip_norm=self.optimizer_grad_clip_norm,
+            fused=self.optimizer_fused,
         )
 
     def get_scheduler_preset(self):

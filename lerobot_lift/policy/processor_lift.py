@@ -2,19 +2,26 @@
 
 Order (as pi0.5's, openpi's): rename -> batch -> relative actions -> **force input** -> normalise ->
 state into the prompt -> **tokenize** -> device; and unnormalise -> absolute actions -> cpu.
+
+``make_pre_post_processors(lift_config, pretrained_path=...)`` loads a ``lift`` checkpoint's saved
+pipelines. For a pi0.5 checkpoint being grafted (``--policy.type=lift --policy.pretrained_path=<pi05>``)
+it loads pi0.5's pipelines (their stats, renames and device) and adds LIFT's two steps to them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import torch
-from lerobot.configs import PipelineFeatureType, PolicyFeature
+from huggingface_hub.constants import CONFIG_NAME
+from lerobot.configs import PipelineFeatureType, PolicyFeature, PreTrainedConfig
 from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.policies.pi05.processor_pi05 import Pi05PrepareStateTokenizerProcessorStep
 from lerobot.processor import (
     AbsoluteActionsProcessorStep,
+    NormalizerProcessorStep,
     PolicyAction,
     PolicyProcessorPipeline,
     ProcessorStep,
@@ -24,7 +31,10 @@ from lerobot.processor import (
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
+from lerobot.processor.factory import load_pretrained_policy_processors
+from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
+from lerobot_lift.compat.processor import register_complementary_keys
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.tokenizer import load_tokenizer
@@ -88,6 +98,27 @@ class LIFTTokenizerProcessorStep(TokenizerProcessorStep):
             super().__post_init__()
 
 
+def _force_input_step(config: LIFTConfig) -> LIFTForceInputStep:
+    # A renamed has_force key must survive batch_to_transition like the default one.
+    register_complementary_keys(config.has_force_key)
+    return LIFTForceInputStep(
+        force_key=config.force_key,
+        has_force_key=config.has_force_key,
+        force_dim=config.force_dim,
+        chunk_size=config.chunk_size,
+        force_mode=config.force_mode,
+    )
+
+
+def _tokenizer_step(config: LIFTConfig) -> LIFTTokenizerProcessorStep:
+    return LIFTTokenizerProcessorStep(
+        tokenizer_name=config.text_tokenizer_name,
+        max_length=config.tokenizer_max_length,
+        padding_side="right",
+        padding="max_length",
+    )
+
+
 def make_lift_pre_post_processors(
     config: LIFTConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -105,22 +136,11 @@ def make_lift_pre_post_processors(
         steps.rename_observations,
         steps.add_batch_dim,
         relative_step,
-        LIFTForceInputStep(
-            force_key=config.force_key,
-            has_force_key=config.has_force_key,
-            force_dim=config.force_dim,
-            chunk_size=config.chunk_size,
-            force_mode=config.force_mode,
-        ),
+        _force_input_step(config),
         # The normaliser must run before the state is discretised into the prompt.
         steps.normalize,
         Pi05PrepareStateTokenizerProcessorStep(max_state_dim=config.max_state_dim),
-        LIFTTokenizerProcessorStep(
-            tokenizer_name=config.tokenizer_name,
-            max_length=config.tokenizer_max_length,
-            padding_side="right",
-            padding="max_length",
-        ),
+        _tokenizer_step(config),
         steps.to_device,
     ]
     output_steps: list[ProcessorStep] = [
@@ -129,3 +149,64 @@ def make_lift_pre_post_processors(
         steps.to_cpu,
     ]
     return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)
+
+
+def _saved_policy_type(path: str | Path, revision: str | None) -> str | None:
+    """The policy type of a checkpoint; None for a directory of processors without a policy config."""
+    if Path(path).is_dir() and not (Path(path) / CONFIG_NAME).is_file():
+        return None
+    return PreTrainedConfig.from_pretrained(path, revision=revision).type
+
+
+def make_lift_pre_post_processors_from_pretrained(
+    config: LIFTConfig,
+    pretrained_path: str | Path,
+    *,
+    revision: str | None = None,
+    preprocessor_overrides: dict[str, Any] | None = None,
+    postprocessor_overrides: dict[str, Any] | None = None,
+    preprocessor_config_filename: str = f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json",
+    postprocessor_config_filename: str = f"{POLICY_POSTPROCESSOR_DEFAULT_NAME}.json",
+    **_: Any,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """The saved pipelines of ``pretrained_path``; a pi0.5 checkpoint's get LIFT's force and tokenizer steps.
+
+    Called by LeRobot's ``make_pre_post_processors`` for a ``lift`` config (``dataset_stats`` are not
+    used: the saved normaliser, or the caller's ``normalizer_processor`` override, holds the stats).
+    """
+    register_complementary_keys(config.has_force_key)
+    preprocessor_overrides = dict(preprocessor_overrides or {})
+    grafting = _saved_policy_type(pretrained_path, revision) == "pi05"
+    if grafting:
+        # pi0.5's tokenizer step is replaced below: never load its (possibly gated) tokenizer.
+        tokenizer_step = _tokenizer_step(config)
+        preprocessor_overrides.setdefault("tokenizer_processor", {})["tokenizer"] = (
+            tokenizer_step.input_tokenizer
+        )
+    pre, post = load_pretrained_policy_processors(
+        pretrained_path,
+        revision=revision,
+        preprocessor_overrides=preprocessor_overrides,
+        postprocessor_overrides=postprocessor_overrides,
+        preprocessor_config_filename=preprocessor_config_filename,
+        postprocessor_config_filename=postprocessor_config_filename,
+        trust_remote_code=config.trust_remote_code,
+    )
+    if not grafting:
+        return pre, post
+    steps: list[ProcessorStep] = []
+    for step in pre.steps:
+        if isinstance(step, NormalizerProcessorStep):
+            steps.append(_force_input_step(config))
+        steps.append(tokenizer_step if type(step) is TokenizerProcessorStep else step)
+    if not any(isinstance(s, LIFTForceInputStep) for s in steps):
+        raise ValueError(
+            f"The pi05 preprocessor of '{pretrained_path}' has no normalizer step to insert LIFT's before"
+        )
+    lift_pre = PolicyProcessorPipeline(
+        steps=steps, name=pre.name, to_transition=pre.to_transition, to_output=pre.to_output
+    )
+    return lift_pre, post

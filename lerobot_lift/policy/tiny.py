@@ -13,7 +13,6 @@ from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 
-from lerobot_lift.policy import variants  # noqa: F401  # registers the dummy variant with pi0.5
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME
 
@@ -36,7 +35,7 @@ TINY_SETTINGS: dict[str, Any] = {
     "paligemma_variant": "dummy",
     "action_expert_variant": "dummy",
     "image_resolution": (32, 32),
-    "tokenizer_name": TINY_TOKENIZER_NAME,
+    "text_tokenizer_name": TINY_TOKENIZER_NAME,
     "tokenizer_max_length": 48,
     "max_state_dim": 8,
     "max_action_dim": 8,
@@ -57,9 +56,8 @@ def tiny_pi05_config(
     """LeRobot's own PI05Config at the dummy size."""
     inputs, outputs = tiny_features(state_dim, action_dim)
     inputs.pop(WRENCH_KEY)
-    settings = {k: v for k, v in TINY_SETTINGS.items() if k != "tokenizer_name"}
     return PI05Config(
-        **{**settings, "chunk_size": chunk_size, "n_action_steps": chunk_size, **overrides},
+        **{**TINY_SETTINGS, "chunk_size": chunk_size, "n_action_steps": chunk_size, **overrides},
         input_features=inputs,
         output_features=outputs,
     )

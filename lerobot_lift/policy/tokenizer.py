@@ -129,8 +129,9 @@ def load_tokenizer(name: str):
         raise TokenizerUnavailableError(
             f"Could not load the tokenizer {name!r} ({type(e).__name__}: {e}).\n"
             "PaliGemma's tokenizer is gated on the Hugging Face hub: log in with access to it, or download it "
-            "once and point LIFT at the directory with `--policy.tokenizer_name=/path/to/paligemma-tokenizer` "
-            "(or the `tokenizer_name` of the `lift_tokenizer_processor` step in policy_preprocessor.json). "
-            f"For offline tests and the sim, `--policy.tokenizer_name={TINY_TOKENIZER_NAME}` uses the small "
+            "once and point LIFT at the directory with `--policy.text_tokenizer_name=/path/to/paligemma-tokenizer` "
+            "(or the `tokenizer_name` of the `lift_tokenizer_processor` step in policy_preprocessor.json; "
+            "checkpoints saved since LeRobot 0.7 carry their tokenizer in a `tokenizer/` folder). "
+            f"For offline tests and the sim, `--policy.text_tokenizer_name={TINY_TOKENIZER_NAME}` uses the small "
             "tokenizer this package builds (with the `dummy` variant)."
         ) from e

@@ -5,9 +5,9 @@ LeRobot's pi0.5 knows only ``gemma_2b`` and ``gemma_300m`` (``modeling_pi05.get_
 ``dummy`` variant (openpi's test size) with a tiny vision tower lets the whole stack, LeRobot's own
 ``PI05Policy`` included, run in seconds on a CPU.
 
-:func:`install` swaps three names inside ``lerobot.policies.pi05.modeling_pi05`` and
-``PI05Config``'s variant check for variant-aware versions. For the standard variants they return exactly what LeRobot's originals return (tested), so
-real checkpoints build and load unchanged; only the registered extra sizes take a different path.
+:mod:`lerobot_lift.compat.pi05` makes LeRobot's pi0.5 use this registry. For the standard variants
+everything here returns exactly what LeRobot's originals return (tested), so real checkpoints build and
+load unchanged; only the registered extra sizes take a different path.
 """
 
 from __future__ import annotations
@@ -15,8 +15,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from lerobot.policies.pi05 import modeling_pi05
-from lerobot.policies.pi05.configuration_pi05 import PI05Config
-from lerobot.policies.pi_gemma import PaliGemmaForConditionalGenerationWithPiGemma, PiGemmaForCausalLM
 
 STANDARD_VARIANTS: tuple[str, ...] = ("gemma_300m", "gemma_2b")
 
@@ -222,53 +220,3 @@ def apply_variant_to_paligemma_config(config) -> None:
         config.text_config.vocab_size = spec.vocab_size
         config.vocab_size = spec.vocab_size
         config.image_token_index = spec.vocab_size
-
-
-class VariantPaliGemma(PaliGemmaForConditionalGenerationWithPiGemma):
-    """LeRobot's PaliGemma wrapper; an extra variant gets its small tower before the modules exist."""
-
-    def __init__(self, config):
-        apply_variant_to_paligemma_config(config)
-        super().__init__(config)
-
-
-class VariantPiGemmaForCausalLM(PiGemmaForCausalLM):
-    """LeRobot's action-expert wrapper; an extra variant gets its small (unused) LM head."""
-
-    def __init__(self, config, **kwargs):
-        spec = extra_variant_for(config)
-        if spec is not None and spec.vocab_size is not None:
-            config.vocab_size = spec.vocab_size
-        super().__init__(config, **kwargs)
-
-
-_original_pi05_post_init = PI05Config.__post_init__
-
-
-def _pi05_post_init(self) -> None:
-    """``PI05Config.__post_init__`` that accepts the registered extra variants.
-
-    pi0.5's own checks run unchanged, with a standard name standing in for an extra one meanwhile.
-    """
-    check_variant("paligemma_variant", self.paligemma_variant)
-    check_variant("action_expert_variant", self.action_expert_variant)
-    names = (self.paligemma_variant, self.action_expert_variant)
-    if names[0] in EXTRA_VARIANTS:
-        self.paligemma_variant = "gemma_2b"
-    if names[1] in EXTRA_VARIANTS:
-        self.action_expert_variant = "gemma_300m"
-    try:
-        _original_pi05_post_init(self)
-    finally:
-        self.paligemma_variant, self.action_expert_variant = names
-
-
-def install() -> None:
-    """Make LeRobot's pi0.5 (``PI05Config``, ``PI05Policy``) accept and build the extra variants. Idempotent."""
-    PI05Config.__post_init__ = _pi05_post_init
-    modeling_pi05.get_gemma_config = get_gemma_config
-    modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma = VariantPaliGemma
-    modeling_pi05.PiGemmaForCausalLM = VariantPiGemmaForCausalLM
-
-
-install()

@@ -1,0 +1,29 @@
+"""Every change this plugin makes to LeRobot's own modules, in one place (LeRobot 0.7.x).
+
+LeRobot has no extension point yet for what these do, so each module here replaces one LeRobot name
+(or extends one LeRobot table) and keeps what it replaces, for the standard case, unchanged:
+
+- :mod:`~lerobot_lift.compat.processor`: LIFT's per-sample batch keys survive the processor pipelines;
+- :mod:`~lerobot_lift.compat.datasets`: per-key frame offsets (the wrench chunk without H images);
+- :mod:`~lerobot_lift.compat.pi05`: pi0.5 builds and accepts the extra model sizes (``dummy``, custom);
+- :mod:`~lerobot_lift.compat.train_loop`: the names ``lift-train`` swaps in ``lerobot_train`` for one
+  run, and the learner's checkpoint publisher (scoped, not installed here).
+
+:func:`install` (called by ``import lerobot_lift``) applies the first three; it is idempotent.
+``tests/test_compat.py`` checks that every LeRobot target still exists with the signature relied on, so
+a LeRobot release that moves one fails there rather than at run time.
+"""
+
+from __future__ import annotations
+
+from lerobot_lift.compat import datasets, pi05, processor
+
+
+def install() -> None:
+    """Apply the process-wide patches. Idempotent."""
+    processor.install()
+    datasets.install()
+    pi05.install()
+
+
+__all__ = ["install"]

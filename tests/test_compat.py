@@ -1,0 +1,150 @@
+"""Every LeRobot internal that lerobot_lift.compat replaces or relies on is still there, as expected.
+
+One test per patched LeRobot area: the target exists with the parameters the replacement is written
+against, the LeRobot code that should reach the replacement still looks the name up at call time (a
+module global, not a name bound at import), and the patch is installed. A LeRobot release that moves
+one of them fails here, not somewhere at run time.
+"""
+
+import inspect
+
+from lerobot.datasets import factory as dataset_factory
+from lerobot.envs import configs as env_configs
+from lerobot.policies import pi_gemma
+from lerobot.policies import utils as policy_utils
+from lerobot.policies.pi05 import modeling_pi05
+from lerobot.policies.pi05.configuration_pi05 import PI05Config
+from lerobot.processor import converters
+from lerobot.scripts import lerobot_train
+
+import lerobot_lift
+from lerobot_lift import compat
+from lerobot_lift.compat import datasets, pi05, processor, train_loop
+from lerobot_lift.policy import variants
+
+
+def params(fn) -> list[str]:
+    return list(inspect.signature(fn).parameters)
+
+
+def looks_up(fn, name: str) -> bool:
+    """Whether ``fn`` reads ``name`` as a global (so replacing the module attribute reaches it)."""
+    return name in inspect.unwrap(fn).__code__.co_names
+
+
+def test_install_is_idempotent_and_done_by_importing_the_package():
+    before = converters._COMPLEMENTARY_KEYS
+    compat.install()
+    compat.install()
+    assert before == converters._COMPLEMENTARY_KEYS
+    assert lerobot_lift.compat is compat
+    assert dataset_factory.resolve_delta_timestamps is datasets.resolve_delta_timestamps
+    assert modeling_pi05.get_gemma_config is variants.get_gemma_config
+
+
+def test_processor_complementary_keys():
+    assert isinstance(converters._COMPLEMENTARY_KEYS, tuple)
+    assert params(converters._extract_complementary_data) == ["batch"]
+    assert looks_up(converters._extract_complementary_data, "_COMPLEMENTARY_KEYS")
+    assert set(processor.LIFT_BATCH_KEYS) <= set(converters._COMPLEMENTARY_KEYS)
+    keys = {"has_force": 1.0, "source": 0, "intervention": 1.0}
+    batch = converters.transition_to_batch(converters.batch_to_transition(keys))
+    assert {k: batch.get(k) for k in keys} == keys
+
+
+def test_datasets_resolve_delta_timestamps():
+    original = datasets.LEROBOT_RESOLVE_DELTA_TIMESTAMPS
+    assert params(original) == ["cfg", "ds_meta", "rename_map"]
+    assert original.__module__ == "lerobot.datasets.factory"
+    for caller in (dataset_factory.make_dataset, dataset_factory.make_train_eval_datasets):
+        assert looks_up(caller, "resolve_delta_timestamps"), caller.__name__
+    assert params(datasets.resolve_delta_timestamps) == params(original)
+
+
+def test_pi05_variant_patches():
+    assert params(pi05.LEROBOT_PI05_POST_INIT) == ["self"]
+    assert pi05.LEROBOT_PI05_POST_INIT.__qualname__ == "PI05Config.__post_init__"
+    assert PI05Config.__post_init__ is pi05._pi05_post_init
+    assert params(variants._original_get_gemma_config) == ["variant"]
+    assert variants._original_get_gemma_config.__module__ == modeling_pi05.__name__
+    assert looks_up(modeling_pi05.PI05Pytorch.__init__, "get_gemma_config")
+    expert_init = modeling_pi05.PaliGemmaWithExpertModel.__init__
+    for name in ("PaliGemmaForConditionalGenerationWithPiGemma", "PiGemmaForCausalLM"):
+        assert looks_up(expert_init, name), name
+    assert params(pi_gemma.PaliGemmaForConditionalGenerationWithPiGemma.__init__) == ["self", "config"]
+    assert params(pi_gemma.PiGemmaForCausalLM.__init__) == ["self", "config", "kwargs"]
+    assert modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma is pi05.VariantPaliGemma
+    assert modeling_pi05.PiGemmaForCausalLM is pi05.VariantPiGemmaForCausalLM
+
+
+def test_train_loop_names_lift_train_swaps():
+    train = lerobot_train.train.__wrapped__  # train_loop.run calls it without the CLI parser
+    assert params(train) == ["cfg"]
+    expected = {
+        "make_train_eval_datasets": ["cfg"],
+        "compute_sampler_state": ["step", "num_frames", "batch_size", "num_processes"],
+        "save_checkpoint": [
+            "checkpoint_dir",
+            "step",
+            "cfg",
+            "policy",
+            "optimizer",
+            "scheduler",
+            "preprocessor",
+            "postprocessor",
+            "accelerator",
+            "ema",
+        ],
+        "update_policy": [
+            "train_metrics",
+            "policy",
+            "batch",
+            "optimizer",
+            "grad_clip_norm",
+            "accelerator",
+            "lr_scheduler",
+            "lock",
+            "sample_weighter",
+            "ema",
+        ],
+        "EpisodeAwareSampler": [
+            "dataset_from_indices",
+            "dataset_to_indices",
+            "episode_indices_to_use",
+            "drop_n_first_frames",
+            "drop_n_last_frames",
+            "shuffle",
+            "seed",
+            "absolute_to_relative_idx",
+        ],
+    }
+    assert set(expected) == set(train_loop.HOOKABLE)
+    for name, names in expected.items():
+        target = getattr(lerobot_train, name)
+        got = params(target.__init__)[1:] if isinstance(target, type) else params(target)
+        assert got == names, name
+    # Where the loop calls them: train itself, and make_dataloaders for the sampler and its state.
+    for name in ("make_train_eval_datasets", "save_checkpoint", "update_policy", "update_last_checkpoint"):
+        assert looks_up(train, name), name
+    for name in ("EpisodeAwareSampler", "compute_sampler_state"):
+        assert looks_up(lerobot_train.make_dataloaders, name), name
+    # On resume the loop reads the sampler's epoch (our samplers provide it).
+    assert looks_up(train, "set_epoch") and looks_up(train, "state_dict")
+
+
+def test_train_loop_checkpoint_publisher_target():
+    assert params(lerobot_train.update_last_checkpoint) == ["checkpoint_dir"]
+
+
+def test_lerobot_helpers_lift_calls():
+    """Not patched, but private: pi0.5's loss reduction, the legacy SigLIP rename, the gym settings."""
+    assert params(modeling_pi05._reduce_training_rtc_loss) == ["losses", "loss_mask", "reduction"]
+    assert params(policy_utils.rename_legacy_vision_model_keys) == ["module", "state_dict", "prefix", "args"]
+    assert params(modeling_pi05.PI05Policy._convert_openpi_state_dict) == ["self", "state_dict"]
+    assert params(env_configs._gym_settings) == [
+        "config",
+        "control_mode",
+        "state_names",
+        "action_names",
+        "instruction",
+    ]
