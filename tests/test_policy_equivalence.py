@@ -92,3 +92,27 @@ def test_pi05_weights_are_carried_over_unchanged(pair):
     lift_sd = lift.state_dict()
     for k, v in pi05.state_dict().items():
         assert torch.equal(lift_sd[k], v), k
+
+
+def test_padded_action_steps_are_left_out_of_both_losses_as_in_pi05(pair, batch, monkeypatch):
+    """LeRobot 0.7's PI05Policy.forward ignores `action_is_pad` steps; LIFT's base and reactive losses too."""
+    pi05, lift = pair
+    noise = torch.randn(3, lift.config.chunk_size, lift.config.max_action_dim)
+    time = torch.tensor([0.2, 0.6, 0.8])
+    _fixed(monkeypatch, pi05.model, noise, time)
+    pad = torch.zeros(3, lift.config.chunk_size, dtype=torch.bool)
+    pad[0, 7:] = True  # episodes ending 3, 6 and 0 steps before the chunk does
+    pad[1, 4:] = True
+    padded = {**batch, "action_is_pad": pad}
+    expected, expected_info = pi05.forward(padded)
+    expected_none, _ = pi05.forward(padded, reduction="none")
+    unpadded, _ = pi05.forward(batch)
+    assert abs(expected.item() - unpadded.item()) > 1e-4  # the padding matters for this batch
+
+    loss, info = lift.forward(padded, noise=noise, time=time, reactive_noise=noise)
+    per_sample, _ = lift.forward(padded, reduction="none", noise=noise, time=time, reactive_noise=noise)
+    assert abs(info["loss_base"] - expected.item()) <= TOL
+    assert abs(info["loss_reactive"] - expected.item()) <= TOL
+    assert abs(loss.item() - 2 * expected.item()) <= 2 * TOL
+    torch.testing.assert_close(per_sample, 2 * expected_none, atol=2 * TOL, rtol=0)
+    assert info["loss_per_dim"] == pytest.approx(expected_info["loss_per_dim"], abs=TOL)

@@ -4,6 +4,7 @@ import json
 import types
 from pathlib import Path
 
+import draccus
 import pytest
 import torch
 from lerobot.configs import PreTrainedConfig
@@ -12,8 +13,8 @@ from lerobot.policies.pi05 import PI05Policy, modeling_pi05
 from safetensors.torch import load_file, save_file
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
+from lerobot_lift.compat.datasets import resolve_delta_timestamps
 from lerobot_lift.policy import variants
-from lerobot_lift.policy.delta_indices import resolve_delta_timestamps
 from lerobot_lift.policy.grafting import CheckpointKeyError
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME, TokenizerUnavailableError, load_tokenizer
@@ -160,9 +161,9 @@ def test_tiny_tokenizer_covers_pi05_prompts_offline():
 
 
 def test_default_tokenizer_is_paligemma_and_offline_failure_says_what_to_do(monkeypatch):
-    assert LIFTConfig().tokenizer_name == "google/paligemma-3b-pt-224"
+    assert LIFTConfig().text_tokenizer_name == "google/paligemma-3b-pt-224"
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    with pytest.raises(TokenizerUnavailableError, match=r"--policy\.tokenizer_name="):
+    with pytest.raises(TokenizerUnavailableError, match=r"--policy\.text_tokenizer_name="):
         load_tokenizer("google/paligemma-3b-pt-224")
 
 
@@ -241,9 +242,11 @@ def test_only_the_wrench_is_stacked_over_the_chunk():
 
 
 def test_paper_and_tiny_configs_load():
+    # Decoded as LeRobot decodes JSON configs ("dtype": "bfloat16" becomes torch.bfloat16).
     paper = json.loads((REPO / "configs/policy/lift_paper.json").read_text())["policy"]
     paper.pop("type")
-    cfg = LIFTConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in paper.items()})
+    cfg = draccus.decode(LIFTConfig, paper)
+    assert cfg.dtype is torch.bfloat16
     assert (cfg.chunk_size, cfg.latency_offset, cfg.resolved_force_hidden_dim, cfg.expert_width) == (
         10,
         3,
@@ -252,9 +255,7 @@ def test_paper_and_tiny_configs_load():
     )
     tiny = json.loads((REPO / "configs/policy/lift_tiny.json").read_text())["policy"]
     assert PreTrainedConfig.get_choice_class(tiny.pop("type")) is LIFTConfig
-    assert (
-        LIFTConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in tiny.items()}).expert_width == 64
-    )
+    assert draccus.decode(LIFTConfig, tiny).expert_width == 64
 
 
 def test_force_modes_convert_through_checkpoints(tmp_path, trained_like):
@@ -272,3 +273,89 @@ def test_force_modes_convert_through_checkpoints(tmp_path, trained_like):
     assert torch.allclose(
         regrafted.predict_action_chunk(batch, noise=noise, reactive_noise=noise), base, atol=1e-5
     )
+
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "lift06_checkpoint"
+
+
+def test_a_checkpoint_saved_on_lerobot_0_6_loads_and_predicts_what_it_predicted_then():
+    """Saved by LeRobot 0.6.1 (tests/fixtures/make_lift06_checkpoint.py): old SigLIP key names, string dtype,
+    `tokenizer_name`, a custom size. Strict loading must rename the keys as LeRobot's loader does."""
+    legacy = [k for k in load_file(FIXTURE / "model.safetensors") if "vision_tower.vision_model." in k]
+    assert len(legacy) == 37
+    policy = LIFTPolicy.from_pretrained(FIXTURE)
+    assert policy.config.dtype is torch.float32 and policy.config.text_tokenizer_name == TINY_TOKENIZER_NAME
+    pre, post = make_pre_post_processors(policy.config, pretrained_path=str(FIXTURE))
+    ref = load_file(FIXTURE / "reference.safetensors")
+    raw = {k.removeprefix("raw."): v for k, v in ref.items() if k.startswith("raw.")}
+    batch = pre({**raw, "task": ["insert the book into the shelf slot"] * 2})
+    assert torch.equal(batch["observation.language.tokens"], ref["tokens"])
+    chunk = policy.predict_action_chunk(batch, noise=ref["noise"], reactive_noise=ref["reactive_noise"])
+    torch.testing.assert_close(chunk, ref["chunk"], atol=1e-6, rtol=0)
+    torch.testing.assert_close(post(chunk), ref["actions"], atol=1e-6, rtol=0)
+
+
+def test_a_saved_checkpoint_carries_its_tokenizer_and_loads_it(tmp_path, trained_like):
+    """LeRobot 0.7's tokenizer step saves the tokenizer into the checkpoint (tokenizer/): it reloads offline."""
+    pre, post = make_pre_post_processors(trained_like.config, dataset_stats=None)
+    pre.save_pretrained(tmp_path)
+    post.save_pretrained(tmp_path)
+    assert (tmp_path / "tokenizer" / "tokenizer.json").is_file()
+    saved = json.loads((tmp_path / "policy_preprocessor.json").read_text())
+    step = next(s for s in saved["steps"] if s["registry_name"] == "lift_tokenizer_processor")
+    assert step["config"]["tokenizer_name"] == "tokenizer"
+    pre2, _ = make_pre_post_processors(trained_like.config, pretrained_path=str(tmp_path))
+    raw = {
+        "observation.images.wrist": torch.rand(1, 3, 32, 32),
+        "observation.state": torch.zeros(1, 8),
+        "observation.wrench": torch.zeros(1, 6),
+        "task": ["fold the towel corner to corner, twice"],
+    }
+    assert torch.equal(
+        pre(dict(raw))["observation.language.tokens"], pre2(dict(raw))["observation.language.tokens"]
+    )
+
+
+def test_grafting_a_pi05_checkpoint_builds_lifts_processors(tmp_path):
+    """`--policy.type=lift --policy.pretrained_path=<pi05>`: pi0.5's pipelines, plus LIFT's force and
+    tokenizer steps, so an unbatched single-env wrench is batched like the state."""
+    from lerobot.policies.pi05.processor_pi05 import make_pi05_pre_post_processors
+
+    from lerobot_lift.policy.tokenizer import build_tiny_tokenizer
+
+    build_tiny_tokenizer().save_pretrained(tmp_path / "tok")
+    torch.manual_seed(0)
+    pi05_config = tiny_pi05_config(text_tokenizer_name=str(tmp_path / "tok"))
+    ckpt = tmp_path / "pi05"
+    PI05Policy(pi05_config).save_pretrained(ckpt)
+    stats = {
+        "observation.state": {"q01": -2 * torch.ones(8), "q99": 2 * torch.ones(8)},
+        "action": {"q01": -torch.ones(7), "q99": torch.ones(7)},
+    }
+    for pipeline in make_pi05_pre_post_processors(pi05_config, dataset_stats=stats):
+        pipeline.save_pretrained(ckpt)
+
+    config = tiny_lift_config()
+    policy = LIFTPolicy.from_pretrained(ckpt, config=config)
+    # As lerobot-train calls it for a fresh run from a pretrained path.
+    pre, post = make_pre_post_processors(
+        config,
+        pretrained_path=ckpt,
+        dataset_stats=stats,
+        preprocessor_overrides={"device_processor": {"device": "cpu"}, "rename_observations_processor": {}},
+    )
+    names = [type(s).__name__ for s in pre.steps]
+    assert names.index("LIFTForceInputStep") == names.index("NormalizerProcessorStep") - 1
+    assert "LIFTTokenizerProcessorStep" in names and "TokenizerProcessorStep" not in names
+    raw = {
+        "observation.images.wrist": torch.rand(3, 32, 32),
+        "observation.state": torch.full((8,), 1.0),
+        "observation.wrench": torch.randn(6),
+        "task": "insert the book into the shelf slot",
+    }
+    batch = pre(raw)
+    assert batch["observation.wrench"].shape == (1, 6)
+    # pi0.5's quantile stats: 2 * (1 - q01) / (q99 - q01) - 1 = 0.5
+    torch.testing.assert_close(batch["observation.state"], torch.full((1, 8), 0.5))
+    action = post(policy.select_action(batch))
+    assert action.shape == (1, 7) and torch.isfinite(action).all()

@@ -85,6 +85,15 @@ class ReactiveRuntime:
             return
         self.state.index[torch.as_tensor(env_indices, dtype=torch.long)] = -1
 
+    def queued_actions(self) -> int:
+        """Control steps left in the current chunk (fewest over the envs); 0 when the next starts a new one."""
+        if self.state is None:
+            return 0
+        index = self.state.index
+        horizon = self.config.n_action_steps
+        left = torch.where((index >= 0) & (index < horizon), horizon - index, torch.zeros_like(index))
+        return int(left.min())
+
     def close(self) -> None:
         self._drain()
         if self._executor is not None:

@@ -1,7 +1,9 @@
 """Grafting LIFT onto pi0.5, and strict checkpoint loading.
 
 pi0.5's own ``from_pretrained`` only prints missing keys, so a half-loaded model trains silently; here
-every missing, unexpected or mismatched key is an error that names it.
+every missing, unexpected or mismatched key is an error that names it. Keys are checked after LeRobot's
+own load-time renames (checkpoints saved before transformers 5.6 name the SigLIP tower
+``vision_tower.vision_model.*``), so every checkpoint ``PI05Policy`` loads, LIFT loads too.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.pi05.modeling_pi05 import PI05Policy
+from lerobot.policies.utils import rename_legacy_vision_model_keys
 from safetensors.torch import load_file
 from torch import Tensor
 
@@ -72,6 +75,9 @@ def load_state_dict_strict(
     """Load, raising :class:`CheckpointKeyError` on any missing, unexpected or mismatched key."""
     own = model.state_dict()
     aliases = _alias_groups(model)
+    state_dict = dict(state_dict)
+    # The rename PreTrainedPolicy registers as a load_state_dict pre-hook, applied before the check.
+    rename_legacy_vision_model_keys(model, state_dict, "")
     state_dict = {k: v for k, v in state_dict.items() if not k.startswith(tuple(ignore_unexpected_prefixes))}
     unexpected = sorted(k for k in state_dict if k not in own)
     mismatched = sorted(
@@ -101,9 +107,8 @@ def load_state_dict_strict(
 
 
 def pi05_keys(policy, state_dict: Mapping[str, Tensor]) -> dict[str, Tensor]:
-    """pi0.5's own key fixes (openpi naming, adaRMS) plus the ``model.`` prefix, as its from_pretrained."""
-    fixed = PI05Policy._fix_pytorch_state_dict_keys(policy, dict(state_dict), policy.config)
-    return {k if k.startswith("model.") else f"model.{k}": v for k, v in fixed.items()}
+    """pi0.5's own key fixes (openpi naming, adaRMS, the ``model.`` prefix), as its from_pretrained."""
+    return policy._convert_openpi_state_dict(dict(state_dict))
 
 
 def load_pi05_weights(policy, state_dict: Mapping[str, Tensor]) -> None:

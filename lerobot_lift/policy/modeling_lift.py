@@ -19,14 +19,14 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+from lerobot.policies.chunk import ChunkPolicySpec
 from lerobot.policies.common.vla_utils import (
     create_sinusoidal_pos_embedding,
     make_att_2d_masks,
     prepare_attention_masks_4d,
 )
-from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch
+from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch, _reduce_training_rtc_loss
 from lerobot.policies.pi_gemma import PiGemmaForCausalLM
-from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 from torch import Tensor, nn
 
@@ -377,19 +377,12 @@ class LIFTPolicy(PI05Policy):
 
     config_class = LIFTConfig
     name = "lift"
+    model_class = LIFTPytorch
+    _runtime = None  # built on first use; a class default so pi0.5's __init__ can call reset()
 
     def __init__(self, config: LIFTConfig, **kwargs: Any):
-        PreTrainedPolicy.__init__(self, config)
-        config.validate_features()
-        self.config = config
-        self.init_rtc_processor()
-        self.model = LIFTPytorch(config, rtc_processor=self.rtc_processor)
-        if config.gradient_checkpointing:
-            self.model.gradient_checkpointing_enable()
-        self.model.to(config.device)
+        super().__init__(config, **kwargs)
         self._last_source_losses: dict[str, float] = {}
-        self._runtime = None
-        self.reset()
 
     # ----- loading ------------------------------------------------------------------------------------
     @classmethod
@@ -424,6 +417,38 @@ class LIFTPolicy(PI05Policy):
 
             self._runtime = ReactiveRuntime(self)
         return self._runtime
+
+    def drop_queued_actions(self) -> None:
+        """Start a fresh chunk at the next ``select_action`` (pi0.5's queue, or the reactive chunk)."""
+        super().drop_queued_actions()
+        if self._runtime is not None:
+            self._runtime.reset()
+
+    def count_queued_actions(self) -> int:
+        """Actions still to be served from the current chunk; 0 when the next step starts a new one.
+
+        In reactive mode each action is computed at its own step, but from the chunk's cached prefix and
+        base stream: this counts the steps left before that cache is replaced.
+        """
+        if self.config.force_mode == "reactive":
+            return self._runtime.queued_actions() if self._runtime is not None else 0
+        return super().count_queued_actions()
+
+    # ----- serving capabilities -----------------------------------------------------------------------
+    def supports_rtc(self) -> bool:
+        """Real-time chunking guides pi0.5's sampler: only the vision-only mode (``force_mode="none"``)."""
+        return not self.config.uses_force
+
+    def chunk_inference_spec(self) -> ChunkPolicySpec:
+        """Chunk serving (``lerobot-policy-server``) for ``single_frame`` and ``none``; reactive mode refuses."""
+        if self.config.force_mode == "reactive":
+            raise ValueError(
+                "force_mode='reactive' refreshes every action from the newest wrench inside select_action; "
+                "a chunk server would execute whole chunks open loop. Run it where select_action is called "
+                "every control step (lerobot-eval, the sync inference engine), or serve "
+                "force_mode='single_frame' or 'none'"
+            )
+        return super().chunk_inference_spec()
 
     # ----- inference ----------------------------------------------------------------------------------
     def _prefix_inputs(self, batch: dict[str, Tensor]):
@@ -466,6 +491,12 @@ class LIFTPolicy(PI05Policy):
         if stream not in ("reactive", "base"):
             raise ValueError(f"stream must be 'reactive' or 'base', got {stream!r}")
         self.eval()
+        rtc = sorted(k for k, v in kwargs.items() if v is not None)
+        if rtc and self.config.uses_force:
+            raise ValueError(
+                f"Real-time chunking arguments {rtc} are not supported with force_mode="
+                f"{self.config.force_mode!r} (supports_rtc() is False); only force_mode='none' takes them"
+            )
         if not self.config.uses_force:
             if noise is None:
                 return super().predict_action_chunk(batch, **kwargs)
@@ -517,24 +548,46 @@ class LIFTPolicy(PI05Policy):
             base_losses = self.model.forward(images, img_masks, tokens, masks, actions, noise, time)
             react_losses = None
 
+        # As pi0.5: padded action steps past an episode's end (`action_is_pad`) are left out of both
+        # streams' losses; "mean" averages over every valid step, "none" over each sample's.
         base_losses = self._unpad(base_losses)
-        per_sample = base_losses.mean(dim=(1, 2))
+        pad = self._action_pad(batch, base_losses)
+        valid = base_losses.new_ones(base_losses.shape[:2]) if pad is None else (~pad).to(base_losses.dtype)
+        per_dim = (base_losses * valid[..., None]).sum(dim=(0, 1)) / valid.sum().clamp(min=1)
+        per_sample = _reduce_training_rtc_loss(base_losses, pad, reduction="none")
+        mean = _reduce_training_rtc_loss(base_losses, pad, reduction="mean")
         loss_dict: dict[str, Any] = {
-            "loss_per_dim": base_losses.mean(dim=[0, 1]).detach().cpu().numpy().tolist(),
-            "loss_base": per_sample.mean().item(),
+            "loss_per_dim": per_dim.detach().cpu().numpy().tolist(),
+            "loss_base": mean.item(),
         }
         if react_losses is not None:
-            react_per_sample = self._unpad(react_losses).mean(dim=(1, 2))
-            loss_dict["loss_reactive"] = react_per_sample.mean().item()
-            per_sample = per_sample + react_per_sample
+            react_losses = self._unpad(react_losses)
+            react_mean = _reduce_training_rtc_loss(react_losses, pad, reduction="mean")
+            loss_dict["loss_reactive"] = react_mean.item()
+            per_sample = per_sample + _reduce_training_rtc_loss(react_losses, pad, reduction="none")
+            mean = mean + react_mean
         loss_dict.update(self._per_source(batch, per_sample))
-        loss_dict["loss"] = per_sample.mean().item()
         self._last_source_losses = {
             k: v for k, v in loss_dict.items() if k in ("loss_offline", "loss_online")
         }
         if reduction == "none":
+            loss_dict["loss"] = per_sample.mean().item()
             return per_sample, loss_dict
-        return per_sample.mean(), loss_dict
+        loss_dict["loss"] = mean.item()
+        return mean, loss_dict
+
+    @staticmethod
+    def _action_pad(batch: Mapping[str, Any], losses: Tensor) -> Tensor | None:
+        """``action_is_pad`` as bool (B, H), checked against the losses, or None."""
+        pad = batch.get(f"{ACTION}_is_pad")
+        if pad is None:
+            return None
+        pad = torch.as_tensor(pad, dtype=torch.bool, device=losses.device)
+        if pad.shape != losses.shape[:2]:
+            raise ValueError(
+                f"action_is_pad must have shape {tuple(losses.shape[:2])}, got {tuple(pad.shape)}"
+            )
+        return pad
 
     @staticmethod
     def _per_source(batch: Mapping[str, Any], per_sample: Tensor) -> dict[str, float]:

@@ -1,0 +1,99 @@
+"""What LIFT tells LeRobot 0.7's inference stack: RTC, chunk serving, queued actions, unsupported pi0.5 options."""
+
+import pytest
+import torch
+from lerobot.policies.chunk import ExecutionMode
+from lerobot.policies.rtc.configuration_rtc import RTCConfig
+
+from lerobot_lift import LIFTPolicy
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
+
+
+@pytest.fixture(scope="module")
+def policies():
+    torch.manual_seed(0)
+    return {
+        mode: LIFTPolicy(tiny_lift_config(force_mode=mode)) for mode in ("reactive", "single_frame", "none")
+    }
+
+
+def _step(policy, batch, t: int) -> torch.Tensor:
+    step = dict(batch)
+    if policy.config.uses_force:
+        step["observation.wrench"] = batch["observation.wrench"][:, t]
+    return policy.select_action(step)
+
+
+def test_only_the_vision_only_mode_advertises_rtc(policies):
+    assert [policies[m].supports_rtc() for m in ("reactive", "single_frame", "none")] == [False, False, True]
+
+
+def test_chunk_serving_is_refused_for_reactive_lift_and_offered_otherwise(policies):
+    with pytest.raises(ValueError, match=r"force_mode='reactive'.*select_action"):
+        policies["reactive"].chunk_inference_spec()
+    single = policies["single_frame"].chunk_inference_spec()
+    assert single.modes == (ExecutionMode.CHUNK,) and single.prediction_steps == 10
+    none = policies["none"].chunk_inference_spec()
+    assert ExecutionMode.RTC_GUIDED in none.modes
+
+
+@pytest.mark.parametrize("mode", ["reactive", "single_frame"])
+def test_rtc_arguments_are_an_error_where_they_would_be_ignored(policies, mode):
+    policy = policies[mode]
+    batch = random_batch(policy.config, 1)
+    with pytest.raises(ValueError, match=r"\['inference_delay', 'prev_chunk_left_over'\]"):
+        policy.predict_action_chunk(batch, inference_delay=2, prev_chunk_left_over=torch.zeros(1, 5, 7))
+    assert policy.predict_action_chunk(batch, inference_delay=None).shape == (1, 10, 7)  # unset is fine
+
+
+def test_queued_actions_count_and_drop_the_reactive_chunk(policies):
+    policy = policies["reactive"]
+    policy.reset()
+    batch = random_batch(policy.config, 2)
+    assert policy.count_queued_actions() == 0
+    for t in range(3):
+        _step(policy, batch, t)
+    assert policy.count_queued_actions() == 10 - 3
+    started = policy.runtime.chunks_started
+    policy.drop_queued_actions()
+    assert policy.count_queued_actions() == 0
+    _step(policy, batch, 0)
+    assert policy.runtime.chunks_started == started + 1  # a fresh chunk, not the dropped one's step 3
+    assert policy.count_queued_actions() == 9
+    policy.reset(env_indices=[1])  # one env starts a new chunk next step: no step left to serve from this one
+    assert policy.count_queued_actions() == 0
+
+
+@pytest.mark.parametrize("mode", ["single_frame", "none"])
+def test_queued_actions_of_the_chunked_modes_are_pi05s_queue(policies, mode):
+    policy = policies[mode]
+    policy.reset()
+    batch = random_batch(policy.config, 2)
+    _step(policy, batch, 0)
+    assert policy.count_queued_actions() == 9
+    policy.drop_queued_actions()
+    assert policy.count_queued_actions() == 0
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("use_visual_memory", True), ("use_proprioceptive_memory", True), ("rtc_training_max_delay", 2)],
+)
+def test_pi05_options_lift_does_not_implement_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=rf"LIFT does not support pi0\.5's {field}="):
+        tiny_lift_config(**{field: value})
+
+
+def test_rtc_config_is_refused_with_force_and_accepted_vision_only():
+    with pytest.raises(ValueError, match=r"rtc_config\.enabled"):
+        tiny_lift_config(rtc_config=RTCConfig(enabled=True))
+    assert tiny_lift_config(force_mode="none", rtc_config=RTCConfig(enabled=True)).rtc_config.enabled
+
+
+def test_old_tokenizer_name_still_sets_the_tokenizer():
+    config = tiny_lift_config(tokenizer_name="some/tokenizer")
+    assert config.text_tokenizer_name == "some/tokenizer" and config.tokenizer_name is None
+
+
+def test_fused_adamw_follows_pi05s_option():
+    assert tiny_lift_config(optimizer_fused=True).get_optimizer_preset().fused is True
