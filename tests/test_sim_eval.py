@@ -12,7 +12,7 @@ import torch
 from lerobot.configs import FeatureType
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
-from lerobot.envs.utils import env_to_policy_features, preprocess_observation
+from lerobot.envs.utils import env_to_policy_features, prepare_canonical_observation
 
 import lerobot_lift  # noqa: F401  # registers the env type
 from lerobot_lift.sim import GYM_IDS
@@ -41,16 +41,34 @@ def test_bad_env_config_is_rejected_by_name():
         LiftEnvConfig(cameras="wrist,top")
 
 
+def test_sim_settings_name_the_state_action_and_instruction():
+    settings = LiftEnvConfig(task="book_insertion").sim_settings()
+    assert settings["task"] == "book_insertion" and settings["control_mode"] == "delta"
+    assert settings["state_names"] == ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening")
+    assert settings["action_names"] == ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
+    assert settings["kwargs"]["instruction"] == "insert the book into the shelf slot"
+    assert settings["kwargs"]["gym_id"] == "lerobot_lift/BookInsertion-v0"
+    assert settings["robot_type"] == "lift_sim"
+    own = LiftEnvConfig(task="book_insertion", instruction="push the book home").sim_settings()
+    assert own["kwargs"]["instruction"] == "push the book home"
+
+
 def test_the_wrench_arrives_in_the_policy_batch_as_observation_wrench():
     cfg = LiftEnvConfig(task="hanoi_ring", image_size=32, cameras="wrist,front")
     envs = make_env(cfg, n_envs=2)
-    vec = envs["lift"][0]
+    vec = envs["hanoi_ring"][0]  # LeRobot 0.7: {task: {task_id: vector env}}
+    descriptor = vec.descriptor
+    assert descriptor.action_feature.names == ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
+    state = next(f for f in descriptor.features if f.name == "observation.state")
+    assert state.names == ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening")
     obs, _ = vec.reset(seed=[0, 1])
     obs, *_ = vec.step(np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32), (2, 1)))
+    # The vector env already speaks LeRobot's keys.
+    assert obs["observation.wrench"].shape == (2, 6)
     env_pre, _ = make_env_pre_post_processors(cfg, policy_cfg=None)
-    batch = env_pre(preprocess_observation(obs))
+    batch = env_pre(prepare_canonical_observation(obs))
     assert batch["observation.wrench"].shape == (2, 6) and batch["observation.wrench"].dtype == torch.float32
-    np.testing.assert_allclose(batch["observation.wrench"].numpy(), obs["wrench"])
+    np.testing.assert_allclose(batch["observation.wrench"].numpy(), obs["observation.wrench"])
     assert batch["observation.state"].shape == (2, 7)
     assert batch["observation.images.wrist"].shape == (2, 3, 32, 32)
     assert batch["observation.images.front"].shape == (2, 3, 32, 32)

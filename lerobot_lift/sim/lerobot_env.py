@@ -1,8 +1,11 @@
 """LeRobot integration: the ``lift`` env type (``--env.type=lift --env.task=book_insertion``).
 
-LeRobot's ``preprocess_observation`` maps the env's ``pixels/<cam>`` to ``observation.images.<cam>``,
-``agent_pos`` to ``observation.state`` and passes any other array key through as ``observation.<key>``, so
-``wrench`` reaches the policy batch as ``observation.wrench`` (float32, (n_envs, 6)) with no env processor.
+``make_env`` builds the envs from :meth:`LiftEnvConfig.sim_settings` (LeRobot's gym integration), whose
+observations map ``pixels/<cam>`` to ``observation.images.<cam>``, ``agent_pos`` to ``observation.state``
+and any other array key to ``observation.<key>``, so ``wrench`` reaches the policy batch as
+``observation.wrench`` (float32, (n_envs, 6)) with no env processor. The settings name the state and
+action components; LeRobot 0.7's env descriptor names no other observation's (the wrench's are
+``WRENCH_NAMES``, as in the datasets).
 
 The env's reward is the increment of the graded score, so in ``lerobot-eval``'s ``eval_info.json`` the
 ``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate.
@@ -14,14 +17,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
-from lerobot.envs.configs import EnvConfig
+from lerobot.envs.configs import EnvConfig, _gym_settings
 from lerobot.sim.integrations.utils import parse_camera_names
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lift.sim.layout import ACTION_DIM, CAMERAS, STATE_DIM
+from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS
 
 OBS_WRENCH = "observation.wrench"
+ROBOT_TYPE = "lift_sim"  # as the collector records it
 
 
 @EnvConfig.register_subclass("lift")
@@ -43,6 +47,8 @@ class LiftEnvConfig(EnvConfig):
     alt_tablecloth: bool = False
     purple_light: bool = False
     grey_book: bool = False
+    # Language prompt; None uses the task's own description.
+    instruction: str | None = None
     features: dict[str, PolicyFeature] = field(
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
@@ -79,6 +85,13 @@ class LiftEnvConfig(EnvConfig):
     @property
     def gym_id(self) -> str:
         return GYM_IDS[self.task]
+
+    def sim_settings(self) -> dict[str, Any]:
+        from lerobot_lift.sim.tasks import TASKS
+
+        instruction = self.instruction or TASKS[self.task].description
+        settings = _gym_settings(self, "delta", STATE_NAMES, ACTION_NAMES, instruction)
+        return {**settings, "robot_type": ROBOT_TYPE}
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
