@@ -66,6 +66,25 @@ def test_a_checkpoint_with_another_config_is_not_swapped_in_place(checkpoints, t
     assert all(torch.equal(v, before[k]) for k, v in bundle.policy.state_dict().items())
 
 
+def test_checkpoints_carry_a_tokenizer_folder_and_a_change_in_it_is_not_swapped_in_place(
+    checkpoints, tmp_path
+):
+    """LeRobot 0.7's tokenizer step saves its tokenizer in tokenizer/: it counts as a processor file."""
+    a, b = checkpoints
+    assert (a / "tokenizer" / "tokenizer.json").is_file()
+    other = tmp_path / "other"
+    shutil.copytree(b, other)
+    tokenizer_config = other / "tokenizer" / "tokenizer_config.json"
+    config = json.loads(tokenizer_config.read_text())
+    config["model_max_length"] = 7
+    tokenizer_config.write_text(json.dumps(config))
+    bundle = PolicyBundle.load(a, 0)
+    assert bundle.swap_weights(other, 3) is None
+    (other / "tokenizer" / "tokenizer_config.json").unlink()
+    assert bundle.swap_weights(other, 3) is None
+    assert bundle.swap_weights(b, 3) is not None  # the same tokenizer folder: weights only
+
+
 @pytest.mark.parametrize("defect", ["wrong_shape", "missing_key", "unexpected_key"])
 def test_weights_that_do_not_fit_raise_and_leave_the_running_policy_untouched(checkpoints, tmp_path, defect):
     a, _ = checkpoints

@@ -28,6 +28,22 @@ def test_publish_then_latest(tmp_path):
     assert latest.step == 200 and (latest.path / "part0.bin").read_bytes().endswith(b"b")
 
 
+def test_folders_in_a_checkpoint_are_published_and_verified(tmp_path):
+    """A LeRobot 0.7 checkpoint holds a tokenizer/ folder: copied, listed in the manifest and checked."""
+    channel = CheckpointChannel(tmp_path / "ckpts")
+    channel.publish(_model_dir(tmp_path, "a"), step=100)
+    src = _model_dir(tmp_path, "b")
+    (src / "tokenizer").mkdir()
+    (src / "tokenizer" / "tokenizer.json").write_text('{"model": "b"}')
+    published = channel.publish(src, step=200)
+    assert (published.path / "tokenizer" / "tokenizer.json").read_text() == '{"model": "b"}'
+    assert channel.latest().step == 200
+    (published.path / "tokenizer" / "tokenizer.json").write_text('{"model": "c"}')  # same size
+    assert channel.latest().step == 100
+    (published.path / "tokenizer" / "tokenizer.json").unlink()
+    assert channel.latest().step == 100
+
+
 def test_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path):
     channel = CheckpointChannel(tmp_path / "ckpts")
     channel.publish(_model_dir(tmp_path, "a"), step=100)

@@ -102,14 +102,21 @@ class PolicyBundle:
 
 
 def _same_except_weights(new: Path, old: Path) -> bool:
-    """Whether two checkpoint directories hold the same config and processor files."""
+    """Whether two checkpoint directories hold the same config and processor files.
+
+    Folders count too: since LeRobot 0.7 the tokenizer step saves its tokenizer in ``tokenizer/``.
+    """
     from lerobot.configs.train import TRAIN_CONFIG_NAME
 
     from lerobot_lift.policy.grafting import SAFETENSORS_FILE
 
+    def files(root: Path) -> set[Path]:
+        found = {p.relative_to(root) for p in root.rglob("*") if p.is_file()}
+        return found - {Path(SAFETENSORS_FILE), Path(TRAIN_CONFIG_NAME)}
+
     try:  # the old directory may have been pruned from the channel meanwhile
-        names = {f.name for f in new.iterdir() if f.is_file()} - {SAFETENSORS_FILE, TRAIN_CONFIG_NAME}
-        return all((old / n).read_bytes() == (new / n).read_bytes() for n in names)
+        names = files(new)
+        return names == files(old) and all((old / n).read_bytes() == (new / n).read_bytes() for n in names)
     except OSError:
         return False
 
