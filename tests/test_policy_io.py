@@ -241,6 +241,18 @@ def test_only_the_wrench_is_stacked_over_the_chunk():
     assert resolve_delta_timestamps(pi05, _Meta) == resolve_delta_timestamps.__wrapped_original__(pi05, _Meta)
 
 
+def test_the_wrench_chunk_follows_the_rename_map():
+    """LeRobot 0.7 resolves delta timestamps after --rename_map; so do the per-key indices."""
+
+    class Renamed(_Meta):
+        features = {**_Meta.features, "observation.force": {}}
+        features.pop("observation.wrench")
+
+    lift = resolve_delta_timestamps(tiny_lift_config(), Renamed, {"observation.force": "observation.wrench"})
+    assert lift["observation.force"] == pytest.approx([i / 10 for i in range(10)])
+    assert "observation.force" not in resolve_delta_timestamps(tiny_lift_config(), Renamed)
+
+
 def test_paper_and_tiny_configs_load():
     # Decoded as LeRobot decodes JSON configs ("dtype": "bfloat16" becomes torch.bfloat16).
     paper = json.loads((REPO / "configs/policy/lift_paper.json").read_text())["policy"]
