@@ -67,6 +67,12 @@ def test_handheld_embodiment_is_vision_only_and_appends(tmp_path, monkeypatch):
     assert np.abs(_column(ds, "observation.wrench")).max() == 0.0  # the zero placeholder
     assert [episode_info(ds, i)["seed"] for i in range(2)] == [0, 1]
     assert episode_info(ds, 1)["embodiment"] == "handheld"
+    # The handheld device sees the same episode through its own camera: another image than the robot's.
+    robot_root = tmp_path / "robot"
+    collect(CollectConfig(task="book_insertion", num_episodes=1, image_size=32, root=str(robot_root)))
+    robot = _load(robot_root, "local/lift_sim")
+    gap = (ds[0]["observation.images.wrist"] - robot[0]["observation.images.wrist"]).abs().mean()
+    assert gap > 0.05  # images are in [0, 1]
 
 
 def test_collect_config_rejects_bad_values_by_name():

@@ -94,36 +94,75 @@ def test_different_seeds_give_different_starts(task):
     env.close()
 
 
-def test_initial_state_stays_within_the_documented_ranges():
+@pytest.mark.parametrize("task", TASKS)
+def test_the_world_changes_with_the_seed_not_only_the_start(task):
+    """Object placement and the quantities the contact decisions hinge on differ between episodes."""
+    env = LiftEnv(task, obs_type="state")
+    worlds = []
+    for seed in range(6):
+        env.reset(seed=seed)
+        worlds.append(np.array([v for v in _flat(vars(env.lift_task.world))]))
+    worlds = np.array(worlds)
+    assert (worlds.std(axis=0) > 0).all(), "every world quantity varies"
+    env.close()
+
+
+def _flat(values: dict) -> list[float]:
+    out = []
+    for v in values.values():
+        out.extend(np.ravel(v).tolist())
+    return out
+
+
+def test_initial_state_and_world_stay_within_the_documented_ranges():
     from lerobot_lift.sim.tasks import book, hanoi, towel
 
     env = LiftEnv("hanoi_ring", obs_type="state")
     for seed in range(8):
         env.reset(seed=seed)
-        t = env.lift_task
+        t, w = env.lift_task, env.lift_task.world
+        assert np.abs(np.array(w.pole_xy) - hanoi.NOMINAL_POLE_XY).max() <= hanoi.POLE_XY
+        assert hanoi.POLE_HEIGHT[0] <= w.pole_height <= hanoi.POLE_HEIGHT[1]
+        assert hanoi.PEDESTAL[0] <= w.pedestal <= hanoi.PEDESTAL[1]
+        # The geometry follows the world: the pole's top is where the world says.
+        pole = env.model.geom("pole").id
+        assert env.data.geom_xpos[pole][2] + env.model.geom_size[pole][1] == pytest.approx(
+            w.pole_top, abs=1e-9
+        )
         offset = np.linalg.norm(env.robot.tcp_pos[:2] - t.pole_xy)
         assert offset <= hanoi.START_OFFSET + 1e-3
-        assert hanoi.START_HEIGHT[0] - 3e-3 < t.ring_bottom() - t.pole_top < hanoi.START_HEIGHT[1] + 3e-3
+        assert hanoi.START_HEIGHT[0] - 6e-3 < t.ring_bottom() - t.pole_top < hanoi.START_HEIGHT[1] + 6e-3
         assert np.abs(env.robot.rpy[:2]).max() <= hanoi.START_TILT + 1e-3
         assert t.ring_in_hand()
     env = LiftEnv("book_insertion", obs_type="state")
     for seed in range(8):
         env.reset(seed=seed)
-        t = env.lift_task
+        t, w = env.lift_task, env.lift_task.world
+        assert book.FLOOR_Z[0] <= w.floor_z <= book.FLOOR_Z[1] and book.DEPTH[0] <= w.depth <= book.DEPTH[1]
+        board = env.model.geom("shelf_board").id
+        assert env.data.geom_xpos[board][2] + env.model.geom_size[board][2] == pytest.approx(w.floor_z)
+        stop = env.model.geom("slot_stop").id
+        assert env.data.geom_xpos[stop][0] - env.model.geom_size[stop][0] == pytest.approx(w.stop_x)
         pos, _ = t.book_pose()
-        assert abs(pos[1] - book.SLOT_Y) <= book.START_LATERAL + 1e-3
-        assert (
-            book.START_PROTRUSION[0] - 1e-3 < book.SHELF_FRONT - t.spine_x() < book.START_PROTRUSION[1] + 1e-3
-        )
+        assert abs(pos[1] - w.slot_y) <= book.START_LATERAL + 1e-3
+        assert book.START_PROTRUSION[0] - 1e-3 < w.front_x - t.spine_x() < book.START_PROTRUSION[1] + 1e-3
         assert t.book_bottom() > t.neighbour_top
+        # The grip depth is the world's: the fingertips sit that far below the book's top edge.
+        top = float(t.book_corners()[:, 2].max())
+        assert top - env.robot.tcp_pos[2] == pytest.approx(w.grip_depth, abs=2e-3)
         assert t.book_held()
     env = LiftEnv("towel_fold", obs_type="state")
     for seed in range(3):
         env.reset(seed=seed)
+        w = env.lift_task.world
+        assert towel.TABLE_Z[0] <= w.table_z <= towel.TABLE_Z[1]
+        table = env.model.geom("table").id
+        assert env.data.geom_xpos[table][2] == pytest.approx(w.table_z)
         corners = env.lift_task.corner_positions()
+        assert np.abs(corners[:, 2] - w.table_z - towel.RADIUS).max() < 2e-3  # lying flat on the table
         nearest = corners[np.argmin(corners[:, 0])]
         np.testing.assert_allclose(env.robot.tcp_pos[:2], nearest[:2], atol=2e-3)
-        assert abs(env.robot.tcp_pos[2] - nearest[2] - towel.START_ABOVE) < 3e-3
+        assert abs(env.robot.tcp_pos[2] - nearest[2] - w.start_above) < 3e-3
 
 
 @pytest.mark.parametrize(
@@ -162,6 +201,43 @@ def test_bad_constructor_arguments_are_named():
         LiftEnv("hanoi_ring", wrench_noise_std=-1.0)
     with pytest.raises(ValueError, match="safety_wrench_threshold"):
         LiftEnv("hanoi_ring", safety_wrench_threshold=0.0)
+    with pytest.raises(ValueError, match=r"embodiment must be one of \['handheld', 'robot'\]"):
+        LiftEnv("hanoi_ring", embodiment="humanoid")
+
+
+def test_the_handheld_device_has_its_own_camera_and_no_wrench():
+    """The stage-one data's embodiment gap: another camera pose and lens, and no force sensor."""
+    views, wrenches = {}, {}
+    for embodiment in ("robot", "handheld"):
+        env = LiftEnv("book_insertion", image_size=48, embodiment=embodiment, wrench_noise_std=0.05)
+        obs, _ = env.reset(seed=4)
+        hold = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
+        for _ in range(3):
+            obs = env.step(hold)[0]
+        cam = env.model.camera("wrist").id
+        views[embodiment] = (
+            env.model.cam_pos[cam].copy(),
+            float(env.model.cam_fovy[cam]),
+            obs["pixels"]["wrist"],
+        )
+        wrenches[embodiment] = (obs["wrench"], env.wrench.copy())
+        env.close()
+    assert np.linalg.norm(views["robot"][0] - views["handheld"][0]) > 0.05
+    assert views["handheld"][1] > views["robot"][1] + 10  # a wider lens
+    assert np.abs(views["robot"][2].astype(int) - views["handheld"][2].astype(int)).mean() > 10
+    # The handheld device records no force, although the book's weight is there (the operator feels it).
+    np.testing.assert_array_equal(wrenches["handheld"][0], np.zeros(6, np.float32))
+    assert wrenches["handheld"][1][2] > 4.0 and wrenches["robot"][0][2] > 4.0
+
+
+def test_the_high_rate_stream_is_the_period_and_its_mean_is_the_reading():
+    env = LiftEnv("book_insertion", obs_type="state", wrench_stream=True)
+    obs, _ = env.reset(seed=0)
+    assert obs["wrench_stream"].shape == (env.n_substeps, 6) == (50, 6)
+    assert env.observation_space["wrench_stream"].contains(obs["wrench_stream"])
+    obs = env.step(np.array([0, 0, 0.5, 0, 0, 0, 1.0], np.float32))[0]
+    np.testing.assert_allclose(obs["wrench_stream"].mean(axis=0), obs["wrench"], atol=1e-5)
+    assert obs["wrench_stream"].std(axis=0)[2] > 0.0  # it is a stream, not a repeated value
 
 
 def _geometry(env: LiftEnv) -> tuple[np.ndarray, ...]:

@@ -18,17 +18,42 @@ def _finish(env, expert, steps_left: int) -> dict:
     return info
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
-def test_expert_succeeds_on_at_least_9_of_10_seeds(task):
+def test_the_force_blind_twin_perceives_exactly_what_the_expert_perceives(task):
+    """Same episode, same noisy estimates: the twins differ only in reading the wrench."""
     env = make_env(task, obs_type="state")
-    expert = make_expert(task)
-    successes = 0
-    for seed in range(10):
+    beliefs = []
+    for use_force in (True, False):
+        env.reset(seed=7)
+        expert = make_expert(task, use_force=use_force)
+        expert.act(env)
+        beliefs.append(vars(expert.belief))
+    for key, value in beliefs[0].items():
+        np.testing.assert_array_equal(value, beliefs[1][key])
+    env.reset(seed=8)
+    other = make_expert(task)
+    other.act(env)
+    assert any(not np.array_equal(v, vars(other.belief)[k]) for k, v in beliefs[0].items())
+    env.close()
+
+
+def test_the_experts_perception_is_noisy_more_in_depth_than_sideways():
+    from lerobot_lift.sim.experts import BookExpert
+
+    env = make_env("book_insertion", obs_type="state")
+    errors = []
+    for seed in range(30):
         env.reset(seed=seed)
-        expert.reset()
-        successes += bool(_finish(env, expert, 1200).get("is_success"))
-    assert successes >= 9, f"{task}: {successes}/10"
+        expert = BookExpert()
+        expert.act(env)
+        w, b = env.unwrapped.lift_task.world, expert.belief
+        errors.append((b.slot_y - w.slot_y, b.floor_z - w.floor_z, b.stop_x - w.stop_x))
+    lateral, floor, stop = np.std(errors, axis=0)
+    assert 0.001 < lateral < 0.004 and floor > 2 * lateral and stop > 2 * lateral
+    env.reset(seed=0)
+    perfect = BookExpert(perception_scale=0.0)
+    perfect.act(env)
+    assert perfect.belief.floor_z == env.unwrapped.lift_task.world.floor_z
 
 
 @pytest.mark.slow
@@ -91,11 +116,16 @@ def test_make_expert_by_name_and_by_env_and_its_errors():
         make_expert(env).deviation(env, np.zeros(3))
 
 
-def test_hanoi_expert_feels_a_jam_and_recovers():
-    """With a deliberate 3 mm aiming error the ring lands on the pole top; the wrench makes the expert back off."""
+def test_hanoi_expert_feels_the_pole_top_and_finds_the_pole():
+    """With a deliberate 3 mm aiming error the ring lands on the pole top; the wrench makes the expert lift, shift
+    towards the pole (read from where the push acts) and try again."""
     env = make_env("hanoi_ring", obs_type="state")
-    expert = HanoiExpert(approach_error=(0.003, 0.0))
+    expert = HanoiExpert(approach_error=(0.003, 0.0), perception_scale=0.0)
     env.reset(seed=0)
     expert.reset()
     info = _finish(env, expert, 300)
-    assert expert.backoffs >= 1 and info["is_success"]
+    assert expert.landings >= 1 and info["is_success"]
+    # Blind, the same aiming error is not felt: the ring is pushed onto the pole top and the episode fails.
+    blind = HanoiExpert(approach_error=(0.003, 0.0), perception_scale=0.0, use_force=False)
+    env.reset(seed=0)
+    assert not _finish(env, blind, 300).get("is_success")

@@ -1,35 +1,30 @@
-"""Force decides: at each task's key event the wrist image barely changes while the wrench jumps."""
+"""Force decides: per task, two worlds whose wrist images look alike at the expert's contact decision, one in
+contact and one not, told apart by the wrench."""
 
-import numpy as np
 import pytest
 
-from lerobot_lift.sim.force_events import EventTrace, plot, record
+from lerobot_lift.sim.force_events import ForcePair, plot, record_pair
 
-# task -> (least |change of fz| over the event, in N)
-EVENTS = {"towel_fold": 1.5, "book_insertion": 5.0, "hanoi_ring": 3.0}
+# task -> least difference of the two worlds' observed force at the decision (N)
+EVENTS = {"towel_fold": 1.5, "book_insertion": 5.0, "hanoi_ring": 1.5}
 
 
 @pytest.fixture(scope="module")
-def traces() -> dict[str, EventTrace]:
-    return {task: record(task, seed=0) for task in EVENTS}
+def pairs() -> dict[str, ForcePair]:
+    return {task: record_pair(task, seed=0) for task in EVENTS}
 
 
 @pytest.mark.parametrize("task", list(EVENTS))
-def test_force_resolves_what_the_wrist_image_does_not(task, traces):
-    trace = traces[task]
-    k, d = trace.event_step, trace.decision_step
-    assert k > 1, "the privileged contact of the event never happened"
-    # The expert acts on the force within two control steps of the contact, not before it.
-    assert k <= d <= k + 2
-    fz = np.array(trace.force)[:, 2]
-    assert abs(fz[d] - fz[k - 1]) >= EVENTS[task]
-    # ...while the wrist image changes no more than on a typical approach step.
-    change = np.abs(trace.images[d].astype(float) - trace.images[k - 1].astype(float)).mean() / 255.0
-    typical = np.median([trace.image_change(s) for s in range(max(1, k - 10), k)])
-    assert change <= max(2.0 * typical, 0.02)
-    assert trace.score > 0.0
+def test_force_tells_apart_what_the_wrist_image_does_not(task, pairs):
+    pair = pairs[task]
+    k = pair.step
+    # World A is in contact at the decision, world B is not (privileged contact force).
+    assert pair.touching.contact[k] > 1.0 and pair.free.contact[k] < 0.1
+    assert pair.force_difference() >= EVENTS[task]
+    # ...while the two images differ about as much as one step of the approach changes one image.
+    assert pair.image_difference() <= max(2.5 * pair.typical_step_change(), 0.02)
 
 
-def test_the_event_trace_is_plotted(traces, tmp_path):
-    path = plot(traces["book_insertion"], tmp_path / "trace.png")
+def test_the_pair_is_plotted(pairs, tmp_path):
+    path = plot(pairs["book_insertion"], tmp_path / "pair.png")
     assert path.is_file() and path.stat().st_size > 10_000

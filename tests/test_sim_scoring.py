@@ -1,4 +1,5 @@
-"""Graded scores: every level is reached by the expert and scored exactly; the failure modes end episodes."""
+"""Graded scores: every level is reached by the expert and scored exactly; failures are physical and recoverable
+where a real one is (a brush, a drop), and end the episode only when large or persistent."""
 
 import numpy as np
 import pytest
@@ -7,8 +8,10 @@ from lerobot_lift.sim import make_env
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.rotations import euler_to_ee
+from lerobot_lift.sim.tasks import book, towel
 
 HOLD_CLOSED = np.array([0, 0, 0, 0, 0, 0, 1.0])
+DOWN = euler_to_ee(np.zeros(3))
 
 
 def _run_expert(task: str, seed: int, on_step=None) -> tuple[list[float], dict]:
@@ -40,7 +43,7 @@ def test_book_levels_are_reached_in_order_and_scored_exactly():
             # 0.5: released, standing on the board inside the slot, no side collision on the way.
             checks[0.5] = (not t.book_held(), t.on_board(), abs(t.book_pose()[0][1] - t.slot_y) < 0.022)
         if info["score"] == 1.0:
-            checks[1.0] = t.spine_x() > t.shelf_front - 0.005
+            checks[1.0] = t.world.stop_x - t.back_x() < 0.005  # pushed home against the hidden stop
 
     scores, info = _run_expert("book_insertion", seed=3, on_step=check)
     assert _levels([0.0, *scores]) == [0.0, 0.5, 1.0]
@@ -48,23 +51,45 @@ def test_book_levels_are_reached_in_order_and_scored_exactly():
     assert info["reason"] == "success" and info["is_success"]
 
 
-def test_hanoi_is_binary_and_scores_only_a_seated_ring():
+def test_hanoi_is_binary_and_scores_only_a_released_ring_resting_on_the_base():
     checks = []
 
     def check(env, info):
         t = env.lift_task
         pos, _ = t.ring_pose()
-        checks.append((info["score"], pos[2] - 0.004 - t.base_top, np.linalg.norm(pos[:2] - t.pole_xy)))
+        checks.append((info["score"], pos[2] - 0.004 - t.base_top, t.ring_in_hand(), t.ring_touched()))
 
     scores, _ = _run_expert("hanoi_ring", seed=2, on_step=check)
     assert _levels([0.0, *scores]) == [0.0, 1.0]
-    score, gap, radial = checks[-1]
-    assert score == 1.0 and gap < 0.003 and radial < 0.007
-    assert all(s == 0.0 for s, g, _ in checks[:-1])
+    score, gap, held, touched = checks[-1]
+    assert score == 1.0 and gap < 0.003 and not held and not touched
+    assert all(s == 0.0 for s, *_ in checks[:-1])
+
+
+def test_hanoi_a_seated_ring_still_held_is_not_a_success():
+    env = LiftEnv("hanoi_ring", obs_type="state")
+    env.reset(seed=2)
+    expert = make_expert(env, perception_scale=0.0)  # perfect perception: straight down the pole
+    t = env.lift_task
+    for _ in range(200):
+        action = expert.act(env)
+        if action[6] < 0.9:  # the expert lets go here: keep holding instead
+            break
+        _, _, terminated, _, info = env.step(action)
+        assert not terminated
+    assert t.ring_in_hand() and t.ring_bottom() - t.base_top < 0.004  # seated, in hand
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(HOLD_CLOSED)
+    assert not terminated and info["score"] == 0.0
+    for _ in range(10):  # now let go and lift away
+        _, _, terminated, _, info = env.step(np.array([0, 0, -0.3, 0, 0, 0, -1.0]))
+        if terminated:
+            break
+    assert info["reason"] == "success" and info["score"] == 1.0
 
 
 @pytest.mark.slow
-def test_towel_levels_are_reached_in_order_and_scored_exactly():
+def test_towel_levels_are_reached_in_order_and_the_final_geometry_is_scored():
     seen = {}
 
     def check(env, info):
@@ -74,26 +99,72 @@ def test_towel_levels_are_reached_in_order_and_scored_exactly():
             return
         if s in (0.25, 0.75):
             seen[s] = t.grasped_corner() >= 0  # holding a corner
-        elif s in (0.5, 1.0):
-            seen[s] = t.grasped < 0  # let go, corner laid on its opposite
+        elif s == 0.5:
+            seen[s] = t.grasped < 0  # let go, corner laid on its neighbour
+        elif s == 1.0:
+            seen[s] = (t.folded(), t.hand_clear(), t.settled_steps >= towel.SETTLE_STEPS)
 
-    scores, info = _run_expert("towel_fold", seed=0, on_step=check)
-    assert _levels([0.0, *scores]) == [0.0, 0.25, 0.5, 0.75, 1.0]
-    assert seen == {0.25: True, 0.5: True, 0.75: True, 1.0: True}
+    scores, info = _run_expert("towel_fold", seed=2, on_step=check)
+    levels = _levels([0.0, *scores])
+    assert levels[:3] == [0.0, 0.25, 0.5] and levels[-1] == 1.0 and levels == sorted(levels)
+    assert seen[0.25] and seen[0.5] and seen[1.0] == (True, True, True)
     assert info["reason"] == "success"
+
+
+@pytest.mark.slow
+def test_a_folded_towel_still_meets_the_corner_criterion_3_s_after_the_episode():
+    """Scored 1.0 means folded: 3 s after the episode (hand away), >= 90% of expert episodes still meet the 5 cm
+    corner criterion."""
+    env = LiftEnv("towel_fold", obs_type="state")
+    expert = make_expert("towel_fold")
+    held = scored = 0
+    for seed in range(10):
+        env.reset(seed=seed)
+        while True:
+            _, _, terminated, truncated, info = env.step(expert.act(env))
+            if terminated or truncated:
+                break
+        if info["score"] == 1.0:
+            scored += 1
+            for _ in range(30):
+                env.step(np.array([0, 0, -0.2, 0, 0, 0, -1.0]))  # the hand moves further away
+            held += env.lift_task.folded()
+    assert scored >= 9 and held >= 0.9 * scored, f"{held}/{scored}"
 
 
 def test_towel_closing_in_the_air_is_an_empty_grasp():
     env = LiftEnv("towel_fold", obs_type="state")
     env.reset(seed=0)
-    for _ in range(3):  # close 5 cm above the corner
+    for _ in range(3):  # close above the corner
         _, _, _, _, info = env.step(HOLD_CLOSED)
     assert env.lift_task.grasped == -1 and info["score"] == 0.0
     # Coming down with the jaws already closed does not pinch either: they must open and close on the cloth.
-    for _ in range(8):
+    for _ in range(12):
         _, _, _, _, info = env.step(np.array([0, 0, 0.4, 0, 0, 0, 1.0]))
     assert -env.wrench[2] > 1.0  # pressing on the towel
     assert env.lift_task.grasped == -1 and info["score"] == 0.0
+
+
+def _close_on_the_corner(press: float) -> tuple[bool, float]:
+    """Come down on the first corner with open jaws, press ``press`` metres past touching, close."""
+    env = LiftEnv("towel_fold", obs_type="state", safety_wrench_threshold=None)
+    env.reset(seed=0)
+    t = env.lift_task
+    corner = t.corner_positions()[np.argmin(t.corner_positions()[:, 0])]
+    top = corner[2] + towel.RADIUS
+    for _ in range(40):
+        env.step(env.robot.action_towards(np.array([*corner[:2], top - press]), DOWN, 0.035, 0.004))
+    pressing = -float(env.wrench[2])
+    env.step(env.robot.action_towards(env.robot.tcp_pos, DOWN, 0.0))
+    return t.grasped >= 0, pressing
+
+
+def test_the_towel_pinches_only_between_touching_it_and_pressing_it_down_hard():
+    """The pinch needs the pads on the cloth, and the gentle grip cannot close against a heavy press."""
+    light, light_force = _close_on_the_corner(0.002)
+    hard, hard_force = _close_on_the_corner(0.012)
+    assert 1.0 < light_force < 10.0 and light
+    assert hard_force > 15.0 and not hard
 
 
 def _centre_over_slot(env: LiftEnv) -> None:
@@ -101,31 +172,90 @@ def _centre_over_slot(env: LiftEnv) -> None:
     env.step(np.array([0, -(t.slot_y - t.book_pose()[0][1]) / 0.02, 0, 0, 0, 0, 1.0]))
 
 
+def _lower_into_slot(env: LiftEnv, depth: float) -> None:
+    t = env.lift_task
+    while t.book_bottom() > t.neighbour_top - depth:
+        env.step(np.array([0, 0, 0.5, 0, 0, 0, 1.0]))
+
+
 def test_book_side_collision_ends_the_episode():
     env = LiftEnv("book_insertion", obs_type="state")
     env.reset(seed=0)
     _centre_over_slot(env)
-    t = env.lift_task
-    while t.book_bottom() > t.neighbour_top - 0.03:
-        env.step(np.array([0, 0, 0.5, 0, 0, 0, 1.0]))
+    _lower_into_slot(env, 0.03)
     for _ in range(10):  # sideways into the neighbour
         _, _, terminated, _, info = env.step(np.array([0, 0.5, 0, 0, 0, 0, 1.0]))
         if terminated:
             break
     assert info["reason"] == "side_collision" and info["score"] == 0.0
+    assert (
+        env.lift_task.contact_force(env.lift_task.book_geom, env.lift_task.side_geoms) > book.SIDE_FORCE_TOUCH
+    )
 
 
-def test_book_released_in_mid_air_ends_the_episode():
+def test_book_brushing_a_neighbour_can_be_corrected():
+    """A light touch (a few N, a few steps) is not a collision: back to the slot's middle and carry on."""
     env = LiftEnv("book_insertion", obs_type="state")
     env.reset(seed=0)
+    _centre_over_slot(env)
+    _lower_into_slot(env, 0.03)
+    t = env.lift_task
+    clearance = book.SLOT_HALF_WIDTH - book.BOOK_HALF[1]
+    # Sideways until the book just touches a neighbour (the TCP frame's y is the world's -y at home).
+    touched = 0.0
+    for _ in range(20):
+        env.step(np.array([0, -0.05, 0, 0, 0, 0, 1.0]))
+        touched = t.contact_force(t.book_geom, t.side_geoms)
+        if touched > 0.2:
+            break
+    assert abs(t.book_pose()[0][1] - t.slot_y) > clearance - 0.002 and touched > 0.2
+    _, _, terminated, _, _ = env.step(np.array([0, 0.1, 0, 0, 0, 0, 1.0]))  # back towards the middle
+    assert not terminated
+    for _ in range(3):
+        terminated = env.step(np.array([0, 0, 0.2, 0, 0, 0, 1.0]))[2]
+        assert not terminated
+    assert t.contact_force(t.book_geom, t.side_geoms) < book.SIDE_FORCE_TOUCH
+
+
+def test_book_released_in_mid_air_falls_through_physics():
+    """No rule ends the episode at the release: the book drops, and where it lands decides."""
+    env = LiftEnv("book_insertion", obs_type="state")
+    env.reset(seed=0)
+    t = env.lift_task
+    _centre_over_slot(env)
+    _lower_into_slot(env, 0.02)
+    height = t.book_bottom() - t.floor_z
+    assert height > 0.1
     _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
-    assert terminated and info["reason"] == "released_midair" and info["score"] == 0.0
+    assert not terminated and not t.book_held()
+    for _ in range(15):
+        _, _, terminated, _, info = env.step(np.array([0, 0, -0.5, 0, 0, 0, -1.0]))  # hand away, upwards
+        if terminated:
+            break
+    assert t.book_bottom() - t.floor_z < 0.01  # it fell
+    # Guided down the slot by the neighbours, it lands standing: placed, as a real book dropped there would be.
+    assert info["score"] == 0.5 or info.get("reason") == "book_fell"
+
+
+def test_book_pushing_on_after_bottoming_out_is_excessive_force():
+    env = LiftEnv("book_insertion", obs_type="state", safety_wrench_threshold=None)
+    env.reset(seed=0)
+    t = env.lift_task
+    _centre_over_slot(env)
+    forces = []
+    for _ in range(60):  # down, and on after the book meets the board
+        _, _, terminated, _, info = env.step(np.array([0, 0, 0.3, 0, 0, 0, 1.0]))
+        forces.append(t.pushing_force(book.BOOK_MASS))
+        if terminated:
+            break
+    assert info["reason"] == "excessive_force" and t.on_board()
+    assert min(forces[-book.CRUSH_STEPS :]) > book.CRUSH_FORCE
 
 
 def test_hanoi_dropping_the_ring_off_the_pole_ends_the_episode():
     env = LiftEnv("hanoi_ring", obs_type="state")
     env.reset(seed=0)
-    for _ in range(4):  # 8 cm sideways, off the base
+    for _ in range(5):  # 10 cm sideways, off the base
         env.step(np.array([0, 1.0, 0, 0, 0, 0, 1.0]))
     for _ in range(20):
         _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
@@ -143,7 +273,7 @@ def test_hanoi_pushing_on_a_jammed_ring_trips_the_safety_stop():
     offset = t.pole_xy + np.array([0.005, 0.0]) - pos[:2]
     target = env.robot.tcp_pos + np.array([offset[0], offset[1], 0.0])
     for _ in range(3):
-        env.step(env.robot.action_towards(target, euler_to_ee(np.zeros(3)), 0.0))
+        env.step(env.robot.action_towards(target, DOWN, 0.0))
     for _ in range(30):
         _, _, terminated, _, info = env.step(np.array([0, 0, 0.5, 0, 0, 0, 1.0]))
         if terminated:

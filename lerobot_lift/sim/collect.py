@@ -2,8 +2,11 @@
 
 Two embodiments, as in the paper:
 
-- ``robot``: the stage-two force-enabled robot; ``observation.wrench`` is the sim's F/T reading, ``has_force`` = 1;
-- ``handheld``: the stage-one handheld device (vision only); the wrench is the zero placeholder, ``has_force`` = 0.
+- ``robot``: the stage-two force-enabled robot (its wrist phone camera); ``observation.wrench`` is the sim's F/T
+  reading, ``has_force`` = 1;
+- ``handheld``: the stage-one handheld device, with its own camera pose and lens and no force sensor; the wrench
+  is the zero placeholder, ``has_force`` = 0. The person carrying it still feels the contact, so the expert
+  acts with force; only the recording lacks it.
 
 Each frame stores the observation at step t and the command (relative action) sent at t, like the paper's
 "robot commands rather than robot states". Example::
@@ -23,12 +26,11 @@ from lerobot.configs.video import RGBEncoderConfig
 from lerobot.utils.utils import init_logging
 from tqdm import tqdm
 
-from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, STATE_DIM, STATE_NAMES
+from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, EMBODIMENTS, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS, make_env
-from lerobot_lift.sim.scene import TIMESTEP
+from lerobot_lift.sim.tasks import TASKS
 
 logger = logging.getLogger(__name__)
-EMBODIMENTS = ("robot", "handheld")
 ROBOT_TYPE = "lift_sim"
 MIN_AV1_SIZE = 32  # SVT-AV1 (LeRobot's default codec) cannot encode smaller frames
 
@@ -45,7 +47,7 @@ class CollectConfig:
     append: bool = False
     # Episode i is reset with seed `seed + i` (add `num_episodes` when appending to keep seeds distinct).
     seed: int = 0
-    image_size: int = 224
+    image_size: int = 64
     cameras: str = "wrist"
     episode_length: int = MAX_EPISODE_STEPS
     wrench_noise_std: float = 0.05
@@ -101,7 +103,7 @@ def _open_recorder(cfg: CollectConfig):
         robot_type=ROBOT_TYPE,
         wrench_frame="end_effector",
         # The control-rate wrench averages the physics-rate (500 Hz) sensor stream; none for the handheld.
-        sensor_rate_hz=1.0 / TIMESTEP if cfg.embodiment == "robot" else None,
+        sensor_rate_hz=1.0 / TASKS[cfg.task].timestep if cfg.embodiment == "robot" else None,
         video_encoder=encoder,
     )
 
@@ -114,6 +116,7 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
         cfg.task,
         image_size=cfg.image_size,
         cameras=_cameras(cfg),
+        embodiment=cfg.embodiment,
         wrench_noise_std=cfg.wrench_noise_std,
         blue_towel=cfg.blue_towel,
         alt_tablecloth=cfg.alt_tablecloth,
@@ -125,7 +128,6 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
     rec = _open_recorder(cfg)
     has_force = np.array([1.0 if cfg.embodiment == "robot" else 0.0], dtype=np.float32)
     no_intervention = np.zeros(1, dtype=np.float32)
-    zero_wrench = np.zeros(6, dtype=np.float32)
     task_text = env.unwrapped.task_description
     scores, successes, saved = [], [], 0
     bar = tqdm(range(cfg.num_episodes), desc=f"lift-collect {cfg.task} ({cfg.embodiment})", unit="ep")
@@ -139,7 +141,7 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
                 frame.update(
                     {
                         "observation.state": obs["agent_pos"],
-                        "observation.wrench": obs["wrench"] if has_force[0] else zero_wrench,
+                        "observation.wrench": obs["wrench"],  # zeros from the handheld device
                         "action": action,
                         "has_force": has_force,
                         "intervention": no_intervention,

@@ -22,8 +22,8 @@ from lerobot_lift.sim.layout import (
     WRENCH_NAMES,
 )
 from lerobot_lift.sim.mjcf import to_string
-from lerobot_lift.sim.robot import ActionScaling, Robot, add_robot
-from lerobot_lift.sim.scene import CONTROL_HZ, TIMESTEP, ShiftFlags, new_scene
+from lerobot_lift.sim.robot import EMBODIMENTS, ActionScaling, Robot, add_robot
+from lerobot_lift.sim.scene import CONTROL_HZ, ShiftFlags, new_scene
 from lerobot_lift.sim.tasks import TASKS, LiftTask
 from lerobot_lift.sim.tasks.base import Sim
 
@@ -40,8 +40,8 @@ __all__ = [
     "validate_action",
 ]
 
-WRENCH_WINDOW = 5  # physics substeps averaged into one control-rate wrench reading (10 ms)
 WRENCH_RANGE = (500.0, 50.0)  # N, N m: the simulated sensor saturates here, like a real one
+_LIMIT = np.repeat(WRENCH_RANGE, 3)
 
 
 class LiftEnv(gym.Env):
@@ -63,6 +63,9 @@ class LiftEnv(gym.Env):
         max_episode_steps: truncate after this many steps (``reason="time_limit"``). Leave ``None`` under
             ``gym.make``, whose ``TimeLimit`` wrapper applies the registered limit (1200 steps = 2 min).
         action_scaling: motion per step of a unit action (default 2 cm and 0.1 rad).
+        embodiment: ``"robot"`` (the wrist phone camera, the F/T sensor) or ``"handheld"`` (the stage-one
+            handheld device: its own camera pose and lens, no force sensor, so ``wrench`` reads zeros).
+        wrench_stream: also observe ``wrench_stream``, the period's 500 Hz F/T samples ``(50, 6)``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -70,7 +73,7 @@ class LiftEnv(gym.Env):
     def __init__(
         self,
         task: str = "book_insertion",
-        image_size: int | Sequence[int] = 224,
+        image_size: int | Sequence[int] = 64,
         cameras: Sequence[str] = ("wrist",),
         obs_type: str = "pixels_agent_pos",
         render_mode: str | None = None,
@@ -84,6 +87,8 @@ class LiftEnv(gym.Env):
         grey_book: bool = False,
         max_episode_steps: int | None = None,
         action_scaling: ActionScaling | None = None,
+        embodiment: str = "robot",
+        wrench_stream: bool = False,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"Unknown task {task!r}; expected one of {sorted(TASKS)}.")
@@ -111,15 +116,28 @@ class LiftEnv(gym.Env):
         self.safety_wrench_threshold = safety_wrench_threshold
         self._max_steps = max_episode_steps
         self.flags = ShiftFlags(blue_towel, alt_tablecloth, purple_light, grey_book)
+        if embodiment not in EMBODIMENTS:
+            raise ValueError(f"embodiment must be one of {sorted(EMBODIMENTS)}, got {embodiment!r}.")
+        self.embodiment = EMBODIMENTS[embodiment]
+        self.wrench_stream = bool(wrench_stream)
 
         self.lift_task: LiftTask = TASKS[task](self.flags)
+        self.timestep = self.lift_task.timestep
+        self.n_substeps = round(1.0 / (CONTROL_HZ * self.timestep))
         self.task = task
         self.task_description = self.lift_task.description
         self.xml = self._build_xml()
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
-        self.n_substeps = round(1.0 / (CONTROL_HZ * TIMESTEP))
-        self.robot = Robot(self.model, self.data, self.lift_task.workspace, action_scaling)
+        period = self.n_substeps * self.timestep
+        self.robot = Robot(
+            self.model,
+            self.data,
+            self.lift_task.workspace,
+            period,
+            action_scaling,
+            grip_force=self.lift_task.grip_force,
+        )
         self.ft = WristFTSensor(self.model, self.data)
         self.sim = Sim(self.model, self.data, self.robot, self.ft)
         self.lift_task.bind(self.sim)
@@ -134,17 +152,25 @@ class LiftEnv(gym.Env):
         obs["agent_pos"] = spaces.Box(*self.robot.state_bounds(), dtype=np.float32)
         limit = np.array([WRENCH_RANGE[0]] * 3 + [WRENCH_RANGE[1]] * 3, dtype=np.float32)
         obs["wrench"] = spaces.Box(-limit, limit, dtype=np.float32)
+        if self.wrench_stream:
+            obs["wrench_stream"] = spaces.Box(
+                np.tile(-limit, (self.n_substeps, 1)), np.tile(limit, (self.n_substeps, 1)), dtype=np.float32
+            )
         self.observation_space = spaces.Dict(obs)
 
         self.score = 0.0
         self.elapsed_steps = 0
-        self.wrench = np.zeros(6)  # last clean (noise-free) wrench, for the experts and the safety stop
+        self.episode = 0  # resets so far
+        self.perception_seed = 0
+        self.wrench = np.zeros(6)  # last clean (noise-free) period mean, for the experts and the task rules
+        self.peak_force = 0.0  # largest force norm within the last period (N): the safety stop's input
+        self._stream = np.zeros((self.n_substeps, 6), dtype=np.float32)
         self._obs_wrench = np.zeros(6, dtype=np.float32)
 
     # ----------------------------------------------------------------- model
     def _build_xml(self) -> str:
-        root: ET.Element = new_scene(self.task, self.flags, self.lift_task.front_target)
-        add_robot(root, self.lift_task.workspace)
+        root: ET.Element = new_scene(self.task, self.flags, self.lift_task.front_target, self.timestep)
+        add_robot(root, self.lift_task.workspace, self.embodiment, self.n_substeps)
         self.lift_task.build(root)
         return to_string(root)
 
@@ -153,16 +179,29 @@ class LiftEnv(gym.Env):
         super().reset(seed=seed)
         model, data, rng = self.model, self.data, self.np_random
         mujoco.mj_resetData(model, data)
-        pos, rpy, opening = self.lift_task.start_pose(rng)
+        # options={"world": ...} sets the episode's world (the task's world dataclass) instead of sampling it:
+        # the same seed then gives the same start relative to that world (controlled comparisons).
+        world = (options or {}).get("world")
+        if world is not None and not isinstance(world, self.lift_task.world_type):
+            raise TypeError(
+                f"options['world'] must be a {self.lift_task.world_type.__name__} for {self.task}, "
+                f"got {type(world).__name__}"
+            )
+        pos, rpy, opening = self.lift_task.start_pose(rng, world)
         self.robot.set_pose(pos, rpy, opening)
         mujoco.mj_forward(model, data)
         self.ft.new_episode(rng, self.offset_std)
         self.ft.tare()  # hand empty and at rest: objects are still parked
         self.lift_task.place_objects()
         mujoco.mj_step(model, data, nstep=self.lift_task.settle_steps)
-        self._read_wrench(window=False)
+        now = self.ft.now()
+        self._read_wrench(now, float(np.linalg.norm(now[:3])), np.tile(now, (self.n_substeps, 1)))
         self.score = 0.0
         self.elapsed_steps = 0
+        self.episode += 1
+        # Seeds what a scripted operator perceives this episode (its noisy estimates of the world): drawn from
+        # the env's generator, so it follows reset(seed=...), and the same for every expert on the episode.
+        self.perception_seed = int(self.np_random.integers(2**31))
         return self._observation(), {"is_success": False, "score": 0.0}
 
     def step(self, action):
@@ -170,8 +209,8 @@ class LiftEnv(gym.Env):
         self.lift_task.before_physics(act)
         self.robot.apply_action(act)
         self._advance()
+        self.robot.hold_target()
         self.lift_task.after_physics()
-        self._read_wrench(window=True)
         status = self.lift_task.evaluate()
         self.elapsed_steps += 1
 
@@ -179,12 +218,11 @@ class LiftEnv(gym.Env):
         self.score = max(self.score, float(status.score))
         info: dict[str, Any] = {"is_success": bool(status.success), "score": self.score}
         terminated, truncated = False, False
-        force = float(np.linalg.norm(self.wrench[:3]))
         if status.success:
             terminated, info["reason"] = True, "success"
         elif status.failure is not None:
             terminated, info["reason"] = True, status.failure
-        elif self.safety_wrench_threshold is not None and force > self.safety_wrench_threshold:
+        elif self.safety_wrench_threshold is not None and self.peak_force > self.safety_wrench_threshold:
             terminated, info["reason"] = True, "safety_wrench"
         elif self._max_steps is not None and self.elapsed_steps >= self._max_steps:
             truncated, info["reason"] = True, "time_limit"
@@ -204,20 +242,36 @@ class LiftEnv(gym.Env):
 
     # ----------------------------------------------------------------- internals
     def _advance(self) -> None:
-        model, data = self.model, self.data
-        mujoco.mj_step(model, data, nstep=self.n_substeps - WRENCH_WINDOW)
-        self.ft.start_window()
-        for _ in range(WRENCH_WINDOW):
-            mujoco.mj_step(model, data)
-            self.ft.accumulate()
+        """Run one control period of physics and read the F/T sensor over it."""
+        model, data, ft = self.model, self.data, self.ft
+        ft.start_period()
+        if ft.has_flex:  # cloth contacts are summed by hand at every physics step
+            for _ in range(self.n_substeps):
+                mujoco.mj_step(model, data)
+                ft.add_flex_sample()
+        else:
+            mujoco.mj_step(model, data, nstep=self.n_substeps)
+        if self.wrench_stream:
+            stream = ft.period()
+            self._read_wrench(stream.mean(axis=0), float(np.linalg.norm(stream[:, :3], axis=1).max()), stream)
+        else:
+            self._read_wrench(*ft.period_mean_and_peak())
 
-    def _read_wrench(self, window: bool) -> None:
-        if not window:
-            self.ft.start_window()
-        self.wrench = self.ft.read()
+    def _read_wrench(self, mean: np.ndarray, peak: float, stream: np.ndarray | None = None) -> None:
+        """Turn a period's clean mean (and stream) into the observed reading: noise, saturation."""
+        self.wrench = mean
+        self.sim.wrench = mean
+        self.peak_force = peak
+        if not self.embodiment.has_wrench:
+            self._obs_wrench = np.zeros(6, dtype=np.float32)
+            if stream is not None:
+                self._stream = np.zeros((self.n_substeps, 6), dtype=np.float32)
+            return
         noise = self.np_random.normal(0.0, 1.0, 6) * self.noise_std if self.noise_std.any() else 0.0
-        limit = np.repeat(WRENCH_RANGE, 3)
-        self._obs_wrench = np.clip(self.wrench + noise, -limit, limit).astype(np.float32)
+        self._obs_wrench = np.minimum(np.maximum(mean + noise, -_LIMIT), _LIMIT).astype(np.float32)
+        if stream is not None:
+            # The stream carries the period's noise too, so the reading is exactly the stream's mean.
+            self._stream = np.clip(stream + noise, -_LIMIT, _LIMIT).astype(np.float32)
 
     def _observation(self) -> dict[str, Any]:
         obs: dict[str, Any] = {}
@@ -225,6 +279,8 @@ class LiftEnv(gym.Env):
             obs["pixels"] = {cam: self._render(cam, self.image_hw) for cam in self.cameras}
         obs["agent_pos"] = self.robot.agent_pos()
         obs["wrench"] = self._obs_wrench.copy()
+        if self.wrench_stream:  # at reset: the one instantaneous sample, repeated
+            obs["wrench_stream"] = self._stream.copy()
         return obs
 
     def _render(self, camera: str, hw: tuple[int, int]) -> np.ndarray:

@@ -1,185 +1,189 @@
-"""The decision in each task that the wrist image leaves ambiguous and the wrench resolves, recorded and plotted.
+"""Per task, the contact decision that the wrist image leaves ambiguous and the wrench resolves, as a pair.
 
-- ``towel_fold``: touch-down. The pads reach the few-millimetre-thick towel; the image barely changes while the
-  normal force steps up. The expert closes the jaws on that force (a grasp only holds when pressed down).
-- ``book_insertion``: bottoming out. The book's bottom edge, hidden deep in the slot, meets the shelf board; the
-  expert releases on the force step (pushing on builds force until the safety stop).
-- ``hanoi_ring``: the ring landing on the pole's top instead of sliding over it (here with a deliberate 3 mm
-  aiming error). It looks the same as a ring starting down the pole; the force says it is blocked, and the
-  expert backs off and re-centres.
+Two worlds that differ only in the hidden quantity the decision hinges on, driven through the same actions (the
+force-using expert's, recorded in the first world): at the moment the expert decides, their wrist images look
+alike, while the wrench of one shows the contact and the other's does not.
 
-``python -m lerobot_lift.sim.force_events --out docs/figures`` writes ``force_event_<task>.png`` for all three.
+- ``book_insertion``: the board 1 cm lower (and the neighbours 1 cm taller, so their tops stay put). In the
+  first world the book has just bottomed out and the expert releases; in the second it still hangs 1 cm above the
+  board, where releasing drops it and pushing on is what the first world punishes.
+- ``hanoi_ring``: the ring 3 mm off the pole's axis or right over it (the same world, the second run without the
+  first's aiming error). The ring hides the pole's top: in one run it lands on the top (blocked: lift and shift),
+  in the other it slides down.
+- ``towel_fold``: the table 5 mm lower. The fingertips touch the 6 mm sheet (close the jaws now) or still hover
+  above it (closing would be an empty grasp).
+
+``python -m lerobot_lift.sim.force_events --out docs/figures`` writes ``force_pair_<task>.png`` for all three.
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from lerobot_lift.sim.registration import make_env
+from lerobot_lift.sim.env import LiftEnv
 
 IMAGE_SIZE = 96
 
 
 @dataclass
-class EventTrace:
-    """Per-step record of one expert episode around its force event."""
+class Run:
+    """Per-step record of one world driven through the pair's actions."""
 
-    task: str
-    label: str  # what the event is
-    time: list[float] = field(default_factory=list)  # s
-    force: list[np.ndarray] = field(default_factory=list)  # observed wrench force (N), EE frame
-    truth: list[float] = field(default_factory=list)  # privileged contact force of the event (N)
-    height: list[float] = field(default_factory=list)  # the task's relevant height (m)
-    height_label: str = ""
+    label: str
+    force: list[np.ndarray] = field(default_factory=list)  # observed wrench force (N), end-effector frame
     images: list[np.ndarray] = field(default_factory=list)  # wrist frames
-    event_step: int = -1  # first step with the event's contact
-    decision_step: int = -1  # step at which the expert acted on it (closed / released / backed off)
-    decision_label: str = ""
-    score: float = 0.0
-
-    def image_change(self, step: int) -> float:
-        """Mean absolute change of the wrist image from step-1 to ``step``, as a fraction of full scale."""
-        a, b = self.images[step - 1].astype(float), self.images[step].astype(float)
-        return float(np.abs(b - a).mean() / 255.0)
+    contact: list[float] = field(default_factory=list)  # privileged: the world pushes on the hand (N)
 
 
-def record(task: str, seed: int = 0, max_steps: int = 300) -> EventTrace:
-    """Run the task's expert and record the wrench, the privileged contact and the wrist image."""
+@dataclass
+class ForcePair:
+    task: str
+    event: str  # what the contact is
+    decision: str  # what the expert does on feeling it
+    step: int  # the step of the decision (in both runs)
+    touching: Run
+    free: Run
+
+    def image_difference(self) -> float:
+        """Mean absolute difference of the two worlds' wrist images at the decision, fraction of full scale."""
+        a, b = self.touching.images[self.step], self.free.images[self.step]
+        return float(np.abs(a.astype(float) - b.astype(float)).mean() / 255.0)
+
+    def typical_step_change(self) -> float:
+        """Median change of the touching world's wrist image per step over the approach, same units."""
+        imgs = self.touching.images
+        lo = max(1, self.step - 10)
+        return float(
+            np.median(
+                [
+                    np.abs(imgs[s].astype(float) - imgs[s - 1].astype(float)).mean() / 255.0
+                    for s in range(lo, self.step)
+                ]
+            )
+        )
+
+    def force_difference(self) -> float:
+        """Norm of the difference of the two observed forces at the decision (N)."""
+        return float(np.linalg.norm(self.touching.force[self.step] - self.free.force[self.step]))
+
+
+def _shifted_world(task: str, world):
+    """The world with the hidden quantity shifted away from contact and everything in view kept in place."""
+    if task == "book_insertion":
+        return replace(
+            world,
+            floor_z=world.floor_z - 0.01,
+            neighbour_heights=tuple(h + 0.01 for h in world.neighbour_heights),
+        )
+    if task == "towel_fold":
+        return replace(world, table_z=world.table_z - 0.005, start_above=world.start_above + 0.005)
+    raise ValueError(task)
+
+
+def _decided(task: str, action: np.ndarray, expert) -> bool:
+    if task == "book_insertion":
+        return action[6] < 0.5  # release
+    if task == "towel_fold":
+        return action[6] > 0.5  # close
+    return expert.landings > 0  # felt the pole top
+
+
+def record_pair(task: str, seed: int = 0, max_steps: int = 200) -> ForcePair:
+    """Run the expert in the episode's world until its contact decision, then the same actions in the other world."""
     from lerobot_lift.sim.experts import HanoiExpert, make_expert
 
-    env = make_env(task, image_size=IMAGE_SIZE, wrench_noise_std=0.05)
-    expert = HanoiExpert(approach_error=(0.003, 0.0)) if task == "hanoi_ring" else make_expert(task)
+    env = LiftEnv(task, image_size=IMAGE_SIZE, wrench_noise_std=0.05)
+    if task == "hanoi_ring":
+        # Perfect perception plus a deliberate 3 mm aiming error: the first descent lands on the pole top.
+        expert = HanoiExpert(approach_error=(0.003, 0.0), perception_scale=0.0)
+    else:
+        expert = make_expert(task, perception_scale=0.0)
     obs, _ = env.reset(seed=seed)
-    expert.reset()
-    lift = env.unwrapped
-    t = lift.lift_task
-    probe = _PROBES[task](t)
-    trace = EventTrace(
-        task, probe.label, height_label=probe.height_label, decision_label=probe.decision_label
-    )
-    for step in range(max_steps):
-        trace.time.append(step / 10.0)
-        trace.force.append(np.asarray(obs["wrench"][:3], float))
-        trace.truth.append(probe.truth())
-        trace.height.append(probe.height())
-        trace.images.append(obs["pixels"]["wrist"])
-        if trace.event_step < 0 and trace.truth[-1] > 0.0:
-            trace.event_step = step
+    world = env.lift_task.world
+    touching, actions, step = Run("A"), [], -1
+    for k in range(max_steps):
+        _append(touching, env, obs)
         action = expert.act(env)
-        if trace.event_step >= 0 and trace.decision_step < 0 and probe.decided(action, expert):
-            trace.decision_step = step
-        obs, _, terminated, truncated, info = env.step(action)
-        trace.score = info["score"]
-        if terminated or truncated or (trace.decision_step >= 0 and step > trace.decision_step + probe.tail):
+        if _decided(task, action, expert):
+            step = k
             break
+        actions.append(action)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    if step < 0:
+        raise RuntimeError(f"{task}: the expert never made its contact decision in {max_steps} steps")
+    free = Run("B")
+    if task == "hanoi_ring":
+        # The same world and start, the same expert without the aiming error: over the pole, it slides down.
+        aligned = HanoiExpert(perception_scale=0.0)
+        obs, _ = env.reset(seed=seed)
+        for _ in range(step):
+            _append(free, env, obs)
+            obs = env.step(aligned.act(env))[0]
+    else:
+        obs, _ = env.reset(seed=seed, options={"world": _shifted_world(task, world)})
+        for action in actions:
+            _append(free, env, obs)
+            obs = env.step(action)[0]
+    _append(free, env, obs)
     env.close()
-    return trace
+    labels = {
+        "book_insertion": ("the book bottoms out", "release"),
+        "hanoi_ring": ("the ring lands on the pole top", "lift, shift towards the pole"),
+        "towel_fold": ("the fingertips touch the towel", "close the jaws"),
+    }
+    return ForcePair(task, *labels[task], step, touching, free)
 
 
-class _TowelProbe:
-    label = "touch-down on the towel"
-    height_label = "fingertips above the table (mm)"
-    decision_label = "jaws close"
-    tail = 8
-
-    def __init__(self, task) -> None:
-        self.t = task
-        self.pads = task.pad_geoms
-
-    def truth(self) -> float:
-        return self.t._pad_cloth_force()
-
-    def height(self) -> float:
-        return float(self.t.sim.robot.tcp_pos[2])
-
-    def decided(self, action: np.ndarray, expert) -> bool:
-        return action[6] > 0.5
+def _append(run: Run, env: LiftEnv, obs: dict) -> None:
+    run.force.append(np.asarray(obs["wrench"][:3], float))
+    run.images.append(obs["pixels"]["wrist"])
+    run.contact.append(env.lift_task.hand_contact_force())
 
 
-class _BookProbe:
-    label = "the book bottoms out"
-    height_label = "book bottom above the board (mm)"
-    decision_label = "release"
-    tail = 6
-
-    def __init__(self, task) -> None:
-        self.t = task
-
-    def truth(self) -> float:
-        return self.t.contact_force(self.t.book_geom, self.t.floor_geom)
-
-    def height(self) -> float:
-        return self.t.book_bottom() - self.t.floor_z
-
-    def decided(self, action: np.ndarray, expert) -> bool:
-        return action[6] < 0.5
-
-
-class _HanoiProbe:
-    label = "the ring lands on the pole top"
-    height_label = "ring bottom above the pole top (mm)"
-    decision_label = "back off, re-centre"
-    tail = 25
-
-    def __init__(self, task) -> None:
-        self.t = task
-
-    def truth(self) -> float:
-        return self.t.contact_force(self.t.ring_geoms, self.t.pole_geom)
-
-    def height(self) -> float:
-        return self.t.ring_bottom() - self.t.pole_top
-
-    def decided(self, action: np.ndarray, expert) -> bool:
-        return expert.backoffs > 0
-
-
-_PROBES = {"towel_fold": _TowelProbe, "book_insertion": _BookProbe, "hanoi_ring": _HanoiProbe}
-
-
-def plot(trace: EventTrace, path: str | Path) -> Path:
-    """Save the wrench trace around the event, with the wrist frames just before it and at the decision."""
+def plot(pair: ForcePair, path: str | Path) -> Path:
+    """Save the pair: the two wrist images at the decision and the two worlds' force traces."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    k, d = trace.event_step, max(trace.decision_step, trace.event_step)
-    lo = max(0, k - 15)
-    t = np.array(trace.time[lo:])
-    force = np.array(trace.force)
-    fig = plt.figure(figsize=(11, 5.2))
-    grid = fig.add_gridspec(2, 3, width_ratios=[2.2, 1, 1], height_ratios=[1.4, 1])
-    ax = fig.add_subplot(grid[0, 0])
-    for i, (name, width) in enumerate((("fx", 0.9), ("fy", 0.9), ("fz", 2.0))):
-        ax.plot(t, force[lo:, i], lw=width, label=f"{name} (observed)")
-    ax.plot(t, trace.truth[lo:], "k:", lw=1.2, label="privileged contact force")
-    ax.axvline(trace.time[k], color="r", ls="--", lw=1, label=f"contact: {trace.label}")
-    ax.axvline(trace.time[d], color="g", ls="--", lw=1, label=f"expert decides: {trace.decision_label}")
-    ax.set_ylabel("force (N), end-effector frame")
+    fig = plt.figure(figsize=(11, 4.6))
+    grid = fig.add_gridspec(1, 3, width_ratios=[1, 1, 2.2])
+    k = pair.step
+    for col, run in enumerate((pair.touching, pair.free)):
+        ax = fig.add_subplot(grid[0, col])
+        ax.imshow(run.images[k])
+        state = "in contact" if run.contact[k] > 0.5 else "no contact"
+        ax.set_title(f"world {'AB'[col]}: {state}\n|f| = {np.linalg.norm(run.force[k]):.1f} N", fontsize=9)
+        ax.axis("off")
+    ax = fig.add_subplot(grid[0, 2])
+    t = np.arange(k + 1) / 10.0
+    lo = max(0, k - 20)
+    for run, style in ((pair.touching, "-"), (pair.free, "--")):
+        force = np.array(run.force[: k + 1])
+        ax.plot(t[lo:], force[lo:, 2], style, color="tab:blue", lw=1.6, label=f"fz, world {run.label}")
+        ax.plot(
+            t[lo:],
+            np.linalg.norm(force[lo:], axis=1),
+            style,
+            color="tab:red",
+            lw=1.0,
+            label=f"|f|, world {run.label}",
+        )
+    ax.axvline(t[k], color="g", ls=":", lw=1.2, label=f"expert: {pair.decision}")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("observed force (N), end-effector frame")
     ax.legend(fontsize=7, loc="best")
-    ax.set_title(f"{trace.task}: {trace.label}", fontsize=10)
-    ax2 = fig.add_subplot(grid[1, 0], sharex=ax)
-    ax2.plot(t, 1e3 * np.array(trace.height[lo:]), color="tab:purple")
-    ax2.axvline(trace.time[k], color="r", ls="--", lw=1)
-    ax2.axvline(trace.time[d], color="g", ls="--", lw=1)
-    ax2.set_ylabel(trace.height_label, fontsize=8)
-    ax2.set_xlabel("time (s)")
-    before = k - 1
-    for col, step, title in ((1, before, "wrist, before contact"), (2, d, "wrist, at the decision")):
-        axi = fig.add_subplot(grid[:, col])
-        axi.imshow(trace.images[step])
-        axi.set_title(f"{title} (t = {trace.time[step]:.1f} s)\nfz = {force[step, 2]:+.1f} N", fontsize=9)
-        axi.axis("off")
-    change = float(np.abs(trace.images[d].astype(float) - trace.images[before].astype(float)).mean() / 255.0)
-    typical = float(np.median([trace.image_change(s) for s in range(max(1, k - 10), k)]))
+    ax.set_title(f"{pair.task}: {pair.event}", fontsize=10)
     fig.suptitle(
-        f"wrist image change {100 * change:.1f}% (a typical approach step: {100 * typical:.1f}%) while fz goes "
-        f"{force[before, 2]:+.1f} -> {force[d, 2]:+.1f} N; episode score {trace.score}",
+        f"the two wrist images differ by {100 * pair.image_difference():.1f}% (one approach step changes the image "
+        f"{100 * pair.typical_step_change():.1f}%); their forces by {pair.force_difference():.1f} N",
         fontsize=9,
     )
     fig.tight_layout()
@@ -192,14 +196,15 @@ def plot(trace: EventTrace, path: str | Path) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="docs/figures", help="output directory for force_event_<task>.png")
+    parser.add_argument("--out", default="docs/figures", help="output directory for force_pair_<task>.png")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    for task in _PROBES:
-        trace = record(task, seed=args.seed)
-        path = plot(trace, Path(args.out) / f"force_event_{task}.png")
+    for task in ("towel_fold", "book_insertion", "hanoi_ring"):
+        pair = record_pair(task, seed=args.seed)
+        path = plot(pair, Path(args.out) / f"force_pair_{task}.png")
         print(
-            f"{task}: event at step {trace.event_step}, decision at {trace.decision_step}, score {trace.score}: {path}"
+            f"{task}: decision at step {pair.step}; images differ {100 * pair.image_difference():.1f}% "
+            f"(typical step {100 * pair.typical_step_change():.1f}%), forces {pair.force_difference():.1f} N: {path}"
         )
 
 

@@ -7,13 +7,17 @@ which includes the hand's own weight (the subtree gravity). Like the paper's Fle
   torques about the TCP: ``[fx, fy, fz, tx, ty, tz]`` in N and N m;
 * removes the tool's weight with a payload model (mass and centre of mass of the hand subtree, rotated with the
   hand), so a held object's weight *is* measured;
-* removes a per-episode sensor offset with a tare taken at reset with the hand empty and at rest;
-* reads at the control rate as the mean of the last physics substeps (a 1 kHz stream averaged down to 10 Hz),
-  plus optional white noise.
+* removes a per-episode sensor offset with a tare taken at reset with the hand empty and at rest.
+
+The filter. The physics runs at 500 Hz. MuJoCo keeps every physics step's sample of the two sensors in its
+history buffer (``nsample`` = the substeps of one control period), so the 10 Hz reading is the **mean over the
+whole control period**, a box filter (an anti-aliased decimation, as a real sensor's driver does), and the
+**peak** force over the period is available for the safety stop; so is the 500 Hz stream itself. A contact that
+lasts part of the period reads as its impulse divided by the period.
 
 MuJoCo 4's force/torque sensors do not see contacts with flex (cloth) elements, so in models with a flex the
-contact wrench of every hand-flex contact is added explicitly (the same sum reproduces the sensor on rigid
-contacts to numerical precision; see ``tests/test_sim_sensor.py``).
+contact wrench of every hand-flex contact is added explicitly at every physics step (the same sum reproduces the
+sensor on rigid contacts to numerical precision; see ``tests/test_sim_sensor.py``).
 """
 
 from __future__ import annotations
@@ -23,9 +27,14 @@ import numpy as np
 
 from lerobot_lift.sim.rotations import cross
 
+SENSOR_NAMES = ("ft_force", "ft_torque")
+
 
 class WristFTSensor:
-    """Gravity-compensated, tared external wrench at the TCP, read from the ``ft_force``/``ft_torque`` sensors."""
+    """Gravity-compensated, tared external wrench at the TCP, read from the ``ft_force``/``ft_torque`` sensors.
+
+    The two sensors must be declared with ``nsample`` equal to the physics steps per control period.
+    """
 
     def __init__(
         self, model: mujoco.MjModel, data: mujoco.MjData, site: str = "ft", body: str = "hand"
@@ -33,21 +42,27 @@ class WristFTSensor:
         self.model, self.data = model, data
         self.site = model.site(site).id
         self.body = model.body(body).id
-        force, torque = model.sensor("ft_force"), model.sensor("ft_torque")
-        self._force_adr = slice(force.adr[0], force.adr[0] + 3)
-        self._torque_adr = slice(torque.adr[0], torque.adr[0] + 3)
+        self._adr = []  # (sensordata slice, history values slice, history cursor index, nsample)
+        for name in SENSOR_NAMES:
+            s = model.sensor(name)
+            n = int(model.sensor_history[s.id, 0])
+            h = int(model.sensor_historyadr[s.id])
+            self._adr.append((slice(s.adr[0], s.adr[0] + 3), slice(h + 2 + n, h + 2 + n + 3 * n), h + 1, n))
+        self.nsample = self._adr[0][3]
         self._mass = float(model.body_subtreemass[self.body])
         subtree = {b for b in range(model.nbody) if self._in_subtree(model, b)}
         # Lookup over geom ids, one longer so that a flex side of a contact (geom id -1) reads False.
         self._hand_geom = np.zeros(model.ngeom + 1, dtype=bool)
         self._hand_geom[[g for g in range(model.ngeom) if model.geom_bodyid[g] in subtree]] = True
-        self._has_flex = model.nflex > 0
+        self.has_flex = model.nflex > 0
         self._contact = np.zeros(6)
         self._gravity = np.array(model.opt.gravity, float)
         self.offset = np.zeros(6)  # the simulated sensor's zero error, drawn per episode
         self.bias = np.zeros(6)  # what the tare measured
-        self._sum = np.zeros(6)
-        self._count = 0
+        self._flex = np.zeros((max(self.nsample, 1), 6))  # flex contact wrench per physics step of the period
+        self._flex_count = 0
+        self._gravity_start = np.zeros(6)
+        self._gravity_end: np.ndarray | None = None  # the weight's wrench at the end of the last period
 
     def _in_subtree(self, model: mujoco.MjModel, body: int) -> bool:
         while body > 0:
@@ -56,21 +71,16 @@ class WristFTSensor:
             body = int(model.body_parentid[body])
         return False
 
-    # ----------------------------------------------------------------- raw stream
+    # ----------------------------------------------------------------- instantaneous values
     def raw(self) -> np.ndarray:
-        """Uncompensated reading: external wrench incl. the tool's weight, plus the sensor offset (site frame)."""
+        """Uncompensated reading now: external wrench incl. the tool's weight, plus the sensor offset (site frame)."""
         sd = self.data.sensordata
         # MuJoCo's sensor reports the wrench the tool exerts across the cut; negate it to get the wrench the world
         # exerts on the tool (an external-wrench sensor, Flexiv's convention).
-        out = np.empty(6)
-        out[:3] = -sd[self._force_adr]
-        out[3:] = -sd[self._torque_adr]
-        if self._has_flex:
-            out += self._flex_contact_wrench()
+        out = -np.concatenate([sd[self._adr[0][0]], sd[self._adr[1][0]]])
+        if self.has_flex:
+            out += self.contact_wrench(flex_only=True)
         return out + self.offset
-
-    def _flex_contact_wrench(self) -> np.ndarray:
-        return self.contact_wrench(flex_only=True)
 
     def contact_wrench(self, flex_only: bool = False) -> np.ndarray:
         """External wrench (site frame) summed over the hand subtree's contacts (only those with flexes if
@@ -114,26 +124,74 @@ class WristFTSensor:
     def compensated(self, raw: np.ndarray) -> np.ndarray:
         return raw - self.gravity_wrench() - self.bias
 
+    def now(self) -> np.ndarray:
+        """Compensated instantaneous reading (at reset, before any control period has run)."""
+        return self.compensated(self.raw())
+
     # ----------------------------------------------------------------- episode life cycle
     def new_episode(self, rng: np.random.Generator, offset_std: tuple[float, float]) -> None:
         self.offset = np.concatenate([rng.normal(0.0, offset_std[0], 3), rng.normal(0.0, offset_std[1], 3)])
         self.bias = np.zeros(6)
-        self.start_window()
+        self._gravity_end = None
 
     def tare(self) -> None:
         """Zero the sensor. Call with the hand empty, at rest, after ``mj_forward``."""
         self.bias = self.raw() - self.gravity_wrench()
+        self._gravity_end = None
 
-    # ----------------------------------------------------------------- control-rate averaging
-    def start_window(self) -> None:
-        self._sum[:] = 0.0
-        self._count = 0
+    # ----------------------------------------------------------------- one control period
+    def start_period(self) -> None:
+        """Call before the physics steps of a control period."""
+        # The period starts where the last one ended: reuse the weight's wrench computed there.
+        self._gravity_start = self._gravity_end if self._gravity_end is not None else self.gravity_wrench()
+        self._gravity_end = None
+        self._flex_count = 0
 
-    def accumulate(self) -> None:
-        self._sum += self.raw()
-        self._count += 1
+    def _end_gravity(self) -> np.ndarray:
+        self._gravity_end = self.gravity_wrench()
+        return self._gravity_end
 
-    def read(self) -> np.ndarray:
-        """Compensated mean over the current window (or the instantaneous value if the window is empty)."""
-        raw = self._sum / self._count if self._count else self.raw()
-        return self.compensated(raw)
+    def add_flex_sample(self) -> None:
+        """Call after each physics step of the period in a model with cloth (MuJoCo's sensor misses it)."""
+        self._flex[self._flex_count] = self.contact_wrench(flex_only=True)
+        self._flex_count += 1
+
+    def _raw_period(self) -> np.ndarray:
+        """The period's raw samples (external wrench incl. the tool's weight, before the tare), oldest first."""
+        hist = self.data.history
+        n = self.nsample
+        out = np.empty((n, 6))
+        for k, (_, values, cursor, _) in enumerate(self._adr):
+            order = (int(hist[cursor]) + 1 + np.arange(n)) % n
+            out[:, 3 * k : 3 * k + 3] = -hist[values].reshape(n, 3)[order]
+        if self.has_flex:
+            out[: self._flex_count] += self._flex[: self._flex_count]
+        return out
+
+    def period(self) -> np.ndarray:
+        """The period's compensated stream, ``(nsample, 6)``, oldest first."""
+        n = self.nsample
+        # The hand turns during the period: interpolate its weight's wrench between the period's ends.
+        w = (np.arange(n) / max(n - 1, 1))[:, None]
+        gravity = (1.0 - w) * self._gravity_start + w * self._end_gravity()
+        return self._raw_period() + self.offset - gravity - self.bias
+
+    def period_mean_and_peak(self) -> tuple[np.ndarray, float]:
+        """The period's compensated mean wrench and its peak force norm (N), without building the stream.
+
+        The peak subtracts the tool weight's mean over the period (the hand turns at most 0.1 rad per period:
+        under 0.3 N from the exact interpolation, against a safety threshold of tens of newtons).
+        """
+        if self.has_flex:  # the cloth's per-step contacts are in chronological order: use the full stream
+            stream = self.period()
+            return stream.mean(axis=0), float(
+                np.sqrt(np.einsum("ij,ij->i", stream[:, :3], stream[:, :3]).max())
+            )
+        hist = self.data.history
+        n = self.nsample
+        forces = hist[self._adr[0][1]].reshape(n, 3)
+        torques = hist[self._adr[1][1]].reshape(n, 3)
+        correction = self.offset - 0.5 * (self._gravity_start + self._end_gravity()) - self.bias
+        mean = correction - np.concatenate([forces.mean(axis=0), torques.mean(axis=0)])
+        peak = correction[:3] - forces
+        return mean, float(np.sqrt(np.einsum("ij,ij->i", peak, peak).max()))

@@ -10,3 +10,7 @@ ACTION_DIM = len(ACTION_NAMES)
 STATE_DIM = len(STATE_NAMES)
 CAMERAS = ("wrist", "front")
 OBS_TYPES = ("pixels_agent_pos", "state")
+EMBODIMENTS = (
+    "robot",
+    "handheld",
+)  # who records: the F/T robot, or the stage-one handheld device (no wrench)

@@ -21,7 +21,7 @@ from lerobot.envs.configs import EnvConfig, _gym_settings
 from lerobot.sim.integrations.utils import parse_camera_names
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, STATE_DIM, STATE_NAMES
+from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, EMBODIMENTS, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS
 
 OBS_WRENCH = "observation.wrench"
@@ -38,7 +38,7 @@ class LiftEnvConfig(EnvConfig):
     episode_length: int = MAX_EPISODE_STEPS  # 2 minutes at 10 Hz
     obs_type: str = "pixels_agent_pos"
     render_mode: str = "rgb_array"
-    image_size: int = 224
+    image_size: int = 64
     render_size: int = 256
     cameras: str = "wrist"  # comma separated subset of "wrist,front"
     wrench_noise_std: float = 0.05
@@ -47,6 +47,10 @@ class LiftEnvConfig(EnvConfig):
     alt_tablecloth: bool = False
     purple_light: bool = False
     grey_book: bool = False
+    # "robot" (wrist phone camera, F/T sensor) or "handheld" (the stage-one device: its own camera, no wrench).
+    embodiment: str = "robot"
+    # Also observe the period's 500 Hz F/T samples as observation.wrench_stream, (50, 6).
+    wrench_stream: bool = False
     # Language prompt; None uses the task's own description.
     instruction: str | None = None
     features: dict[str, PolicyFeature] = field(
@@ -61,6 +65,10 @@ class LiftEnvConfig(EnvConfig):
             raise ValueError(f"Unknown lift task {self.task!r}; expected one of {list(GYM_IDS)}.")
         if self.fps != 10:
             raise ValueError(f"The lift sim runs at 10 Hz; got fps={self.fps}.")
+        if self.embodiment not in EMBODIMENTS:
+            raise ValueError(
+                f"Unknown lift embodiment {self.embodiment!r}; expected one of {list(EMBODIMENTS)}."
+            )
         cams = parse_camera_names(self.cameras)
         unknown = sorted(set(cams) - set(CAMERAS))
         if unknown:
@@ -77,6 +85,9 @@ class LiftEnvConfig(EnvConfig):
             )
         self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))
         self.features["wrench"] = PolicyFeature(type=FeatureType.STATE, shape=(6,))
+        if self.wrench_stream:
+            self.features["wrench_stream"] = PolicyFeature(type=FeatureType.STATE, shape=(50, 6))
+            self.features_map["wrench_stream"] = "observation.wrench_stream"
 
     @property
     def package_name(self) -> str:
@@ -107,5 +118,7 @@ class LiftEnvConfig(EnvConfig):
             "alt_tablecloth": self.alt_tablecloth,
             "purple_light": self.purple_light,
             "grey_book": self.grey_book,
+            "embodiment": self.embodiment,
+            "wrench_stream": self.wrench_stream,
             "max_episode_steps": self.episode_length,
         }

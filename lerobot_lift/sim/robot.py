@@ -33,10 +33,7 @@ ROT_KP = 30.0  # N m/rad
 GRIP_KP = 1500.0  # N/m on the opening width
 TRANS_FORCE_LIMIT = 100.0  # N per axis
 ROT_TORQUE_LIMIT = 8.0  # N m per axis
-GRIP_FORCE_LIMIT = 20.0  # N per finger
-WRIST_TARGET = np.array(
-    [0.10, 0.0, 0.10]
-)  # point (TCP frame) the wrist camera looks at: ahead, below the tips
+GRIP_FORCE_LIMIT = 20.0  # N per finger, the default; a task may grip harder or softer (Robot.grip_force)
 
 
 @dataclass(frozen=True)
@@ -64,11 +61,50 @@ class ServoLimits:
     max_rot_lead: float = 0.3  # rad per wrist joint
 
 
-def add_robot(root: ET.Element, workspace: Workspace) -> None:
-    """Write the robot bodies, actuators, tendon, equality and wrist F/T sensors into ``root``."""
-    world = section(root, "worldbody")
-    default = section(root, "default")
-    robot_cls = sub(default, "default", class_="robot")
+@dataclass(frozen=True)
+class Embodiment:
+    """What records the data: the robot (wrist phone camera, F/T sensor) or the handheld device (its own camera).
+
+    The handheld device (the paper's stage-one data collector, a UMI-like gripper a person carries) has a
+    wide-angle camera on the front of the gripper body, looking down along the fingers, no arm above it and no
+    force sensor; the robot's phone sits behind and above the palm, looking forward and down past it with a
+    narrower lens.
+    """
+
+    name: str
+    cam_pos: tuple[float, float, float]  # camera position in the TCP frame
+    cam_target: tuple[float, float, float]  # point (TCP frame) the camera looks at
+    fovy: float  # vertical field of view, degrees
+    has_wrench: bool
+    forearm: bool  # the robot's wrist and forearm (visual) above the hand
+
+
+# Keyed by layout.EMBODIMENTS.
+EMBODIMENTS: dict[str, Embodiment] = {
+    "robot": Embodiment("robot", (-0.08, 0.0, -0.12), (0.08, 0.0, 0.12), 75.0, True, True),
+    "handheld": Embodiment("handheld", (0.045, 0.0, -0.10), (0.07, 0.0, 0.10), 95.0, False, False),
+}
+
+
+def add_robot(root: ET.Element, workspace: Workspace, embodiment: Embodiment, n_substeps: int) -> None:
+    """Write the robot bodies, actuators, tendon, equality and wrist F/T sensors into ``root``.
+
+    ``n_substeps`` physics steps make one control period: the F/T sensors keep that many samples.
+    """
+    _add_defaults(root)
+    hand = _add_arm_chain(section(root, "worldbody"), workspace)
+    _add_hand(hand, embodiment)
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        _add_finger(hand, side, sign)
+    _add_gripper_coupling(root)
+    _add_actuators(section(root, "actuator"), workspace)
+    sensor = section(root, "sensor")
+    sub(sensor, "force", name="ft_force", site="ft", nsample=n_substeps)
+    sub(sensor, "torque", name="ft_torque", site="ft", nsample=n_substeps)
+
+
+def _add_defaults(root: ET.Element) -> None:
+    robot_cls = sub(section(root, "default"), "default", class_="robot")
     sub(robot_cls, "joint", armature=0.01, damping=1.0)
     sub(
         robot_cls,
@@ -82,8 +118,10 @@ def add_robot(root: ET.Element, workspace: Workspace) -> None:
     visual = sub(robot_cls, "default", class_="robot_visual")
     sub(visual, "geom", contype=0, conaffinity=0, group=1, mass=0)
 
+
+def _add_arm_chain(world: ET.Element, workspace: Workspace) -> ET.Element:
+    """Three slides and three hinges of light, gravity-compensated links; returns the hand (TCP) body."""
     lo, hi, lim = workspace.low, workspace.high, workspace.rpy_limit
-    # Chain of light bodies, all with gravity compensation (the real arm's controller holds its own weight).
     parent = world
     axes = {"x": (1, 0, 0), "y": (0, 1, 0), "z": (0, 0, 1)}
     for i, name in enumerate(("x", "y", "z")):
@@ -114,9 +152,12 @@ def add_robot(root: ET.Element, workspace: Workspace) -> None:
             damping=0.05,
         )
         parent = body
-
     # The hand frame IS the TCP frame (rotated 180 deg about x so that +z points down at home).
-    hand = sub(parent, "body", name="hand", quat=(0, 1, 0, 0), childclass="robot", gravcomp=1)
+    return sub(parent, "body", name="hand", quat=(0, 1, 0, 0), childclass="robot", gravcomp=1)
+
+
+def _add_hand(hand: ET.Element, embodiment: Embodiment) -> None:
+    """Palm, sites, the visual wrist and forearm, and the embodiment's camera with its housing."""
     palm_z = -(FINGER_LEN + 0.02)
     sub(hand, "inertial", pos=(0, 0, palm_z), mass=0.5, diaginertia=(8e-4, 6e-4, 6e-4))
     sub(hand, "site", name="tcp", pos=(0, 0, 0), size=(0.004,), rgba=(1, 0, 0, 0), group=4)
@@ -130,89 +171,89 @@ def add_robot(root: ET.Element, workspace: Workspace) -> None:
         pos=(0, 0, palm_z),
         material="robot_dark",
     )
-    # Visual-only wrist, F/T sensor disc, forearm and the wrist phone (the camera housing).
-    sub(
-        hand,
-        "geom",
-        class_="robot_visual",
-        type="cylinder",
-        size=(0.035, 0.012),
-        pos=(0, 0, palm_z - 0.032),
-        material="robot_light",
-    )
-    sub(
-        hand,
-        "geom",
-        class_="robot_visual",
-        type="cylinder",
-        size=(0.032, 0.09),
-        pos=(0, 0, palm_z - 0.134),
-        material="robot_light",
-    )
-    # Wrist camera (the paper's wrist-mounted phone): behind the palm at finger-root height, looking down past the
-    # fingertips towards the work area.
-    cam_pos = np.array([-0.055, 0.0, -FINGER_LEN + 0.005])
+    if embodiment.forearm:
+        for size, z in (((0.035, 0.012), palm_z - 0.032), ((0.032, 0.09), palm_z - 0.134)):  # wrist, forearm
+            sub(
+                hand,
+                "geom",
+                class_="robot_visual",
+                type="cylinder",
+                size=size,
+                pos=(0, 0, z),
+                material="robot_light",
+            )
+    cam_pos = np.array(embodiment.cam_pos)
+    forward = np.array(embodiment.cam_target) - cam_pos
+    forward /= np.linalg.norm(forward)
+    # The camera housing sits behind the lens, out of its view.
     sub(
         hand,
         "geom",
         class_="robot_visual",
         type="box",
-        size=(0.004, 0.035, 0.016),
-        pos=cam_pos + np.array([-0.006, 0, -0.01]),
+        size=(0.016, 0.035, 0.004),
+        pos=cam_pos - 0.006 * forward,
         material="robot_dark",
     )
-    target = WRIST_TARGET
-    forward = (target - cam_pos) / np.linalg.norm(target - cam_pos)
     x_axis = np.array([0.0, 1.0, 0.0])
+    x_axis -= np.dot(x_axis, forward) * forward
+    x_axis /= np.linalg.norm(x_axis)
     y_axis = np.cross(-forward, x_axis)
-    sub(hand, "camera", name="wrist", pos=cam_pos, xyaxes=np.concatenate([x_axis, y_axis]), fovy=75)
+    sub(
+        hand,
+        "camera",
+        name="wrist",
+        pos=cam_pos,
+        xyaxes=np.concatenate([x_axis, y_axis]),
+        fovy=embodiment.fovy,
+    )
 
-    for side, sign in (("left", 1.0), ("right", -1.0)):
-        finger = sub(hand, "body", name=f"finger_{side}", pos=(0, 0, 0), gravcomp=1)
-        sub(
-            finger,
-            "inertial",
-            pos=(0, sign * FINGER_HALF[1], -FINGER_HALF[2]),
-            mass=0.04,
-            diaginertia=(2e-5, 2e-5, 5e-6),
-        )
-        sub(
-            finger,
-            "joint",
-            name=f"finger_{side}",
-            type="slide",
-            axis=(0, sign, 0),
-            range=(0, MAX_OPENING / 2),
-            armature=0.01,
-            damping=0.5,
-        )
-        # Finger pads: torsional friction (condim 4) keeps a pinched book from swinging about the pinch axis;
-        # priority 3 (above the light objects' 2) makes the pads' friction govern the grip.
-        sub(
-            finger,
-            "geom",
-            name=f"pad_{side}",
-            type="box",
-            size=FINGER_HALF,
-            pos=(0, sign * FINGER_HALF[1], -FINGER_HALF[2]),
-            material="pad",
-            condim=4,
-            friction=(1.2, 0.01, 0.0001),
-            priority=3,
-            contype=3,
-            conaffinity=3,
-        )
 
-    contact = section(root, "contact")
-    sub(contact, "exclude", body1="finger_left", body2="finger_right")
-    tendon = section(root, "tendon")
-    grip = sub(tendon, "fixed", name="grip_width")
+def _add_finger(hand: ET.Element, side: str, sign: float) -> None:
+    finger = sub(hand, "body", name=f"finger_{side}", pos=(0, 0, 0), gravcomp=1)
+    sub(
+        finger,
+        "inertial",
+        pos=(0, sign * FINGER_HALF[1], -FINGER_HALF[2]),
+        mass=0.04,
+        diaginertia=(2e-5, 2e-5, 5e-6),
+    )
+    sub(
+        finger,
+        "joint",
+        name=f"finger_{side}",
+        type="slide",
+        axis=(0, sign, 0),
+        range=(0, MAX_OPENING / 2),
+        armature=0.01,
+        damping=0.5,
+    )
+    # Finger pads: torsional friction (condim 4) keeps a pinched book from swinging about the pinch axis;
+    # priority 3 (above the light objects' 2) makes the pads' friction govern the grip.
+    sub(
+        finger,
+        "geom",
+        name=f"pad_{side}",
+        type="box",
+        size=FINGER_HALF,
+        pos=(0, sign * FINGER_HALF[1], -FINGER_HALF[2]),
+        material="pad",
+        condim=4,
+        friction=(1.2, 0.03, 0.0001),
+        priority=3,
+        contype=3,
+        conaffinity=3,
+    )
+
+
+def _add_gripper_coupling(root: ET.Element) -> None:
+    sub(section(root, "contact"), "exclude", body1="finger_left", body2="finger_right")
+    grip = sub(section(root, "tendon"), "fixed", name="grip_width")
     sub(grip, "joint", joint="finger_left", coef=1.0)
     sub(grip, "joint", joint="finger_right", coef=1.0)
-    equality = section(root, "equality")
     # Coupled fingers (like a 2F-85 linkage): needed to hold a book steadily.
     sub(
-        equality,
+        section(root, "equality"),
         "joint",
         name="finger_coupling",
         joint1="finger_right",
@@ -221,29 +262,33 @@ def add_robot(root: ET.Element, workspace: Workspace) -> None:
         solref=(0.004, 1),
     )
 
-    actuator = section(root, "actuator")
-    for i, name in enumerate(("x", "y", "z")):
+
+def _add_actuators(actuator: ET.Element, workspace: Workspace) -> None:
+    """Arm joints: integrated-velocity servos, so the commanded pose ramps linearly over a control period
+    (an interpolating controller) instead of jumping once per period; the gripper: a position servo."""
+    lo, hi, lim = workspace.low, workspace.high, workspace.rpy_limit
+    servos = [
+        (f"act_{n}", f"ee_{n}", (lo[i], hi[i]), TRANS_KP, TRANS_FORCE_LIMIT) for i, n in enumerate("xyz")
+    ]
+    servos += [
+        (f"act_{n}", f"ee_{n}", (-limit, limit), ROT_KP, ROT_TORQUE_LIMIT)
+        for n, limit in (("yaw", lim[2]), ("pitch", lim[1]), ("roll", lim[0]))
+    ]
+    for name, joint, actrange, kp, limit in servos:
         sub(
             actuator,
-            "position",
-            name=f"act_{name}",
-            joint=f"ee_{name}",
-            kp=TRANS_KP,
+            "intvelocity",
+            name=name,
+            joint=joint,
+            kp=kp,
             dampratio=1.0,
-            ctrlrange=(lo[i], hi[i]),
-            forcerange=(-TRANS_FORCE_LIMIT, TRANS_FORCE_LIMIT),
+            actrange=actrange,
+            forcerange=(-limit, limit),
         )
-    for name, limit in (("yaw", lim[2]), ("pitch", lim[1]), ("roll", lim[0])):
-        sub(
-            actuator,
-            "position",
-            name=f"act_{name}",
-            joint=f"ee_{name}",
-            kp=ROT_KP,
-            dampratio=1.0,
-            ctrlrange=(-limit, limit),
-            forcerange=(-ROT_TORQUE_LIMIT, ROT_TORQUE_LIMIT),
-        )
+        # Velocity feed-forward: with it the servo damps the velocity *error*, as an impedance controller
+        # does, instead of lagging kv / kp = 46 ms behind the ramp. Its gain is set from the servo's
+        # damping once compiled (Robot.__init__).
+        sub(actuator, "general", name=f"{name}_ff", joint=joint, gainprm=(0.0,), forcerange=(-limit, limit))
     sub(
         actuator,
         "position",
@@ -254,10 +299,6 @@ def add_robot(root: ET.Element, workspace: Workspace) -> None:
         ctrlrange=(0, MAX_OPENING),
         forcerange=(-GRIP_FORCE_LIMIT, GRIP_FORCE_LIMIT),
     )
-
-    sensor = section(root, "sensor")
-    sub(sensor, "force", name="ft_force", site="ft")
-    sub(sensor, "torque", name="ft_torque", site="ft")
 
 
 @dataclass
@@ -270,18 +311,25 @@ class RobotState:
 
 
 class Robot:
-    """Binds the robot's names in a compiled model and turns relative actions into servo targets."""
+    """Binds the robot's names in a compiled model and turns relative actions into servo targets.
+
+    Each action sets a new commanded pose; the arm's servo targets ramp to it linearly over the control
+    ``period`` (seconds), and stop there if the physics runs on without a new action.
+    """
 
     def __init__(
         self,
         model: mujoco.MjModel,
         data: mujoco.MjData,
         workspace: Workspace,
+        period: float,
         scaling: ActionScaling | None = None,
         limits: ServoLimits | None = None,
+        grip_force: float = GRIP_FORCE_LIMIT,
     ) -> None:
         self.model, self.data = model, data
         self.workspace = workspace
+        self.period = float(period)
         self.scaling = scaling or ActionScaling()
         self.limits = limits or ServoLimits()
         jnt = [model.joint(n) for n in ARM_JOINTS]
@@ -289,11 +337,15 @@ class Robot:
         self.dof_adr = np.array([j.dofadr[0] for j in jnt])
         self.finger_qpos = np.array([model.joint(f"finger_{s}").qposadr[0] for s in ("left", "right")])
         self.finger_dof = np.array([model.joint(f"finger_{s}").dofadr[0] for s in ("left", "right")])
-        # Index actuators by name: their order in the model is an implementation detail.
-        self.arm_act = np.array(
-            [model.actuator(f"act_{n}").id for n in ("x", "y", "z", "yaw", "pitch", "roll")]
-        )
+        # Index actuators by name: their order in the model is an implementation detail. Arm order is
+        # x y z yaw pitch roll, the joint order of ARM_JOINTS.
+        names = ("x", "y", "z", "yaw", "pitch", "roll")
+        self.arm_act = np.array([model.actuator(f"act_{n}").id for n in names])
+        self.arm_ff = np.array([model.actuator(f"act_{n}_ff").id for n in names])
+        self.arm_act_adr = model.actuator_actadr[self.arm_act].copy()
+        model.actuator_gainprm[self.arm_ff, 0] = -model.actuator_biasprm[self.arm_act, 2]
         self.grip_act = model.actuator("act_grip").id
+        model.actuator_forcerange[self.grip_act] = (-grip_force, grip_force)
         self.tcp_site = model.site("tcp").id
         self.hand_body = model.body("hand").id
         self.pad_geoms = (model.geom("pad_left").id, model.geom("pad_right").id)
@@ -348,14 +400,15 @@ class Robot:
         self.data.qvel[self.dof_adr] = 0.0
         self.data.qvel[self.finger_dof] = 0.0
         self.target = RobotState(np.array(pos, float), np.array(rpy, float), float(opening))
-        self._write_ctrl()
+        self.hold_target()
 
     def command_opening(self, opening: float) -> None:
         self.target.opening = float(np.clip(opening, 0.0, MAX_OPENING))
         self.data.ctrl[self.grip_act] = self.target.opening
 
     def apply_action(self, action: np.ndarray) -> None:
-        """Integrate one relative action (already validated and clipped to [-1, 1]) onto the commanded pose."""
+        """Integrate one relative action (already validated and clipped to [-1, 1]) onto the commanded pose,
+        and start the servo targets' ramp towards it."""
         t = self.target
         rot = euler_to_ee(t.rpy)
         pos = t.pos + rot @ (action[:3] * self.scaling.translation)
@@ -368,31 +421,46 @@ class Robot:
         if norm > self.limits.max_lead:
             pos = measured + lead * (self.limits.max_lead / norm)
         rpy_meas = self.data.qpos[self.qpos_adr[[5, 4, 3]]]
-        rpy = np.clip(rpy, rpy_meas - self.limits.max_rot_lead, rpy_meas + self.limits.max_rot_lead)
-        t.pos = np.clip(pos, self.ws_low, self.ws_high)
-        t.rpy = np.clip(rpy, -self.rpy_limit, self.rpy_limit)
+        lead = self.limits.max_rot_lead
+        # np.minimum/np.maximum: np.clip's dispatch costs more than the arithmetic on this hot path.
+        rpy = np.minimum(np.maximum(rpy, rpy_meas - lead), rpy_meas + lead)
+        t.pos = np.minimum(np.maximum(pos, self.ws_low), self.ws_high)
+        t.rpy = np.minimum(np.maximum(rpy, -self.rpy_limit), self.rpy_limit)
         t.opening = float((1.0 - action[6]) / 2.0 * MAX_OPENING)
-        self._write_ctrl()
+        velocity = (self._target_joints() - self.data.act[self.arm_act_adr]) / self.period
+        self.data.ctrl[self.arm_act] = velocity
+        self.data.ctrl[self.arm_ff] = velocity
+        self.data.ctrl[self.grip_act] = t.opening
 
-    def _write_ctrl(self) -> None:
-        ctrl = self.data.ctrl
+    def hold_target(self) -> None:
+        """Put the servo targets on the commanded pose now and stop their ramp (end of a period, reset)."""
+        self.data.act[self.arm_act_adr] = self._target_joints()
+        self.data.ctrl[self.arm_act] = 0.0
+        self.data.ctrl[self.arm_ff] = 0.0
+        self.data.ctrl[self.grip_act] = self.target.opening
+
+    def _target_joints(self) -> np.ndarray:
         t = self.target
-        ctrl[self.arm_act[:3]] = t.pos
-        ctrl[self.arm_act[3]] = t.rpy[2]
-        ctrl[self.arm_act[4]] = t.rpy[1]
-        ctrl[self.arm_act[5]] = t.rpy[0]
-        ctrl[self.grip_act] = t.opening
+        return np.array([t.pos[0], t.pos[1], t.pos[2], t.rpy[2], t.rpy[1], t.rpy[0]])
 
     def action_towards(
-        self, pos: np.ndarray, rot: np.ndarray, opening: float, max_step: float | None = None
+        self,
+        pos: np.ndarray,
+        rot: np.ndarray,
+        opening: float,
+        max_step: float | None = None,
+        from_command: bool = False,
     ) -> np.ndarray:
         """The clipped relative action that drives the TCP towards ``pos``/``rot`` and the gripper to ``opening``.
 
-        Translation is a P-step on the *measured* TCP (so contact offsets are pushed through), rotation a step on
-        the commanded orientation; ``max_step`` (m) caps the translation of this step.
+        Translation is a P-step from the *measured* TCP (so a contact that holds the hand back is pushed
+        through), or from the *commanded* one with ``from_command`` (a position controller that does not feel
+        what holds the hand back); rotation a step on the commanded orientation; ``max_step`` (m) caps the
+        translation of this step.
         """
         cur = euler_to_ee(self.target.rpy)
-        delta = np.asarray(pos, float) - self.data.site_xpos[self.tcp_site]
+        start = self.target.pos if from_command else self.data.site_xpos[self.tcp_site]
+        delta = np.asarray(pos, float) - start
         if max_step is not None:
             norm = float(np.linalg.norm(delta))
             if norm > max_step:

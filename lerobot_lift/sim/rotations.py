@@ -86,4 +86,4 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def tilt_angle(rot: np.ndarray, axis: int = 2) -> float:
     """Angle (rad) between the body's ``axis`` column and the world vertical."""
-    return float(np.arccos(np.clip(abs(rot[2, axis]), -1.0, 1.0)))
+    return math.acos(min(1.0, abs(float(rot[2, axis]))))

@@ -13,7 +13,7 @@ import numpy as np
 
 from lerobot_lift.sim.mjcf import section, sub
 
-TIMESTEP = 0.002  # s, physics step
+TIMESTEP = 0.002  # s, physics step (a task may use another, LiftTask.timestep)
 CONTROL_HZ = 10  # policy rate of the paper's robot
 
 
@@ -37,7 +37,9 @@ def look_at_xyaxes(pos: np.ndarray, target: np.ndarray, right_hint: np.ndarray) 
     return np.concatenate([x, y])
 
 
-def new_scene(model_name: str, flags: ShiftFlags, front_target: tuple[float, float, float]) -> ET.Element:
+def new_scene(
+    model_name: str, flags: ShiftFlags, front_target: tuple[float, float, float], timestep: float = TIMESTEP
+) -> ET.Element:
     """Root MJCF element with options, visuals, the textured table at z=0, lights and the front camera."""
     root = ET.Element("mujoco", {"model": model_name})
     sub(root, "compiler", angle="radian", autolimits=True)
@@ -45,7 +47,7 @@ def new_scene(model_name: str, flags: ShiftFlags, front_target: tuple[float, flo
     sub(
         root,
         "option",
-        timestep=TIMESTEP,
+        timestep=timestep,
         integrator="discrete",
         solver="Newton",
         tolerance=1e-6,
@@ -156,8 +158,11 @@ def new_scene(model_name: str, flags: ShiftFlags, front_target: tuple[float, flo
         )
     # The table top is the plane z=0 (planes are the cheapest collider, notably for flex cloth). Affinity bit 4:
     # the finger pads keep touching it while the towel's pinch rule masks their cloth contacts.
+    # A body of its own, so a task can move the table top (geoms moved within their body would escape MuJoCo's
+    # precomputed per-body bounding volumes).
+    table = sub(world, "body", name="table_body", pos=(0, 0, 0))
     sub(
-        world,
+        table,
         "geom",
         name="table",
         type="plane",

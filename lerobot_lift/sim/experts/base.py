@@ -1,14 +1,22 @@
-"""Scripted experts: privileged-state controllers that can take over from any state of their task.
+"""Scripted experts: controllers that act as a human teleoperator would, from what they perceive plus the wrench.
+
+An expert plays the operator of the paper's robot. It does not read the world's hidden quantities: each
+episode it draws **noisy estimates** of them (:meth:`Expert.perceive`: a few millimetres laterally, more in
+depth, where a camera is weak) and acts on those, correcting them from contact as it goes (a jam, an early
+touch, the board pushing back). ``use_force=False`` makes the **force-blind** twin: the same estimates, the
+wrench ignored. The gap between the two is the benchmark's own proof that force is necessary
+(``tests/test_sim_necessity.py``).
 
 An expert never relies on having driven the episode itself: every call re-reads the phase of the task from the
-simulator (``env.unwrapped``), so DAgger corrections may hand it the robot at any moment. Its only memory is a few
-recovery counters (e.g. how many times it backed off a jam), cleared by :meth:`Expert.reset`.
+simulator (``env.unwrapped``), so DAgger corrections may hand it the robot at any moment. Its memory is its
+beliefs about this episode's world and a few recovery counters, cleared by :meth:`Expert.reset` and re-drawn
+when the env starts a new episode.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -22,17 +30,28 @@ GRIPPER_WEIGHT = 0.5  # a full open/close disagreement (2.0 apart) counts as 1.0
 
 
 class Expert(abc.ABC):
-    """Base class: ``act(env)`` returns the expert's 7-D action for the env's current state."""
+    """Base class: ``act(env)`` returns the expert's 7-D action for the env's current state.
+
+    Args:
+        use_force: read the wrench (the operator feels contact); ``False`` is the force-blind twin.
+        perception_scale: multiplies the estimates' noise (0: perfect perception, for tests).
+    """
 
     task: ClassVar[str]
 
-    def __init__(self) -> None:
-        self._cache: tuple[int, int, np.ndarray] | None = None
+    def __init__(self, use_force: bool = True, perception_scale: float = 1.0) -> None:
+        self.use_force = bool(use_force)
+        self.perception_scale = float(perception_scale)
+        self._cache: tuple[int, int, int, np.ndarray] | None = None
+        self._episode: tuple[int, int] | None = None
+        self.belief: Any = None
         self.reset()
 
     def reset(self) -> None:
-        """Forget recovery memory; call at the start of every episode."""
+        """Forget this episode's beliefs and recovery memory; call at the start of every episode."""
         self._cache = None
+        self._episode = None
+        self.belief = None
 
     def act(self, env: gym.Env) -> np.ndarray:
         """The expert action (float32, shape (7,)) for the current state of ``env``.
@@ -43,9 +62,16 @@ class Expert(abc.ABC):
         lift = unwrap(env)
         if lift.task != self.task:
             raise ValueError(f"{type(self).__name__} drives {self.task!r}, got an env of task {lift.task!r}.")
-        key = (id(lift), lift.elapsed_steps)
-        if self._cache is not None and self._cache[:2] == key:
-            return self._cache[2].copy()
+        episode = (id(lift), lift.episode)
+        if self._episode != episode:
+            self.reset()
+            self._episode = episode
+            rng = np.random.default_rng(lift.perception_seed)
+            self.belief = self.perceive(lift, rng, self.perception_scale)
+            self.new_episode(lift)
+        key = (*episode, lift.elapsed_steps)
+        if self._cache is not None and self._cache[:3] == key:
+            return self._cache[3].copy()
         action = np.clip(np.asarray(self._plan(lift), dtype=np.float32), -1.0, 1.0)
         self._cache = (*key, action)
         return action.copy()
@@ -63,9 +89,37 @@ class Expert(abc.ABC):
         diff[ACTION_DIM - 1] *= GRIPPER_WEIGHT
         return float(np.linalg.norm(diff))
 
+    def wrench(self, env: LiftEnv) -> np.ndarray:
+        """What the expert feels: the last period's wrench (sensor frame), or nothing if force-blind."""
+        return env.wrench.copy() if self.use_force else np.zeros(6)
+
+    def towards(
+        self, env: LiftEnv, pos: np.ndarray, rot: np.ndarray, opening: float, max_step: float | None = None
+    ) -> np.ndarray:
+        """``Robot.action_towards``: with force, stepping from the measured TCP (contact is felt, so pushing
+        through it is a decision); force-blind, from the commanded one, a position controller that goes where
+        it believes the goal is whatever holds the hand back."""
+        return env.robot.action_towards(pos, rot, opening, max_step, from_command=not self.use_force)
+
+    def tcp(self, env: LiftEnv) -> np.ndarray:
+        """Where the expert takes the TCP to be: measured with force, commanded when blind."""
+        return env.robot.tcp_pos if self.use_force else env.robot.target.pos.copy()
+
+    def world_force(self, env: LiftEnv) -> np.ndarray:
+        """The felt force in the world frame."""
+        rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
+        return rot @ self.wrench(env)[:3]
+
+    @abc.abstractmethod
+    def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> Any:
+        """This episode's estimates of the world (the truth in ``env.lift_task.world`` plus noise x ``scale``)."""
+
+    def new_episode(self, env: LiftEnv) -> None:  # noqa: B027  (optional hook)
+        """Reset per-episode recovery memory (called after :meth:`perceive`)."""
+
     @abc.abstractmethod
     def _plan(self, env: LiftEnv) -> np.ndarray:
-        """Compute the action from privileged state."""
+        """Compute the action from the beliefs, what the camera would show and, unless blind, the wrench."""
 
 
 def unwrap(env: gym.Env) -> LiftEnv:

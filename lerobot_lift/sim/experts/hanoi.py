@@ -1,107 +1,218 @@
-"""Scripted expert for ``hanoi_ring``: level the ring, centre it over the pole, slide it down, back off jams."""
+"""Scripted expert for ``hanoi_ring``: level the ring, centre it over the pole, lower it; on landing on the pole's
+top, read from the wrench's torque on which side the pole is, shift, and try again; release on the base.
+
+The operator sees the pole and the ring in the hand to a few millimetres, the heights to about a centimetre.
+The ring's clearance is 1 mm, so the first descent usually lands on the pole top. With force the expert feels
+the landing (the push-back along the approach axis) and locates the pole from where the push acts (the torque
+about the TCP over the force gives the contact point under the ring), lifts a little and shifts; once the ring
+is around the pole it slides down, the base pushes back evenly, and the expert lets go. Blind, it lowers the
+ring to where it believes the base is and lets go there.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.experts.base import CLOSED, Expert, rotation_aligning
-from lerobot_lift.sim.rotations import tilt_angle
-from lerobot_lift.sim.tasks.hanoi import (
-    RING_BELOW_TIPS,
-    RING_HALF_H,
-    RING_R_IN,
-    RING_R_OUT,
-    HanoiRing,
-)
+from lerobot_lift.sim.tasks.hanoi import RING_HALF_H, RING_R_IN, RING_R_OUT, HanoiRing
 
-ALIGN_TOL = 4e-4  # m, lateral error under which the ring may descend onto the pole (clearance is 1 mm)
+# Perception noise (std).
+LATERAL_STD = 0.002  # pole position
+DEPTH_STD = 0.01  # pole top and base heights
+OFFSET_STD = 0.0007  # ring offset in the hand (near the camera, well seen)
+TILT_STD = np.deg2rad(1.5)  # ring tilt in the hand
+BELOW_TIPS_STD = 0.001
+
+ALIGN_TOL = 5e-4  # m, lateral error (believed) under which the ring may descend
 TILT_TOL = np.deg2rad(1.5)
-HOVER = 0.008  # m, ring bottom above the pole top while aligning
-JAM_FORCE = 3.0  # N, resisting force along the approach axis that means "blocked" before the ring is seated
-CONTACT_FORCE = 8.0  # N in any direction: something (the pole, the base) is in the way
-BACKOFF = 0.012  # m, how far to lift off a jam before re-aligning
+HOVER = 0.01  # m, ring bottom above the (believed) pole top while aligning, beyond the depth margin
+SLOW_ZONE = 3.0  # depth stds above a believed contact where the descent slows down
+FAST_STEP, SLOW_STEP = 0.01, 0.003
+CONTACT_FORCE = 1.5  # N of push-back along the approach axis: something is under the ring
+LIFT = 0.004  # m to lift off the pole top before shifting
+FIRST_SHIFT = 0.0015  # m, the first correction towards where the pole top pushed; halved on overshooting
+MIN_SHIFT = 0.0004
 GRASP_OPENING = 2 * RING_R_OUT + 0.02
+CLEAR = 0.03  # m to rise with open jaws after letting go
+
+
+@dataclass
+class HanoiBelief:
+    pole_xy: np.ndarray
+    pole_top: float
+    base_top: float
+    ring_offset: np.ndarray  # ring centre in the TCP frame
+    ring_axis_tcp: np.ndarray  # ring axis (pointing down the approach axis) in the TCP frame
 
 
 class HanoiExpert(Expert):
-    """Privileged expert for the ring task.
+    """Operator for the ring task.
 
     Args:
-        approach_error: a deliberate lateral aiming error (m, world x/y) kept until the first jam is felt; used to
-            demonstrate the force event (the expert then re-localises the pole and succeeds).
+        approach_error: a deliberate lateral aiming error (m, world x/y) on top of the perception noise, kept
+            until the first landing is felt; used to demonstrate the force event.
     """
 
     task = "hanoi_ring"
 
-    def __init__(self, approach_error: tuple[float, float] = (0.0, 0.0)) -> None:
+    def __init__(self, approach_error: tuple[float, float] = (0.0, 0.0), **kwargs) -> None:
         self.approach_error = np.asarray(approach_error, dtype=float)
-        super().__init__()
+        super().__init__(**kwargs)
 
-    def reset(self) -> None:
-        super().reset()
-        self.aim_error = self.approach_error.copy()
-        self.lift_to: float | None = None  # ring-bottom height to back off to after a jam
-        self.backoffs = 0
+    def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> HanoiBelief:
+        w = env.lift_task.world
+        n = rng.normal(size=8) * scale
+        offset, _ = w.ring_in_tcp()
+        tilt = w.ring_tilt + TILT_STD * n[5]
+        axis = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
+        return HanoiBelief(
+            pole_xy=np.array(w.pole_xy) + LATERAL_STD * n[:2],
+            pole_top=w.pole_top + DEPTH_STD * n[2],
+            base_top=w.base_top + DEPTH_STD * n[3],
+            ring_offset=offset + np.array([OFFSET_STD * n[4], 0.0, BELOW_TIPS_STD * n[6]]),
+            ring_axis_tcp=axis,
+        )
+
+    def new_episode(self, env: LiftEnv) -> None:
+        self.correction = self.approach_error.copy()  # shift of the aim point learnt from landings
+        self.lift_to: float | None = None  # ring-bottom height to rise to after a landing
+        self.landings = 0
+        self.felt_top: float | None = None  # ring-bottom height at which the pole top was felt
+        self.shift = FIRST_SHIFT
+        self.last_direction: np.ndarray | None = None
+        self.free_force = np.zeros(3)  # force felt while holding the ring in free space (its weight)
+        self.free_torque = np.zeros(3)
+        self.released = False
+        self.release_steps = 0
+
+    # ----------------------------------------------------------------- believed geometry
+    def _ring(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray, float]:
+        """Believed ring centre (world), its axis pointing down (world) and its bottom height."""
+        rot = env.robot.tcp_rot
+        tcp = self.tcp(env)
+        center = tcp + rot @ self.belief.ring_offset
+        axis = rot @ self.belief.ring_axis_tcp
+        bottom = center[2] - RING_HALF_H * abs(axis[2]) - RING_R_OUT * float(np.linalg.norm(axis[:2]))
+        return center, axis, bottom
+
+    def _contact_direction(self, env: LiftEnv, center: np.ndarray) -> np.ndarray | None:
+        """Unit direction (world xy), seen from the believed hole centre, in which the push under the ring acts;
+        ``None`` without a push."""
+        rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
+        wrench = self.wrench(env)
+        force = rot @ wrench[:3] - self.free_force
+        torque = rot @ wrench[3:] - self.free_torque
+        if force[2] < CONTACT_FORCE:
+            return None
+        tcp = env.robot.tcp_pos
+        pz = center[2] - RING_HALF_H - tcp[2]  # the contact lies on the ring's bottom face
+        px = (pz * force[0] - torque[1]) / force[2]
+        py = (torque[0] + pz * force[1]) / force[2]
+        v = tcp[:2] + np.array([px, py]) - center[:2]
+        return v / max(float(np.linalg.norm(v)), 1e-9)
 
     def _plan(self, env: LiftEnv) -> np.ndarray:
         task: HanoiRing = env.lift_task
         robot = env.robot
-        if not task.ring_in_hand():
-            return self._regrasp(env)
-        tcp, rot = robot.tcp_pos, robot.tcp_rot
-        ring_pos, ring_rot = task.ring_pose()
-        axis = ring_rot[:, 2] if ring_rot[2, 2] < 0 else -ring_rot[:, 2]  # the ring axis, pointing down
-        rot_des = rotation_aligning(axis, np.array([0.0, 0.0, -1.0])) @ rot
-        lateral = task.pole_xy + self.aim_error - ring_pos[:2]
-        bottom = task.ring_bottom()
-        radial = float(np.linalg.norm(ring_pos[:2] - task.pole_xy))
-        engaged = radial < RING_R_IN + 1e-3 and bottom < task.pole_top - 0.002
-        resisting = -env.wrench[2]  # the approach axis is +z: a push back on the tool reads negative fz
+        b = self.belief
+        tcp = self.tcp(env)
+        if self.released or not task.ring_in_hand():
+            return self._after_release(env, task)
+        center, axis, bottom = self._ring(env)
+        rot_des = rotation_aligning(axis, np.array([0.0, 0.0, -1.0])) @ robot.tcp_rot
+        aim = b.pole_xy + self.correction
+        lateral = aim - center[:2]
+        contact = self._contact_direction(env, center) if self.use_force else None
+        if contact is None and self.lift_to is None:
+            # Free space: remember what the held ring alone weighs on the sensor.
+            rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
+            wrench = self.wrench(env)
+            self.free_force, self.free_torque = rot @ wrench[:3], rot @ wrench[3:]
 
-        blocked = resisting > JAM_FORCE or float(np.linalg.norm(env.wrench[:3])) > CONTACT_FORCE
-        if blocked and engaged and bottom < task.base_top + 0.01:
-            # Around the pole and just above the base, but the fingertips are blocked (the ring slipped up in
-            # the grasp): let go, the ring drops the last millimetres onto the base.
-            return robot.action_towards(tcp, rot_des, GRASP_OPENING)
-        if blocked and bottom > task.base_top + 0.004 and self.lift_to is None:
-            # Blocked before the seat: on the pole top (lateral error) or wedged (tilt). Back off, re-localise.
-            self.lift_to = bottom + BACKOFF
-            self.aim_error = np.zeros(2)
-            self.backoffs += 1
+        if contact is not None and self.lift_to is None:
+            direction = contact
+            if self._on_base(bottom):
+                return self._release(env, tcp, rot_des)  # around the pole and pushed back: on the base
+            else:
+                # On the pole top: the push acts beyond the hole's rim, on the pole's side. Step that way; a
+                # reversal means the last step overshot, so halve.
+                if self.last_direction is not None and float(direction @ self.last_direction) < 0.0:
+                    self.shift = max(MIN_SHIFT, self.shift / 2)
+                self.correction += direction * self.shift - self.approach_error
+                self.approach_error = np.zeros(2)
+                self.last_direction = direction
+                self.lift_to = bottom + LIFT
+                self.landings += 1
+                self.felt_top = bottom
+                b.pole_top = bottom
         if self.lift_to is not None:
-            if bottom >= self.lift_to - 1e-3:
+            if bottom >= self.lift_to - 5e-4:
                 self.lift_to = None
             else:
-                return robot.action_towards(
-                    tcp + np.array([0, 0, self.lift_to - bottom]), rot_des, CLOSED, 0.01
-                )
+                return self.towards(env, tcp + np.array([0, 0, self.lift_to - bottom]), rot_des, CLOSED, 0.01)
 
-        aligned = np.linalg.norm(lateral) < ALIGN_TOL and tilt_angle(ring_rot) < TILT_TOL
-        if not engaged and bottom < task.pole_top - 0.001:
-            # Below the pole top without the pole through the hole, i.e. beside the pole: rise before moving.
-            return robot.action_towards(
-                tcp + np.array([0, 0, task.pole_top + HOVER - bottom]), rot_des, CLOSED, 0.01
-            )
-        if engaged:
-            bottom_des = task.base_top - 0.002  # slide down and press lightly onto the base
-            step = 0.008
-        elif aligned:
-            bottom_des, step = bottom - 0.006, 0.006
+        above_top = b.pole_top + SLOW_ZONE * DEPTH_STD + HOVER
+        aligned = float(np.linalg.norm(lateral)) < ALIGN_TOL and float(np.linalg.norm(axis[:2])) < np.sin(
+            TILT_TOL
+        )
+        if not aligned:
+            # Centre over the pole above its (believed) top; never move sideways low down.
+            up = max(0.0, min(above_top, bottom + FAST_STEP) - bottom) if bottom < b.pole_top + 0.004 else 0.0
+            if bottom > above_top:
+                up = max(-FAST_STEP, above_top - bottom)
+            return self.towards(env, tcp + np.array([lateral[0], lateral[1], up]), rot_des, CLOSED, 0.01)
+        if not self.use_force and bottom <= b.base_top + 1e-3:
+            return self._release(env, tcp, rot_des)  # where the base is believed to be
+        margin = SLOW_ZONE * DEPTH_STD
+        if self.felt_top is not None:
+            top_zone = (self.felt_top - 0.006, self.felt_top + 0.006)
         else:
-            bottom_des, step = max(task.pole_top + HOVER, bottom - 0.01), 0.01
-        delta = np.array([lateral[0], lateral[1], bottom_des - bottom])
-        return robot.action_towards(tcp + delta, rot_des, CLOSED, step)
+            top_zone = (b.pole_top - margin, b.pole_top + margin + 0.005)
+        slow = top_zone[0] < bottom < top_zone[1] or bottom < b.base_top + margin + 0.005
+        step = SLOW_STEP if slow else FAST_STEP
+        if not self.use_force:
+            step = min(step, max(bottom - b.base_top, 1e-4))
+        return self.towards(env, tcp + np.array([lateral[0], lateral[1], -step]), rot_des, CLOSED, step)
+
+    def _on_base(self, bottom: float) -> bool:
+        """Whether a push felt with the ring's bottom at ``bottom`` comes from below the pole top."""
+        if self.felt_top is not None:
+            return bottom < self.felt_top - 0.01
+        # Never felt the top: the ring went straight in if it is already well below where the top should be.
+        return bottom < self.belief.pole_top - SLOW_ZONE * DEPTH_STD
+
+    def _release(self, env: LiftEnv, tcp: np.ndarray, rot_des: np.ndarray) -> np.ndarray:
+        self.released = True
+        return self.towards(env, tcp, rot_des, GRASP_OPENING)
+
+    def _after_release(self, env: LiftEnv, task: HanoiRing) -> np.ndarray:
+        """Let go: rise with open jaws. If the ring is not around the pole after all, pick it up again."""
+        robot = env.robot
+        tcp = robot.tcp_pos
+        pos, _ = task.ring_pose()
+        around_pole = float(np.linalg.norm(pos[:2] - task.pole_xy)) < RING_R_IN + 1e-3
+        if self.released and (around_pole or robot.opening < GRASP_OPENING - 0.005):
+            self.release_steps += 1
+            if self.release_steps < 40 and (around_pole or self.release_steps < 3):
+                up = np.array([tcp[0], tcp[1], pos[2] + CLEAR])
+                return robot.action_towards(up, robot.tcp_rot, GRASP_OPENING, 0.01)
+        self.released = False
+        self.release_steps = 0
+        self.lift_to = None
+        return self._regrasp(env)
 
     def _regrasp(self, env: LiftEnv) -> np.ndarray:
-        """The ring is not held (dropped, or released on the pole): open, come down around it, close."""
+        """The ring is not held (dropped, or left on the pole top): open, come down around it, close."""
         task: HanoiRing = env.lift_task
         robot = env.robot
         tcp, rot = robot.tcp_pos, robot.tcp_rot
         ring_pos, ring_rot = task.ring_pose()
         axis = ring_rot[:, 2] if ring_rot[2, 2] < 0 else -ring_rot[:, 2]
         rot_des = rotation_aligning(rot[:, 2], axis) @ rot
-        grasp = ring_pos - axis * (RING_BELOW_TIPS - RING_HALF_H)  # the reset grasp, seen from the ring
+        grasp = ring_pos - axis * self.belief.ring_offset[2]  # the ring centred between the fingers
         lateral = np.linalg.norm((grasp - tcp)[:2])
         if robot.opening < GRASP_OPENING - 0.005 and lateral > 0.003:  # open while clearing away
             return robot.action_towards(tcp + np.array([0, 0, 0.01]), rot_des, GRASP_OPENING)
@@ -110,4 +221,7 @@ class HanoiExpert(Expert):
             return robot.action_towards(above, rot_des, GRASP_OPENING)
         if np.linalg.norm(grasp - tcp) > 0.0015:
             return robot.action_towards(grasp, rot_des, GRASP_OPENING, 0.01)
+        # Re-grasped centred and level in the hand: that is how the ring sits from now on.
+        self.belief.ring_offset[0] = 0.0
+        self.belief.ring_axis_tcp = np.array([0.0, 0.0, 1.0])
         return robot.action_towards(grasp, rot_des, CLOSED)

@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import abc
+import math
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
-from dataclasses import dataclass
-from typing import ClassVar
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
 
 from lerobot_lift.sim.ft_sensor import WristFTSensor
 from lerobot_lift.sim.robot import Robot, Workspace
-from lerobot_lift.sim.scene import ShiftFlags
+from lerobot_lift.sim.scene import TIMESTEP, ShiftFlags
 
 
 @dataclass(frozen=True)
@@ -31,12 +32,16 @@ class TaskStatus:
 
 @dataclass
 class Sim:
-    """The live simulation a task operates on."""
+    """The live simulation a task operates on.
+
+    ``wrench`` is the last control period's clean (noise-free) mean F/T reading, sensor frame; the env updates it.
+    """
 
     model: mujoco.MjModel
     data: mujoco.MjData
     robot: Robot
     ft: WristFTSensor
+    wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
 
 class LiftTask(abc.ABC):
@@ -46,7 +51,10 @@ class LiftTask(abc.ABC):
     description: ClassVar[str]  # the language instruction given to the policy
     workspace: ClassVar[Workspace]
     front_target: ClassVar[tuple[float, float, float]]  # where the third-person camera looks
+    world_type: ClassVar[type]  # the dataclass of what is randomised per episode (``self.world``)
     settle_steps: ClassVar[int] = 50  # physics steps run at reset after the objects are placed
+    grip_force: ClassVar[float] = 20.0  # N per finger the gripper closes with
+    timestep: ClassVar[float] = TIMESTEP  # s, physics step
 
     def __init__(self, flags: ShiftFlags) -> None:
         self.flags = flags
@@ -61,10 +69,13 @@ class LiftTask(abc.ABC):
         self.sim = sim
         self._masks: dict[tuple[int, ...], np.ndarray] = {}
         self._wrench = np.zeros(6)
+        self._normals = np.zeros(0)
+        self._normals_key: tuple[float, int] | None = None
 
     @abc.abstractmethod
-    def start_pose(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
-        """Sample the episode's randomised initial state; return the robot's (tcp_pos, rpy, opening).
+    def start_pose(self, rng: np.random.Generator, world: Any = None) -> tuple[np.ndarray, np.ndarray, float]:
+        """Sample the episode's world (or use ``world``, of the task's world type) and the randomised initial
+        state; place the static scene; return the robot's (tcp_pos, rpy, opening).
 
         Called right after ``mj_resetData``: objects are still at their (parked) compile-time poses, and the
         sensor is tared right after this with the hand empty.
@@ -101,11 +112,29 @@ class LiftTask(abc.ABC):
         else:
             b = self._mask(geoms_b)
             hit = (a[pairs[:, 0]] & b[pairs[:, 1]]) | (a[pairs[:, 1]] & b[pairs[:, 0]])
-        total = 0.0
-        for i in np.flatnonzero(hit):
-            mujoco.mj_contactForce(self.sim.model, data, int(i), self._wrench)
-            total += abs(self._wrench[0])
-        return total
+        return float(self.normal_forces()[hit].sum())
+
+    def normal_forces(self) -> np.ndarray:
+        """Normal force (N) of every active contact, computed once per physics state.
+
+        With the scene's pyramidal friction cones a contact's normal force is the sum of its facets' forces
+        (what ``mj_contactForce`` returns in its first component), so it is read straight off ``efc_force``.
+        """
+        data = self.sim.data
+        key = (data.time, data.ncon)
+        if self._normals_key != key:
+            n = data.ncon
+            adr = data.contact.efc_address[:n]
+            dim = data.contact.dim[:n]
+            facets = np.where(dim > 1, 2 * (dim - 1), 1)
+            out = np.zeros(n)
+            valid = adr >= 0  # contacts beyond the margin have no constraint rows
+            for width in np.unique(facets[valid]):
+                sel = np.flatnonzero(valid & (facets == width))
+                rows = adr[sel][:, None] + np.arange(width)
+                out[sel] = data.efc_force[rows].sum(axis=1)
+            self._normals, self._normals_key = out, key
+        return self._normals
 
     def _mask(self, geoms: Iterable[int]) -> np.ndarray:
         """Boolean lookup over geom ids, one longer so that a flex side (geom id -1) reads False."""
@@ -122,10 +151,44 @@ class LiftTask(abc.ABC):
         robot = self.sim.robot
         if robot.opening < width - 0.004:
             return False
-        left, right = robot.pad_geoms
-        return (
-            self.contact_force({left}, geoms) > min_force and self.contact_force({right}, geoms) > min_force
-        )
+        data = self.sim.data
+        n = data.ncon
+        if n == 0:
+            return False
+        pairs = data.contact.geom[:n]
+        obj = self._mask(geoms)
+        normals = self.normal_forces()
+        for pad in robot.pad_geoms:
+            hit = ((pairs[:, 0] == pad) & obj[pairs[:, 1]]) | ((pairs[:, 1] == pad) & obj[pairs[:, 0]])
+            if normals[hit].sum() <= min_force:
+                return False
+        return True
+
+    def pushing_force(self, held_mass: float = 0.0) -> float:
+        """Norm (N) of the force the surroundings push on the hand with (last period's mean), not counting the
+        weight of a held object of ``held_mass``: how hard the hand presses on something, through what it holds."""
+        rot = self.sim.data.site_xmat[self.sim.ft.site].reshape(3, 3)
+        fx, fy, fz = rot @ self.sim.wrench[:3]
+        fz += held_mass * 9.81  # a held object pulls the hand down by its weight
+        return math.sqrt(fx * fx + fy * fy + fz * fz)
+
+    def held_geoms(self) -> set[int]:
+        """Geoms of the object in the hand right now (empty if none): their contacts count as the hand's."""
+        return set()
+
+    def hand_contact_force(self) -> float:
+        """Total normal force (N) with which the world touches the hand or the object it holds (the grip
+        itself, hand on held object, does not count): the contact a wrist sensor can feel."""
+        data = self.sim.data
+        n = data.ncon
+        if n == 0:
+            return 0.0
+        mine = self.sim.ft._hand_geom.copy()  # hand subtree, one longer so a flex side (-1) reads False
+        held = self.held_geoms()
+        if held:
+            mine[list(held)] = True
+        pairs = data.contact.geom[:n]
+        return float(self.normal_forces()[mine[pairs[:, 0]] ^ mine[pairs[:, 1]]].sum())
 
     def body_geoms(self, body: str) -> set[int]:
         model = self.sim.model

@@ -3,21 +3,31 @@
 Protocol (paper appendix "Per-task protocols"): 0.5 for placing the book into the slot without colliding with the
 neighbouring books, 1.0 once the spine has been pushed until the book is fully inserted.
 
-Layout: the shelf board's top is ``FLOOR_Z``; the slot (44 mm for a 32 mm book, 6 mm clearance a side) opens towards
-the robot (-x) between two rows of static neighbour books whose spines are flush at ``SHELF_FRONT``; the back wall
-stops a fully inserted book flush with them. The robot starts holding the book by its top edge above the slot,
-protruding ``START_PROTRUSION`` from the shelf front.
+The world changes every episode (:class:`BookWorld`): where the shelf stands and how high its board is, where
+the slot is, how deep it is (a stop at its back, hidden behind the books), the neighbours' heights and how far
+their spines stick out, and how far down the book is gripped. The two decisions of the task are made in
+contact, along the wrist camera's depth axis, where a monocular image is weakest:
 
-Failure modes (appendix "Extended failure-mode analysis"): ``side_collision`` (the held book presses on a neighbour
-or a side wall), ``released_midair`` (opened more than ``RELEASE_HEIGHT`` above the shelf board: the book flips
-out), ``book_fell`` (knocked over), and pushing on after bottoming out or after the book is home, which the safety
-stop ends (``safety_wrench``). Bottoming out is not visible from the wrist camera (the book's bottom is deep in
-the slot); the wrench shows it.
+* **bottoming out**: the book's bottom meets the board deep in the slot, hidden by the neighbours and the book
+  itself. The board height is only seen at the board's front edge, where height and distance trade off along
+  the camera ray. Release too early and the book drops (physics decides how it lands); push on and the force
+  builds up (the board pushes back through the book, a plain signal in the wrench).
+* **home**: the spine is pushed until the book meets the hidden stop. Stop short and it is not inserted; push
+  on and the force builds up against the stop.
+
+Failure modes (appendix "Extended failure-mode analysis"), all physical quantities, none a hair trigger:
+
+* ``side_collision``: the held book presses on a neighbour or a side wall with more than ``SIDE_FORCE_FAIL``,
+  or with more than ``SIDE_FORCE_TOUCH`` for ``SIDE_PERSIST`` steps (a brush can be corrected);
+* ``excessive_force``: pressing on with more than ``CRUSH_FORCE`` for ``CRUSH_STEPS`` steps (the paper's "large
+  damaging contact forces" after bottoming out or after the book is home);
+* ``book_fell``: tilted past ``FELL_TILT`` (knocked over, or dropped from too high).
 """
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -29,42 +39,108 @@ from lerobot_lift.sim.tasks.base import LiftTask, Sim, TaskStatus
 
 BOOK_HALF = (0.075, 0.016, 0.11)  # depth (spine to fore-edge), thickness, height
 BOOK_MASS = 0.45
-FLOOR_Z = 0.03  # top of the shelf board
-SHELF_FRONT, SHELF_BACK = 0.40, 0.40 + 2 * BOOK_HALF[0]  # spines of the shelved books / the back wall
-SLOT_Y, SLOT_HALF_WIDTH = 0.0, 0.022
+SLOT_HALF_WIDTH = 0.022  # 44 mm slot for a 32 mm book: 6 mm clearance a side
 SHELF_HALF_Y = 0.25
-GRIP_DEPTH = 0.03  # the fingertips are this far below the book's top edge
-# The neighbour books, outward from the slot: (thickness, height, rgba). Fixed, as in the paper.
+SHELF_DEPTH = 0.26  # board depth, front to back
+BOARD_THICK = 0.02
+NEIGHBOUR_DEPTH = 0.15
+NEIGHBOUR_BOX_HEIGHT = 0.24  # neighbour boxes reach below the board top by however much they are shorter
+# Nominal world (the centre of each range below): what a policy that ignores the scene would assume.
+NOMINAL_FLOOR_Z = 0.045
+NOMINAL_FRONT_X = 0.40
+NOMINAL_SLOT_Y = 0.0
+NOMINAL_DEPTH = 0.165  # slot depth: shelf front to the stop
+NOMINAL_GRIP = 0.03
+# The neighbour books, outward from the slot: (thickness, rgba).
 NEIGHBOURS = (
-    (0.030, 0.195, (0.16, 0.30, 0.55, 1)),
-    (0.036, 0.180, (0.55, 0.42, 0.20, 1)),
-    (0.026, 0.200, (0.20, 0.45, 0.30, 1)),
-    (0.040, 0.170, (0.45, 0.15, 0.18, 1)),
-    (0.032, 0.190, (0.70, 0.62, 0.45, 1)),
-    (0.028, 0.185, (0.25, 0.25, 0.35, 1)),
-    (0.034, 0.175, (0.50, 0.30, 0.45, 1)),
+    (0.030, (0.16, 0.30, 0.55, 1)),
+    (0.036, (0.55, 0.42, 0.20, 1)),
+    (0.026, (0.20, 0.45, 0.30, 1)),
+    (0.040, (0.45, 0.15, 0.18, 1)),
+    (0.032, (0.70, 0.62, 0.45, 1)),
+    (0.028, (0.25, 0.25, 0.35, 1)),
 )
 
-# Randomised start (uniform): book bottom above the board, lateral offset from the slot axis, protrusion, yaw.
-START_BOTTOM = (0.215, 0.235)  # m above FLOOR_Z (the tallest neighbour is 0.20)
-START_LATERAL = 0.015  # m
-START_PROTRUSION = (0.04, 0.06)  # m of book in front of the shelf
-START_YAW = 0.03  # rad
+# Randomised world (uniform).
+FLOOR_Z = (0.02, 0.07)  # board top above the table
+FRONT_X = (0.385, 0.415)  # shelf front (the board's front edge is 1 cm in front of it)
+SLOT_Y = (-0.03, 0.03)
+DEPTH = (0.15, 0.18)  # the stop at the slot's back, behind the shelf front
+NEIGHBOUR_HEIGHT = (0.14, 0.175)  # below the fingertips of the deepest grip, so the fingers clear them
+NEIGHBOUR_SPINE = 0.012  # +- m, how far each neighbour's spine sits from the shelf front
+GRIP_DEPTH = (0.02, 0.04)  # fingertips below the book's top edge
+# Randomised start (uniform): book bottom above the tallest neighbour, lateral offset, protrusion, yaw.
+START_ABOVE = (0.01, 0.04)
+START_LATERAL = 0.015
+START_PROTRUSION = (0.05, 0.07)  # m of book in front of the shelf front
+START_YAW = 0.03
 
-SIDE_FORCE = 1.0  # N between the held book and a neighbour that counts as a collision
-RELEASE_HEIGHT = 0.01  # m, releasing higher above the board than this is a mid-air release
+SIDE_FORCE_TOUCH = 1.5  # N: a brush
+SIDE_FORCE_FAIL = 6.0  # N: a collision
+SIDE_PERSIST = 8  # steps of brushing that count as a collision
+CRUSH_FORCE = 20.0  # N along the push
+CRUSH_STEPS = 3
 PLACED_HEIGHT = 0.004  # m, book bottom above the board for "standing on the shelf"
 PLACED_TILT = np.deg2rad(8.0)
 FELL_TILT = np.deg2rad(25.0)
-HOME_TOL = 0.005  # m, spine behind the shelf front minus this means fully inserted
+HOME_TOL = 0.005  # m, the book's back within this of the stop means fully inserted
 PARK = (2.0, 1.0, 0.5)
+
+
+@dataclass(frozen=True)
+class BookWorld:
+    """This episode's shelf and grip (the privileged truth the grader and the experts' estimates start from)."""
+
+    floor_z: float  # board top
+    front_x: float  # shelf front
+    slot_y: float
+    depth: float  # shelf front to the stop
+    grip_depth: float  # fingertips below the book's top edge
+    neighbour_heights: tuple[float, ...]  # per side, outward: left then right
+    neighbour_spines: tuple[float, ...]
+
+    @property
+    def stop_x(self) -> float:
+        return self.front_x + self.depth
+
+    @property
+    def neighbour_top(self) -> float:
+        return self.floor_z + max(self.neighbour_heights)
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator) -> BookWorld:
+        n = 2 * len(NEIGHBOURS)
+        return cls(
+            floor_z=float(rng.uniform(*FLOOR_Z)),
+            front_x=float(rng.uniform(*FRONT_X)),
+            slot_y=float(rng.uniform(*SLOT_Y)),
+            depth=float(rng.uniform(*DEPTH)),
+            grip_depth=float(rng.uniform(*GRIP_DEPTH)),
+            neighbour_heights=tuple(float(h) for h in rng.uniform(*NEIGHBOUR_HEIGHT, n)),
+            neighbour_spines=tuple(float(s) for s in rng.uniform(-NEIGHBOUR_SPINE, NEIGHBOUR_SPINE, n)),
+        )
+
+    @classmethod
+    def nominal(cls) -> BookWorld:
+        n = 2 * len(NEIGHBOURS)
+        h = sum(NEIGHBOUR_HEIGHT) / 2
+        return cls(
+            NOMINAL_FLOOR_Z,
+            NOMINAL_FRONT_X,
+            NOMINAL_SLOT_Y,
+            NOMINAL_DEPTH,
+            NOMINAL_GRIP,
+            (h,) * n,
+            (0.0,) * n,
+        )
 
 
 class BookInsertion(LiftTask):
     name = "book_insertion"
     description = "insert the book into the shelf slot"
-    workspace = Workspace(low=(0.2, -0.25, 0.05), high=(0.6, 0.25, 0.55))
+    workspace = Workspace(low=(0.2, -0.25, 0.05), high=(0.65, 0.25, 0.6))
     front_target = (0.45, 0.0, 0.18)
+    world_type = BookWorld
     settle_steps = 60
 
     def build(self, root: ET.Element) -> None:
@@ -75,28 +151,21 @@ class BookInsertion(LiftTask):
         sub(asset, "material", name="book_pages", rgba=(0.95, 0.93, 0.85, 1))
         world = section(root, "worldbody")
 
-        shelf = sub(world, "body", name="shelf", pos=(0, 0, 0))
-        depth_c, depth_h = (SHELF_FRONT + SHELF_BACK) / 2, (SHELF_BACK - SHELF_FRONT) / 2
+        # The shelf body sits at (front_x, slot_y, floor_z): its geoms are placed relative to the slot, and the
+        # stop and the neighbours move within it every episode (`_place_shelf`).
+        shelf = sub(world, "body", name="shelf", pos=(NOMINAL_FRONT_X, NOMINAL_SLOT_Y, NOMINAL_FLOOR_Z))
         # Priority 3 (above the book's 2): the shelf's own friction governs its contacts with the book.
         static = dict(material="shelf_wood", priority=3, solref=(0.004, 1))
-        # Low board friction: a book pushed on its spine slides rather than tips over.
+        # Low board friction: a book pushed on its spine slides rather than tips over. The board's front edge
+        # is 1 cm in front of the shelf front; it reaches down to the table whatever its height.
         sub(
             shelf,
             "geom",
             name="shelf_board",
             type="box",
-            size=(depth_h + 0.03, SHELF_HALF_Y + 0.015, FLOOR_Z / 2),
-            pos=(depth_c + 0.015, 0, FLOOR_Z / 2),
+            size=(SHELF_DEPTH / 2, SHELF_HALF_Y + 0.015, 0.06),
+            pos=(SHELF_DEPTH / 2 - 0.01, 0, -0.06),
             friction=(0.2, 0.005, 0.0001),
-            **static,
-        )
-        sub(
-            shelf,
-            "geom",
-            name="shelf_back",
-            type="box",
-            size=(0.01, SHELF_HALF_Y + 0.015, 0.14),
-            pos=(SHELF_BACK + 0.01, 0, FLOOR_Z + 0.14),
             **static,
         )
         for side in (1, -1):
@@ -105,21 +174,39 @@ class BookInsertion(LiftTask):
                 "geom",
                 name=f"shelf_side{'L' if side > 0 else 'R'}",
                 type="box",
-                size=(depth_h + 0.03, 0.008, 0.14),
-                pos=(depth_c + 0.015, side * (SHELF_HALF_Y + 0.007), FLOOR_Z + 0.14),
+                size=(SHELF_DEPTH / 2, 0.008, 0.14),
+                pos=(SHELF_DEPTH / 2 - 0.01, side * (SHELF_HALF_Y + 0.007), 0.14),
                 **static,
             )
-            y = SLOT_Y + side * SLOT_HALF_WIDTH
-            for k, (thick, height, rgba) in enumerate(NEIGHBOURS):
-                if abs(y + side * thick) > SHELF_HALF_Y:
-                    break
+        # The stop at the back of the slot (a low block, hidden behind the book and the neighbours) and each
+        # neighbour are bodies of their own: they move within the shelf every episode, and a geom moved within
+        # its body would escape MuJoCo's precomputed per-body bounding volumes (and so its collisions).
+        stop = sub(shelf, "body", name="slot_stop_body", pos=(NOMINAL_DEPTH, 0, 0))
+        sub(
+            stop,
+            "geom",
+            name="slot_stop",
+            type="box",
+            size=(0.01, SLOT_HALF_WIDTH, 0.05),
+            pos=(0.01, 0, 0.05),
+            **static,
+        )
+        for side in (1, -1):
+            y = side * SLOT_HALF_WIDTH
+            for k, (thick, rgba) in enumerate(NEIGHBOURS):
+                name = f"neighbour{'L' if side > 0 else 'R'}{k}"
+                body = sub(shelf, "body", name=f"{name}_body", pos=(0, y + side * thick / 2, 0))
                 sub(
-                    shelf,
+                    body,
                     "geom",
-                    name=f"neighbour{'L' if side > 0 else 'R'}{k}",
+                    name=name,
                     type="box",
-                    size=(depth_h, thick / 2 - 5e-4, height / 2),
-                    pos=(depth_c, y + side * thick / 2, FLOOR_Z + height / 2),
+                    size=(NEIGHBOUR_DEPTH / 2, thick / 2 - 5e-4, NEIGHBOUR_BOX_HEIGHT / 2),
+                    pos=(
+                        NEIGHBOUR_DEPTH / 2,
+                        0,
+                        -NEIGHBOUR_BOX_HEIGHT / 2,
+                    ),  # body origin: the spine's top edge
                     rgba=rgba,
                     priority=3,
                     solref=(0.004, 1),
@@ -159,36 +246,58 @@ class BookInsertion(LiftTask):
         super().bind(sim)
         m = sim.model
         self.book_body = m.body("book").id
+        self.shelf_body = m.body("shelf").id
         jnt = m.joint("book_free")
         self.book_qpos = slice(jnt.qposadr[0], jnt.qposadr[0] + 7)
         self.book_qvel = slice(jnt.dofadr[0], jnt.dofadr[0] + 6)
         self.book_geom = {m.geom("book").id}
         self.pad_geoms = set(sim.robot.pad_geoms)
         self.floor_geom = {m.geom("shelf_board").id}
+        self.stop_body = m.body("slot_stop_body").id
+        self.neighbour_bodies = [
+            m.body(f"neighbour{s}{k}_body").id for s in "LR" for k in range(len(NEIGHBOURS))
+        ]
+        self._neighbour_pos0 = m.body_pos[self.neighbour_bodies].copy()
         self.side_geoms = {
             g for g in range(m.ngeom) if m.geom(g).name.startswith(("neighbour", "shelf_side"))
         }
-        self.neighbour_top = FLOOR_Z + max(h for _, h, _ in NEIGHBOURS)
-        self.slot_y, self.shelf_front, self.floor_z = SLOT_Y, SHELF_FRONT, FLOOR_Z
+        self.world = BookWorld.nominal()
 
     # ----------------------------------------------------------------- reset
-    def start_pose(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
-        bottom = FLOOR_Z + rng.uniform(*START_BOTTOM)
-        y = SLOT_Y + rng.uniform(-START_LATERAL, START_LATERAL)
-        x = SHELF_FRONT + BOOK_HALF[0] - rng.uniform(*START_PROTRUSION)
+    def start_pose(
+        self, rng: np.random.Generator, world: BookWorld | None = None
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        sampled = BookWorld.sample(
+            rng
+        )  # drawn even when ``world`` is given, so the start's draws stay the same
+        w = self.world = world if world is not None else sampled
+        self._place_shelf(w)
+        bottom = w.neighbour_top + rng.uniform(*START_ABOVE)
+        y = w.slot_y + rng.uniform(-START_LATERAL, START_LATERAL)
+        x = w.front_x + BOOK_HALF[0] - rng.uniform(*START_PROTRUSION)
         yaw = rng.uniform(-START_YAW, START_YAW)
         self.side_collision = False
         self.placed = False
-        self.last_held_bottom = bottom
-        tcp = np.array([x, y, bottom + 2 * BOOK_HALF[2] - GRIP_DEPTH])
+        self._side_steps = 0
+        self._crush_steps = 0
+        tcp = np.array([x, y, bottom + 2 * BOOK_HALF[2] - w.grip_depth])
         return tcp, np.array([0.0, 0.0, yaw]), 2 * BOOK_HALF[1] + 0.004
+
+    def _place_shelf(self, w: BookWorld) -> None:
+        m = self.sim.model
+        m.body_pos[self.shelf_body] = (w.front_x, w.slot_y, w.floor_z)
+        m.body_pos[self.stop_body, 0] = w.depth
+        pos = self._neighbour_pos0.copy()
+        pos[:, 0] = np.array(w.neighbour_spines)
+        pos[:, 2] = np.array(w.neighbour_heights)
+        m.body_pos[self.neighbour_bodies] = pos
 
     def place_objects(self) -> None:
         robot = self.sim.robot
         mujoco.mj_kinematics(self.sim.model, self.sim.data)
         # Book frame = world-aligned at the hand's yaw; its centre sits below the top edge held by the pads.
         yaw = robot.rpy[2]
-        center = robot.tcp_pos + np.array([0.0, 0.0, GRIP_DEPTH - BOOK_HALF[2]])
+        center = robot.tcp_pos + np.array([0.0, 0.0, self.world.grip_depth - BOOK_HALF[2]])
         quat = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
         self.sim.data.qpos[self.book_qpos] = np.concatenate([center, quat])
         self.sim.data.qvel[self.book_qvel] = 0.0
@@ -196,6 +305,22 @@ class BookInsertion(LiftTask):
         robot.command_opening(0.0)
 
     # ----------------------------------------------------------------- privileged state
+    @property
+    def slot_y(self) -> float:
+        return self.world.slot_y
+
+    @property
+    def floor_z(self) -> float:
+        return self.world.floor_z
+
+    @property
+    def shelf_front(self) -> float:
+        return self.world.front_x
+
+    @property
+    def neighbour_top(self) -> float:
+        return self.world.neighbour_top
+
     def book_pose(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.sim.data
         return d.xpos[self.book_body].copy(), d.xmat[self.book_body].reshape(3, 3).copy()
@@ -213,30 +338,52 @@ class BookInsertion(LiftTask):
         pos, rot = self.book_pose()
         return float(pos[0] - BOOK_HALF[0] * abs(rot[0, 0]))
 
+    def back_x(self) -> float:
+        """x of the book's back (fore-edge) face, the one that meets the stop."""
+        return self.spine_x() + 2 * BOOK_HALF[0]
+
     def book_held(self) -> bool:
         return self.pinched(self.book_geom, 2 * BOOK_HALF[1])
+
+    def held_geoms(self) -> set[int]:
+        return self.book_geom if self.book_held() else set()
 
     def on_board(self) -> bool:
         return self.contact_force(self.book_geom, self.floor_geom) > 0.05
 
+    def in_slot(self) -> bool:
+        pos, _ = self.book_pose()
+        return abs(pos[1] - self.slot_y) < SLOT_HALF_WIDTH and pos[0] > self.shelf_front
+
     def evaluate(self) -> TaskStatus:
-        pos, rot = self.book_pose()
+        _, rot = self.book_pose()
         tilt = tilt_angle(rot)
         if tilt > FELL_TILT:
             return TaskStatus(0.5 if self.placed else 0.0, failure="book_fell")
         held = self.book_held()
-        bottom = self.book_bottom()
+        if self._crushed(held):
+            return TaskStatus(0.5 if self.placed else 0.0, failure="excessive_force")
         if not self.placed:
-            if held:
-                if self.contact_force(self.book_geom, self.side_geoms) > SIDE_FORCE:
-                    return TaskStatus(0.0, failure="side_collision")
-                self.last_held_bottom = bottom
-            elif self.last_held_bottom - FLOOR_Z > RELEASE_HEIGHT:
-                return TaskStatus(0.0, failure="released_midair")
-            else:
-                in_slot = abs(pos[1] - SLOT_Y) < SLOT_HALF_WIDTH and pos[0] > SHELF_FRONT - BOOK_HALF[0] * 0.5
-                self.placed = in_slot and bottom - FLOOR_Z < PLACED_HEIGHT and tilt < PLACED_TILT
+            if held and self._side_collided():
+                return TaskStatus(0.0, failure="side_collision")
+            if not held:
+                self.placed = (
+                    self.in_slot()
+                    and self.book_bottom() - self.floor_z < PLACED_HEIGHT
+                    and tilt < PLACED_TILT
+                )
         if not self.placed:
             return TaskStatus(0.0)
-        home = self.spine_x() > SHELF_FRONT - HOME_TOL and tilt < PLACED_TILT
+        home = self.world.stop_x - self.back_x() < HOME_TOL and tilt < PLACED_TILT
         return TaskStatus(1.0, success=True) if home else TaskStatus(0.5)
+
+    def _side_collided(self) -> bool:
+        force = self.contact_force(self.book_geom, self.side_geoms)
+        self._side_steps = self._side_steps + 1 if force > SIDE_FORCE_TOUCH else 0
+        return force > SIDE_FORCE_FAIL or self._side_steps >= SIDE_PERSIST
+
+    def _crushed(self, held: bool) -> bool:
+        """Pressing on (the hand pushing the book into the board or the stop, or pressing on it from above)."""
+        pressing = self.pushing_force(BOOK_MASS if held else 0.0)
+        self._crush_steps = self._crush_steps + 1 if pressing > CRUSH_FORCE else 0
+        return self._crush_steps >= CRUSH_STEPS
