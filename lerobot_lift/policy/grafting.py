@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot.configs import PreTrainedConfig
+from lerobot.policies.factory import PEFT_ADAPTER_CONFIG_NAME
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 from lerobot.policies.utils import rename_legacy_vision_model_keys
@@ -41,6 +42,12 @@ def resolve_weights_file(path: str | Path, revision: str | None = None, **hub_kw
     """``model.safetensors`` of a local checkpoint directory or a hub repo id."""
     if os.path.isdir(path):
         file = os.path.join(path, SAFETENSORS_FILE)
+        if not os.path.isfile(file) and os.path.isfile(os.path.join(path, PEFT_ADAPTER_CONFIG_NAME)):
+            raise FileNotFoundError(
+                f"{path} holds a PEFT adapter ({PEFT_ADAPTER_CONFIG_NAME}), not full weights: load it with "
+                "lerobot.policies.factory.make_policy (the config has use_peft=true), which loads the "
+                "adapter's base model with from_pretrained and then the adapter"
+            )
         if not os.path.isfile(file):
             raise FileNotFoundError(f"{SAFETENSORS_FILE} not found in checkpoint directory {path}")
         return file

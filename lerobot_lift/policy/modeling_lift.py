@@ -613,6 +613,40 @@ class LIFTPolicy(PI05Policy):
 
         publish_source_losses(dict(self._last_source_losses))
 
+    # ----- PEFT -----------------------------------------------------------------------------------------
+    def _get_default_peft_targets(self) -> dict[str, Any]:
+        """LoRA on the VLM's language model and the base expert; LIFT's new modules trained in full.
+
+        As openpi's ``gemma_2b_lora`` / ``gemma_300m_lora``: every attention and MLP projection of both
+        Gemmas, plus the base expert's action and time projections (pi0.5's own LoRA targets). The SigLIP
+        tower and its projector stay frozen. The reactive expert, its projections, the force GRU and the
+        force cross attention have no pretrained weights worth keeping low-rank (a copy of the base expert
+        and zero-initialised layers), so they go to ``modules_to_save``: fully trained and stored with the
+        adapter. The pattern names whole modules (PEFT full-matches it), so ``reactive_*`` never matches.
+        """
+        targets = dict(super()._get_default_peft_targets() or {})
+        gemmas = r"model\.paligemma_with_expert\.(paligemma\.model\.language_model|gemma_expert\.model)"
+        blocks = r"layers\.\d+\.(self_attn\.(q|k|v|o)_proj|mlp\.(gate|up|down)_proj)"
+        projections = r"model\.(action_in_proj|action_out_proj|time_mlp_in|time_mlp_out)"
+        targets["target_modules"] = rf"({gemmas}\.{blocks}|{projections})"
+        targets["modules_to_save"] = [*targets.get("modules_to_save", []), *self.lift_module_names()]
+        return targets
+
+    def lift_module_names(self) -> list[str]:
+        """The modules LIFT adds over pi0.5, by name; the reactive expert's unused LM head left out."""
+        if not self.config.uses_force:
+            return []
+        return [
+            "model.paligemma_with_expert.reactive_expert.model",
+            *(
+                f"model.reactive_{n}"
+                for n in ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out")
+            ),
+            "model.force_encoder",
+            # One entry per block: PEFT cannot wrap a ModuleDict.
+            *(f"model.force_cross_attn.{key}" for key in self.model.force_cross_attn),
+        ]
+
     def get_optim_params(self) -> dict:
         return [p for p in self.parameters() if p.requires_grad]
 
