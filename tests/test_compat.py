@@ -148,3 +148,59 @@ def test_lerobot_helpers_lift_calls():
         "action_names",
         "instruction",
     ]
+
+
+def test_dagger_strategy_internals_lift_dagger_builds_on():
+    """Not patched: ``lift_dagger`` subclasses LeRobot's DAggerStrategy, replays its setup without the
+    ``--dataset.*`` checks and hooks two of its methods; its loop must still call them and write frames
+    through ``ctx.data.dataset`` (``CorrectionDataset`` stands in for a LeRobotDataset there)."""
+    from lerobot.datasets import VideoEncodingManager
+    from lerobot.rollout.strategies import core, dagger
+
+    from lerobot_lift.rollout.strategy import LIFTDAggerStrategy
+
+    assert issubclass(LIFTDAggerStrategy, dagger.DAggerStrategy)
+    assert params(core.RolloutStrategy._tick) == ["self", "timer", "new_cycle"]
+    assert params(dagger.DAggerStrategy._apply_transition) == params(LIFTDAggerStrategy._apply_transition)
+    assert params(dagger.DAggerStrategy._apply_transition) == [
+        "self",
+        "old_phase",
+        "new_phase",
+        "engine",
+        "interpolator",
+        "teleop",
+        "ctx",
+        "prev_action",
+        "timer",
+    ]
+    assert params(dagger._init_dagger_keyboard) == params(dagger._init_dagger_pedal) == ["events", "cfg"]
+    # What DAggerStrategy.setup does; LIFTDAggerStrategy.setup does the same but _require_dataset_cfg (and
+    # the episode duration of record_autonomous, which lift_dagger refuses). A change here needs a look.
+    assert set(dagger.DAggerStrategy.setup.__code__.co_names) >= {
+        "_init_engine",
+        "_require_dataset_cfg",
+        "ThreadPoolExecutor",
+        "_init_dagger_keyboard",
+        "_init_dagger_pedal",
+        "estimate_max_episode_seconds",
+    }
+    assert set(dagger.DAggerStrategy.setup.__code__.co_names) <= {
+        "DEFAULT_VIDEO_FILE_SIZE_IN_MB", "ThreadPoolExecutor", "_episode_duration_s", "_events",
+        "_init_dagger_keyboard", "_init_dagger_pedal", "_init_engine", "_listener", "_pedal_thread",
+        "_push_executor", "_require_dataset_cfg", "cfg", "config", "data", "dataset_features",
+        "estimate_max_episode_seconds", "fps", "info", "input_device", "keyboard", "logger", "num_episodes",
+        "pedal", "record_autonomous", "runtime", "streaming_encoding", "target_video_file_size_mb",
+    }  # fmt: skip
+    loop = dagger.DAggerStrategy._run_corrections_only
+    for name in (
+        "_tick",
+        "_apply_transition",
+        "_require_dataset",
+        "add_frame",
+        "save_episode",
+        "num_episodes",
+    ):
+        assert looks_up(loop, name), name
+    assert looks_up(VideoEncodingManager.__exit__, "writer") and looks_up(
+        VideoEncodingManager.__exit__, "root"
+    )
