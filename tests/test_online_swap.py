@@ -11,6 +11,7 @@ from lift_rollout_fakes import learner_checkpoint, stage_one
 from safetensors.torch import load_file, save_file
 
 from lerobot_lift import LIFTPolicy
+from lerobot_lift.online.actor import PolicyBundle
 from lerobot_lift.online.swap import CheckpointMismatchError, config_differences, swap_in_place
 from lerobot_lift.policy.grafting import CheckpointKeyError
 
@@ -90,7 +91,7 @@ def test_weights_that_do_not_fit_are_refused_before_anything_is_written(checkpoi
     assert all(torch.equal(normalizer(pre).state_dict()[k], v) for k, v in stats_before.items())
 
 
-def test_a_peft_adapter_is_swapped_into_a_running_peft_policy(checkpoints, tmp_path):
+def test_a_peft_adapter_is_swapped_into_a_running_peft_policy_and_loaded_by_the_actor(checkpoints, tmp_path):
     from lerobot.common.train_utils import save_peft_adapter
     from peft import get_peft_model_state_dict
 
@@ -117,3 +118,8 @@ def test_a_peft_adapter_is_swapped_into_a_running_peft_policy(checkpoints, tmp_p
     swap_in_place(model, pre, post, PreTrainedConfig.from_pretrained(tmp_path / "a"), tmp_path / "b")
     got, expected = get_peft_model_state_dict(model), get_peft_model_state_dict(published)
     assert set(got) == set(expected) and all(torch.equal(got[k], expected[k]) for k in got)
+
+    # The sim actor loads such a checkpoint whole as LeRobot's make_policy does: base, then adapter.
+    bundle = PolicyBundle.load(tmp_path / "b", step=1)
+    loaded = get_peft_model_state_dict(bundle.policy)
+    assert set(loaded) == set(expected) and all(torch.equal(loaded[k], expected[k]) for k in loaded)

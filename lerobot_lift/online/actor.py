@@ -53,7 +53,7 @@ class PolicyBundle:
         cls, path: str | Path, step: int, device: str = "cpu", overrides: dict | None = None
     ) -> PolicyBundle:
         from lerobot.configs import PreTrainedConfig
-        from lerobot.policies.factory import make_pre_post_processors
+        from lerobot.policies.factory import has_peft_adapter_config, make_pre_post_processors
 
         from lerobot_lift import LIFTPolicy
 
@@ -62,7 +62,14 @@ class PolicyBundle:
         for key, value in (overrides or {}).items():
             setattr(config, key, value)
         config.device = device
-        policy = LIFTPolicy.from_pretrained(path, config=config)
+        if has_peft_adapter_config(str(path)):  # a PEFT learner's: its base model, then the adapter
+            from peft import PeftConfig, PeftModel
+
+            peft_config = PeftConfig.from_pretrained(str(path))
+            base = LIFTPolicy.from_pretrained(peft_config.base_model_name_or_path, config=config)
+            policy = PeftModel.from_pretrained(base, str(path), config=peft_config)
+        else:
+            policy = LIFTPolicy.from_pretrained(path, config=config)
         pre, post = make_pre_post_processors(
             policy.config,
             pretrained_path=str(path),
