@@ -75,3 +75,21 @@ def test_hand_back_after_the_minimum_hold_once_the_policy_agrees():
     assert c.step(None, _obs(), far, {}).take_over
     held = [c.step(None, _obs(), np.array(PLAN), {}).take_over for _ in range(4)]
     assert held == [True, True, False, False]  # held for 3 steps, then handed back to an agreeing policy
+
+
+def test_pushing_into_a_resisting_contact_takes_over_after_two_steps():
+    """The policy commands +x while the wrench pushes back along -x with 8 N: an operator stops that."""
+    c = ScriptedCorrector(PlanExpert(PLAN), CorrectorConfig(pushing_force=6.0, pushing_steps=2))
+    pushed = {"agent_pos": np.zeros(7, np.float32), "wrench": np.array([-8.0, 0, 0, 0, 0, 0], np.float32)}
+    into = np.array(PLAN)  # +x, into the contact
+    assert not c.step(None, pushed, into, {}).take_over
+    d = c.step(None, pushed, into, {})
+    assert d.take_over and d.trigger == "pushing"
+    # The same force while moving away from it, or holding still, is not pushing into it.
+    c.reset()
+    away = np.array([-0.5, 0, 0, 0, 0, 0, 1.0])
+    expert_away = ScriptedCorrector(PlanExpert(away), CorrectorConfig(pushing_force=6.0, pushing_steps=2))
+    still = np.array([0, 0, 0, 0, 0, 0, 1.0])
+    expert_still = ScriptedCorrector(PlanExpert(still), CorrectorConfig(pushing_force=6.0, pushing_steps=2))
+    assert not any(expert_away.step(None, pushed, away, {}).take_over for _ in range(4))
+    assert not any(expert_still.step(None, pushed, still, {}).take_over for _ in range(4))

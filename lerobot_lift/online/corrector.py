@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-TRIGGERS = ("stall", "safety_wrench", "deviation", "gripper", "operator")
+TRIGGERS = ("stall", "safety_wrench", "pushing", "deviation", "gripper", "operator")
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,11 @@ class CorrectorConfig:
     gripper_tol: float = 0.6
     # Safety: the force norm exceeds this fraction of the env's safety stop threshold.
     safety_fraction: float = 0.7
+    # Pushing: for `pushing_steps` consecutive steps the policy commands motion into a contact that resists
+    # it with more than `pushing_force` N (the wrench against the commanded direction), as an operator who
+    # feels the arm press on something it should not stops it.
+    pushing_force: float = 8.0  # above a held book's weight (4.4 N) plus its inertia when lifted
+    pushing_steps: int = 2
     # Once in control the corrector keeps it for at least `min_takeover_steps`, then hands back when
     # the policy's proposal is within `handback_tol` of the plan (or after `max_takeover_steps`).
     min_takeover_steps: int = 10
@@ -72,6 +77,7 @@ class ScriptedCorrector:
         self.in_control = False
         self._held = 0
         self._deviating = 0
+        self._pushing = 0
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=self.config.stall_steps + 1)
 
     def _trigger(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> str | None:
@@ -82,6 +88,9 @@ class ScriptedCorrector:
             and np.linalg.norm(wrench[:3]) > cfg.safety_fraction * self.safety_threshold
         ):
             return "safety_wrench"
+        self._pushing = self._pushing + 1 if _resists(wrench, policy_action) > cfg.pushing_force else 0
+        if self._pushing >= cfg.pushing_steps:
+            return "pushing"
         if abs(float(policy_action[-1]) - float(self.expert.act(env)[-1])) > cfg.gripper_tol:
             return "gripper"
         deviation = self.expert.deviation(env, policy_action)
@@ -115,6 +124,15 @@ class ScriptedCorrector:
         self.in_control = True
         self._held = 0
         return Decision(True, self.expert.act(env), trigger)
+
+
+def _resists(wrench: np.ndarray, action: np.ndarray) -> float:
+    """How hard (N) the measured force opposes the commanded translation; both are in the end-effector frame."""
+    move = np.asarray(action[:3], dtype=np.float64)
+    norm = float(np.linalg.norm(move))
+    if norm < 0.1:  # holding still: nothing is being pushed into
+        return 0.0
+    return float(-(wrench[:3] @ move) / norm)
 
 
 class TeleopCorrector:
