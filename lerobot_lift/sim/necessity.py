@@ -85,7 +85,8 @@ def _down_action(delta: np.ndarray, opening: float, max_step: float) -> np.ndarr
 
 
 class BookStateOnly(StateOnlyPolicy):
-    """Over the nominal slot, down to the nominal board, release, push the spine to the nominal depth."""
+    """Straight down from the start (it begins over the slot), to the nominal board, release, push the spine to
+    the nominal depth."""
 
     def waypoints(self, start: np.ndarray) -> list:
         w = book.BookWorld.nominal()
@@ -95,14 +96,14 @@ class BookStateOnly(StateOnlyPolicy):
         home_spine = w.stop_x - 2 * book.BOOK_HALF[0]
         push_z = w.floor_z + 0.16
         closed, release = 0.0, 2 * book.BOOK_HALF[1] + 0.03
+        y = start[1]
         return [
-            (np.array([start[0], w.slot_y, start[2]]), closed, 0.01, 0),
-            (np.array([start[0], w.slot_y, release_z]), closed, 0.01, 0),
-            (np.array([start[0], w.slot_y, release_z]), release, 0.01, 2),
-            (np.array([start[0], w.slot_y, w.floor_z + hz + 0.03]), release, 0.015, 0),
-            (np.array([spine0 - 0.03, w.slot_y, w.floor_z + hz + 0.03]), closed, 0.015, 0),
-            (np.array([spine0 - 0.03, w.slot_y, push_z]), closed, 0.015, 0),
-            (np.array([home_spine - 0.013, w.slot_y, push_z]), closed, 0.006, 3),
+            (np.array([start[0], y, release_z]), closed, 0.01, 0),
+            (np.array([start[0], y, release_z]), release, 0.01, 2),
+            (np.array([start[0], y, w.floor_z + hz + 0.03]), release, 0.015, 0),
+            (np.array([spine0 - 0.03, y, w.floor_z + hz + 0.03]), closed, 0.015, 0),
+            (np.array([spine0 - 0.03, y, push_z]), closed, 0.015, 0),
+            (np.array([home_spine - 0.013, y, push_z]), closed, 0.006, 3),
         ]
 
 

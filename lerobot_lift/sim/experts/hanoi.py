@@ -17,7 +17,7 @@ import numpy as np
 
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.experts.base import CLOSED, Expert, rotation_aligning
-from lerobot_lift.sim.tasks.hanoi import RING_HALF_H, RING_R_IN, RING_R_OUT, HanoiRing
+from lerobot_lift.sim.tasks.hanoi import RING_HALF_H, RING_MASS, RING_R_IN, RING_R_OUT, HanoiRing
 
 # Perception noise (std).
 LATERAL_STD = 0.002  # pole position
@@ -44,8 +44,10 @@ class HanoiBelief:
     pole_xy: np.ndarray
     pole_top: float
     base_top: float
-    ring_offset: np.ndarray  # ring centre in the TCP frame
-    ring_axis_tcp: np.ndarray  # ring axis (pointing down the approach axis) in the TCP frame
+    # The ring in the hand is close to the camera and tracked as it slips: its seen pose is the true one off by
+    # these per-episode errors (TCP frame).
+    offset_error: np.ndarray  # of the ring centre (m)
+    tilt_error: float  # of its axis about the pinch axis (rad)
 
 
 class HanoiExpert(Expert):
@@ -65,15 +67,12 @@ class HanoiExpert(Expert):
     def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> HanoiBelief:
         w = env.lift_task.world
         n = rng.normal(size=8) * scale
-        offset, _ = w.ring_in_tcp()
-        tilt = w.ring_tilt + TILT_STD * n[5]
-        axis = np.array([np.sin(tilt), 0.0, np.cos(tilt)])
         return HanoiBelief(
             pole_xy=np.array(w.pole_xy) + LATERAL_STD * n[:2],
             pole_top=w.pole_top + DEPTH_STD * n[2],
             base_top=w.base_top + DEPTH_STD * n[3],
-            ring_offset=offset + np.array([OFFSET_STD * n[4], 0.0, BELOW_TIPS_STD * n[6]]),
-            ring_axis_tcp=axis,
+            offset_error=np.array([OFFSET_STD * n[4], 0.0, BELOW_TIPS_STD * n[6]]),
+            tilt_error=float(TILT_STD * n[5]),
         )
 
     def new_episode(self, env: LiftEnv) -> None:
@@ -83,18 +82,28 @@ class HanoiExpert(Expert):
         self.felt_top: float | None = None  # ring-bottom height at which the pole top was felt
         self.shift = FIRST_SHIFT
         self.last_direction: np.ndarray | None = None
-        self.free_force = np.zeros(3)  # force felt while holding the ring in free space (its weight)
-        self.free_torque = np.zeros(3)
         self.released = False
         self.release_steps = 0
 
     # ----------------------------------------------------------------- believed geometry
+    def _ring_in_hand(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray]:
+        """The ring's centre and axis (pointing down the approach axis) in the TCP frame, as seen."""
+        rot = env.robot.tcp_rot
+        pos, ring_rot = env.lift_task.ring_pose()
+        offset = rot.T @ (pos - env.robot.tcp_pos) + self.belief.offset_error
+        axis = rot.T @ ring_rot[:, 2]
+        axis = axis if axis[2] > 0 else -axis
+        c, s = np.cos(self.belief.tilt_error), np.sin(self.belief.tilt_error)
+        axis = np.array([c * axis[0] + s * axis[2], axis[1], -s * axis[0] + c * axis[2]])
+        return offset, axis
+
     def _ring(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray, float]:
         """Believed ring centre (world), its axis pointing down (world) and its bottom height."""
         rot = env.robot.tcp_rot
         tcp = self.tcp(env)
-        center = tcp + rot @ self.belief.ring_offset
-        axis = rot @ self.belief.ring_axis_tcp
+        offset, axis_tcp = self._ring_in_hand(env)
+        center = tcp + rot @ offset
+        axis = rot @ axis_tcp
         bottom = center[2] - RING_HALF_H * abs(axis[2]) - RING_R_OUT * float(np.linalg.norm(axis[:2]))
         return center, axis, bottom
 
@@ -103,11 +112,13 @@ class HanoiExpert(Expert):
         ``None`` without a push."""
         rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
         wrench = self.wrench(env)
-        force = rot @ wrench[:3] - self.free_force
-        torque = rot @ wrench[3:] - self.free_torque
+        tcp = env.robot.tcp_pos
+        # Take away what the held ring alone weighs (it hangs at its centre) to keep the push of the contact.
+        weight = np.array([0.0, 0.0, -RING_MASS * 9.81])
+        force = rot @ wrench[:3] - weight
+        torque = rot @ wrench[3:] - np.cross(center - tcp, weight)
         if force[2] < CONTACT_FORCE:
             return None
-        tcp = env.robot.tcp_pos
         pz = center[2] - RING_HALF_H - tcp[2]  # the contact lies on the ring's bottom face
         px = (pz * force[0] - torque[1]) / force[2]
         py = (torque[0] + pz * force[1]) / force[2]
@@ -126,11 +137,6 @@ class HanoiExpert(Expert):
         aim = b.pole_xy + self.correction
         lateral = aim - center[:2]
         contact = self._contact_direction(env, center) if self.use_force else None
-        if contact is None and self.lift_to is None:
-            # Free space: remember what the held ring alone weighs on the sensor.
-            rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
-            wrench = self.wrench(env)
-            self.free_force, self.free_torque = rot @ wrench[:3], rot @ wrench[3:]
 
         if contact is not None and self.lift_to is None:
             direction = contact
@@ -212,7 +218,7 @@ class HanoiExpert(Expert):
         ring_pos, ring_rot = task.ring_pose()
         axis = ring_rot[:, 2] if ring_rot[2, 2] < 0 else -ring_rot[:, 2]
         rot_des = rotation_aligning(rot[:, 2], axis) @ rot
-        grasp = ring_pos - axis * self.belief.ring_offset[2]  # the ring centred between the fingers
+        grasp = ring_pos - axis * (self.belief.offset_error[2] - 0.002)  # centred, face 2 mm past the tips
         lateral = np.linalg.norm((grasp - tcp)[:2])
         if robot.opening < GRASP_OPENING - 0.005 and lateral > 0.003:  # open while clearing away
             return robot.action_towards(tcp + np.array([0, 0, 0.01]), rot_des, GRASP_OPENING)
@@ -221,7 +227,4 @@ class HanoiExpert(Expert):
             return robot.action_towards(above, rot_des, GRASP_OPENING)
         if np.linalg.norm(grasp - tcp) > 0.0015:
             return robot.action_towards(grasp, rot_des, GRASP_OPENING, 0.01)
-        # Re-grasped centred and level in the hand: that is how the ring sits from now on.
-        self.belief.ring_offset[0] = 0.0
-        self.belief.ring_axis_tcp = np.array([0.0, 0.0, 1.0])
         return robot.action_towards(grasp, rot_des, CLOSED)

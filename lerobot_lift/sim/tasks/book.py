@@ -20,7 +20,8 @@ Failure modes (appendix "Extended failure-mode analysis"), all physical quantiti
 * ``side_collision``: the held book presses on a neighbour or a side wall with more than ``SIDE_FORCE_FAIL``,
   or with more than ``SIDE_FORCE_TOUCH`` for ``SIDE_PERSIST`` steps (a brush can be corrected);
 * ``excessive_force``: pressing on with more than ``CRUSH_FORCE`` for ``CRUSH_STEPS`` steps (the paper's "large
-  damaging contact forces" after bottoming out or after the book is home);
+  damaging contact forces" after bottoming out or after the book is home; home scores only once the push has
+  let off, below ``LET_OFF``);
 * ``book_fell``: tilted past ``FELL_TILT`` (knocked over, or dropped from too high).
 """
 
@@ -65,13 +66,13 @@ NEIGHBOURS = (
 FLOOR_Z = (0.02, 0.07)  # board top above the table
 FRONT_X = (0.385, 0.415)  # shelf front (the board's front edge is 1 cm in front of it)
 SLOT_Y = (-0.03, 0.03)
-DEPTH = (0.15, 0.18)  # the stop at the slot's back, behind the shelf front
+DEPTH = (0.13, 0.20)  # the stop at the slot's back, behind the shelf front
 NEIGHBOUR_HEIGHT = (0.14, 0.175)  # below the fingertips of the deepest grip, so the fingers clear them
 NEIGHBOUR_SPINE = 0.012  # +- m, how far each neighbour's spine sits from the shelf front
 GRIP_DEPTH = (0.02, 0.04)  # fingertips below the book's top edge
 # Randomised start (uniform): book bottom above the tallest neighbour, lateral offset, protrusion, yaw.
 START_ABOVE = (0.01, 0.04)
-START_LATERAL = 0.015
+START_LATERAL = 0.004  # the paper starts from a fixed pre-grasp pose; the 6 mm clearance absorbs this much
 START_PROTRUSION = (0.05, 0.07)  # m of book in front of the shelf front
 START_YAW = 0.03
 
@@ -84,6 +85,8 @@ PLACED_HEIGHT = 0.004  # m, book bottom above the board for "standing on the she
 PLACED_TILT = np.deg2rad(8.0)
 FELL_TILT = np.deg2rad(25.0)
 HOME_TOL = 0.005  # m, the book's back within this of the stop means fully inserted
+LET_OFF = 5.0  # N: the push has ended (home is scored once the hand no longer presses the book in...)
+HOME_STEPS = 3  # ...for this many steps in a row
 PARK = (2.0, 1.0, 0.5)
 
 
@@ -280,6 +283,7 @@ class BookInsertion(LiftTask):
         self.placed = False
         self._side_steps = 0
         self._crush_steps = 0
+        self._home_steps = 0
         tcp = np.array([x, y, bottom + 2 * BOOK_HALF[2] - w.grip_depth])
         return tcp, np.array([0.0, 0.0, yaw]), 2 * BOOK_HALF[1] + 0.004
 
@@ -375,7 +379,11 @@ class BookInsertion(LiftTask):
         if not self.placed:
             return TaskStatus(0.0)
         home = self.world.stop_x - self.back_x() < HOME_TOL and tilt < PLACED_TILT
-        return TaskStatus(1.0, success=True) if home else TaskStatus(0.5)
+        # Fully inserted, and the push has ended: a push that goes on against the stop is the paper's damaging
+        # force (``_crushed``), not a success.
+        let_off = home and self.pushing_force(BOOK_MASS if held else 0.0) < LET_OFF
+        self._home_steps = self._home_steps + 1 if let_off else 0
+        return TaskStatus(1.0, success=True) if self._home_steps >= HOME_STEPS else TaskStatus(0.5)
 
     def _side_collided(self) -> bool:
         force = self.contact_force(self.book_geom, self.side_geoms)
