@@ -76,7 +76,8 @@ class HanoiExpert(Expert):
         )
 
     def new_episode(self, env: LiftEnv) -> None:
-        self.correction = self.approach_error.copy()  # shift of the aim point learnt from landings
+        self.aim_error = self.approach_error.copy()  # the deliberate error, until the first landing
+        self.correction = self.aim_error.copy()  # shift of the aim point learnt from landings
         self.lift_to: float | None = None  # ring-bottom height to rise to after a landing
         self.landings = 0
         self.felt_top: float | None = None  # ring-bottom height at which the pole top was felt
@@ -147,8 +148,8 @@ class HanoiExpert(Expert):
                 # reversal means the last step overshot, so halve.
                 if self.last_direction is not None and float(direction @ self.last_direction) < 0.0:
                     self.shift = max(MIN_SHIFT, self.shift / 2)
-                self.correction += direction * self.shift - self.approach_error
-                self.approach_error = np.zeros(2)
+                self.correction += direction * self.shift - self.aim_error
+                self.aim_error = np.zeros(2)
                 self.last_direction = direction
                 self.lift_to = bottom + LIFT
                 self.landings += 1
