@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import depth_variants, device_name, median_time, print_table, save_results, setup_threads
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
+from lerobot_lift.keys import OBS_WRENCH, WRENCH_DIM
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
 
 
@@ -57,7 +58,7 @@ def _measure_pi05(pi05_kwargs: dict[str, Any], batch: dict, repeats: int) -> dic
 def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> dict[str, float]:
     policy = LIFTPolicy(LIFTConfig(**config_kwargs)).eval()
     runtime = policy.runtime
-    step = dict(batch, **{"observation.wrench": batch["observation.wrench"][:, 0]})
+    step = dict(batch, **{OBS_WRENCH: batch[OBS_WRENCH][:, 0]})
     out: dict[str, float] = {}
 
     def chunk_start():
@@ -90,11 +91,11 @@ def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str
     device = config_kwargs["device"]
     pi05_kwargs = {k: v for k, v in config_kwargs.items() if k != "custom_variants"}
     pi05_kwargs["input_features"] = {
-        k: v for k, v in config_kwargs["input_features"].items() if k != "observation.wrench"
+        k: v for k, v in config_kwargs["input_features"].items() if k != OBS_WRENCH
     }
     probe = PI05Config(**pi05_kwargs)
     batch = _to_device(random_batch(probe, batch_size=1, prompt_len=probe.tokenizer_max_length // 2), device)
-    batch["observation.wrench"] = torch.randn(1, probe.chunk_size, 6, device=device)
+    batch[OBS_WRENCH] = torch.randn(1, probe.chunk_size, WRENCH_DIM, device=device)
     torch.manual_seed(0)
     print(f"[{label}] pi0.5 ...", flush=True)
     out = _measure_pi05(pi05_kwargs, batch, repeats)

@@ -39,6 +39,7 @@ from _common import (
 )
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
+from lerobot_lift.keys import OBS_WRENCH
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
 
 
@@ -73,9 +74,7 @@ def _build(kind: str, kwargs: dict[str, Any]):
     if kind == "lift":
         return LIFTPolicy(LIFTConfig(**kwargs))
     pi05_kwargs = {k: v for k, v in kwargs.items() if k != "custom_variants"}
-    pi05_kwargs["input_features"] = {
-        k: v for k, v in kwargs["input_features"].items() if k != "observation.wrench"
-    }
+    pi05_kwargs["input_features"] = {k: v for k, v in kwargs["input_features"].items() if k != OBS_WRENCH}
     return PI05Policy(PI05Config(**pi05_kwargs))
 
 

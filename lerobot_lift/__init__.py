@@ -10,12 +10,13 @@ and applies the few patches to LeRobot's internals that the policy and data laye
 """
 
 from lerobot_lift import compat
+from lerobot_lift.keys import LIFT_BATCH_KEYS
 from lerobot_lift.policy import processor_lift as _processor_lift  # noqa: F401  # registers processor steps
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.modeling_lift import LIFTPolicy
 from lerobot_lift.sim import lerobot_env as _lerobot_env  # noqa: F401  # registers env type "lift"
 
-compat.install()
+compat.install(batch_keys=LIFT_BATCH_KEYS)
 
 __all__ = ["LIFTConfig", "LIFTPolicy"]
 __version__ = "0.1.0"

@@ -19,7 +19,8 @@ from lerobot.scripts import lerobot_train
 
 import lerobot_lift
 from lerobot_lift import compat
-from lerobot_lift.compat import datasets, pi05, processor, train_loop
+from lerobot_lift.compat import datasets, pi05, train_loop
+from lerobot_lift.keys import LIFT_BATCH_KEYS
 from lerobot_lift.policy import variants
 
 
@@ -46,7 +47,7 @@ def test_processor_complementary_keys():
     assert isinstance(converters._COMPLEMENTARY_KEYS, tuple)
     assert params(converters._extract_complementary_data) == ["batch"]
     assert looks_up(converters._extract_complementary_data, "_COMPLEMENTARY_KEYS")
-    assert set(processor.LIFT_BATCH_KEYS) <= set(converters._COMPLEMENTARY_KEYS)
+    assert set(LIFT_BATCH_KEYS) <= set(converters._COMPLEMENTARY_KEYS)
     keys = {"has_force": 1.0, "source": 0, "intervention": 1.0}
     batch = converters.transition_to_batch(converters.batch_to_transition(keys))
     assert {k: batch.get(k) for k in keys} == keys

@@ -11,8 +11,9 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.mixing import LiftMixedDataset
-from lerobot_lift.data.schema import WRENCH_NAMES, lift_schema
+from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.synthetic import frame_values, make_force_dataset, make_vision_dataset
+from lerobot_lift.keys import WRENCH_NAMES
 
 CAMS = {"wrist": (8, 8, 3)}
 DV, DF = (5, 4), (3, 6)  # episode lengths

@@ -3,25 +3,28 @@
 LeRobot has no extension point yet for what these do, so each module here replaces one LeRobot name
 (or extends one LeRobot table) and keeps what it replaces, for the standard case, unchanged:
 
-- :mod:`~lerobot_lift.compat.processor`: LIFT's per-sample batch keys survive the processor pipelines;
+- :mod:`~lerobot_lift.compat.processor`: per-sample batch keys survive the processor pipelines;
 - :mod:`~lerobot_lift.compat.datasets`: per-key frame offsets (the wrench chunk without H images);
 - :mod:`~lerobot_lift.compat.pi05`: pi0.5 builds and accepts the extra model sizes (``dummy``, custom);
 - :mod:`~lerobot_lift.compat.train_loop`: the names ``lift-train`` swaps in ``lerobot_train`` for one
   run, and the learner's checkpoint publisher (scoped, not installed here).
 
-:func:`install` (called by ``import lerobot_lift``) applies the first three; it is idempotent.
+:func:`install` (called by ``import lerobot_lift`` with LIFT's batch keys) applies the first three; it is
+idempotent. This package imports LeRobot only: what it installs for LIFT is passed in.
 ``tests/test_compat.py`` checks that every LeRobot target still exists with the signature relied on, so
 a LeRobot release that moves one fails there rather than at run time.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from lerobot_lift.compat import datasets, pi05, processor
 
 
-def install() -> None:
-    """Apply the process-wide patches. Idempotent."""
-    processor.install()
+def install(batch_keys: Sequence[str] = ()) -> None:
+    """Apply the process-wide patches; ``batch_keys`` are carried through the processor pipelines. Idempotent."""
+    processor.install(batch_keys)
     datasets.install()
     pi05.install()
 

@@ -2,15 +2,15 @@
 
 ``lerobot.processor.converters.batch_to_transition`` keeps only ``observation.*``, ``action``,
 ``*_is_pad`` and the metadata keys in ``converters._COMPLEMENTARY_KEYS``; anything else is dropped
-before the policy sees it. ``has_force`` (the force mask), ``source`` (D_v / D_f) and ``intervention``
-must reach ``policy.forward``, so they are added to that tuple.
+before the policy sees it. LIFT's per-sample keys (``lerobot_lift.keys.LIFT_BATCH_KEYS``: the force mask,
+the D_v / D_f source, the intervention flag) must reach ``policy.forward``, so they are added to that tuple.
 """
 
 from __future__ import annotations
 
-from lerobot.processor import converters
+from collections.abc import Sequence
 
-LIFT_BATCH_KEYS: tuple[str, ...] = ("has_force", "source", "intervention")
+from lerobot.processor import converters
 
 
 def register_complementary_keys(*keys: str) -> None:
@@ -20,5 +20,5 @@ def register_complementary_keys(*keys: str) -> None:
         converters._COMPLEMENTARY_KEYS = (*converters._COMPLEMENTARY_KEYS, *missing)
 
 
-def install() -> None:
-    register_complementary_keys(*LIFT_BATCH_KEYS)
+def install(batch_keys: Sequence[str] = ()) -> None:
+    register_complementary_keys(*batch_keys)

@@ -18,10 +18,6 @@ from typing import Any
 
 _EXPORTS = {
     "lift_schema": "schema",
-    "WRENCH_KEY": "schema",
-    "HAS_FORCE_KEY": "schema",
-    "INTERVENTION_KEY": "schema",
-    "SOURCE_KEY": "schema",
     "validate_lift_dataset": "validation",
     "LiftDatasetError": "validation",
     "ForceEpisodeRecorder": "recorder",

@@ -26,18 +26,17 @@ from lerobot.datasets.utils import EPISODES_DIR
 from lerobot.utils.utils import flatten_dict, init_logging
 
 from lerobot_lift.data import fsutil
-from lerobot_lift.data.schema import (
-    DEFAULT_WRENCH_FRAME,
-    FORCE_KEYS,
-    HAS_FORCE_KEY,
-    INTERVENTION_KEY,
-    WRENCH_DIM,
-    WRENCH_KEY,
-    feature_problems,
-    force_features,
-)
+from lerobot_lift.data.schema import feature_problems, force_features
 from lerobot_lift.data.stats import identity_stats
 from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.keys import (
+    DEFAULT_WRENCH_FRAME,
+    FORCE_KEYS,
+    HAS_FORCE,
+    INTERVENTION,
+    OBS_WRENCH,
+    WRENCH_DIM,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -103,9 +102,9 @@ def convert_vision_dataset(
 
     n = source.meta.total_frames
     values = {
-        WRENCH_KEY: np.zeros((n, WRENCH_DIM), dtype=np.float32),
-        HAS_FORCE_KEY: np.zeros(n, dtype=np.float32),
-        INTERVENTION_KEY: np.zeros(n, dtype=np.float32),
+        OBS_WRENCH: np.zeros((n, WRENCH_DIM), dtype=np.float32),
+        HAS_FORCE: np.zeros(n, dtype=np.float32),
+        INTERVENTION: np.zeros(n, dtype=np.float32),
     }
     repo_id = repo_id or f"{source.repo_id}_lift"
     logger.info(f"Converting {source.repo_id} ({n} frames) to {repo_id} at {output_dir}")
@@ -119,9 +118,9 @@ def convert_vision_dataset(
     _add_episode_stats(output_dir, new_features)
     stats = dict(source.meta.stats or {})
     # No force anywhere: identity wrench stats, so the placeholder normalises to exactly zero.
-    stats[WRENCH_KEY] = identity_stats(WRENCH_DIM, count=max(n, 1))
-    stats[HAS_FORCE_KEY] = _zero_stats((1,), n)
-    stats[INTERVENTION_KEY] = _zero_stats((1,), n)
+    stats[OBS_WRENCH] = identity_stats(WRENCH_DIM, count=max(n, 1))
+    stats[HAS_FORCE] = _zero_stats((1,), n)
+    stats[INTERVENTION] = _zero_stats((1,), n)
     write_stats(stats, output_dir)
     return LeRobotDataset(repo_id, root=output_dir)
 

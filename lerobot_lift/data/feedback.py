@@ -12,11 +12,9 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 
-logger = logging.getLogger(__name__)
+from lerobot_lift.keys import SOURCE_LOSS_KEYS
 
-OFFLINE_LOSS_KEY = "loss_offline"
-ONLINE_LOSS_KEY = "loss_online"
-SOURCE_LOSS_KEYS = (OFFLINE_LOSS_KEY, ONLINE_LOSS_KEY)
+logger = logging.getLogger(__name__)
 
 Callback = Callable[[Mapping[str, float]], None]
 

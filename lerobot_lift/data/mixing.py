@@ -24,33 +24,21 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import IMAGENET_STATS
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.schema import (
-    FORCE_KEYS,
-    HAS_FORCE_KEY,
-    SOURCE_KEY,
-    SOURCE_OFFLINE,
-    SOURCE_ONLINE,
-    WRENCH_KEY,
-    placeholder,
-)
+from lerobot_lift.data.schema import placeholder
 from lerobot_lift.data.stats import masked_wrench_stats
 from lerobot_lift.data.validation import validate_lift_dataset
+from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, OBS_WRENCH, SOURCE, SOURCE_OFFLINE, SOURCE_ONLINE
 
 logger = logging.getLogger(__name__)
 
 
 def _force_columns(ds) -> tuple[np.ndarray, np.ndarray] | None:
     hf = ds.hf_dataset if getattr(ds, "num_frames", 1) else None
-    if (
-        hf is None
-        or len(hf) == 0
-        or WRENCH_KEY not in hf.column_names
-        or HAS_FORCE_KEY not in hf.column_names
-    ):
+    if hf is None or len(hf) == 0 or OBS_WRENCH not in hf.column_names or HAS_FORCE not in hf.column_names:
         return None
-    table = hf.with_format("arrow", columns=[WRENCH_KEY, HAS_FORCE_KEY])[:]
-    wrench = table.column(WRENCH_KEY).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, 6)
-    return wrench, table.column(HAS_FORCE_KEY).to_numpy(zero_copy_only=False)
+    table = hf.with_format("arrow", columns=[OBS_WRENCH, HAS_FORCE])[:]
+    wrench = table.column(OBS_WRENCH).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, 6)
+    return wrench, table.column(HAS_FORCE).to_numpy(zero_copy_only=False)
 
 
 def mixed_stats(offline, online, use_imagenet_stats: bool = False) -> dict[str, dict[str, np.ndarray]]:
@@ -67,7 +55,7 @@ def mixed_stats(offline, online, use_imagenet_stats: bool = False) -> dict[str, 
     columns = [c for c in (_force_columns(offline), _force_columns(online)) if c is not None]
     wrench = np.concatenate([w for w, _ in columns]) if columns else np.zeros((0, 6))
     has_force = np.concatenate([h for _, h in columns]) if columns else np.zeros(0)
-    stats[WRENCH_KEY] = masked_wrench_stats(wrench, has_force)
+    stats[OBS_WRENCH] = masked_wrench_stats(wrench, has_force)
     if use_imagenet_stats:
         meta = offline.meta
         for key in meta.camera_keys:
@@ -240,7 +228,7 @@ class LiftMixedDataset(torch.utils.data.Dataset):
         for key in self._float_cameras:
             if item[key].dtype == torch.uint8:
                 item[key] = item[key].to(torch.float32) / 255.0
-        item[SOURCE_KEY] = self._source[source].clone()
+        item[SOURCE] = self._source[source].clone()
         return item
 
     def __repr__(self) -> str:

@@ -52,17 +52,11 @@ from lerobot.datasets.video_utils import get_video_duration_in_s, get_video_info
 from lerobot.utils.utils import SuppressProgressBars, flatten_dict, unflatten_dict
 
 from lerobot_lift.data import fsutil
-from lerobot_lift.data.schema import (
-    DEFAULT_WRENCH_FRAME,
-    HAS_FORCE_KEY,
-    INTERVENTION_KEY,
-    WRENCH_KEY,
-    feature_problems,
-    with_wrench_info,
-)
+from lerobot_lift.data.schema import feature_problems, with_wrench_info
 from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
 from lerobot_lift.data.validation import LiftDatasetError, flag_problems, wrench_problems
 from lerobot_lift.data.video import EpisodeVideoWriter
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, HAS_FORCE, INTERVENTION, OBS_WRENCH
 
 logger = logging.getLogger(__name__)
 
@@ -343,10 +337,10 @@ class ForceEpisodeRecorder:
         if not isinstance(task, str):
             raise ValueError(f"'task' must be a string, got {type(task).__name__}")
         where = f"frame {self._size} of episode {self.meta.total_episodes}"
-        problems = flag_problems(HAS_FORCE_KEY, frame[HAS_FORCE_KEY]) + flag_problems(
-            INTERVENTION_KEY, frame[INTERVENTION_KEY]
+        problems = flag_problems(HAS_FORCE, frame[HAS_FORCE]) + flag_problems(
+            INTERVENTION, frame[INTERVENTION]
         )
-        problems += wrench_problems(frame[WRENCH_KEY][None], frame[HAS_FORCE_KEY])
+        problems += wrench_problems(frame[OBS_WRENCH][None], frame[HAS_FORCE])
         if problems:
             raise ValueError(f"Invalid {where}: " + "; ".join(problems))
 

@@ -46,6 +46,7 @@ from lerobot.datasets.sampler import EpisodeAwareSampler
 
 from lerobot_lift.data import feedback
 from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_LOSS_KEYS
 
 logger = logging.getLogger(__name__)
 
@@ -83,7 +84,7 @@ class SourceLossWindows:
             raise ValueError(f"window must be positive, got {window}")
         self.window = window
         self.step = 0
-        self._values: dict[str, deque[tuple[int, float]]] = {k: deque() for k in feedback.SOURCE_LOSS_KEYS}
+        self._values: dict[str, deque[tuple[int, float]]] = {k: deque() for k in SOURCE_LOSS_KEYS}
         self._pending: dict[str, float] = {}
         self._lock = threading.Lock()
 
@@ -463,11 +464,11 @@ class AdaptiveMixSampler(MixSampler):
 
     def record_losses(self, loss_offline: float | None = None, loss_online: float | None = None) -> None:
         """Publish one step's losses directly (what the feed does)."""
-        losses = {feedback.OFFLINE_LOSS_KEY: loss_offline, feedback.ONLINE_LOSS_KEY: loss_online}
+        losses = {LOSS_OFFLINE: loss_offline, LOSS_ONLINE: loss_online}
         self.windows.publish({k: v for k, v in losses.items() if v is not None})
 
     def window_means(self) -> tuple[float | None, float | None]:
-        return self.windows.mean(feedback.OFFLINE_LOSS_KEY), self.windows.mean(feedback.ONLINE_LOSS_KEY)
+        return self.windows.mean(LOSS_OFFLINE), self.windows.mean(LOSS_ONLINE)
 
     def current_w_on(self) -> float:
         l_off, l_on = self.window_means()

@@ -20,20 +20,17 @@ from typing import Any
 import numpy as np
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-WRENCH_KEY = "observation.wrench"
-HAS_FORCE_KEY = "has_force"
-INTERVENTION_KEY = "intervention"
-# Set on mixed-dataset items only; never stored in a dataset.
-SOURCE_KEY = "source"
-SOURCE_OFFLINE = 0
-SOURCE_ONLINE = 1
+from lerobot_lift.keys import (
+    DEFAULT_WRENCH_FRAME,
+    FORCE_KEYS,
+    HAS_FORCE,
+    INTERVENTION,
+    OBS_WRENCH,
+    WRENCH_DIM,
+    WRENCH_NAMES,
+)
 
-WRENCH_NAMES: tuple[str, ...] = ("fx", "fy", "fz", "tx", "ty", "tz")
-WRENCH_DIM = len(WRENCH_NAMES)
-DEFAULT_WRENCH_FRAME = "end_effector"
-
-# Keys a source may lack: the mixed dataset fills them from these placeholders.
-FORCE_KEYS: tuple[str, ...] = (WRENCH_KEY, HAS_FORCE_KEY, INTERVENTION_KEY)
+# A source may lack the FORCE_KEYS: the mixed dataset fills them from the placeholders.
 REQUIRED_KEYS: tuple[str, ...] = (OBS_STATE, ACTION, *FORCE_KEYS)
 
 
@@ -115,26 +112,26 @@ def lift_schema(
         features[key] = _camera_feature(key, shape, use_videos)
     features[OBS_STATE] = _vector_feature(state_dim, state_names, "state")
     features[ACTION] = _vector_feature(action_dim, action_names, "action")
-    features[WRENCH_KEY] = wrench_feature(wrench_frame, sensor_rate_hz)
-    features[HAS_FORCE_KEY] = flag_feature()
-    features[INTERVENTION_KEY] = flag_feature()
+    features[OBS_WRENCH] = wrench_feature(wrench_frame, sensor_rate_hz)
+    features[HAS_FORCE] = flag_feature()
+    features[INTERVENTION] = flag_feature()
     return features
 
 
 def force_features(frame: str = DEFAULT_WRENCH_FRAME, sensor_rate_hz: float | None = None) -> dict[str, dict]:
     """The three force-schema features alone (what the converter adds to a vision dataset)."""
     return {
-        WRENCH_KEY: wrench_feature(frame, sensor_rate_hz),
-        HAS_FORCE_KEY: flag_feature(),
-        INTERVENTION_KEY: flag_feature(),
+        OBS_WRENCH: wrench_feature(frame, sensor_rate_hz),
+        HAS_FORCE: flag_feature(),
+        INTERVENTION: flag_feature(),
     }
 
 
 def expected_feature(key: str) -> dict[str, Any] | None:
     """dtype/shape the schema fixes for ``key`` (``None`` for keys whose shape the user chooses)."""
-    if key == WRENCH_KEY:
+    if key == OBS_WRENCH:
         return {"dtype": "float32", "shape": (WRENCH_DIM,)}
-    if key in (HAS_FORCE_KEY, INTERVENTION_KEY):
+    if key in (HAS_FORCE, INTERVENTION):
         return {"dtype": "float32", "shape": (1,)}
     return None
 
@@ -161,10 +158,10 @@ def feature_problems(
                 f"key {key!r} has dtype {ft.get('dtype')!r} and shape {shape}; "
                 f"expected dtype {expected['dtype']!r} and shape {expected['shape']}"
             )
-    if WRENCH_KEY in features:
-        names = features[WRENCH_KEY].get("names")
+    if OBS_WRENCH in features:
+        names = features[OBS_WRENCH].get("names")
         if names is not None and list(names) != list(WRENCH_NAMES):
-            problems.append(f"key {WRENCH_KEY!r} has names {names}; expected {list(WRENCH_NAMES)}")
+            problems.append(f"key {OBS_WRENCH!r} has names {names}; expected {list(WRENCH_NAMES)}")
     return problems
 
 
@@ -178,8 +175,8 @@ def with_wrench_info(
 ) -> dict[str, dict[str, Any]]:
     """A copy of ``features`` whose wrench feature records ``frame`` and ``sensor_rate_hz``."""
     out = deepcopy(dict(features))
-    if WRENCH_KEY in out:
-        info = dict(out[WRENCH_KEY].get("info") or {})
+    if OBS_WRENCH in out:
+        info = dict(out[OBS_WRENCH].get("info") or {})
         info.update(wrench_info(frame, sensor_rate_hz))
-        out[WRENCH_KEY] = {**out[WRENCH_KEY], "info": info}
+        out[OBS_WRENCH] = {**out[OBS_WRENCH], "info": info}
     return out

@@ -20,7 +20,7 @@ from lerobot.datasets.compute_stats import (
     get_feature_stats,
 )
 
-from lerobot_lift.data.schema import HAS_FORCE_KEY, WRENCH_DIM, WRENCH_KEY
+from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 
 Stats = dict[str, dict[str, np.ndarray]]
 
@@ -52,7 +52,7 @@ def masked_wrench_stats(wrench: np.ndarray, has_force: np.ndarray) -> dict[str, 
 
 def num_force_frames(episode_stats: Mapping[str, Mapping[str, np.ndarray]]) -> int:
     """Force frames of one episode, read back from its ``has_force`` mean and count."""
-    hf = episode_stats.get(HAS_FORCE_KEY)
+    hf = episode_stats.get(HAS_FORCE)
     if hf is None:
         return 0
     return round(float(np.asarray(hf["mean"]).reshape(-1)[0]) * int(np.asarray(hf["count"]).reshape(-1)[0]))
@@ -65,10 +65,10 @@ def episode_stats(buffer: Mapping[str, np.ndarray | list], features: Mapping[str
     stay well formed for LeRobot's own tools; dataset-level aggregation then leaves it out.
     """
     stats = compute_episode_stats(dict(buffer), dict(features))
-    if WRENCH_KEY in stats and HAS_FORCE_KEY in buffer:
-        has_force = np.asarray(buffer[HAS_FORCE_KEY]).reshape(-1)
+    if OBS_WRENCH in stats and HAS_FORCE in buffer:
+        has_force = np.asarray(buffer[HAS_FORCE]).reshape(-1)
         if (has_force == 1.0).any():
-            stats[WRENCH_KEY] = masked_wrench_stats(np.asarray(buffer[WRENCH_KEY]), has_force)
+            stats[OBS_WRENCH] = masked_wrench_stats(np.asarray(buffer[OBS_WRENCH]), has_force)
     return stats
 
 
@@ -78,10 +78,10 @@ def aggregate_episode_stats(stats_list: Iterable[Stats]) -> Stats:
     if not stats_list:
         return {}
     stats = aggregate_stats(stats_list)
-    if WRENCH_KEY in stats:
-        with_force = [s[WRENCH_KEY] for s in stats_list if WRENCH_KEY in s and num_force_frames(s) > 0]
+    if OBS_WRENCH in stats:
+        with_force = [s[OBS_WRENCH] for s in stats_list if OBS_WRENCH in s and num_force_frames(s) > 0]
         if with_force:
-            stats[WRENCH_KEY] = aggregate_feature_stats(with_force)
+            stats[OBS_WRENCH] = aggregate_feature_stats(with_force)
         else:
-            stats[WRENCH_KEY] = identity_stats(WRENCH_DIM, count=int(stats[WRENCH_KEY]["count"][0]))
+            stats[OBS_WRENCH] = identity_stats(WRENCH_DIM, count=int(stats[OBS_WRENCH]["count"][0]))
     return stats

@@ -14,9 +14,11 @@ from pathlib import Path
 import numpy as np
 from lerobot.configs import RGBEncoderConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.schema import camera_key, lift_schema
+from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_DIM
 
 DEFAULT_CAMERAS = {"wrist": (32, 32, 3)}
 
@@ -33,12 +35,12 @@ def frame_values(
     """The values of one synthetic frame (no ``task``)."""
     rng = np.random.default_rng([seed, episode, frame])
     values = {camera_key(c): rng.integers(0, 256, size=shape, dtype=np.uint8) for c, shape in cameras.items()}
-    values["observation.state"] = rng.normal(size=state_dim).astype(np.float32)
-    values["action"] = rng.normal(size=action_dim).astype(np.float32)
+    values[OBS_STATE] = rng.normal(size=state_dim).astype(np.float32)
+    values[ACTION] = rng.normal(size=action_dim).astype(np.float32)
     if force:
-        values["observation.wrench"] = rng.normal(scale=5.0, size=6).astype(np.float32)
-        values["has_force"] = np.ones(1, dtype=np.float32)
-        values["intervention"] = np.ones(1, dtype=np.float32)
+        values[OBS_WRENCH] = rng.normal(scale=5.0, size=WRENCH_DIM).astype(np.float32)
+        values[HAS_FORCE] = np.ones(1, dtype=np.float32)
+        values[INTERVENTION] = np.ones(1, dtype=np.float32)
     return values
 
 
@@ -59,7 +61,7 @@ def make_vision_dataset(
     features = {
         k: v
         for k, v in lift_schema(cameras, state_dim, action_dim, use_videos=use_videos).items()
-        if k not in ("observation.wrench", "has_force", "intervention")
+        if k not in FORCE_KEYS
     }
     ds = LeRobotDataset.create(
         repo_id,

@@ -48,7 +48,7 @@ from lerobot_lift.data import feedback, fsutil
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.mixing import LiftMixedDataset
 from lerobot_lift.data.samplers import AdaptiveMixSampler, MixSampler, SymmetricMixSampler
-from lerobot_lift.data.schema import SOURCE_KEY, SOURCE_ONLINE
+from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE, SOURCE_LOSS_KEYS, SOURCE_ONLINE
 
 logger = logging.getLogger(__name__)
 
@@ -293,23 +293,21 @@ class LiftTrainingHooks:
         return train_metrics, output_dict
 
     def _after_step(self, train_metrics, batch: dict, output: dict, accelerator) -> None:
-        source = batch.get(SOURCE_KEY)
+        source = batch.get(SOURCE)
         n_on = int((source == SOURCE_ONLINE).sum()) if source is not None else 0
         n_total = int(source.numel()) if source is not None else 0
 
         # Per-source losses: the batch-size-weighted mean over ranks, identical on every rank, so that
         # every rank's sampler computes the same w_on and draws the same global sequence.
         losses = torch.zeros(4, dtype=torch.float64)
-        for i, (key, n) in enumerate(
-            ((feedback.OFFLINE_LOSS_KEY, n_total - n_on), (feedback.ONLINE_LOSS_KEY, n_on))
-        ):
+        for i, (key, n) in enumerate(((LOSS_OFFLINE, n_total - n_on), (LOSS_ONLINE, n_on))):
             if key in output and n > 0:
                 losses[2 * i] = float(output[key]) * n
                 losses[2 * i + 1] = n
         if accelerator.num_processes > 1:
             losses = accelerator.reduce(losses.to(accelerator.device), reduction="sum").cpu()
         reduced = {}
-        for i, key in enumerate(feedback.SOURCE_LOSS_KEYS):
+        for i, key in enumerate(SOURCE_LOSS_KEYS):
             if losses[2 * i + 1] > 0:
                 reduced[key] = float(losses[2 * i] / losses[2 * i + 1])
         if reduced:
@@ -335,7 +333,7 @@ class LiftTrainingHooks:
         if self.cfg.sampler.trace_path and accelerator.is_main_process and source is not None:
             entry = {
                 "step": self.steps + 1,
-                "source": source.tolist(),
+                SOURCE: source.tolist(),
                 "index": batch["index"].tolist() if "index" in batch else None,
                 **metrics,
                 **reduced,

@@ -12,14 +12,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from lerobot_lift.data.schema import (
-    FORCE_KEYS,
-    HAS_FORCE_KEY,
-    INTERVENTION_KEY,
-    WRENCH_DIM,
-    WRENCH_KEY,
-    feature_problems,
-)
+from lerobot_lift.data.schema import feature_problems
+from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_DIM
 
 
 class LiftDatasetError(ValueError):
@@ -52,15 +46,15 @@ def wrench_problems(
     if nonfinite.any():
         first = int(np.flatnonzero(nonfinite)[0])
         problems.append(
-            f"key {WRENCH_KEY!r} is NaN or Inf in {int(nonfinite.sum())} frame(s) with "
-            f"{HAS_FORCE_KEY!r} = 1{where(first)}"
+            f"key {OBS_WRENCH!r} is NaN or Inf in {int(nonfinite.sum())} frame(s) with "
+            f"{HAS_FORCE!r} = 1{where(first)}"
         )
     not_placeholder = ~force & (wrench != 0).any(axis=1)
     if not_placeholder.any():
         first = int(np.flatnonzero(not_placeholder)[0])
         problems.append(
-            f"key {WRENCH_KEY!r} is not the zero placeholder in {int(not_placeholder.sum())} frame(s) with "
-            f"{HAS_FORCE_KEY!r} = 0{where(first)}"
+            f"key {OBS_WRENCH!r} is not the zero placeholder in {int(not_placeholder.sum())} frame(s) with "
+            f"{HAS_FORCE!r} = 0{where(first)}"
         )
     return problems
 
@@ -75,25 +69,23 @@ def data_problems(hf_dataset) -> list[str]:
     if hf_dataset is None or len(hf_dataset) == 0:
         return []
     names = set(hf_dataset.column_names)
-    if not {WRENCH_KEY, HAS_FORCE_KEY}.issubset(names):
+    if not {OBS_WRENCH, HAS_FORCE}.issubset(names):
         return []
-    table = _columns(hf_dataset, [k for k in (WRENCH_KEY, HAS_FORCE_KEY, INTERVENTION_KEY) if k in names])
-    wrench = table.column(WRENCH_KEY).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+    table = _columns(hf_dataset, [k for k in (OBS_WRENCH, HAS_FORCE, INTERVENTION) if k in names])
+    wrench = table.column(OBS_WRENCH).combine_chunks().flatten().to_numpy(zero_copy_only=False)
     if wrench.size != len(table) * WRENCH_DIM:
         return [
-            f"key {WRENCH_KEY!r} has {wrench.size // max(len(table), 1)} values per frame; expected {WRENCH_DIM}"
+            f"key {OBS_WRENCH!r} has {wrench.size // max(len(table), 1)} values per frame; expected {WRENCH_DIM}"
         ]
-    has_force = table.column(HAS_FORCE_KEY).to_numpy(zero_copy_only=False)
+    has_force = table.column(HAS_FORCE).to_numpy(zero_copy_only=False)
 
     def locate(i: int) -> str:
         row = hf_dataset.with_format(None)[i]
         return f"episode {row['episode_index']}, frame {row['frame_index']}"
 
-    problems = flag_problems(HAS_FORCE_KEY, has_force)
-    if INTERVENTION_KEY in table.column_names:
-        problems += flag_problems(
-            INTERVENTION_KEY, table.column(INTERVENTION_KEY).to_numpy(zero_copy_only=False)
-        )
+    problems = flag_problems(HAS_FORCE, has_force)
+    if INTERVENTION in table.column_names:
+        problems += flag_problems(INTERVENTION, table.column(INTERVENTION).to_numpy(zero_copy_only=False))
     problems += wrench_problems(wrench, has_force, locate)
     return problems
 

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lerobot_lift.data.frames import dataset_frame, policy_batch
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
 from lerobot_lift.online.corrector import Corrector
 
@@ -103,7 +104,7 @@ class PolicyBundle:
 
     @torch.no_grad()
     def act(self, observation: dict, task: str) -> np.ndarray:
-        batch = self.preprocessor(observation_to_batch(observation, task))
+        batch = self.preprocessor(policy_batch(observation, task))
         action = self.postprocessor(self.policy.select_action(batch))
         return action[0].cpu().numpy().astype(np.float32)
 
@@ -126,35 +127,6 @@ def _same_except_weights(new: Path, old: Path) -> bool:
         return names == files(old) and all((old / n).read_bytes() == (new / n).read_bytes() for n in names)
     except OSError:
         return False
-
-
-def observation_to_batch(observation: dict, task: str) -> dict[str, Any]:
-    """A single env observation in LeRobot's batch format (what ``lerobot-eval`` feeds the preprocessor)."""
-    from lerobot.envs.utils import preprocess_observation
-
-    batch = preprocess_observation({k: v for k, v in observation.items() if k != "wrench"})
-    if "wrench" in observation:
-        batch["observation.wrench"] = torch.as_tensor(np.asarray(observation["wrench"]), dtype=torch.float32)[
-            None
-        ]
-    batch["task"] = [task]
-    return batch
-
-
-def frame_for_dataset(observation: dict, action: np.ndarray, task: str) -> dict[str, Any]:
-    """An intervention frame in the LIFT schema."""
-    frame = {f"observation.images.{cam}": img for cam, img in observation["pixels"].items()}
-    frame.update(
-        {
-            "observation.state": np.asarray(observation["agent_pos"], np.float32),
-            "observation.wrench": np.asarray(observation["wrench"], np.float32),
-            "action": np.asarray(action, np.float32),
-            "has_force": np.ones(1, np.float32),
-            "intervention": np.ones(1, np.float32),
-            "task": task,
-        }
-    )
-    return frame
 
 
 @dataclass
@@ -344,7 +316,9 @@ class Actor:
             if decision.take_over:
                 if decision.trigger:
                     triggers.append(decision.trigger)
-                self.recorder.add_frame(frame_for_dataset(obs, decision.action, self.task))
+                self.recorder.add_frame(
+                    dataset_frame(obs, decision.action, self.task, has_force=True, intervention=True)
+                )
                 in_segment = True
                 interventions += 1
                 action = decision.action

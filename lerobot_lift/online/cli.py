@@ -55,12 +55,13 @@ def ensure_online_dataset(cfg: DAggerConfig) -> None:
         return
     from lerobot_lift.data.recorder import ForceEpisodeRecorder
     from lerobot_lift.data.schema import lift_schema
+    from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
     from lerobot_lift.sim import make_env
-    from lerobot_lift.sim.env import ACTION_NAMES, STATE_NAMES
+    from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
 
     env = make_env(cfg.task, **cfg.env)
     try:
-        cameras = {cam: space.shape for cam, space in env.observation_space["pixels"].spaces.items()}
+        cameras = {cam: space.shape for cam, space in env.observation_space[ENV_PIXELS].spaces.items()}
     finally:
         env.close()
     features = lift_schema(
@@ -76,8 +77,8 @@ def ensure_online_dataset(cfg: DAggerConfig) -> None:
         cfg.online_root,
         fps=10,
         features=features,
-        robot_type="lift_sim",
-        wrench_frame="end_effector",
+        robot_type=ROBOT_TYPE,
+        wrench_frame=DEFAULT_WRENCH_FRAME,
         use_videos=False,
     )
     recorder.finalize()

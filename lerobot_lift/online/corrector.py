@@ -15,6 +15,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from lerobot_lift.keys import ENV_AGENT_POS, ENV_WRENCH, WRENCH_DIM
+
 TRIGGERS = ("stall", "safety_wrench", "pushing", "deviation", "gripper", "operator")
 
 
@@ -82,7 +84,7 @@ class ScriptedCorrector:
 
     def _trigger(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> str | None:
         cfg = self.config
-        wrench = np.asarray(observation.get("wrench", np.zeros(6)), dtype=np.float64)
+        wrench = np.asarray(observation.get(ENV_WRENCH, np.zeros(WRENCH_DIM)), dtype=np.float64)
         if (
             self.safety_threshold is not None
             and np.linalg.norm(wrench[:3]) > cfg.safety_fraction * self.safety_threshold
@@ -98,7 +100,7 @@ class ScriptedCorrector:
         if self._deviating >= cfg.deviation_steps or deviation > cfg.critical_tol:
             return "deviation"
         self._history.append(
-            (float(info.get("score", 0.0)), np.asarray(observation["agent_pos"][:3], np.float64))
+            (float(info.get("score", 0.0)), np.asarray(observation[ENV_AGENT_POS][:3], np.float64))
         )
         if len(self._history) > cfg.stall_steps:
             (score0, pos0), (score1, _) = self._history[0], self._history[-1]

@@ -8,6 +8,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 
+from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 from lerobot_lift.policy import variants
 
 FORCE_MODES = ("reactive", "single_frame", "none")
@@ -29,9 +30,9 @@ class LIFTConfig(PI05Config):
     n_action_steps: int = 10
 
     # Force input.
-    force_key: str = "observation.wrench"
-    force_dim: int = 6
-    has_force_key: str = "has_force"
+    force_key: str = OBS_WRENCH
+    force_dim: int = WRENCH_DIM
+    has_force_key: str = HAS_FORCE
     # The wrench is divided by this before the GRU, after the normaliser. Keep 1 when the dataset's
     # wrench statistics normalise it; set a sensor range (e.g. 10 N) when there are none yet, as when an
     # online run starts from a vision-only D_v and an empty D_f (LeRobot fixes stats at start-up).

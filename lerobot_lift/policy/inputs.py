@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-SOURCE_KEY = "source"
+from lerobot_lift.keys import SOURCE
 
 
 class ForceInputError(ValueError):
@@ -95,9 +95,9 @@ def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tens
 
 def source_ids(batch: Mapping[str, Any], bsz: int) -> Tensor | None:
     """The mixed dataset's per-sample source (0 offline D_v, 1 online D_f), if the batch has it."""
-    if SOURCE_KEY not in batch:
+    if SOURCE not in batch:
         return None
-    source = _as_tensor(SOURCE_KEY, batch[SOURCE_KEY]).reshape(-1)
+    source = _as_tensor(SOURCE, batch[SOURCE]).reshape(-1)
     if source.shape[0] != bsz:
-        raise ForceInputError(f"'{SOURCE_KEY}' has shape {tuple(source.shape)}; expected ({bsz},)")
+        raise ForceInputError(f"'{SOURCE}' has shape {tuple(source.shape)}; expected ({bsz},)")
     return source.long()

@@ -44,6 +44,7 @@ from lerobot.utils.constants import (
 )
 
 from lerobot_lift.compat.processor import register_complementary_keys
+from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.tokenizer import load_tokenizer
@@ -55,9 +56,9 @@ class LIFTForceInputStep(ProcessorStep):
     """Batch an unbatched wrench (as LeRobot batches the state), then reject a missing, mis-shaped or
     non-finite one before normalisation can hide it or crash on it."""
 
-    force_key: str = "observation.wrench"
-    has_force_key: str = "has_force"
-    force_dim: int = 6
+    force_key: str = OBS_WRENCH
+    has_force_key: str = HAS_FORCE
+    force_dim: int = WRENCH_DIM
     chunk_size: int = 10
     force_mode: str = "reactive"
 
@@ -93,9 +94,6 @@ class LIFTForceInputStep(ProcessorStep):
         return features
 
 
-DEFAULT_WRENCH_NAMES: tuple[str, ...] = ("fx", "fy", "fz", "tx", "ty", "tz")
-
-
 @ProcessorStepRegistry.register(name="lift_wrench_from_state")
 @dataclass
 class LIFTWrenchFromStateStep(ProcessorStep):
@@ -108,14 +106,14 @@ class LIFTWrenchFromStateStep(ProcessorStep):
     """
 
     state_names: list[str]
-    wrench_names: list[str] = field(default_factory=lambda: list(DEFAULT_WRENCH_NAMES))
+    wrench_names: list[str] = field(default_factory=lambda: list(WRENCH_NAMES))
     state_key: str = OBS_STATE
-    force_key: str = "observation.wrench"
+    force_key: str = OBS_WRENCH
 
     def __post_init__(self):
-        if len(self.wrench_names) != len(DEFAULT_WRENCH_NAMES):
+        if len(self.wrench_names) != len(WRENCH_NAMES):
             raise ValueError(
-                f"wrench_names must name {len(DEFAULT_WRENCH_NAMES)} components (fx fy fz tx ty tz order), "
+                f"wrench_names must name {len(WRENCH_NAMES)} components (fx fy fz tx ty tz order), "
                 f"got {list(self.wrench_names)}"
             )
         missing = [n for n in self.wrench_names if n not in self.state_names]

@@ -11,13 +11,19 @@ from typing import Any
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
-from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
+from lerobot.utils.constants import (
+    ACTION,
+    OBS_IMAGES,
+    OBS_LANGUAGE_ATTENTION_MASK,
+    OBS_LANGUAGE_TOKENS,
+    OBS_STATE,
+)
 
+from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME
 
-IMAGE_KEY = "observation.images.wrist"
-WRENCH_KEY = "observation.wrench"
+IMAGE_KEY = f"{OBS_IMAGES}.wrist"
 
 
 def tiny_features(
@@ -26,7 +32,7 @@ def tiny_features(
     inputs = {
         IMAGE_KEY: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)),
         OBS_STATE: PolicyFeature(FeatureType.STATE, (state_dim,)),
-        WRENCH_KEY: PolicyFeature(FeatureType.STATE, (6,)),
+        OBS_WRENCH: PolicyFeature(FeatureType.STATE, (WRENCH_DIM,)),
     }
     return inputs, {ACTION: PolicyFeature(FeatureType.ACTION, (action_dim,))}
 
@@ -55,7 +61,7 @@ def tiny_pi05_config(
 ) -> PI05Config:
     """LeRobot's own PI05Config at the dummy size."""
     inputs, outputs = tiny_features(state_dim, action_dim)
-    inputs.pop(WRENCH_KEY)
+    inputs.pop(OBS_WRENCH)
     return PI05Config(
         **{**TINY_SETTINGS, "chunk_size": chunk_size, "n_action_steps": chunk_size, **overrides},
         input_features=inputs,
@@ -89,6 +95,6 @@ def random_batch(
         ACTION: torch.randn(batch_size, config.chunk_size, action_dim, generator=g),
     }
     if with_force:
-        batch[WRENCH_KEY] = torch.randn(batch_size, config.chunk_size, 6, generator=g)
-        batch["has_force"] = torch.ones(batch_size)
+        batch[OBS_WRENCH] = torch.randn(batch_size, config.chunk_size, WRENCH_DIM, generator=g)
+        batch[HAS_FORCE] = torch.ones(batch_size)
     return batch

@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
+from lerobot_lift.data.frames import force_fields
 from lerobot_lift.data.recorder import ForceEpisodeRecorder
-from lerobot_lift.data.schema import HAS_FORCE_KEY, INTERVENTION_KEY, WRENCH_DIM, WRENCH_KEY, lift_schema
+from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, INTERVENTION
 from lerobot_lift.policy.processor_lift import LIFTWrenchFromStateStep
-
-DAGGER_INTERVENTION_KEY = "intervention"  # what LeRobot's DAgger loop tags its frames with (bool)
 
 
 def correction_features(
@@ -94,7 +94,7 @@ class CorrectionDataset:
         fps: float,
         robot_type: str | None,
         use_videos: bool = True,
-        wrench_frame: str = "end_effector",
+        wrench_frame: str = DEFAULT_WRENCH_FRAME,
         sensor_rate_hz: float | None = None,
         episode_info: Callable[[], dict[str, Any]] = dict,
     ) -> CorrectionDataset:
@@ -137,12 +137,11 @@ class CorrectionDataset:
     def add_frame(self, frame: Mapping[str, Any]) -> None:
         """One DAgger frame; a non-finite wrench (a sensor dropout) is stored as no force, has_force = 0."""
         state, wrench = self.split.split(np.asarray(frame[OBS_STATE], dtype=np.float32))
-        has_force = bool(np.isfinite(wrench).all())
-        out = {k: v for k, v in frame.items() if k not in (OBS_STATE, DAGGER_INTERVENTION_KEY)}
+        # LeRobot's DAgger tags its frames under the same key, as a bool.
+        intervention = bool(np.asarray(frame[INTERVENTION]).reshape(-1)[0])
+        out = {k: v for k, v in frame.items() if k not in (OBS_STATE, INTERVENTION)}
         out[OBS_STATE] = state
-        out[WRENCH_KEY] = wrench if has_force else np.zeros(WRENCH_DIM, np.float32)
-        out[HAS_FORCE_KEY] = np.array([float(has_force)], np.float32)
-        out[INTERVENTION_KEY] = np.asarray(frame[DAGGER_INTERVENTION_KEY], np.float32).reshape(1)
+        out.update(force_fields(wrench, has_force=bool(np.isfinite(wrench).all()), intervention=intervention))
         self.recorder.add_frame(out)
 
     def save_episode(self) -> None:

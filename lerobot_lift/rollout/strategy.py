@@ -36,11 +36,11 @@ from lerobot.teleoperators.utils import TeleopEvents
 from lerobot.utils.constants import OBS_STATE
 from lerobot.utils.cycle_timer import CycleTimer
 
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, WRENCH_NAMES
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.swap import swap_in_place
 from lerobot_lift.policy.modeling_lift import LIFTPolicy
 from lerobot_lift.policy.processor_lift import (
-    DEFAULT_WRENCH_NAMES,
     LIFTWrenchFromStateStep,
     insert_wrench_from_state,
 )
@@ -72,9 +72,9 @@ class LIFTDAggerStrategyConfig(DAggerStrategyConfig):
     online_repo_id: str = "local/lift_online"
     use_videos: bool = True
     # The robot's force/torque observation features, in LIFT's order fx fy fz tx ty tz.
-    wrench_names: list[str] = field(default_factory=lambda: list(DEFAULT_WRENCH_NAMES))
+    wrench_names: list[str] = field(default_factory=lambda: list(WRENCH_NAMES))
     # Recorded in D_f's wrench feature: the frame the wrench is expressed in, the raw sensor rate.
-    wrench_frame: str = "end_effector"
+    wrench_frame: str = DEFAULT_WRENCH_FRAME
     sensor_rate_hz: float | None = None
     # The checkpoint channel a learner publishes to (lerobot_lift.online.checkpoints); None: never swap.
     channel_root: str | None = None
@@ -89,11 +89,11 @@ class LIFTDAggerStrategyConfig(DAggerStrategyConfig):
                 "lift_dagger records corrections only (D_f, as the paper's DAgger); record_autonomous=true is "
                 "LeRobot's --strategy.type=dagger"
             )
-        if len(self.wrench_names) != len(DEFAULT_WRENCH_NAMES) or len(set(self.wrench_names)) != len(
+        if len(self.wrench_names) != len(WRENCH_NAMES) or len(set(self.wrench_names)) != len(
             self.wrench_names
         ):
             raise ValueError(
-                f"wrench_names must be {len(DEFAULT_WRENCH_NAMES)} distinct feature names in fx fy fz tx ty tz "
+                f"wrench_names must be {len(WRENCH_NAMES)} distinct feature names in fx fy fz tx ty tz "
                 f"order, got {self.wrench_names}"
             )
 

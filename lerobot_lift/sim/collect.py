@@ -26,12 +26,12 @@ from lerobot.configs.video import RGBEncoderConfig
 from lerobot.utils.utils import init_logging
 from tqdm import tqdm
 
-from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, EMBODIMENTS, STATE_DIM, STATE_NAMES
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME
+from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, EMBODIMENTS, ROBOT_TYPE, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS, make_env
 from lerobot_lift.sim.tasks import TASKS
 
 logger = logging.getLogger(__name__)
-ROBOT_TYPE = "lift_sim"
 MIN_AV1_SIZE = 32  # SVT-AV1 (LeRobot's default codec) cannot encode smaller frames
 
 
@@ -101,7 +101,7 @@ def _open_recorder(cfg: CollectConfig):
         fps=10,
         features=features,
         robot_type=ROBOT_TYPE,
-        wrench_frame="end_effector",
+        wrench_frame=DEFAULT_WRENCH_FRAME,
         # The control-rate wrench averages the physics-rate (500 Hz) sensor stream; none for the handheld.
         sensor_rate_hz=1.0 / TASKS[cfg.task].timestep if cfg.embodiment == "robot" else None,
         video_encoder=encoder,
@@ -110,6 +110,7 @@ def _open_recorder(cfg: CollectConfig):
 
 def collect(cfg: CollectConfig) -> dict[str, float]:
     """Record ``cfg.num_episodes`` expert episodes; return a summary (episodes saved, success rate, mean score)."""
+    from lerobot_lift.data.frames import dataset_frame
     from lerobot_lift.sim.experts import make_expert
 
     env = make_env(
@@ -126,8 +127,8 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
     )
     expert = make_expert(cfg.task)
     rec = _open_recorder(cfg)
-    has_force = np.array([1.0 if cfg.embodiment == "robot" else 0.0], dtype=np.float32)
-    no_intervention = np.zeros(1, dtype=np.float32)
+    # The handheld device has no force sensor: its frames store the zero placeholder, has_force = 0.
+    has_force = cfg.embodiment == "robot"
     task_text = env.unwrapped.task_description
     scores, successes, saved = [], [], 0
     bar = tqdm(range(cfg.num_episodes), desc=f"lift-collect {cfg.task} ({cfg.embodiment})", unit="ep")
@@ -137,18 +138,7 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
             expert.reset()
             while True:
                 action = expert.act(env)
-                frame = {f"observation.images.{cam}": img for cam, img in obs["pixels"].items()}
-                frame.update(
-                    {
-                        "observation.state": obs["agent_pos"],
-                        "observation.wrench": obs["wrench"],  # zeros from the handheld device
-                        "action": action,
-                        "has_force": has_force,
-                        "intervention": no_intervention,
-                        "task": task_text,
-                    }
-                )
-                rec.add_frame(frame)
+                rec.add_frame(dataset_frame(obs, action, task_text, has_force=has_force, intervention=False))
                 obs, _, terminated, truncated, info = env.step(action)
                 if terminated or truncated:
                     break

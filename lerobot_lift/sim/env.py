@@ -11,34 +11,16 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from lerobot_lift.keys import ENV_AGENT_POS, ENV_PIXELS, ENV_WRENCH, ENV_WRENCH_STREAM
 from lerobot_lift.sim.ft_sensor import WristFTSensor
-from lerobot_lift.sim.layout import (
-    ACTION_DIM,
-    ACTION_NAMES,
-    CAMERAS,
-    OBS_TYPES,
-    STATE_DIM,
-    STATE_NAMES,
-    WRENCH_NAMES,
-)
+from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, OBS_TYPES
 from lerobot_lift.sim.mjcf import to_string
 from lerobot_lift.sim.robot import EMBODIMENTS, ActionScaling, Robot, add_robot
 from lerobot_lift.sim.scene import CONTROL_HZ, ShiftFlags, new_scene
 from lerobot_lift.sim.tasks import TASKS, LiftTask
 from lerobot_lift.sim.tasks.base import Sim
 
-# The layout names are re-exported: callers use `lerobot_lift.sim.env.ACTION_NAMES` etc.
-__all__ = [
-    "ACTION_DIM",
-    "ACTION_NAMES",
-    "CAMERAS",
-    "OBS_TYPES",
-    "STATE_DIM",
-    "STATE_NAMES",
-    "WRENCH_NAMES",
-    "LiftEnv",
-    "validate_action",
-]
+__all__ = ["LiftEnv", "validate_action"]
 
 WRENCH_RANGE = (500.0, 50.0)  # N, N m: the simulated sensor saturates here, like a real one
 _LIMIT = np.repeat(WRENCH_RANGE, 3)
@@ -146,14 +128,14 @@ class LiftEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
         obs: dict[str, spaces.Space] = {}
         if obs_type == "pixels_agent_pos":
-            obs["pixels"] = spaces.Dict(
+            obs[ENV_PIXELS] = spaces.Dict(
                 {cam: spaces.Box(0, 255, shape=(*self.image_hw, 3), dtype=np.uint8) for cam in cameras}
             )
-        obs["agent_pos"] = spaces.Box(*self.robot.state_bounds(), dtype=np.float32)
+        obs[ENV_AGENT_POS] = spaces.Box(*self.robot.state_bounds(), dtype=np.float32)
         limit = np.array([WRENCH_RANGE[0]] * 3 + [WRENCH_RANGE[1]] * 3, dtype=np.float32)
-        obs["wrench"] = spaces.Box(-limit, limit, dtype=np.float32)
+        obs[ENV_WRENCH] = spaces.Box(-limit, limit, dtype=np.float32)
         if self.wrench_stream:
-            obs["wrench_stream"] = spaces.Box(
+            obs[ENV_WRENCH_STREAM] = spaces.Box(
                 np.tile(-limit, (self.n_substeps, 1)), np.tile(limit, (self.n_substeps, 1)), dtype=np.float32
             )
         self.observation_space = spaces.Dict(obs)
@@ -276,11 +258,11 @@ class LiftEnv(gym.Env):
     def _observation(self) -> dict[str, Any]:
         obs: dict[str, Any] = {}
         if self.obs_type == "pixels_agent_pos":
-            obs["pixels"] = {cam: self._render(cam, self.image_hw) for cam in self.cameras}
-        obs["agent_pos"] = self.robot.agent_pos()
-        obs["wrench"] = self._obs_wrench.copy()
+            obs[ENV_PIXELS] = {cam: self._render(cam, self.image_hw) for cam in self.cameras}
+        obs[ENV_AGENT_POS] = self.robot.agent_pos()
+        obs[ENV_WRENCH] = self._obs_wrench.copy()
         if self.wrench_stream:  # at reset: the one instantaneous sample, repeated
-            obs["wrench_stream"] = self._stream.copy()
+            obs[ENV_WRENCH_STREAM] = self._stream.copy()
         return obs
 
     def _render(self, camera: str, hw: tuple[int, int]) -> np.ndarray:

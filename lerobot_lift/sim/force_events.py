@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lift.keys import ENV_PIXELS, ENV_WRENCH
 from lerobot_lift.sim.env import LiftEnv
 
 IMAGE_SIZE = 96
@@ -141,8 +142,8 @@ def record_pair(task: str, seed: int = 0, max_steps: int = 200) -> ForcePair:
 
 
 def _append(run: Run, env: LiftEnv, obs: dict) -> None:
-    run.force.append(np.asarray(obs["wrench"][:3], float))
-    run.images.append(obs["pixels"]["wrist"])
+    run.force.append(np.asarray(obs[ENV_WRENCH][:3], float))
+    run.images.append(obs[ENV_PIXELS]["wrist"])
     run.contact.append(env.lift_task.hand_contact_force())
 
 

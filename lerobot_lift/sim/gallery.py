@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_lift.keys import ENV_PIXELS
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.layout import EMBODIMENTS
 from lerobot_lift.sim.registration import TASK_NAMES
@@ -24,7 +25,7 @@ def embodiment_views(size: int = 96, seed: int = 0) -> dict[str, dict[str, np.nd
         for embodiment in EMBODIMENTS:
             env = LiftEnv(task, image_size=size, embodiment=embodiment)
             obs, _ = env.reset(seed=seed)
-            views[task][embodiment] = obs["pixels"]["wrist"]
+            views[task][embodiment] = obs[ENV_PIXELS]["wrist"]
             env.close()
     return views
 

@@ -1,15 +1,16 @@
 """Layout of the env's actions and observations, shared by the env, the LeRobot config and the collector.
 
-Kept free of MuJoCo imports so that registering the LeRobot env type stays cheap.
+Kept free of MuJoCo imports so that registering the LeRobot env type stays cheap. The wrench's names are
+:data:`lerobot_lift.keys.WRENCH_NAMES`, as in the datasets.
 """
 
 ACTION_NAMES = ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
 STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening")
-WRENCH_NAMES = ("fx", "fy", "fz", "tx", "ty", "tz")
 ACTION_DIM = len(ACTION_NAMES)
 STATE_DIM = len(STATE_NAMES)
 CAMERAS = ("wrist", "front")
 OBS_TYPES = ("pixels_agent_pos", "state")
+ROBOT_TYPE = "lift_sim"  # the datasets' robot_type
 EMBODIMENTS = (
     "robot",
     "handheld",

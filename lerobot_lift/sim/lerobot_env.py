@@ -5,7 +5,7 @@ observations map ``pixels/<cam>`` to ``observation.images.<cam>``, ``agent_pos``
 and any other array key to ``observation.<key>``, so ``wrench`` reaches the policy batch as
 ``observation.wrench`` (float32, (n_envs, 6)) with no env processor. The settings name the state and
 action components; LeRobot 0.7's env descriptor names no other observation's (the wrench's are
-``WRENCH_NAMES``, as in the datasets).
+``lerobot_lift.keys.WRENCH_NAMES``, as in the datasets).
 
 The env's reward is the increment of the graded score, so in ``lerobot-eval``'s ``eval_info.json`` the
 ``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate.
@@ -21,11 +21,24 @@ from lerobot.envs.configs import EnvConfig, _gym_settings
 from lerobot.sim.integrations.utils import parse_camera_names
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, EMBODIMENTS, STATE_DIM, STATE_NAMES
+from lerobot_lift.keys import (
+    ENV_AGENT_POS,
+    ENV_WRENCH,
+    ENV_WRENCH_STREAM,
+    OBS_WRENCH,
+    OBS_WRENCH_STREAM,
+    WRENCH_DIM,
+)
+from lerobot_lift.sim.layout import (
+    ACTION_DIM,
+    ACTION_NAMES,
+    CAMERAS,
+    EMBODIMENTS,
+    ROBOT_TYPE,
+    STATE_DIM,
+    STATE_NAMES,
+)
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS
-
-OBS_WRENCH = "observation.wrench"
-ROBOT_TYPE = "lift_sim"  # as the collector records it
 
 
 @EnvConfig.register_subclass("lift")
@@ -57,7 +70,7 @@ class LiftEnvConfig(EnvConfig):
         default_factory=lambda: {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,))}
     )
     features_map: dict[str, str] = field(
-        default_factory=lambda: {ACTION: ACTION, "agent_pos": OBS_STATE, "wrench": OBS_WRENCH}
+        default_factory=lambda: {ACTION: ACTION, ENV_AGENT_POS: OBS_STATE, ENV_WRENCH: OBS_WRENCH}
     )
 
     def __post_init__(self) -> None:
@@ -83,11 +96,11 @@ class LiftEnvConfig(EnvConfig):
             raise ValueError(
                 f"Unsupported obs_type {self.obs_type!r}; expected 'pixels_agent_pos' or 'state'."
             )
-        self.features["agent_pos"] = PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))
-        self.features["wrench"] = PolicyFeature(type=FeatureType.STATE, shape=(6,))
+        self.features[ENV_AGENT_POS] = PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))
+        self.features[ENV_WRENCH] = PolicyFeature(type=FeatureType.STATE, shape=(WRENCH_DIM,))
         if self.wrench_stream:
-            self.features["wrench_stream"] = PolicyFeature(type=FeatureType.STATE, shape=(50, 6))
-            self.features_map["wrench_stream"] = "observation.wrench_stream"
+            self.features[ENV_WRENCH_STREAM] = PolicyFeature(type=FeatureType.STATE, shape=(50, WRENCH_DIM))
+            self.features_map[ENV_WRENCH_STREAM] = OBS_WRENCH_STREAM
 
     @property
     def package_name(self) -> str:

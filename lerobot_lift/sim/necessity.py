@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lerobot_lift.keys import ENV_AGENT_POS
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.registration import TASK_NAMES
 from lerobot_lift.sim.robot import MAX_OPENING
@@ -57,7 +58,7 @@ class StateOnlyPolicy:
         raise NotImplementedError
 
     def act(self, obs: dict) -> np.ndarray | None:
-        pos = np.asarray(obs["agent_pos"][:3], float)
+        pos = np.asarray(obs[ENV_AGENT_POS][:3], float)
         if self.plan is None:
             self.plan = self.waypoints(pos)
         self.steps += 1
