@@ -52,7 +52,7 @@ def depth_variants(layers: int | None) -> dict[str, Any]:
     """pi0.5's real widths; with ``layers``, both transformers cut to that depth (stated in the output)."""
     if layers is None:
         return {"paligemma_variant": "gemma_2b", "action_expert_variant": "gemma_300m"}
-    from lerobot_lift.policy import variants
+    from lerobot_lift.compat import variants
 
     vlm = {
         "width": 2048,

@@ -19,9 +19,8 @@ from lerobot.scripts import lerobot_train
 
 import lerobot_lift
 from lerobot_lift import compat
-from lerobot_lift.compat import datasets, pi05, train_loop
+from lerobot_lift.compat import datasets, pi05, train_loop, variants
 from lerobot_lift.keys import LIFT_BATCH_KEYS
-from lerobot_lift.policy import variants
 
 
 def params(fn) -> list[str]:

@@ -13,8 +13,8 @@ from lerobot.policies.pi05 import PI05Policy, modeling_pi05
 from safetensors.torch import load_file, save_file
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
+from lerobot_lift.compat import variants
 from lerobot_lift.compat.datasets import resolve_delta_timestamps
-from lerobot_lift.policy import variants
 from lerobot_lift.policy.grafting import CheckpointKeyError
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME, TokenizerUnavailableError, load_tokenizer

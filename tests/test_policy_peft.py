@@ -16,7 +16,7 @@ from lerobot.policies.pi05 import PI05Policy
 from lift_test_utils import make_force_dataset, run_cli
 
 from lerobot_lift import LIFTPolicy
-from lerobot_lift.policy import variants
+from lerobot_lift.compat import variants
 from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 

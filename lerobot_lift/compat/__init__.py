@@ -5,7 +5,8 @@ LeRobot has no extension point yet for what these do, so each module here replac
 
 - :mod:`~lerobot_lift.compat.processor`: per-sample batch keys survive the processor pipelines;
 - :mod:`~lerobot_lift.compat.datasets`: per-key frame offsets (the wrench chunk without H images);
-- :mod:`~lerobot_lift.compat.pi05`: pi0.5 builds and accepts the extra model sizes (``dummy``, custom);
+- :mod:`~lerobot_lift.compat.pi05`: pi0.5 builds and accepts the extra model sizes of
+  :mod:`~lerobot_lift.compat.variants` (``dummy``, custom);
 - :mod:`~lerobot_lift.compat.train_loop`: the names ``lift-train`` swaps in ``lerobot_train`` for one
   run, and the learner's checkpoint publisher (scoped, not installed here).
 

@@ -1,4 +1,4 @@
-"""LeRobot's pi0.5 with the extra model sizes of :mod:`lerobot_lift.policy.variants`.
+"""LeRobot's pi0.5 with the extra model sizes of :mod:`lerobot_lift.compat.variants`.
 
 ``PI05Config.__post_init__`` accepts only ``gemma_2b`` / ``gemma_300m``, ``modeling_pi05.get_gemma_config``
 knows only those, and ``PaliGemmaWithExpertModel`` builds a full SigLIP tower and a 257k vocabulary
@@ -13,7 +13,7 @@ from lerobot.policies.pi05 import modeling_pi05
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.pi_gemma import PaliGemmaForConditionalGenerationWithPiGemma, PiGemmaForCausalLM
 
-from lerobot_lift.policy import variants
+from lerobot_lift.compat import variants
 
 LEROBOT_PI05_POST_INIT = getattr(PI05Config.__post_init__, "__wrapped__", PI05Config.__post_init__)
 

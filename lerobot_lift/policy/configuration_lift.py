@@ -8,8 +8,8 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 
+from lerobot_lift.compat import variants
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
-from lerobot_lift.policy import variants
 
 FORCE_MODES = ("reactive", "single_frame", "none")
 REACTIVE_NOISE_MODES = ("independent", "shared")

@@ -23,7 +23,7 @@ from lerobot.policies.utils import rename_legacy_vision_model_keys
 from safetensors.torch import load_file
 from torch import Tensor
 
-from lerobot_lift.policy import variants
+from lerobot_lift.compat import variants
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 
 SAFETENSORS_FILE = "model.safetensors"
