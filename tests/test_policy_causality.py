@@ -74,7 +74,7 @@ def test_last_reactive_action_reads_no_base_token(policy, inputs):
     policy.config.refresh = "incremental"
     policy.reset()
     runtime = policy.runtime
-    runtime.policy._draw_noise = lambda bsz, device, n, r: (noise, rnoise)
+    runtime.policy.draw_noise = lambda bsz, device, n, r: (noise, rnoise)
     try:
         for i in range(H - 1):
             runtime.step(dict(batch, **{"observation.wrench": batch["observation.wrench"][:, i]}))
@@ -83,7 +83,7 @@ def test_last_reactive_action_reads_no_base_token(policy, inputs):
         state.base_v.fill_(float("nan"))
         last = runtime.step(dict(batch, **{"observation.wrench": batch["observation.wrench"][:, H - 1]}))
     finally:
-        del runtime.policy._draw_noise
+        del runtime.policy.draw_noise
         policy.reset()
     expected = policy.predict_action_chunk(batch, noise=noise, reactive_noise=rnoise)[:, -1]
     assert torch.isfinite(last).all()

@@ -17,7 +17,7 @@ from lift_test_utils import make_force_dataset, run_cli
 
 from lerobot_lift import LIFTPolicy
 from lerobot_lift.compat import variants
-from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
+from lerobot_lift.policy.grafting import LIFT_ONLY_PREFIXES
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 
 RANK = 4

@@ -24,7 +24,7 @@ def _fix_noise(monkeypatch, policy, noise, rnoise):
     def draw(bsz, device, n, r):
         return noise[:bsz].clone(), rnoise[:bsz].clone()
 
-    monkeypatch.setattr(policy, "_draw_noise", draw)
+    monkeypatch.setattr(policy, "draw_noise", draw)
 
 
 def _rollout(policy, batch, wrench, steps=H):
@@ -162,7 +162,7 @@ def test_batched_envs_with_different_phases_keep_separate_state(setup):
     wrench = torch.randn(2, 2 * H, 6, generator=torch.Generator().manual_seed(2))
 
     def single(env, frames, noise_row):
-        policy._draw_noise = lambda bsz, dev, n, r: (
+        policy.draw_noise = lambda bsz, dev, n, r: (
             noise[noise_row : noise_row + 1].clone(),
             rnoise[noise_row : noise_row + 1].clone(),
         )
@@ -180,7 +180,7 @@ def test_batched_envs_with_different_phases_keep_separate_state(setup):
     env1_fresh = single(1, range(4, 14), 1)  # env 1's second episode, starting at frame 4
 
     # Batched: env 1 resets after 4 steps, mid-chunk; env 0 runs on into its second chunk.
-    policy._draw_noise = lambda bsz, dev, n, r: (
+    policy.draw_noise = lambda bsz, dev, n, r: (
         (noise[:bsz].clone(), rnoise[:bsz].clone())
         if bsz == 2
         else (

@@ -1,8 +1,8 @@
-"""A process-local feed of per-source training losses, from the policy to the adaptive sampler.
+"""A process-local feed of per-source training losses, from the training loop to the adaptive sampler.
 
-The policy (or the ``lift-train`` hook, from the policy's output dict) publishes ``loss_offline`` /
-``loss_online`` once per learner step; the adaptive sampler subscribes. Decoupling the two keeps the
-policy free of any reference to the data loader, and lets any policy that reports these keys drive it.
+The ``lift-train`` hook publishes ``loss_offline`` / ``loss_online`` once per learner step, from the
+policy's output dict (averaged over ranks); the adaptive sampler subscribes. The policy only reports the
+losses: any policy whose output dict has these keys drives the sampler, and none knows the data loader.
 """
 
 from __future__ import annotations

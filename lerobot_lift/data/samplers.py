@@ -74,9 +74,9 @@ class SourceLossWindows:
     """Sliding-window means of ``loss_offline`` / ``loss_online`` over the last ``window`` steps.
 
     Losses published during a step are held as pending and committed as one step when the next batch
-    is drawn, so a step counts once however many times it is published (the policy's ``update()`` and
-    the training hook may both publish). A step that reports only one source leaves a gap in the other
-    source's window; each mean is over the values present in the last ``window`` steps.
+    is drawn (a second publication in the same step replaces the first). A step that reports only one
+    source leaves a gap in the other source's window; each mean is over the values present in the last
+    ``window`` steps.
     """
 
     def __init__(self, window: int = 200):

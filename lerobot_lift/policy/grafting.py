@@ -27,6 +27,12 @@ from lerobot_lift.compat import variants
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 
 SAFETENSORS_FILE = "model.safetensors"
+# Prefixes of the parameters LIFT adds on top of pi0.5: absent from a pi0.5 checkpoint being grafted.
+LIFT_ONLY_PREFIXES: tuple[str, ...] = (
+    "model.paligemma_with_expert.reactive_expert.",
+    "model.reactive_",
+    "model.force_",
+)
 # LIFT's paper defaults, kept when grafting unless passed as overrides (pi0.5's own defaults differ).
 LIFT_OWNED_FIELDS = ("chunk_size", "n_action_steps", "optimizer_lr", "optimizer_weight_decay")
 
@@ -120,8 +126,6 @@ def pi05_keys(policy, state_dict: Mapping[str, Tensor]) -> dict[str, Tensor]:
 
 def load_pi05_weights(policy, state_dict: Mapping[str, Tensor]) -> None:
     """Load every pi0.5 weight into a LIFT policy, then copy the base expert into the reactive one."""
-    from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
-
     load_state_dict_strict(policy, pi05_keys(policy, state_dict), ignore_missing_prefixes=LIFT_ONLY_PREFIXES)
     if policy.config.uses_force:
         policy.model.copy_base_to_reactive()
@@ -177,8 +181,6 @@ def load_weights(policy, saved: PreTrainedConfig, weights: Mapping[str, Tensor])
         load_pi05_weights(policy, weights)
     elif policy.config.force_mode == "none" and saved.force_mode != "none":
         # A vision-only run from a LIFT checkpoint: its pi0.5 part, without the reactive modules.
-        from lerobot_lift.policy.modeling_lift import LIFT_ONLY_PREFIXES
-
         logging.info("force_mode='none': the checkpoint's reactive expert and force path are not loaded")
         load_state_dict_strict(policy, weights, ignore_unexpected_prefixes=LIFT_ONLY_PREFIXES)
     elif policy.config.uses_force and saved.force_mode == "none":

@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from lerobot.policies.chunk import ChunkPolicySpec
 from lerobot.policies.common.vla_utils import (
     create_sinusoidal_pos_embedding,
@@ -29,44 +27,24 @@ from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch, _reduce
 from lerobot.policies.pi_gemma import PiGemmaForCausalLM
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 from torch import Tensor, nn
+from torch.nn.functional import mse_loss, silu
 
-from lerobot_lift.policy import masks as M
+from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask
+from lerobot_lift.policy.grafting import LIFT_ONLY_PREFIXES, graft, load_pretrained
 from lerobot_lift.policy.inputs import force_inputs, source_ids
-from lerobot_lift.policy.streams import KV, TimeCondition, joint_forward, rotary
-
-# Prefixes of the parameters LIFT adds on top of pi0.5.
-LIFT_ONLY_PREFIXES: tuple[str, ...] = (
-    "model.paligemma_with_expert.reactive_expert.",
-    "model.reactive_",
-    "model.force_",
+from lerobot_lift.policy.masks import suffix_mask, suffix_positions, training_mask
+from lerobot_lift.policy.runtime import ReactiveRuntime
+from lerobot_lift.policy.streams import (
+    KV,
+    ForceMemory,
+    PrefixCache,
+    TimeCondition,
+    euler_times,
+    joint_forward,
+    rotary,
 )
-
-
-def euler_times(num_steps: int) -> list[float]:
-    """Flow times visited by pi0.5's Euler sampler (``euler_integrate``): 1, 1 + dt, ..., dt = -1/N."""
-    dt = -1.0 / num_steps
-    return [1.0 + step * dt for step in range(num_steps)]
-
-
-@dataclass
-class PrefixCache:
-    """The vision-language prefix, computed once per chunk: per-layer keys/values and its pad mask."""
-
-    kvs: list[KV]
-    pad: Tensor  # (B, P) bool
-
-    def select(self, index: Tensor) -> PrefixCache:
-        return PrefixCache([(k[index], v[index]) for k, v in self.kvs], self.pad[index])
-
-
-@dataclass
-class ForceMemory:
-    """Encoded force tokens (B, M, W) and which of them each reactive token may read (B, H, M)."""
-
-    memory: Tensor
-    allowed: Tensor
 
 
 class LIFTPytorch(PI05Pytorch):
@@ -77,13 +55,13 @@ class LIFTPytorch(PI05Pytorch):
         self.config = config
         if not config.uses_force:
             return
-        pwe = self.paligemma_with_expert
+        backbone = self.paligemma_with_expert
         width = self.action_in_proj.out_features
-        expert_cfg = copy.deepcopy(pwe.gemma_expert.config)
+        expert_cfg = copy.deepcopy(backbone.gemma_expert.config)
         expert_cfg.vocab_size = 1  # the expert's LM head is never used; keep the copy's tiny
-        pwe.reactive_expert = PiGemmaForCausalLM(config=expert_cfg)
-        pwe.reactive_expert.model.embed_tokens = None
-        pwe.reactive_expert.lm_head.requires_grad_(False)
+        backbone.reactive_expert = PiGemmaForCausalLM(config=expert_cfg)
+        backbone.reactive_expert.model.embed_tokens = None
+        backbone.reactive_expert.lm_head.requires_grad_(False)
         self.reactive_action_in_proj = nn.Linear(config.max_action_dim, width)
         self.reactive_action_out_proj = nn.Linear(width, config.max_action_dim)
         self.reactive_time_mlp_in = nn.Linear(width, width)
@@ -91,20 +69,22 @@ class LIFTPytorch(PI05Pytorch):
         self.force_encoder = ForceEncoder(config.force_dim, config.resolved_force_hidden_dim, width)
         self.force_cross_attn = nn.ModuleDict(
             {
-                str(layer): ForceCrossAttention(width, width, pwe.gemma_expert.config.num_attention_heads)
+                str(layer): ForceCrossAttention(
+                    width, width, backbone.gemma_expert.config.num_attention_heads
+                )
                 for layer in config.cross_attn_layer_indices()
             }
         )
         # pi0.5's mixed-precision rule (bf16 weights, fp32 norms) now covers the reactive expert too.
-        pwe.to_bfloat16_for_selected_params(config.dtype)
+        backbone.to_bfloat16_for_selected_params(config.dtype)
         self.copy_base_to_reactive()
 
     # ----- initialisation ---------------------------------------------------------------------------
     @torch.no_grad()
     def copy_base_to_reactive(self) -> None:
         """Copy the base expert, its action in/out projections and adaRMS time MLP into the reactive ones."""
-        pwe = self.paligemma_with_expert
-        pwe.reactive_expert.model.load_state_dict(pwe.gemma_expert.model.state_dict())
+        backbone = self.paligemma_with_expert
+        backbone.reactive_expert.model.load_state_dict(backbone.gemma_expert.model.state_dict())
         for name in ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out"):
             getattr(self, f"reactive_{name}").load_state_dict(getattr(self, name).state_dict())
 
@@ -122,7 +102,7 @@ class LIFTPytorch(PI05Pytorch):
             max_period=self.config.max_period,
             device=timestep.device,
         ).type(dtype=timestep.dtype)
-        return F.silu(self.reactive_time_mlp_out(F.silu(self.reactive_time_mlp_in(time_emb))))
+        return silu(self.reactive_time_mlp_out(silu(self.reactive_time_mlp_in(time_emb))))
 
     def reactive_condition(self, time: float, device: torch.device) -> TimeCondition:
         """The reactive stream's condition at one denoising time, memoising its adaRMS modulations."""
@@ -207,19 +187,17 @@ class LIFTPytorch(PI05Pytorch):
                 x.to(torch.bfloat16) for x in (prefix_embs, base_embs, react_embs)
             )
 
-        mask, position_ids = M.training_mask(
-            prefix_pad, prefix_att, base_pad, base_att, self.config.chunk_size
-        )
-        pwe = self.paligemma_with_expert
-        cos, sin = rotary(pwe.paligemma.model.language_model.rotary_emb, position_ids, prefix_embs.dtype)
-        depth = len(pwe.gemma_expert.model.layers)
+        mask, position_ids = training_mask(prefix_pad, prefix_att, base_pad, base_att, self.config.chunk_size)
+        backbone = self.paligemma_with_expert
+        cos, sin = rotary(backbone.paligemma.model.language_model.rotary_emb, position_ids, prefix_embs.dtype)
+        depth = len(backbone.gemma_expert.model.layers)
         outs, _ = joint_forward(
             [
-                pwe.paligemma.model.language_model.layers,
-                pwe.gemma_expert.model.layers,
-                pwe.reactive_expert.model.layers,
+                backbone.paligemma.model.language_model.layers,
+                backbone.gemma_expert.model.layers,
+                backbone.reactive_expert.model.layers,
             ],
-            [None, pwe.gemma_expert.model.norm, pwe.reactive_expert.model.norm],
+            [None, backbone.gemma_expert.model.norm, backbone.reactive_expert.model.norm],
             [prefix_embs, base_embs, react_embs],
             [None, base_cond, react_cond],
             cos,
@@ -230,7 +208,7 @@ class LIFTPytorch(PI05Pytorch):
         )
         v_t = self.action_out_proj(outs[1].to(torch.float32))
         vr_t = self.reactive_action_out_proj(outs[2].to(torch.float32))
-        return F.mse_loss(u_t, v_t, reduction="none"), F.mse_loss(ur_t, vr_t, reduction="none")
+        return mse_loss(u_t, v_t, reduction="none"), mse_loss(ur_t, vr_t, reduction="none")
 
     # ----- inference ----------------------------------------------------------------------------------
     @torch.no_grad()
@@ -262,16 +240,16 @@ class LIFTPytorch(PI05Pytorch):
         bsz, horizon = x_t.shape[:2]
         t = torch.full((bsz,), time, dtype=torch.float32, device=x_t.device)
         embs, _, _, cond = self.embed_suffix(x_t, t)
-        pwe = self.paligemma_with_expert
-        cos, sin = self._suffix_rotary(M.suffix_positions(prefix.pad, horizon, with_reactive=False))
+        backbone = self.paligemma_with_expert
+        cos, sin = self._suffix_rotary(suffix_positions(prefix.pad, horizon, with_reactive=False))
         outs, kvs = joint_forward(
-            [pwe.gemma_expert.model.layers],
-            [pwe.gemma_expert.model.norm],
+            [backbone.gemma_expert.model.layers],
+            [backbone.gemma_expert.model.norm],
             [embs.to(self._expert_dtype())],
             [cond],
             cos,
             sin,
-            prepare_attention_masks_4d(M.suffix_mask(prefix.pad, horizon, with_reactive=False)),
+            prepare_attention_masks_4d(suffix_mask(prefix.pad, horizon, with_reactive=False)),
             past_kvs=prefix.kvs,
             collect_kv=collect_kv,
         )
@@ -286,18 +264,18 @@ class LIFTPytorch(PI05Pytorch):
         t = torch.full((bsz,), time, dtype=torch.float32, device=x_t.device)
         base_embs, _, _, base_cond = self.embed_suffix(x_t, t)
         react_embs, react_cond = self.embed_reactive_suffix(xr_t, t)
-        pwe = self.paligemma_with_expert
+        backbone = self.paligemma_with_expert
         dtype = self._expert_dtype()
-        cos, sin = self._suffix_rotary(M.suffix_positions(prefix.pad, horizon))
-        depth = len(pwe.gemma_expert.model.layers)
+        cos, sin = self._suffix_rotary(suffix_positions(prefix.pad, horizon))
+        depth = len(backbone.gemma_expert.model.layers)
         outs, _ = joint_forward(
-            [pwe.gemma_expert.model.layers, pwe.reactive_expert.model.layers],
-            [pwe.gemma_expert.model.norm, pwe.reactive_expert.model.norm],
+            [backbone.gemma_expert.model.layers, backbone.reactive_expert.model.layers],
+            [backbone.gemma_expert.model.norm, backbone.reactive_expert.model.norm],
             [base_embs.to(dtype), react_embs.to(dtype)],
             [base_cond, react_cond],
             cos,
             sin,
-            prepare_attention_masks_4d(M.suffix_mask(prefix.pad, horizon)),
+            prepare_attention_masks_4d(suffix_mask(prefix.pad, horizon)),
             past_kvs=prefix.kvs,
             crosses=[[None] * depth, self.reactive_crosses(memory)],
         )
@@ -326,7 +304,7 @@ class LIFTPytorch(PI05Pytorch):
         """
         bsz = x_tok.shape[0]
         embs = self.reactive_action_in_proj(x_tok)
-        pwe = self.paligemma_with_expert
+        backbone = self.paligemma_with_expert
         offsets = torch.sum(prefix.pad, dim=-1)[:, None]
         cos, sin = self._suffix_rotary(offsets + index)
         past = [
@@ -339,8 +317,8 @@ class LIFTPytorch(PI05Pytorch):
         n_visible = past[0][0].shape[2] - prefix.pad.shape[1] + 1
         mask = torch.cat([prefix.pad, prefix.pad.new_ones(bsz, n_visible)], dim=1)[:, None, :]
         outs, kvs = joint_forward(
-            [pwe.reactive_expert.model.layers],
-            [pwe.reactive_expert.model.norm],
+            [backbone.reactive_expert.model.layers],
+            [backbone.reactive_expert.model.norm],
             [embs.to(self._expert_dtype())],
             [condition],
             cos,
@@ -378,11 +356,9 @@ class LIFTPolicy(PI05Policy):
     config_class = LIFTConfig
     name = "lift"
     model_class = LIFTPytorch
-    _runtime = None  # built on first use; a class default so pi0.5's __init__ can call reset()
-
-    def __init__(self, config: LIFTConfig, **kwargs: Any):
-        super().__init__(config, **kwargs)
-        self._last_source_losses: dict[str, float] = {}
+    _runtime: ReactiveRuntime | None = (
+        None  # built on first use; a class default so pi0.5's __init__ can reset()
+    )
 
     # ----- loading ------------------------------------------------------------------------------------
     @classmethod
@@ -390,15 +366,11 @@ class LIFTPolicy(PI05Policy):
         cls, pretrained_name_or_path: str | Path, *, config: LIFTConfig | None = None, **kwargs
     ):
         """Load a ``lift`` checkpoint, or graft a ``pi05`` one; missing or mismatched keys are errors."""
-        from lerobot_lift.policy.grafting import load_pretrained
-
         return load_pretrained(cls, pretrained_name_or_path, config=config, **kwargs)
 
     @classmethod
     def from_pi05(cls, pi05: PI05Policy | str | Path, **config_overrides: Any) -> LIFTPolicy:
         """Graft LIFT onto a pi0.5: an instance, a local checkpoint directory or a hub id."""
-        from lerobot_lift.policy.grafting import graft
-
         return graft(cls, pi05, **config_overrides)
 
     # ----- runtime state --------------------------------------------------------------------------------
@@ -410,11 +382,9 @@ class LIFTPolicy(PI05Policy):
             self._runtime.reset(env_indices)
 
     @property
-    def runtime(self):
+    def runtime(self) -> ReactiveRuntime:
         """The reactive runtime that ``select_action`` steps (force_mode="reactive")."""
         if self._runtime is None:
-            from lerobot_lift.inference.runtime import ReactiveRuntime
-
             self._runtime = ReactiveRuntime(self)
         return self._runtime
 
@@ -451,14 +421,19 @@ class LIFTPolicy(PI05Policy):
         return super().chunk_inference_spec()
 
     # ----- inference ----------------------------------------------------------------------------------
-    def _prefix_inputs(self, batch: dict[str, Tensor]):
+    def prefix_inputs(self, batch: Mapping[str, Any]) -> tuple[list[Tensor], list[Tensor], Tensor, Tensor]:
+        """(images, image masks, prompt tokens, prompt mask): what the vision-language prefix reads."""
         images, img_masks = self._preprocess_images(batch)
         return images, img_masks, batch[OBS_LANGUAGE_TOKENS], batch[OBS_LANGUAGE_ATTENTION_MASK]
 
-    def _unpad(self, actions: Tensor) -> Tensor:
+    def unpad(self, actions: Tensor) -> Tensor:
+        """Actions (..., max_action_dim) cut to the policy's action dimension."""
         return actions[..., : self.config.output_features[ACTION].shape[0]]
 
-    def _draw_noise(self, bsz: int, device, noise: Tensor | None, reactive_noise: Tensor | None):
+    def draw_noise(
+        self, bsz: int, device: torch.device, noise: Tensor | None, reactive_noise: Tensor | None
+    ) -> tuple[Tensor, Tensor]:
+        """Both streams' initial noise; given tensors are kept, the reactive one follows ``reactive_noise``."""
         shape = (bsz, self.config.chunk_size, self.config.max_action_dim)
         if noise is None:
             noise = self.model.sample_noise(shape, device)
@@ -500,13 +475,13 @@ class LIFTPolicy(PI05Policy):
         if not self.config.uses_force:
             if noise is None:
                 return super().predict_action_chunk(batch, **kwargs)
-            return self._unpad(self.model.sample_actions(*self._prefix_inputs(batch), noise=noise, **kwargs))
-        prefix = self.model.encode_prefix(*self._prefix_inputs(batch))
+            return self.unpad(self.model.sample_actions(*self.prefix_inputs(batch), noise=noise, **kwargs))
+        prefix = self.model.encode_prefix(*self.prefix_inputs(batch))
         bsz = prefix.pad.shape[0]
-        noise, reactive_noise = self._draw_noise(bsz, prefix.pad.device, noise, reactive_noise)
+        noise, reactive_noise = self.draw_noise(bsz, prefix.pad.device, noise, reactive_noise)
         memory = self.chunk_force_memory(batch) if stream == "reactive" else None
         base, reactive = self.model.sample_joint(prefix, noise, reactive_noise, memory)
-        return self._unpad(reactive if stream == "reactive" else base)
+        return self.unpad(reactive if stream == "reactive" else base)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
@@ -528,7 +503,7 @@ class LIFTPolicy(PI05Policy):
         """Base-stream plus reactive-stream flow-matching loss, from one forward pass."""
         if reduction not in ("mean", "none"):
             raise ValueError(f"reduction must be 'mean' or 'none', got {reduction!r}")
-        images, img_masks, tokens, masks = self._prefix_inputs(batch)
+        images, img_masks, tokens, masks = self.prefix_inputs(batch)
         actions = self.prepare_action(batch)
         bsz, device = actions.shape[0], actions.device
         if noise is None:
@@ -550,7 +525,7 @@ class LIFTPolicy(PI05Policy):
 
         # As pi0.5: padded action steps past an episode's end (`action_is_pad`) are left out of both
         # streams' losses; "mean" averages over every valid step, "none" over each sample's.
-        base_losses = self._unpad(base_losses)
+        base_losses = self.unpad(base_losses)
         pad = self._action_pad(batch, base_losses)
         valid = base_losses.new_ones(base_losses.shape[:2]) if pad is None else (~pad).to(base_losses.dtype)
         per_dim = (base_losses * valid[..., None]).sum(dim=(0, 1)) / valid.sum().clamp(min=1)
@@ -561,15 +536,12 @@ class LIFTPolicy(PI05Policy):
             "loss_base": mean.item(),
         }
         if react_losses is not None:
-            react_losses = self._unpad(react_losses)
+            react_losses = self.unpad(react_losses)
             react_mean = _reduce_training_rtc_loss(react_losses, pad, reduction="mean")
             loss_dict["loss_reactive"] = react_mean.item()
             per_sample = per_sample + _reduce_training_rtc_loss(react_losses, pad, reduction="none")
             mean = mean + react_mean
         loss_dict.update(self._per_source(batch, per_sample))
-        self._last_source_losses = {
-            k: v for k, v in loss_dict.items() if k in ("loss_offline", "loss_online")
-        }
         if reduction == "none":
             loss_dict["loss"] = per_sample.mean().item()
             return per_sample, loss_dict
@@ -598,20 +570,15 @@ class LIFTPolicy(PI05Policy):
         source = source.to(per_sample.device)
         out: dict[str, float] = {}
         detached = per_sample.detach()
-        for name, value in (("offline", 0), ("online", 1)):
+        for name, loss_key, value in (
+            ("offline", LOSS_OFFLINE, SOURCE_OFFLINE),
+            ("online", LOSS_ONLINE, SOURCE_ONLINE),
+        ):
             sel = source == value
             out[f"n_{name}"] = float(sel.sum().item())
             if sel.any():
-                out[f"loss_{name}"] = detached[sel].mean().item()
+                out[loss_key] = detached[sel].mean().item()
         return out
-
-    def update(self) -> None:
-        """Called by LeRobot after every optimiser step: publish the per-source losses to the samplers."""
-        if not self._last_source_losses:
-            return
-        from lerobot_lift.data.feedback import publish_source_losses
-
-        publish_source_losses(dict(self._last_source_losses))
 
     # ----- PEFT -----------------------------------------------------------------------------------------
     def _get_default_peft_targets(self) -> dict[str, Any]:
@@ -647,7 +614,8 @@ class LIFTPolicy(PI05Policy):
             *(f"model.force_cross_attn.{key}" for key in self.model.force_cross_attn),
         ]
 
-    def get_optim_params(self) -> dict:
+    def get_optim_params(self) -> list[nn.Parameter]:
+        """The trainable parameters (the reactive expert's unused LM head is frozen)."""
         return [p for p in self.parameters() if p.requires_grad]
 
     def num_lift_parameters(self) -> int:

@@ -5,6 +5,9 @@ KV cache. This is the same per-layer computation generalised in one place: N str
 expert, reactive expert), optional cached keys/values in front of the new tokens, the new tokens'
 keys/values returned for caching, and an optional residual hook per stream after self-attention (the
 force cross attention). With two streams and no cache it matches ``compute_layer_complete`` (tested).
+
+It also holds what the model and its reactive runtime exchange (:class:`PrefixCache`,
+:class:`ForceMemory`, :func:`euler_times`), so that the runtime needs nothing of the model's module.
 """
 
 from __future__ import annotations
@@ -18,6 +21,31 @@ from torch import Tensor, nn
 from transformers.models.gemma import modeling_gemma
 
 KV = tuple[Tensor, Tensor]
+
+
+def euler_times(num_steps: int) -> list[float]:
+    """Flow times visited by pi0.5's Euler sampler (``euler_integrate``): 1, 1 + dt, ..., dt = -1/N."""
+    dt = -1.0 / num_steps
+    return [1.0 + step * dt for step in range(num_steps)]
+
+
+@dataclass
+class PrefixCache:
+    """The vision-language prefix, computed once per chunk: per-layer keys/values and its pad mask."""
+
+    kvs: list[KV]
+    pad: Tensor  # (B, P) bool
+
+    def select(self, index: Tensor) -> PrefixCache:
+        return PrefixCache([(k[index], v[index]) for k, v in self.kvs], self.pad[index])
+
+
+@dataclass
+class ForceMemory:
+    """Encoded force tokens (B, M, W) and which of them each reactive token may read (B, H, M)."""
+
+    memory: Tensor
+    allowed: Tensor
 
 
 class TimeCondition:

@@ -15,19 +15,40 @@ periods, a refresh started once frame k has been read yields the action to execu
 ``async`` execution mode does exactly that: at step k it launches the refresh of r_{k+L} in a worker
 thread and executes r_k, launched L steps earlier. Both modes give the same actions (tested); ``sync``
 (the sim, ``lerobot-eval``) simply computes r_i when observation i arrives.
+
+The policy uses this module one way, as LeRobot's pi0.5 uses its RTC processor: the runtime reads the
+policy through :class:`ReactivePolicy` and the types of :mod:`~lerobot_lift.policy.streams`, and never
+imports the model's module.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
+from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs
-from lerobot_lift.policy.modeling_lift import ForceMemory, PrefixCache, euler_times
-from lerobot_lift.policy.streams import TimeCondition
+from lerobot_lift.policy.streams import ForceMemory, PrefixCache, TimeCondition, euler_times
+
+
+class ReactivePolicy(Protocol):
+    """What the runtime needs of :class:`~lerobot_lift.policy.modeling_lift.LIFTPolicy`."""
+
+    config: LIFTConfig
+    model: nn.Module
+
+    def prefix_inputs(self, batch: Mapping[str, Any]) -> tuple[Any, Any, Tensor, Tensor]: ...
+
+    def draw_noise(
+        self, bsz: int, device: torch.device, noise: Tensor | None, reactive_noise: Tensor | None
+    ) -> tuple[Tensor, Tensor]: ...
+
+    def unpad(self, actions: Tensor) -> Tensor: ...
 
 
 @dataclass
@@ -62,7 +83,7 @@ def _batch_subset(batch: dict, idx: Tensor, bsz: int) -> dict:
 class ReactiveRuntime:
     """Steps a :class:`~lerobot_lift.policy.modeling_lift.LIFTPolicy` through its chunks."""
 
-    def __init__(self, policy):
+    def __init__(self, policy: ReactivePolicy):
         self.policy = policy
         self.config = policy.config
         self.model = policy.model
@@ -132,14 +153,14 @@ class ReactiveRuntime:
         else:
             actions = self._step_sync()
         self.state.index += 1
-        return self.policy._unpad(actions)
+        return self.policy.unpad(actions)
 
     def _step_sync(self) -> Tensor:
-        st = self.state
-        out = torch.empty_like(st.noise[:, 0])
-        for i in torch.unique(st.index).tolist():
-            group = (st.index == i).nonzero()[:, 0]
-            idx = None if group.numel() == st.index.numel() else group
+        chunk = self.state
+        out = torch.empty_like(chunk.noise[:, 0])
+        for i in torch.unique(chunk.index).tolist():
+            group = (chunk.index == i).nonzero()[:, 0]
+            idx = None if group.numel() == chunk.index.numel() else group
             action = self._refresh(idx, i)
             if idx is None:
                 out = action
@@ -148,8 +169,8 @@ class ReactiveRuntime:
         return out
 
     def _step_async(self) -> Tensor:
-        st = self.state
-        phases = torch.unique(st.index)
+        chunk = self.state
+        phases = torch.unique(chunk.index)
         if phases.numel() != 1:
             raise RuntimeError(
                 "execution='async' needs every env at the same step of its chunk; reset them together "
@@ -160,11 +181,11 @@ class ReactiveRuntime:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lift-refresh")
         if k == 0:  # r_0..r_{L-1} read no force: launch them as the chunk starts
             for i in range(min(self.config.latency_offset, self.config.n_action_steps)):
-                self._pending[i] = self._executor.submit(self._refresh, None, i, st.memory.clone())
+                self._pending[i] = self._executor.submit(self._refresh, None, i, chunk.memory.clone())
         ahead = k + self.config.latency_offset
         if ahead != k and ahead < self.config.n_action_steps:
             # The refresh reading force up to frame k, for the action executed at step k + L.
-            self._pending[ahead] = self._executor.submit(self._refresh, None, ahead, st.memory.clone())
+            self._pending[ahead] = self._executor.submit(self._refresh, None, ahead, chunk.memory.clone())
         if k not in self._pending:  # L = 0: nothing could run ahead
             return self._refresh(None, k)
         return self._pending.pop(k).result()
@@ -175,9 +196,9 @@ class ReactiveRuntime:
         self._drain()
         self._chunk_conditions = None  # recomputed lazily: the weights may have changed between chunks
         sub = batch if idx is None else _batch_subset(batch, idx, bsz)
-        prefix = self.model.encode_prefix(*self.policy._prefix_inputs(sub))
+        prefix = self.model.encode_prefix(*self.policy.prefix_inputs(sub))
         n = prefix.pad.shape[0]
-        noise, reactive_noise = self.policy._draw_noise(n, prefix.pad.device, None, None)
+        noise, reactive_noise = self.policy.draw_noise(n, prefix.pad.device, None, None)
         base_k, base_v = [], []
         x_t = noise
         dt = -1.0 / self.config.num_inference_steps
@@ -199,14 +220,14 @@ class ReactiveRuntime:
             self.state = self._empty_state(fresh, bsz)
             self.chunks_started += 1
             return
-        st = self.state
+        chunk = self.state
         for name, value in fresh.items():
             dim = 2 if name in ("base_k", "base_v") else 1 if name in ("prefix_k", "prefix_v") else 0
-            getattr(st, name).index_copy_(dim, idx, value)
+            getattr(chunk, name).index_copy_(dim, idx, value)
         for name in ("force", "memory", "actions"):
-            getattr(st, name)[idx] = 0
-        st.hidden[:, idx] = 0
-        st.index[idx] = 0
+            getattr(chunk, name)[idx] = 0
+        chunk.hidden[:, idx] = 0
+        chunk.index[idx] = 0
         self.chunks_started += 1
 
     def _empty_state(self, fresh: dict, bsz: int) -> ChunkState:
@@ -230,12 +251,12 @@ class ReactiveRuntime:
     # ----- force -----------------------------------------------------------------------------------------
     def _append_force(self, frame: Tensor, valid: Tensor) -> None:
         """One incremental GRU step per env at its own chunk index."""
-        st = self.state
+        chunk = self.state
         rows = torch.arange(frame.shape[0], device=frame.device)
-        st.valid = valid.to(st.valid.device)
-        st.force[rows, st.index] = frame.to(st.force.dtype)
-        memory, st.hidden = self.model.encode_force(frame[:, None], st.valid, st.hidden)
-        st.memory[rows, st.index] = memory[:, 0]
+        chunk.valid = valid.to(chunk.valid.device)
+        chunk.force[rows, chunk.index] = frame.to(chunk.force.dtype)
+        memory, chunk.hidden = self.model.encode_force(frame[:, None], chunk.valid, chunk.hidden)
+        chunk.memory[rows, chunk.index] = memory[:, 0]
 
     def _memory_for_token(self, idx: Tensor | None, i: int, memory: Tensor) -> ForceMemory | None:
         """What token i may read: m_0..m_i known so far, admissible where j <= i - L.
@@ -251,9 +272,9 @@ class ReactiveRuntime:
 
     # ----- refresh -----------------------------------------------------------------------------------------
     def _prefix(self, idx: Tensor | None) -> PrefixCache:
-        st = self.state
-        k, v = _take(st.prefix_k, idx, 1), _take(st.prefix_v, idx, 1)
-        return PrefixCache(list(zip(k.unbind(0), v.unbind(0), strict=True)), _take(st.prefix_pad, idx))
+        chunk = self.state
+        k, v = _take(chunk.prefix_k, idx, 1), _take(chunk.prefix_v, idx, 1)
+        return PrefixCache(list(zip(k.unbind(0), v.unbind(0), strict=True)), _take(chunk.prefix_pad, idx))
 
     @torch.no_grad()
     def _refresh(self, idx: Tensor | None, i: int, memory: Tensor | None = None) -> Tensor:
@@ -265,10 +286,10 @@ class ReactiveRuntime:
         return self._refresh_incremental(idx, i, memory)
 
     def _refresh_naive(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
-        st = self.state
-        mem = self.model.force_memory(_take(st.force, idx)[:, : i + 1], _take(st.valid, idx))
+        chunk = self.state
+        mem = self.model.force_memory(_take(chunk.force, idx)[:, : i + 1], _take(chunk.valid, idx))
         _, reactive = self.model.sample_joint(
-            self._prefix(idx), _take(st.noise, idx), _take(st.reactive_noise, idx), mem
+            self._prefix(idx), _take(chunk.noise, idx), _take(chunk.reactive_noise, idx), mem
         )
         action = reactive[:, i]
         self._store_action(idx, i, action)
@@ -282,19 +303,19 @@ class ReactiveRuntime:
         return self._chunk_conditions
 
     def _refresh_incremental(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
-        st = self.state
+        chunk = self.state
         prefix = self._prefix(idx)
         # Force keys/values once per refresh, shared by the N denoising steps.
         crosses = self.model.reactive_crosses(self._memory_for_token(idx, i, memory))
-        x_tok = _take(st.reactive_noise, idx)[:, i : i + 1]
+        x_tok = _take(chunk.reactive_noise, idx)[:, i : i + 1]
         dt = -1.0 / self.config.num_inference_steps
         conditions = self._conditions(x_tok.device)
         for step, condition in enumerate(conditions):
-            base_k = _take(st.base_k[step], idx, 1)
-            base_v = _take(st.base_v[step], idx, 1)
+            base_k = _take(chunk.base_k[step], idx, 1)
+            base_v = _take(chunk.base_v[step], idx, 1)
             base_kv = list(zip(base_k.unbind(0), base_v.unbind(0), strict=True))
-            react_k = _take(st.react_k[step], idx, 1)[:, :, :, :i]
-            react_v = _take(st.react_v[step], idx, 1)[:, :, :, :i]
+            react_k = _take(chunk.react_k[step], idx, 1)[:, :, :, :i]
+            react_v = _take(chunk.react_v[step], idx, 1)[:, :, :, :i]
             reactive_kv = list(zip(react_k.unbind(0), react_v.unbind(0), strict=True))
             v_t, kvs = self.model.velocity_reactive_token(
                 prefix, base_kv, reactive_kv, x_tok, i, condition, crosses
@@ -302,11 +323,11 @@ class ReactiveRuntime:
             new_k = torch.stack([k[:, :, 0] for k, _ in kvs])  # (depth, B_idx, kv, hd)
             new_v = torch.stack([v[:, :, 0] for _, v in kvs])
             if idx is None:
-                st.react_k[step, :, :, :, i] = new_k
-                st.react_v[step, :, :, :, i] = new_v
+                chunk.react_k[step, :, :, :, i] = new_k
+                chunk.react_v[step, :, :, :, i] = new_v
             else:  # index_copy_ on the basic-indexed view writes through to the cache
-                st.react_k[step, :, :, :, i].index_copy_(1, idx, new_k)
-                st.react_v[step, :, :, :, i].index_copy_(1, idx, new_v)
+                chunk.react_k[step, :, :, :, i].index_copy_(1, idx, new_k)
+                chunk.react_v[step, :, :, :, i].index_copy_(1, idx, new_v)
             x_tok = x_tok + dt * v_t
         action = x_tok[:, 0]
         self._store_action(idx, i, action)
