@@ -82,7 +82,7 @@ def sim_dataset(
     root: Path, task: str = "book_insertion", embodiment: str = "handheld", episodes: int = 3, seed: int = 0
 ):
     """Scripted-expert episodes of the sim in the LIFT schema (32 px, png frames)."""
-    from lerobot_lift.sim.collect import CollectConfig, collect
+    from lerobot_lift.scripts.lift_collect import CollectConfig, collect
 
     collect(
         CollectConfig(

@@ -9,8 +9,9 @@ import torch
 from lerobot.configs import RGBEncoderConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_lift.data.convert import convert, convert_vision_dataset
+from lerobot_lift.data.convert import convert_vision_dataset
 from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+from lerobot_lift.scripts.lift_convert_vision import convert
 
 LENGTHS = (5, 7)
 

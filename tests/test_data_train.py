@@ -61,7 +61,7 @@ def lift_train_args(tmp_path, *extra):
 
 def run_lift_train(args, timeout=400):
     proc = subprocess.run(
-        [sys.executable, "-m", "lerobot_lift.data.train", *args],
+        [sys.executable, "-m", "lerobot_lift.scripts.lift_train", *args],
         env=ENV,
         capture_output=True,
         text=True,
@@ -132,7 +132,7 @@ TRAINER = textwrap.dedent(
         return loss, out
     ACTPolicy.forward = forward
 
-    from lerobot_lift.data.train import main
+    from lerobot_lift.scripts.lift_train import main
     sys.argv = ["lift-train", *sys.argv[2:]]
     main()
     """
@@ -260,7 +260,7 @@ def test_two_ranks_shard_the_global_sequence(datasets):
             "torch.distributed.run",
             "--nproc_per_node=2",
             "-m",
-            "lerobot_lift.data.train",
+            "lerobot_lift.scripts.lift_train",
             *args,
         ],
         env={**ENV, "OMP_NUM_THREADS": "1"},

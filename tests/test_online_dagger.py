@@ -195,8 +195,8 @@ def test_learner_killed_and_restarted_resumes_from_its_checkpoint(assets, tmp_pa
 def test_corrupt_or_unloadable_checkpoints_are_never_loaded(assets, tmp_path):
     from lerobot_lift.data.recorder import ForceEpisodeRecorder
     from lerobot_lift.online.actor import Actor, ActorSettings
-    from lerobot_lift.online.cli import ensure_online_dataset
     from lerobot_lift.online.corrector import ScriptedCorrector
+    from lerobot_lift.online.dagger import ensure_online_dataset
     from lerobot_lift.sim import make_env
     from lerobot_lift.sim.experts import make_expert
 
@@ -273,7 +273,7 @@ def test_each_preset_loads_and_runs_one_learner_step(assets, tmp_path, preset):
     config = _config(assets, tmp_path / preset, preset=preset, learner__steps=1, learner__push_every=1)
     cfg = DAggerConfig.load(config)
     if cfg.mode == "online":
-        from lerobot_lift.online.cli import ensure_online_dataset
+        from lerobot_lift.online.dagger import ensure_online_dataset
 
         ensure_online_dataset(cfg)
     _learner(config)

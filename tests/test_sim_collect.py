@@ -7,7 +7,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data.recorder import episode_info
-from lerobot_lift.sim.collect import CollectConfig, collect, main
+from lerobot_lift.scripts.lift_collect import CollectConfig, collect, main
 
 
 def _load(root, repo_id="local/test") -> LeRobotDataset:

@@ -3,12 +3,15 @@
 - :mod:`~lerobot_lift.data.schema`: feature keys and :func:`lift_schema`;
 - :mod:`~lerobot_lift.data.validation`: :func:`validate_lift_dataset`;
 - :mod:`~lerobot_lift.data.recorder`: :class:`ForceEpisodeRecorder` (atomic, crash-safe episodes);
-- :mod:`~lerobot_lift.data.convert`: ``lift-convert-vision``, any LeRobotDataset to a vision-only LIFT one;
+- :mod:`~lerobot_lift.data.convert`: any LeRobotDataset to a vision-only LIFT one (``lift-convert-vision``);
 - :mod:`~lerobot_lift.data.growing`: :class:`GrowingLeRobotDataset`, D_f read while it grows;
 - :mod:`~lerobot_lift.data.mixing`: :class:`LiftMixedDataset` over D_v and D_f;
-- :mod:`~lerobot_lift.data.samplers`: symmetric (RLPD) and adaptive (SOP) batch samplers;
-- :mod:`~lerobot_lift.data.feedback`: the per-source loss feed from the policy to the sampler;
-- :mod:`~lerobot_lift.data.train`: ``lift-train``, LeRobot's training loop with the mix.
+- :mod:`~lerobot_lift.data.samplers`: symmetric (RLPD) and adaptive (SOP) batch samplers, their config;
+- :mod:`~lerobot_lift.data.feedback`: the per-source loss feed from the training loop to the sampler;
+- :mod:`~lerobot_lift.data.frames`: an env observation as a dataset frame and as a policy batch.
+
+The training loop over the mix is :mod:`lerobot_lift.online.training` (``lift-train``): the data layer
+knows no policy and no sim.
 
 Names are imported lazily, so ``import lerobot_lift.data.feedback`` stays cheap.
 """
@@ -27,6 +30,8 @@ _EXPORTS = {
     "LiftMixedDataset": "mixing",
     "SymmetricMixSampler": "samplers",
     "AdaptiveMixSampler": "samplers",
+    "MixSamplerConfig": "samplers",
+    "make_mix_sampler": "samplers",
     "publish_source_losses": "feedback",
     "subscribe": "feedback",
 }

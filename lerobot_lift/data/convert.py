@@ -1,29 +1,27 @@
-"""``lift-convert-vision``: any LeRobotDataset (local or from the hub) -> a vision-only LIFT dataset.
+"""Any LeRobotDataset (local or from the hub) -> a vision-only LIFT dataset (``lift-convert-vision``).
 
 The new dataset is written elsewhere (never in place) by LeRobot's own ``add_features``: every original
 column, frame, image and video is copied as is (videos byte for byte), and three columns are added:
 ``observation.wrench`` = the zero placeholder, ``has_force`` = 0, ``intervention`` = 0. Their
 per-episode and dataset statistics are added too, so LeRobot's tools and normalisers find them.
 
-Example::
-
-    lift-convert-vision --repo_id=lerobot/pusht --output_dir=data/pusht_lift
+The command is :mod:`lerobot_lift.scripts.lift_convert_vision`.
 """
 
+from __future__ import annotations
+
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-from lerobot.configs import parser
 from lerobot.datasets.compute_stats import get_feature_stats
 from lerobot.datasets.dataset_tools import add_features
 from lerobot.datasets.io_utils import write_stats
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.utils import EPISODES_DIR
-from lerobot.utils.utils import flatten_dict, init_logging
+from lerobot.utils.utils import flatten_dict
 
 from lerobot_lift.data import fsutil
 from lerobot_lift.data.schema import feature_problems, force_features
@@ -123,45 +121,3 @@ def convert_vision_dataset(
     stats[INTERVENTION] = _zero_stats((1,), n)
     write_stats(stats, output_dir)
     return LeRobotDataset(repo_id, root=output_dir)
-
-
-@dataclass
-class ConvertVisionConfig:
-    # Source dataset: a hub repo id, or any id with `root` pointing at a local copy.
-    repo_id: str
-    output_dir: str
-    root: str | None = None
-    revision: str | None = None
-    # Repo id of the new dataset (default: "<repo_id>_lift").
-    output_repo_id: str | None = None
-    # Frame and raw sensor rate the force dataset's wrench uses (recorded in the wrench feature's info).
-    wrench_frame: str = DEFAULT_WRENCH_FRAME
-    sensor_rate_hz: float | None = None
-    push_to_hub: bool = False
-    private: bool = False
-
-
-@parser.wrap()
-def convert(cfg: ConvertVisionConfig) -> LeRobotDataset:
-    ds = convert_vision_dataset(
-        cfg.repo_id,
-        cfg.output_dir,
-        cfg.output_repo_id,
-        root=cfg.root,
-        revision=cfg.revision,
-        wrench_frame=cfg.wrench_frame,
-        sensor_rate_hz=cfg.sensor_rate_hz,
-    )
-    logger.info(f"Wrote {ds.repo_id}: {ds.num_episodes} episodes, {ds.num_frames} frames at {ds.root}")
-    if cfg.push_to_hub:
-        ds.push_to_hub(private=cfg.private)
-    return ds
-
-
-def main() -> None:
-    init_logging()
-    convert()
-
-
-if __name__ == "__main__":
-    main()

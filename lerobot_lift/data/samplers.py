@@ -492,3 +492,58 @@ class AdaptiveMixSampler(MixSampler):
 
     def __del__(self):
         self.close()
+
+
+SAMPLERS: dict[str, type[MixSampler]] = {"symmetric": SymmetricMixSampler, "adaptive": AdaptiveMixSampler}
+
+
+@dataclass
+class MixSamplerConfig:
+    """How a batch is split between D_v and D_f (``--sampler.*`` of ``lift-train``, ``learner.sampler``)."""
+
+    # "symmetric" (RLPD: a fixed online fraction per batch) or "adaptive" (SOP: set by the losses).
+    kind: str = "symmetric"
+    # Symmetric: the fraction of each batch drawn from D_f (0.5 = 1:1).
+    online_ratio: float = 0.5
+    # Adaptive: w_on = exp(alpha*l_on) / (exp(alpha*l_on) + exp(l_off)) over the last `window` steps,
+    # clipped to [w_min, w_max]; `initial_w_on` until both sources have reported a loss.
+    window: int = 200
+    alpha: float = 1.5
+    w_min: float = 0.2
+    w_max: float = 0.8
+    initial_w_on: float = 0.5
+    # Look for new D_f episodes every N steps (0: never after start-up).
+    refresh_every: int = 1
+    # Optional JSON-lines file of every consumed batch's (source, index) per step (debugging / audits).
+    trace_path: str | None = None
+
+    def __post_init__(self) -> None:
+        # The one place the sampler kinds are checked.
+        if self.kind not in SAMPLERS:
+            raise ValueError(f"sampler.kind must be one of {tuple(SAMPLERS)}, got {self.kind!r}")
+        if not 0.0 <= self.online_ratio <= 1.0:
+            raise ValueError(f"sampler.online_ratio must be in [0, 1], got {self.online_ratio}")
+        if self.window <= 0:
+            raise ValueError(f"sampler.window must be positive, got {self.window}")
+        if not 0.0 <= self.w_min <= self.w_max <= 1.0:
+            raise ValueError(f"need 0 <= sampler.w_min <= sampler.w_max <= 1, got {self.w_min}, {self.w_max}")
+        if self.refresh_every < 0:
+            raise ValueError(f"sampler.refresh_every must be >= 0, got {self.refresh_every}")
+
+
+def make_mix_sampler(
+    config: MixSamplerConfig, dataset: LiftMixedDataset, batch_size: int, **kwargs: Any
+) -> MixSampler:
+    """The sampler ``config`` names over ``dataset``; ``kwargs`` go to :class:`MixSampler` (seed, drops, ...)."""
+    if config.kind == "symmetric":
+        return SymmetricMixSampler(dataset, batch_size, online_ratio=config.online_ratio, **kwargs)
+    return AdaptiveMixSampler(
+        dataset,
+        batch_size,
+        window=config.window,
+        alpha=config.alpha,
+        w_min=config.w_min,
+        w_max=config.w_max,
+        initial_w_on=config.initial_w_on,
+        **kwargs,
+    )

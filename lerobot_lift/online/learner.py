@@ -136,10 +136,18 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(cfg.threads())
     prepare_restart(cfg)
     install_publisher(CheckpointChannel(cfg.channel_root), keep=cfg.learner.keep_checkpoints)
-    from lerobot_lift.data.train import main as lift_train_main
+    from lerobot.configs import parser
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    from lerobot_lift.online.training import LiftTrainPipelineConfig, run
+
+    @parser.wrap()
+    def train(train_cfg: LiftTrainPipelineConfig) -> None:
+        run(train_cfg)
 
     sys.argv = ["lift-train", *learner_args(cfg)]
-    lift_train_main()
+    register_third_party_plugins()
+    train()
 
 
 if __name__ == "__main__":

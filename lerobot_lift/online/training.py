@@ -1,6 +1,6 @@
-"""``lift-train``: ``lerobot-train`` on D_v + a growing D_f, through a small hook in LeRobot's own loop.
+"""LeRobot's training loop on D_v + a growing D_f, through a small hook in it (``lift-train``, the learner).
 
-``lift-train`` accepts every ``lerobot-train`` option, plus:
+:class:`LiftTrainPipelineConfig` is ``lerobot-train``'s config plus:
 
 - ``--online.repo_id`` / ``--online.root``: D_f, a local dataset that may grow while training runs;
 - ``--sampler.kind=symmetric|adaptive`` and its parameters (``--sampler.online_ratio``,
@@ -21,8 +21,10 @@ swaps, for the duration of the run, five names that loop looks up in its module
 ========================== ============================================================================
 
 Checkpointing, ``--resume``, ``accelerate launch``, trackio and the console log are LeRobot's. Without
-``--online``, ``lift-train`` is ``lerobot-train``.
+``--online``, :func:`run` is ``lerobot-train``. The command is :mod:`lerobot_lift.scripts.lift_train`; the
+DAgger learner (:mod:`lerobot_lift.online.learner`) builds the config in process and calls :func:`run`.
 """
+# No `from __future__ import annotations`: draccus reads these dataclasses' field types at run time.
 
 import contextlib
 import inspect
@@ -34,26 +36,29 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from lerobot.configs import parser
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.distributed import is_main_process
 from lerobot.transforms import ImageTransforms
 from lerobot.utils.constants import TRAINING_STATE_DIR
-from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_lift.compat import datasets as compat_datasets
 from lerobot_lift.compat import train_loop
 from lerobot_lift.data import feedback, fsutil
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.mixing import LiftMixedDataset
-from lerobot_lift.data.samplers import AdaptiveMixSampler, MixSampler, SymmetricMixSampler
+from lerobot_lift.data.samplers import (
+    AdaptiveMixSampler,
+    MixSampler,
+    MixSamplerConfig,
+    SymmetricMixSampler,
+    make_mix_sampler,
+)
 from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE, SOURCE_LOSS_KEYS, SOURCE_ONLINE
 
 logger = logging.getLogger(__name__)
 
 SAMPLER_STATE_FILE = "lift_sampler.json"
-SAMPLER_KINDS = ("symmetric", "adaptive")
 
 
 @dataclass
@@ -63,37 +68,6 @@ class OnlineDatasetConfig:
     root: str | None = None
     # Check both datasets against the LIFT schema at start-up (and new D_f episodes as they arrive).
     validate: bool = True
-
-
-@dataclass
-class MixSamplerConfig:
-    # "symmetric" (RLPD: a fixed online fraction per batch) or "adaptive" (SOP: set by the losses).
-    kind: str = "symmetric"
-    # Symmetric: the fraction of each batch drawn from D_f (0.5 = 1:1).
-    online_ratio: float = 0.5
-    # Adaptive: w_on = exp(alpha*l_on) / (exp(alpha*l_on) + exp(l_off)) over the last `window` steps,
-    # clipped to [w_min, w_max]; `initial_w_on` until both sources have reported a loss.
-    window: int = 200
-    alpha: float = 1.5
-    w_min: float = 0.2
-    w_max: float = 0.8
-    initial_w_on: float = 0.5
-    # Look for new D_f episodes every N steps (0: never after start-up).
-    refresh_every: int = 1
-    # Optional JSON-lines file of every consumed batch's (source, index) per step (debugging / audits).
-    trace_path: str | None = None
-
-    def __post_init__(self) -> None:
-        if self.kind not in SAMPLER_KINDS:
-            raise ValueError(f"sampler.kind must be one of {SAMPLER_KINDS}, got {self.kind!r}")
-        if not 0.0 <= self.online_ratio <= 1.0:
-            raise ValueError(f"sampler.online_ratio must be in [0, 1], got {self.online_ratio}")
-        if self.window <= 0:
-            raise ValueError(f"sampler.window must be positive, got {self.window}")
-        if not 0.0 <= self.w_min <= self.w_max <= 1.0:
-            raise ValueError(f"need 0 <= sampler.w_min <= sampler.w_max <= 1, got {self.w_min}, {self.w_max}")
-        if self.refresh_every < 0:
-            raise ValueError(f"sampler.refresh_every must be >= 0, got {self.refresh_every}")
 
 
 @dataclass
@@ -202,9 +176,9 @@ class LiftTrainingHooks:
         if "seed" not in kwargs:  # the eval split's frame filter, not the training order
             return self._orig["EpisodeAwareSampler"](*args, **kwargs)
 
-        s = self.cfg.sampler
         state = PartialState()
         distributed = state.num_processes > 1
+        refresh_every = self.cfg.sampler.refresh_every
         online_episodes = None
         if distributed:
             # Ranks built their datasets one after the other: start from the D_f view of rank 0.
@@ -219,23 +193,9 @@ class LiftTrainingHooks:
             "drop_n_last_frames": kwargs.get("drop_n_last_frames", 0),
             "shuffle": kwargs.get("shuffle", True),
             # Several ranks must agree on D_f's size at every batch: update_policy polls for them.
-            "refresh_every": None if distributed or s.refresh_every == 0 else s.refresh_every,
+            "refresh_every": None if distributed or refresh_every == 0 else refresh_every,
         }
-        if s.kind == "symmetric":
-            self.sampler = SymmetricMixSampler(
-                self.dataset, self.cfg.batch_size, online_ratio=s.online_ratio, **common
-            )
-        else:
-            self.sampler = AdaptiveMixSampler(
-                self.dataset,
-                self.cfg.batch_size,
-                window=s.window,
-                alpha=s.alpha,
-                w_min=s.w_min,
-                w_max=s.w_max,
-                initial_w_on=s.initial_w_on,
-                **common,
-            )
+        self.sampler = make_mix_sampler(self.cfg.sampler, self.dataset, self.cfg.batch_size, **common)
         self._distributed = distributed
         return self.sampler
 
@@ -348,25 +308,4 @@ def run(cfg: LiftTrainPipelineConfig) -> None:
         train_loop.run(cfg)
 
 
-@parser.wrap()
-def train(cfg: LiftTrainPipelineConfig) -> None:
-    run(cfg)
-
-
-def main() -> None:
-    register_third_party_plugins()
-    train()
-
-
-if __name__ == "__main__":
-    main()
-
-
-__all__ = [
-    "LiftTrainPipelineConfig",
-    "LiftTrainingHooks",
-    "MixSamplerConfig",
-    "OnlineDatasetConfig",
-    "main",
-    "run",
-]
+__all__ = ["LiftTrainPipelineConfig", "LiftTrainingHooks", "OnlineDatasetConfig", "run"]

@@ -1,19 +1,15 @@
-"""``lift-dagger --config run.json``: the online DAgger loop as two processes, with live progress.
-
-    lift-dagger --config configs/dagger/lift.json --dry-run     # print the plan
-    lift-dagger --config configs/dagger/lift.json               # run (resumes if the workdir has state)
-    lift-dagger --config ... --set actor.max_online_samples=500 --set workdir=outputs/x
+"""The online DAgger run as two processes, with live progress (``lift-dagger``).
 
 The actor (rollouts, corrections, D_f) and the learner (lift-train on D_v + D_f, checkpoint pushes) are
 separate processes that share only files: D_f's dataset directory and the checkpoint channel. The same
 layout works across machines on a shared filesystem. Either can be killed and restarted on its own
 (``--only actor`` / ``--only learner``); the run continues where it was. The run ends when the actor has
-spent its budget; the learner is then stopped, its last checkpoint kept.
+spent its budget; the learner is then stopped, its last checkpoint kept. The command is
+:mod:`lerobot_lift.scripts.lift_dagger`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -190,31 +186,3 @@ def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval:
             f"{s['mean_load_s']:.2f} s = {s['mean_load_s'] / max(1e-9, s['mean_rollout_s']):.1%} of a mean rollout"
         )
     return code
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--config", required=True, help="a DAgger run config (JSON), e.g. configs/dagger/lift.json"
-    )
-    parser.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
-    )
-    parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
-    parser.add_argument("--only", choices=["actor", "learner"], help="(re)start one process only")
-    parser.add_argument("--interval", type=float, default=5.0, help="seconds between progress lines")
-    args = parser.parse_args(argv)
-    cfg = load_with_overrides(args.config, args.set)
-    config_path = cfg.root / RESOLVED_CONFIG
-    if args.dry_run:
-        print(plan(cfg, config_path))
-        return
-    cfg.root.mkdir(parents=True, exist_ok=True)
-    cfg.save(config_path)
-    sys.exit(run(cfg, config_path, args.only, args.interval))
-
-
-if __name__ == "__main__":
-    main()

@@ -26,13 +26,16 @@ from lerobot.configs.video import RGBEncoderConfig
 from lerobot.utils.utils import init_logging
 from tqdm import tqdm
 
+from lerobot_lift.data.frames import dataset_frame
+from lerobot_lift.data.recorder import MIN_SVTAV1_SIZE, ForceEpisodeRecorder
+from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME
+from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, EMBODIMENTS, ROBOT_TYPE, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS, make_env
 from lerobot_lift.sim.tasks import TASKS
 
 logger = logging.getLogger(__name__)
-MIN_AV1_SIZE = 32  # SVT-AV1 (LeRobot's default codec) cannot encode smaller frames
 
 
 @dataclass
@@ -78,11 +81,8 @@ def _cameras(cfg: CollectConfig) -> tuple[str, ...]:
     return tuple(c.strip() for c in cfg.cameras.split(",") if c.strip())
 
 
-def _open_recorder(cfg: CollectConfig):
-    from lerobot_lift.data.recorder import ForceEpisodeRecorder
-    from lerobot_lift.data.schema import lift_schema
-
-    vcodec = cfg.vcodec or ("h264" if cfg.image_size < MIN_AV1_SIZE else None)
+def _open_recorder(cfg: CollectConfig) -> ForceEpisodeRecorder:
+    vcodec = cfg.vcodec or ("h264" if cfg.image_size < MIN_SVTAV1_SIZE else None)
     encoder = RGBEncoderConfig(vcodec=vcodec) if vcodec else None
     if cfg.append:
         return ForceEpisodeRecorder.open(cfg.root, cfg.repo_id, video_encoder=encoder)
@@ -110,9 +110,6 @@ def _open_recorder(cfg: CollectConfig):
 
 def collect(cfg: CollectConfig) -> dict[str, float]:
     """Record ``cfg.num_episodes`` expert episodes; return a summary (episodes saved, success rate, mean score)."""
-    from lerobot_lift.data.frames import dataset_frame
-    from lerobot_lift.sim.experts import make_expert
-
     env = make_env(
         cfg.task,
         image_size=cfg.image_size,
