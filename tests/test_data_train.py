@@ -225,7 +225,7 @@ def test_adaptive_w_on_and_episode_appended_mid_training(tmp_path):
 
 
 def test_lift_policy_end_to_end(tmp_path):
-    """--policy.type=lift: the LIFT policy reports per-source losses and its update() feeds the sampler."""
+    """--policy.type=lift: the LIFT policy reports per-source losses, which the training hook feeds the sampler."""
     cams = {"wrist": (16, 16, 3)}
     make_vision_dataset(tmp_path / "dv", (12, 12), cameras=cams, state_dim=8, action_dim=7)
     make_force_dataset(tmp_path / "df", (12, 11), cameras=cams, state_dim=8, action_dim=7)
