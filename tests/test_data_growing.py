@@ -152,3 +152,15 @@ def test_reader_never_sees_an_uncommitted_episode(tmp_path):
     assert df.num_episodes == 2 and len(df) == 7 and len(df.hf_dataset) == 7
     with pytest.raises(IndexError, match="7 committed frames"):
         df[7]
+
+
+def test_one_frame_episodes_mix_with_longer_ones(tmp_path):
+    """A one-frame correction (LeRobot's stats then come out as ints) is read with the longer ones."""
+    mixed = make_mixed(tmp_path)
+    with ForceEpisodeRecorder.open(tmp_path / "df") as rec:
+        record_force_episode(rec, 1, 1, cameras=CAMS)
+        record_force_episode(rec, 2, 4, cameras=CAMS)
+    assert mixed.refresh_online() == 2
+    assert_nothing_lost_or_duplicated(mixed.online, [3, 1, 4])
+    reopened = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
+    assert_nothing_lost_or_duplicated(reopened, [3, 1, 4])

@@ -65,6 +65,12 @@ def episode_stats(buffer: Mapping[str, np.ndarray | list], features: Mapping[str
     stay well formed for LeRobot's own tools; dataset-level aggregation then leaves it out.
     """
     stats = compute_episode_stats(dict(buffer), dict(features))
+    # LeRobot keeps an integer column's min/max integer for a one-frame episode and float otherwise;
+    # one type for every episode keeps the episodes-metadata files mergeable.
+    stats = {
+        key: {name: v if name == "count" else np.asarray(v, np.float64) for name, v in feature.items()}
+        for key, feature in stats.items()
+    }
     if OBS_WRENCH in stats and HAS_FORCE in buffer:
         has_force = np.asarray(buffer[HAS_FORCE]).reshape(-1)
         if (has_force == 1.0).any():
