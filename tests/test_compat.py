@@ -6,8 +6,10 @@ module global, not a name bound at import), and the patch is installed. A LeRobo
 one of them fails here, not somewhere at run time.
 """
 
+import dataclasses
 import inspect
 
+from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets import factory as dataset_factory
 from lerobot.envs import configs as env_configs
 from lerobot.policies import pi_gemma
@@ -75,6 +77,14 @@ def test_pi05_variant_patches():
     assert params(pi_gemma.PiGemmaForCausalLM.__init__) == ["self", "config", "kwargs"]
     assert modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma is pi05.VariantPaliGemma
     assert modeling_pi05.PiGemmaForCausalLM is pi05.VariantPiGemmaForCausalLM
+
+
+def test_train_config_resolves_its_command_line_in_one_method():
+    # BuiltInProcess overrides it: validate() must still reach it, and resume must go through it.
+    assert params(TrainPipelineConfig._resolve_pretrained_from_cli) == ["self"]
+    assert looks_up(TrainPipelineConfig.validate, "_resolve_pretrained_from_cli")
+    assert looks_up(TrainPipelineConfig._resolve_pretrained_from_cli, "_resolve_resume_checkpoint")
+    assert "checkpoint_path" in {f.name for f in dataclasses.fields(TrainPipelineConfig) if not f.init}
 
 
 def test_train_loop_names_lift_train_swaps():

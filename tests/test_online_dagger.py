@@ -43,7 +43,7 @@ def _config(assets, workdir: Path, preset: str = "lift", **changes) -> Path:
         initial_policy=str(assets["stage1"]),
         env={"image_size": 32},
     )
-    data["learner"].update(steps=60, batch_size=4, push_every=15, extra_args=["--policy.optimizer_lr=1e-3"])
+    data["learner"].update(steps=60, batch_size=4, push_every=15, policy_overrides={"optimizer_lr": 1e-3})
     data["actor"].update(max_online_samples=150, max_steps=80, samples_per_checkpoint=50)
     if data.get("offline_force_data"):
         ref = assets["demos"] if preset == "lift_offline" else assets["extra"]
@@ -244,8 +244,7 @@ def test_learner_w_on_follows_the_adaptive_formula_on_its_logged_losses(assets, 
         preset="lift_offline",
         mode="offline",
         learner__steps=25,
-        learner__sampler="adaptive",
-        learner__extra_args=["--policy.optimizer_lr=1e-3", f"--sampler.window={window}"],
+        learner__sampler={"kind": "adaptive", "window": window},
     )
     cfg = DAggerConfig.load(config)
     _learner(config)
@@ -284,8 +283,8 @@ def test_each_preset_loads_and_runs_one_learner_step(assets, tmp_path, preset):
 
 
 @pytest.mark.parametrize("trackio", [False, True])
-def test_learner_turns_lerobots_trackio_off_unless_asked(tmp_path, trackio):
-    from lerobot_lift.online.learner import learner_args
+def test_learner_turns_lerobots_trackio_off_unless_asked(assets, tmp_path, trackio):
+    from lerobot_lift.online.learner import train_config
 
     cfg = DAggerConfig.from_dict(
         {
@@ -293,10 +292,10 @@ def test_learner_turns_lerobots_trackio_off_unless_asked(tmp_path, trackio):
             "task": "book_insertion",
             "workdir": str(tmp_path),
             "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
-            "initial_policy": str(tmp_path / "stage1"),
+            "initial_policy": str(assets["stage1"]),
             "learner": {"trackio": trackio},
         }
     )
-    args = learner_args(cfg)
-    assert f"--trackio.enable={str(trackio).lower()}" in args
-    assert not any(a.startswith("--wandb") for a in args)
+    train = train_config(cfg).to_dict()
+    assert train["trackio"]["enable"] is trackio
+    assert not any(key.startswith("wandb") for key in train)

@@ -4,6 +4,9 @@
 the duration of one run (:func:`hooked`), and the DAgger learner wraps ``update_last_checkpoint`` to
 publish each checkpoint (:func:`after_last_checkpoint`). Neither is applied by
 :func:`lerobot_lift.compat.install`: both belong to a process that runs the loop.
+
+:class:`BuiltInProcess` lets a ``TrainPipelineConfig`` subclass be built in process rather than parsed
+from a command line, resumes included.
 """
 
 from __future__ import annotations
@@ -40,6 +43,20 @@ def hooked(replacements: Mapping[str, Callable[..., Any]]) -> Iterator[dict[str,
     finally:
         for name, fn in originals.items():
             setattr(lerobot_train, name, fn)
+
+
+class BuiltInProcess:
+    """Mixin for a ``TrainPipelineConfig`` subclass: a resume built in process names its checkpoint itself.
+
+    ``TrainPipelineConfig.validate`` resolves ``--policy.path`` and, on ``--resume``, ``--config_path``
+    from ``sys.argv``; a config built in process has no such command line. One that sets ``resume`` and
+    ``checkpoint_path`` (what LeRobot would resolve ``--config_path`` to) skips that resolution.
+    """
+
+    def _resolve_pretrained_from_cli(self) -> None:
+        if self.resume and self.checkpoint_path is not None:  # type: ignore[attr-defined]
+            return
+        super()._resolve_pretrained_from_cli()  # type: ignore[misc]
 
 
 def run(cfg: TrainPipelineConfig) -> None:

@@ -1,13 +1,29 @@
-"""The online DAgger run's configuration (one JSON file for ``lift-dagger``, the actor and the learner)."""
+"""The online DAgger run's configuration: one draccus dataclass for ``lift-dagger``, the actor and the learner.
 
-from __future__ import annotations
+A run config is a JSON file (the presets in ``configs/dagger/``) parsed by draccus, as LeRobot parses its
+own configs; overrides are draccus arguments (``lift-dagger --set learner.steps=80`` is
+``--learner.steps=80``; a value may be JSON, e.g. ``--set 'offline={"repo_id": "local/dv"}'``). The
+learner's sampler is the data layer's :class:`~lerobot_lift.data.samplers.MixSamplerConfig`, embedded as
+``learner.sampler``; the learner builds its ``lift-train`` config from this one in process
+(:func:`lerobot_lift.online.learner.train_config`).
+"""
+
+# No `from __future__ import annotations`: draccus reads these dataclasses' field types at run time.
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import draccus
+from lerobot.configs import PeftConfig
+
+from lerobot_lift.data.samplers import MixSamplerConfig
 from lerobot_lift.online.corrector import CorrectorConfig
+
+MODES = ("online", "offline")
 
 
 @dataclass
@@ -22,14 +38,17 @@ class LearnerConfig:
     batch_size: int = 16
     push_every: int = 100  # publish a checkpoint to the actor every N steps (the paper's 100)
     keep_checkpoints: int = 5  # published checkpoints kept in the channel (0: all, e.g. to score each later)
-    sampler: str = "symmetric"  # "symmetric" (1:1, RLPD) or "adaptive" (SOP)
-    online_ratio: float = 0.5
+    # How batches mix D_v and D_f: "symmetric" (1:1, RLPD) or "adaptive" (SOP), and their parameters.
+    sampler: MixSamplerConfig = field(default_factory=MixSamplerConfig)
     num_workers: int = 0
     seed: int = 0
     # LeRobot's trackio run tracking (on by default in lerobot-train; off here unless asked for).
     trackio: bool = False
-    # Any further lerobot-train / lift-train options, e.g. ["--policy.optimizer_lr=1e-4"].
-    extra_args: list[str] = field(default_factory=list)
+    # Policy config fields the learner trains with, over the run's `policy_overrides`, e.g.
+    # {"optimizer_lr": 1e-4}. The actor does not apply them.
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
+    # LeRobot's PEFT for the learner (lerobot-train's --peft.*), e.g. {"r": 16}; None: full fine-tuning.
+    peft: PeftConfig | None = None
     # Multi-GPU: run the learner under `accelerate launch` with these arguments (e.g. ["--num_processes=8"]).
     accelerate_args: list[str] | None = None
 
@@ -44,9 +63,6 @@ class ActorConfig:
     # DAgger rounds: after this many samples with one checkpoint, wait for the next push. None: free-running.
     samples_per_checkpoint: int | None = None
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
-
-
-MODES = ("online", "offline")
 
 
 @dataclass
@@ -64,7 +80,8 @@ class DAggerConfig:
     offline_force_data: DatasetRef | None = None
     online_repo_id: str = "local/lift_online"  # D_f lives in <workdir>/online
     env: dict[str, Any] = field(default_factory=dict)  # LiftEnv kwargs, e.g. {"image_size": 64}
-    policy_overrides: dict[str, Any] = field(default_factory=dict)  # e.g. {"force_mode": "none"}
+    # Policy config overrides for the actor's and the learner's policy, e.g. {"force_mode": "none"}.
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
     device: str = "cpu"
@@ -72,12 +89,16 @@ class DAggerConfig:
     # slow small matmuls by an order of magnitude, so each gets half the cores by default.
     torch_threads: int | None = None
 
-    def threads(self) -> int:
-        import os
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.mode == "online" and self.offline_force_data is not None:
+            raise ValueError("offline_force_data is for mode='offline'; an online run grows its own D_f")
 
+    def threads(self) -> int:
         return self.torch_threads or max(1, (os.cpu_count() or 2) // 2)
 
-    # ----- paths ----------------------------------------------------------------------------------------
+    # ----- paths -----------------------------------------------------------------------------------
     @property
     def root(self) -> Path:
         return Path(self.workdir)
@@ -108,40 +129,19 @@ class DAggerConfig:
     def learner_trace(self) -> Path:
         return self.root / "learner_trace.jsonl"
 
-    # ----- io -------------------------------------------------------------------------------------------
+    # ----- io --------------------------------------------------------------------------------------
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DAggerConfig:
-        d = dict(d)
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"Unknown DAgger config keys {sorted(unknown)}; expected {sorted(known)}")
-        d["offline"] = DatasetRef(**d["offline"])
-        if d.get("offline_force_data") is not None:
-            d["offline_force_data"] = DatasetRef(**d["offline_force_data"])
-        d["learner"] = LearnerConfig(**d.get("learner", {}))
-        actor = dict(d.get("actor", {}))
-        actor["corrector"] = CorrectorConfig(**actor.get("corrector", {}))
-        d["actor"] = ActorConfig(**actor)
-        cfg = cls(**d)
-        if cfg.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {cfg.mode!r}")
-        if cfg.mode == "online" and cfg.offline_force_data is not None:
-            raise ValueError("offline_force_data is for mode='offline'; an online run grows its own D_f")
-        if cfg.learner.sampler not in ("symmetric", "adaptive"):
-            raise ValueError(
-                f"learner.sampler must be 'symmetric' or 'adaptive', got {cfg.learner.sampler!r}"
-            )
-        return cfg
+    def load(cls, path: str | Path, overrides: Sequence[str] = ()) -> "DAggerConfig":
+        """Parse a run config file; ``overrides`` are ``key.subkey=value`` strings (``lift-dagger --set``)."""
+        with draccus.config_type("json"):
+            return draccus.parse(cls, str(path), args=[f"--{item}" for item in overrides])
 
     @classmethod
-    def load(cls, path: str | Path, **overrides: Any) -> DAggerConfig:
-        data = json.loads(Path(path).read_text())
-        data.update(overrides)
-        return cls.from_dict(data)
+    def from_dict(cls, data: dict[str, Any]) -> "DAggerConfig":
+        return draccus.decode(cls, data)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return draccus.encode(self)
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2))

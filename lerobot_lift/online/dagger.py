@@ -17,44 +17,23 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
+from lerobot_lift.data.recorder import ForceEpisodeRecorder
+from lerobot_lift.data.schema import lift_schema
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.learner import resume_config
 from lerobot_lift.online.status import run_status
+from lerobot_lift.sim import make_env
+from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
 
 RESOLVED_CONFIG = "dagger_config.json"
-
-
-def _parse_override(item: str) -> tuple[list[str], Any]:
-    key, _, raw = item.partition("=")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key.split("."), value
-
-
-def load_with_overrides(path: str, overrides: list[str]) -> DAggerConfig:
-    data = json.loads(Path(path).read_text())
-    for item in overrides:
-        keys, value = _parse_override(item)
-        node = data
-        for k in keys[:-1]:
-            node = node.setdefault(k, {})
-        node[keys[-1]] = value
-    return DAggerConfig.from_dict(data)
 
 
 def ensure_online_dataset(cfg: DAggerConfig) -> None:
     """Create an empty D_f with the LIFT schema of the task's observations, unless it exists."""
     if (cfg.online_root / "meta" / "info.json").exists():
         return
-    from lerobot_lift.data.recorder import ForceEpisodeRecorder
-    from lerobot_lift.data.schema import lift_schema
-    from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
-    from lerobot_lift.sim import make_env
-    from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
-
     env = make_env(cfg.task, **cfg.env)
     try:
         cameras = {cam: space.shape for cam, space in env.observation_space[ENV_PIXELS].spaces.items()}
@@ -98,8 +77,7 @@ def commands(cfg: DAggerConfig, config_path: Path) -> dict[str, list[str]]:
 
 
 def plan(cfg: DAggerConfig, config_path: Path) -> str:
-    from lerobot_lift.online.learner import learner_args, resume_config
-
+    """What :func:`run` would do, in words: paths, budgets, the two processes."""
     a, lc = cfg.actor, cfg.learner
     second = cfg.second_dataset()
     lines = [
@@ -113,14 +91,14 @@ def plan(cfg: DAggerConfig, config_path: Path) -> str:
         f"  checkpoint channel {cfg.channel_root} (push every {lc.push_every} learner steps)",
         f"  actor budget       rollouts {a.max_rollouts or '-'}, online samples {a.max_online_samples or '-'},"
         f" {a.max_steps or 'task limit'} steps per rollout, corrector {a.corrector}",
-        f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler} sampler"
-        f" (online ratio {lc.online_ratio}), {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
+        f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler.kind} sampler"
+        f" (online ratio {lc.sampler.online_ratio}), policy overrides {lc.policy_overrides or '-'},"
+        f" {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
         "  processes:",
     ]
     for name, cmd in commands(cfg, config_path).items():
         if cfg.mode == "online" or name == "learner":
             lines.append(f"    {name}: {' '.join(cmd)}")
-    lines.append("  learner arguments: " + " ".join(learner_args(cfg)))
     return "\n".join(lines)
 
 

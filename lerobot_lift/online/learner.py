@@ -1,28 +1,39 @@
 """The DAgger learner process: ``lift-train`` (LeRobot's training loop) on D_v + the growing D_f.
 
-It polls D_f for new episodes at every step (``--sampler.refresh_every=1``) and publishes a checkpoint to
-the actor's channel every ``push_every`` steps: LeRobot saves a checkpoint at ``save_freq`` and then
-points its ``last`` link at it (``update_last_checkpoint``); the one hook added here
+Its ``lift-train`` config is built in process from the run's :class:`~lerobot_lift.online.config.DAggerConfig`
+(:func:`train_config`; no command line in between). It polls D_f for new episodes at every step
+(``learner.sampler.refresh_every``, 1 by default) and publishes a checkpoint to the actor's channel every
+``push_every`` steps: LeRobot saves a checkpoint at ``save_freq`` and then points its ``last`` link at it
+(``update_last_checkpoint``); the one hook added here
 (:func:`lerobot_lift.compat.train_loop.after_last_checkpoint`) publishes that checkpoint to the
 :class:`~lerobot_lift.online.checkpoints.CheckpointChannel` right after. LeRobot's trackio logging is off
 unless ``learner.trackio`` is set.
 
-Restarting resumes LeRobot's own checkpoint (``--resume``): optimiser, scheduler, step and the sampler's
-position continue. Multi-GPU: ``accelerate launch ... -m lerobot_lift.online.learner --config ...``
+Restarting resumes LeRobot's own checkpoint (its ``--resume``): optimiser, scheduler, step and the
+sampler's position continue. Multi-GPU: ``accelerate launch ... -m lerobot_lift.online.learner --config ...``
 (``lift-dagger`` does this when ``learner.accelerate_args`` is set); only the main process publishes.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import shutil
-import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
+import draccus
+import torch
+from lerobot.configs import DatasetConfig, PreTrainedConfig, TrackioConfig
+from lerobot.utils.import_utils import register_third_party_plugins
+
+from lerobot_lift.compat.train_loop import after_last_checkpoint
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.training import LiftTrainPipelineConfig, OnlineDatasetConfig, run
 
 logger = logging.getLogger(__name__)
 
@@ -33,60 +44,48 @@ def resume_config(cfg: DAggerConfig) -> Path | None:
     return path if path.exists() else None
 
 
-def _cli_value(value) -> str:
-    if isinstance(value, bool):
-        return str(value).lower()
-    if isinstance(value, (list, tuple)):
-        return "[" + ",".join(str(v) for v in value) + "]"
-    return str(value)
+def policy_config(path: str | Path, overrides: Mapping[str, Any]) -> PreTrainedConfig:
+    """A checkpoint's policy config with ``overrides`` applied and checked, as ``--policy.<field>=...`` would be."""
+    config = PreTrainedConfig.from_pretrained(path)
+    fields = {**draccus.encode(config), **overrides}
+    updated = draccus.decode(type(config), fields)  # decodes the values and runs __post_init__ again
+    updated.pretrained_path = Path(path)
+    return updated
 
 
-def learner_args(cfg: DAggerConfig) -> list[str]:
-    """``lift-train`` arguments for this run (a resume when a previous learner left a checkpoint)."""
+def train_config(cfg: DAggerConfig) -> LiftTrainPipelineConfig:
+    """This run's ``lift-train`` config: LeRobot's resume of the learner's own last checkpoint if there is
+    one, else a fresh start from the stage-one policy on D_v mixed with :meth:`DAggerConfig.second_dataset`."""
     lc = cfg.learner
     resume = resume_config(cfg)
     if resume is not None:
-        return [f"--config_path={resume}", "--resume=true", f"--steps={lc.steps}"]
-    args = [
-        f"--policy.path={cfg.initial_policy}",
-        "--policy.push_to_hub=false",
-        f"--policy.device={cfg.device}",
-        *(f"--policy.{k}={_cli_value(v)}" for k, v in cfg.policy_overrides.items()),
-        f"--dataset.repo_id={cfg.offline.repo_id}",
-        *([f"--dataset.root={cfg.offline.root}"] if cfg.offline.root else []),
-        "--dataset.video_backend=pyav",
-        *_mix_args(cfg),
-        f"--steps={lc.steps}",
-        f"--batch_size={lc.batch_size}",
-        f"--save_freq={lc.push_every}",
-        f"--num_workers={lc.num_workers}",
-        f"--seed={lc.seed}",
-        f"--output_dir={cfg.learner_dir}",
-        "--log_freq=10",
-        f"--trackio.enable={_cli_value(lc.trackio)}",
-        *lc.extra_args,
-    ]
-    return args
-
-
-def _mix_args(cfg: DAggerConfig) -> list[str]:
+        train = LiftTrainPipelineConfig.from_pretrained(resume)
+        train.resume = True
+        train.steps = lc.steps
+        train.checkpoint_path = resume.parent.parent  # what LeRobot resolves --config_path=<resume> to
+        return train
+    overrides = {**cfg.policy_overrides, **lc.policy_overrides, "device": cfg.device, "push_to_hub": False}
     second = cfg.second_dataset()
-    if second is None:  # D_v alone (the offline handheld baseline)
-        return []
-    lc = cfg.learner
-    return [
-        f"--online.repo_id={second.repo_id}",
-        f"--online.root={second.root}",
-        f"--sampler.kind={lc.sampler}",
-        f"--sampler.online_ratio={lc.online_ratio}",
-        "--sampler.refresh_every=1",
-        f"--sampler.trace_path={cfg.learner_trace}",
-    ]
+    return LiftTrainPipelineConfig(
+        dataset=DatasetConfig(repo_id=cfg.offline.repo_id, root=cfg.offline.root, video_backend="pyav"),
+        policy=policy_config(cfg.initial_policy, overrides),
+        # Without a second dataset: D_v alone (the offline handheld baseline), lerobot-train as is.
+        online=None if second is None else OnlineDatasetConfig(second.repo_id, second.root),
+        sampler=dataclasses.replace(lc.sampler, trace_path=str(cfg.learner_trace)),
+        steps=lc.steps,
+        batch_size=lc.batch_size,
+        save_freq=lc.push_every,
+        num_workers=lc.num_workers,
+        seed=lc.seed,
+        output_dir=cfg.learner_dir,
+        log_freq=10,
+        trackio=TrackioConfig(enable=lc.trackio),
+        peft=lc.peft,
+    )
 
 
 def install_publisher(channel: CheckpointChannel, keep: int = 5) -> None:
     """After LeRobot updates its ``last`` checkpoint link, publish that checkpoint to the actor."""
-    from lerobot_lift.compat.train_loop import after_last_checkpoint
 
     def publish(checkpoint_dir: Path) -> None:
         published = channel.publish(
@@ -131,23 +130,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", required=True)
     args = parser.parse_args(argv)
     cfg = DAggerConfig.load(args.config)
-    import torch
-
     torch.set_num_threads(cfg.threads())
     prepare_restart(cfg)
     install_publisher(CheckpointChannel(cfg.channel_root), keep=cfg.learner.keep_checkpoints)
-    from lerobot.configs import parser
-    from lerobot.utils.import_utils import register_third_party_plugins
-
-    from lerobot_lift.online.training import LiftTrainPipelineConfig, run
-
-    @parser.wrap()
-    def train(train_cfg: LiftTrainPipelineConfig) -> None:
-        run(train_cfg)
-
-    sys.argv = ["lift-train", *learner_args(cfg)]
     register_third_party_plugins()
-    train()
+    run(train_config(cfg))
 
 
 if __name__ == "__main__":

@@ -71,7 +71,7 @@ class OnlineDatasetConfig:
 
 
 @dataclass
-class LiftTrainPipelineConfig(TrainPipelineConfig):
+class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
     online: OnlineDatasetConfig | None = None
     sampler: MixSamplerConfig = field(default_factory=MixSamplerConfig)
 

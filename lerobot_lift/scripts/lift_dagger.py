@@ -12,7 +12,8 @@ restarted on its own (``--only actor`` / ``--only learner``); the run continues 
 import argparse
 import sys
 
-from lerobot_lift.online.dagger import RESOLVED_CONFIG, load_with_overrides, plan, run
+from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.dagger import RESOLVED_CONFIG, plan, run
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -23,13 +24,17 @@ def main(argv: list[str] | None = None) -> None:
         "--config", required=True, help="a DAgger run config (JSON), e.g. configs/dagger/lift.json"
     )
     parser.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config field, e.g. learner.steps=80 (draccus syntax; JSON values allowed)",
     )
     parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
     parser.add_argument("--only", choices=["actor", "learner"], help="(re)start one process only")
     parser.add_argument("--interval", type=float, default=5.0, help="seconds between progress lines")
     args = parser.parse_args(argv)
-    cfg = load_with_overrides(args.config, args.set)
+    cfg = DAggerConfig.load(args.config, args.set)
     config_path = cfg.root / RESOLVED_CONFIG
     if args.dry_run:
         print(plan(cfg, config_path))
