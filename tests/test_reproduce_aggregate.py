@@ -1,6 +1,5 @@
-"""examples/reproduce_sim.py --aggregate: pooling training seeds, checked against numbers worked by hand."""
+"""examples/reproduce_sim.py --aggregate (lerobot_lift.experiments): pooling training seeds, checked against numbers worked by hand."""
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -8,15 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_lift.experiments.reports import on_grid
+from lerobot_lift.experiments.sim_comparison import aggregate
+
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "reproduce_sim.py"
-
-
-@pytest.fixture(scope="module")
-def reproduce():
-    spec = importlib.util.spec_from_file_location("reproduce_sim", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _run(seed: int, lift: list, pi05: list, offline: float) -> dict:
@@ -30,13 +24,13 @@ def _run(seed: int, lift: list, pi05: list, offline: float) -> dict:
     }
 
 
-def test_on_grid_averages_repeated_counts_and_interpolates(reproduce):
+def test_on_grid_averages_repeated_counts_and_interpolates():
     # Two checkpoints at 200 samples (0.4 and 0.6) average to 0.5; 100 lies halfway between 0.0 and 0.5.
     pts = [(0, 0.0), (200, 0.4), (200, 0.6), (400, 1.0)]
-    assert reproduce._on_grid(pts, [0, 100, 200, 300, 400]) == pytest.approx([0.0, 0.25, 0.5, 0.75, 1.0])
+    assert on_grid(pts, [0, 100, 200, 300, 400]) == pytest.approx([0.0, 0.25, 0.5, 0.75, 1.0])
 
 
-def test_aggregate_pools_seeds(tmp_path, reproduce):
+def test_aggregate_pools_seeds(tmp_path):
     # Seed 0 is the legacy file without a "seed" field; seed 1 the `_seed1` file.
     seed0 = _run(0, [(0, 0.1), (200, 0.5), (400, 0.7)], [(0, 0.1), (200, 0.2), (400, 0.4)], 0.5)
     del seed0["seed"]
@@ -49,7 +43,7 @@ def test_aggregate_pools_seeds(tmp_path, reproduce):
     seed1["scores"] = {"lift@200": {"reasons": ["safety_wrench", "side_collision"], "steps": [20, 9]}}
     (tmp_path / "book_insertion_seed1.json").write_text(json.dumps(seed1))
 
-    reproduce.aggregate("book_insertion", tmp_path)
+    aggregate("book_insertion", tmp_path)
     md = (tmp_path / "book_insertion_seeds_summary.md").read_text()
     assert (tmp_path / "book_insertion_seeds_curves.png").stat().st_size > 0
     # LIFT, mean over the online checkpoints (the step-0 point excluded): seed 0 (0.5 + 0.7) / 2 = 0.6,

@@ -1,0 +1,254 @@
+"""The paper's comparison in the sim: five post-training variants, their curves, the generalisation check.
+
+Pipeline (``examples/reproduce_sim.py`` runs it), all with the tiny model and 32 px wrist images:
+
+1. data: scripted-expert episodes -- D_v in the *handheld* embodiment (vision only, has_force = 0), extra
+   handheld data and *robot* demos (with force), each of the online sample budget, for the offline
+   baselines;
+2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
+3. stage two, the five variants with the same budget and seeds (presets in ``configs/dagger/``);
+4. every published checkpoint scored (``budget["evals"]`` rollouts) against its online samples;
+5. the final LIFT checkpoint under the shifted conditions.
+
+Every step is one of :mod:`~lerobot_lift.experiments.steps`, so a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+from lerobot_lift.experiments import reports, steps
+from lerobot_lift.experiments.reports import Variant
+from lerobot_lift.experiments.steps import log
+
+VARIANTS: dict[str, Variant] = {  # preset name -> how it is shown
+    "pi05_dagger": Variant("pi0.5 w/ online DAgger", online=True),
+    "lift_single_frame": Variant("LIFT w/o reactive force injection", online=True),
+    "lift_offline": Variant("LIFT w/o online DAgger", online=False),
+    "pi05_offline": Variant("pi0.5 w/ offline handheld data", online=False),
+    "lift": Variant("LIFT", online=True),
+}
+SHIFTS = {
+    "towel_fold": ("blue_towel", "alt_tablecloth", "purple_light"),
+    "book_insertion": ("grey_book", "alt_tablecloth", "purple_light"),
+    "hanoi_ring": ("alt_tablecloth", "purple_light"),
+}
+
+
+def budget(quick: bool) -> dict[str, int]:
+    if quick:
+        return dict(dv_episodes=6, stage1_steps=60, online=120, per_ckpt=40, push_every=20, steps=80, evals=2)
+    return dict(
+        dv_episodes=40, stage1_steps=1500, online=1200, per_ckpt=150, push_every=100, steps=1400, evals=20
+    )
+
+
+def stage_one(task: str, data: Path, out: Path, steps_: int, logs: Path, seed: int, configs: Path) -> Path:
+    """LIFT on the handheld D_v, force masked (it has none); the start of every variant."""
+    return steps.train_policy(
+        out,
+        configs / "policy" / "lift_tiny.json",
+        f"local/{task}_handheld",
+        data / "handheld",
+        steps=steps_,
+        seed=1000 + seed,  # lerobot-train's default is 1000
+        logfile=logs / "stage1.log",
+        policy={"optimizer_lr": "1e-3", "force_scale": "10.0"},
+    )
+
+
+def _preset(configs: Path, name: str) -> Path:
+    return configs / "dagger" / f"{name}.json"
+
+
+def run_variant(
+    name: str, task: str, base: Path, b: dict[str, int], stage1: Path, logs: Path, seed: int, configs: Path
+) -> Path:
+    """One preset's DAgger run (or offline training) from ``stage1``, on this budget; its workdir."""
+    workdir = base / "runs" / name
+    data = base / "data"
+    sets: dict[str, Any] = {
+        "task": task,
+        "workdir": str(workdir),
+        "offline": {"repo_id": f"local/{task}_handheld", "root": str(data / "handheld")},
+        "initial_policy": str(stage1),
+        "online_repo_id": f"local/{task}_online_{name}",
+        "learner.steps": b["steps"],
+        "learner.push_every": b["push_every"],
+        "learner.keep_checkpoints": 0,
+        "actor.max_online_samples": b["online"],
+        "actor.samples_per_checkpoint": b["per_ckpt"],
+        "actor.max_steps": steps.MAX_STEPS,
+    }
+    preset = json.loads(_preset(configs, name).read_text())
+    if seed:  # seed 0 keeps the presets' seeds; rollout seeds stay clear of collection and evaluation ones
+        sets["learner.seed"] = preset["learner"]["seed"] + seed
+        sets["actor.seed"] = preset["actor"]["seed"] + 20_000 * seed
+    if preset.get("offline_force_data"):
+        kind = "robot_demos" if name == "lift_offline" else "handheld_extra"
+        sets["offline_force_data"] = {"repo_id": f"local/{task}_{kind}", "root": str(data / kind)}
+    if not steps.dagger_finished(workdir, VARIANTS[name].online, b["online"], b["steps"]):
+        steps.run_dagger(_preset(configs, name), sets, logs / f"{name}.log")
+    return workdir
+
+
+def plot(task: str, curves: dict, markers: dict, path: Path, evals: int) -> None:
+    fig, (ax,) = reports.score_figure()
+    reports.plot_curves(ax, curves, markers, VARIANTS)
+    title = f"{task}: score vs online samples (sim, tiny model)"
+    reports.style_score_axes(ax, title, f"graded score (mean of {evals} rollouts)", legend_size=8)
+    reports.save_figure(fig, path)
+
+
+def aggregate(tag: str, results: Path) -> None:
+    """Pool every training seed of one task: per-seed and across-seed statistics, and a plot."""
+    runs = reports.seed_results(tag, results)
+    if not runs:
+        raise SystemExit(
+            f"no results/{tag}.json or results/{tag}_seed*.json in {results}: run the seeds first"
+        )
+    seeds = sorted(runs)
+    fig, (ax,) = reports.score_figure()
+    rows, per_seed_mean = reports.pooled_seeds(ax, runs, VARIANTS)
+    title = f"{tag}: {len(seeds)} training seeds (faint: each seed, bold: their mean)"
+    reports.style_score_axes(ax, title, "graded score", legend_size=7)
+    reports.save_figure(fig, results / f"{tag}_seeds_curves.png")
+
+    paired = reports.paired_differences(per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame"))
+    evals = sorted({r["budget"]["evals"] for r in runs.values()})
+    md = (
+        f"# {tag}: the five variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
+        f"Per-seed runs: {', '.join(f'[seed {s}]({tag}{f"_seed{s}" if s else ""}_summary.md)' for s in seeds)}. "
+        f"Every seed shares the data and the evaluation episodes ({'/'.join(map(str, evals))} rollouts per "
+        "checkpoint); seeds differ in stage one, the learners and the actors' rollouts. Cells are mean ± "
+        "standard deviation across seeds.\n\n"
+        f"![curves]({tag}_seeds_curves.png)\n\n"
+        + "\n".join(rows)
+        + "\n\n"
+        + "\n".join(paired)
+        + "\n"
+        + reports.outcomes_table(runs, VARIANTS)
+    )
+    (results / f"{tag}_seeds_summary.md").write_text(md)
+    log(f"done: {results / (tag + '_seeds_summary.md')}")
+    print(md)
+
+
+def reproduce(
+    task: str, quick: bool, seed: int, variants: list[str], base: Path, results: Path, configs: Path
+) -> None:
+    """The whole pipeline for one task and training seed; writes ``results/<tag>_{curves.png,summary.md}``
+    and ``results/<tag>.json``, ``tag`` = ``<task>[_quick][_seed<S>]``."""
+    b = budget(quick)
+    tag = task + ("_quick" if quick else "") + (f"_seed{seed}" if seed else "")
+    logs = base / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    results.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+
+    data = base / "data"
+    log(f"1/5 data for {task}")
+    steps.collect(task, "handheld", data / "handheld", f"local/{task}_handheld", b["dv_episodes"], 0, logs)
+    per_episode = max(1, steps.frames_of(data / "handheld") // b["dv_episodes"])
+    extra = max(1, -(-b["online"] // per_episode))  # episodes for the online budget in frames
+    steps.collect(task, "robot", data / "robot_demos", f"local/{task}_robot_demos", extra, 50_000, logs)
+    steps.collect(
+        task, "handheld", data / "handheld_extra", f"local/{task}_handheld_extra", extra, 60_000, logs
+    )
+
+    log("2/5 stage one (LIFT on D_v, force masked)")
+    stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
+
+    cache = steps.ScoreCache(base / "scores.json")
+    curves: dict[str, list[tuple[int, float]]] = {}
+    markers: dict[str, tuple[int, float]] = {}
+    for name in variants:
+        variant = VARIANTS[name]
+        log(f"3/5 {variant.label}")
+        workdir = run_variant(name, task, base, b, stage1, logs, seed, configs)
+        overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
+        log(f"4/5 scoring {variant.label}")
+        s0 = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
+        if variant.online:
+            pts = [(0, s0["mean_score"])]
+            for step, samples, path in steps.checkpoints_with_samples(workdir):
+                pts.append(
+                    (samples, cache.score(f"{name}@{step}", path, task, overrides, b["evals"])["mean_score"])
+                )
+            curves[name] = pts
+        else:
+            final = steps.checkpoints_with_samples(workdir)[-1]
+            markers[name] = (
+                b["online"],
+                cache.score(f"{name}@final", final[2], task, overrides, b["evals"])["mean_score"],
+            )
+        cache.save()
+
+    generalisation = {}
+    if "lift" in variants:
+        log("5/5 generalisation of the final LIFT checkpoint")
+        final = steps.checkpoints_with_samples(base / "runs" / "lift")[-1][2]
+        generalisation["in-distribution"] = cache.score("lift@final_id", final, task, {}, b["evals"])[
+            "mean_score"
+        ]
+        for flag in SHIFTS[task]:
+            generalisation[flag] = cache.score(
+                f"lift@final_{flag}", final, task, {}, b["evals"], **{flag: True}
+            )["mean_score"]
+        cache.save()
+
+    wall = steps.add_wall_time(base, time.time() - start)
+    plot(task, curves, markers, results / f"{tag}_curves.png", b["evals"])
+    table = reports.summary_table(curves, markers, VARIANTS)
+    gen = "\n".join(f"| {k} | {v:.2f} |" for k, v in generalisation.items())
+    errors = [
+        statistics.stdev(r["scores"]) / math.sqrt(len(r["scores"]))
+        for r in cache.results.values()
+        if len(r["scores"]) > 1
+    ]
+    noise = (
+        f"Standard error of one checkpoint's score: {statistics.mean(errors):.2f} on average.\n\n"
+        if errors
+        else ""
+    )
+    md = (
+        f"# {task}: the five variants in sim ({'quick smoke budget' if quick else 'full budget'}, "
+        f"training seed {seed})\n\n"
+        f"Budget: {b['online']} online samples, {b['per_ckpt']} per checkpoint, learner push every "
+        f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint; D_v "
+        f"{steps.frames_of(data / 'handheld')} handheld frames; stage one {b['stage1_steps']} steps. Tiny model "
+        "(dummy variant), 32 px wrist camera.\n\n"
+        f"![curves]({tag}_curves.png)\n\n"
+        "Points stacked at an online variant's last sample count are the learner's later checkpoints on the "
+        "same data, published before the run ended.\n\n"
+        f"{table}\n\n{noise}"
+        + (
+            f"## Generalisation of the final LIFT checkpoint\n\n| condition | score |\n| --- | --- |\n{gen}\n\n"
+            if gen
+            else ""
+        )
+        + f"Wall time: {wall / 60:.0f} min on this machine, summed over the invocations that built "
+        f"{base.name}.\n"
+    )
+    (results / f"{tag}_summary.md").write_text(md)
+    (results / f"{tag}.json").write_text(
+        json.dumps(
+            {
+                "budget": b,
+                "seed": seed,
+                "wall_minutes": round(wall / 60, 1),
+                "curves": curves,
+                "markers": markers,
+                "generalisation": generalisation,
+                "scores": cache.results,
+            },
+            indent=1,
+        )
+    )
+    log(f"done: {results / (tag + '_summary.md')}")
+    print(md)

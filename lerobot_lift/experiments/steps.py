@@ -1,0 +1,175 @@
+"""Resumable experiment steps: each is skipped when its output exists, so a rerun resumes.
+
+The data and training steps run the console scripts (``lift-collect``, ``lift-train``, ``lift-dagger``) as
+subprocesses, one log file each, as one would by hand; scoring runs in process and keeps every result in
+a :class:`ScoreCache`, so a checkpoint is never scored twice.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from lerobot_lift.online.evaluate import evaluate_checkpoint
+from lerobot_lift.online.status import read_jsonl
+
+IMAGE_SIZE = 32  # px, the wrist camera of the sim experiments
+MAX_STEPS = 300  # control steps per rollout
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def console_script(name: str) -> str:
+    """The path of this environment's console script ``name`` (e.g. ``lift-train``)."""
+    return str(Path(sys.executable).parent / name)
+
+
+def run_logged(cmd: Sequence[str], logfile: Path) -> None:
+    """Run ``cmd`` offline with its output appended to ``logfile``; exit with the log's tail if it fails."""
+    log(" ".join(cmd[:3]) + " ... (log: " + str(logfile) + ")")
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
+    with open(logfile, "a") as f:
+        rc = subprocess.run(list(cmd), stdout=f, stderr=subprocess.STDOUT, env=env).returncode
+    if rc != 0:
+        tail = "\n".join(logfile.read_text(errors="replace").splitlines()[-30:])
+        raise SystemExit(f"{cmd[0]} failed ({rc}); last lines of {logfile}:\n{tail}")
+
+
+def frames_of(root: Path) -> int:
+    """Frames of the dataset at ``root``."""
+    return int(json.loads((root / "meta" / "info.json").read_text())["total_frames"])
+
+
+def collect(
+    task: str, embodiment: str, root: Path, repo_id: str, episodes: int, seed: int, logs: Path
+) -> None:
+    """``lift-collect`` scripted-expert episodes (png frames) into ``root``, unless a dataset is there."""
+    if (root / "meta" / "info.json").exists():
+        return
+    run_logged(
+        [
+            console_script("lift-collect"),
+            f"--task={task}",
+            f"--embodiment={embodiment}",
+            f"--num_episodes={episodes}",
+            f"--root={root}",
+            f"--repo_id={repo_id}",
+            f"--seed={seed}",
+            f"--image_size={IMAGE_SIZE}",
+            "--use_videos=false",
+        ],
+        logs / f"collect_{root.name}.log",
+    )
+
+
+def train_policy(
+    out: Path,
+    config: Path,
+    repo_id: str,
+    root: Path,
+    *,
+    steps: int,
+    seed: int,
+    logfile: Path,
+    policy: Mapping[str, Any] | None = None,
+    batch_size: int = 16,
+) -> Path:
+    """``lift-train`` of a new ``lift`` policy (``config``, e.g. ``configs/policy/lift_tiny.json``) on one
+    dataset for ``steps``; ``policy`` overrides its fields. Returns the last checkpoint, not retrained if
+    it exists."""
+    ckpt = out / "checkpoints" / "last" / "pretrained_model"
+    if ckpt.exists():
+        return ckpt
+    run_logged(
+        [
+            console_script("lift-train"),
+            "--policy.type=lift",
+            f"--config_path={config}",
+            f"--dataset.repo_id={repo_id}",
+            f"--dataset.root={root}",
+            "--dataset.video_backend=pyav",
+            f"--steps={steps}",
+            f"--seed={seed}",
+            f"--save_freq={steps}",
+            f"--batch_size={batch_size}",
+            *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
+            f"--output_dir={out}",
+            "--log_freq=100",
+            "--trackio.enable=false",
+            "--num_workers=0",
+        ],
+        logfile,
+    )
+    return ckpt
+
+
+def dagger_finished(workdir: Path, online: bool, online_samples: int, steps: int) -> bool:
+    """Online: the actor has spent the sample budget; offline: the learner has reached its steps."""
+    if online:
+        summary = workdir / "actor" / "actor_summary.json"
+        return summary.exists() and json.loads(summary.read_text())["online_samples"] >= online_samples
+    last = workdir / "learner" / "checkpoints" / "last"
+    return last.exists() and int(last.resolve().name) >= steps
+
+
+def run_dagger(preset: Path, sets: Mapping[str, Any], logfile: Path, interval: float = 30) -> None:
+    """``lift-dagger`` on a preset (``configs/dagger/*.json``) with ``sets`` overriding its fields."""
+    args = [console_script("lift-dagger"), f"--config={preset}", f"--interval={interval:g}"]
+    args += [f"--set={key}={json.dumps(value)}" for key, value in sets.items()]
+    run_logged(args, logfile)
+
+
+def checkpoints_with_samples(workdir: Path) -> list[tuple[int, int, Path]]:
+    """(learner step, online samples it had trained on, checkpoint path) for every published checkpoint."""
+    trace = {
+        int(r["step"]): int(r.get("online_frames", 0)) for r in read_jsonl(workdir / "learner_trace.jsonl")
+    }
+    out = []
+    for ckpt in sorted((workdir / "checkpoints").glob("step_*")):
+        step = int(ckpt.name.split("_")[1])
+        out.append((step, trace.get(step, max(trace.values(), default=0)), ckpt / "pretrained_model"))
+    return out
+
+
+class ScoreCache:
+    """Evaluation results by key (e.g. ``"lift@300"``), kept in a JSON file: each is computed once."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.results: dict[str, dict[str, Any]] = json.loads(path.read_text()) if path.exists() else {}
+
+    def score(
+        self, key: str, checkpoint: Path, task: str, overrides: Mapping[str, Any], n: int, **env: Any
+    ) -> dict[str, Any]:
+        """``n`` evaluation rollouts of ``checkpoint`` (``overrides`` on its config, ``env`` LiftEnv kwargs)."""
+        if key not in self.results:
+            res = evaluate_checkpoint(
+                checkpoint,
+                task,
+                {"image_size": IMAGE_SIZE, **env},
+                n_rollouts=n,
+                overrides=dict(overrides),
+                max_steps=MAX_STEPS,
+            )
+            self.results[key] = res.to_dict()
+            log(f"  {key}: score {res.mean_score:.2f}, success {res.success_rate:.0%} ({res.seconds:.0f} s)")
+        return self.results[key]
+
+    def save(self) -> None:
+        self.path.write_text(json.dumps(self.results, indent=1))
+
+
+def add_wall_time(base: Path, seconds: float) -> float:
+    """Wall time summed over the invocations that built ``base`` (a resumed run skips finished steps)."""
+    path = base / "wall_time.json"
+    total = (json.loads(path.read_text())["seconds"] if path.exists() else 0.0) + seconds
+    path.write_text(json.dumps({"seconds": total}))
+    return total
