@@ -3,6 +3,7 @@
 - :mod:`~lerobot_lift.data.schema`: feature keys and :func:`lift_schema`;
 - :mod:`~lerobot_lift.data.validation`: :func:`validate_lift_dataset`;
 - :mod:`~lerobot_lift.data.recorder`: :class:`ForceEpisodeRecorder` (atomic, crash-safe episodes);
+- :mod:`~lerobot_lift.data.recovery`: :func:`recover`, what an interrupted writer left removed;
 - :mod:`~lerobot_lift.data.convert`: any LeRobotDataset to a vision-only LIFT one (``lift-convert-vision``);
 - :mod:`~lerobot_lift.data.growing`: :class:`GrowingLeRobotDataset`, D_f read while it grows;
 - :mod:`~lerobot_lift.data.mixing`: :class:`LiftMixedDataset` over D_v and D_f;

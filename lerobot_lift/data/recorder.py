@@ -24,6 +24,7 @@ import logging
 import shutil
 from collections.abc import Mapping
 from copy import deepcopy
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,14 +32,12 @@ import datasets
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
 import torch
 from lerobot.configs import VideoEncoderConfig, rgb_encoder_defaults
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.datasets.feature_utils import get_hf_features_from_features, validate_frame
 from lerobot.datasets.image_writer import AsyncImageWriter, write_image
-from lerobot.datasets.io_utils import embed_images, load_info, load_stats
+from lerobot.datasets.io_utils import embed_images
 from lerobot.datasets.utils import (
     DEFAULT_EPISODES_PATH,
     DEFAULT_IMAGE_PATH,
@@ -49,9 +48,10 @@ from lerobot.datasets.utils import (
     update_chunk_file_indices,
 )
 from lerobot.datasets.video_utils import get_video_duration_in_s, get_video_info
-from lerobot.utils.utils import SuppressProgressBars, flatten_dict, unflatten_dict
+from lerobot.utils.utils import SuppressProgressBars, flatten_dict
 
 from lerobot_lift.data import fsutil
+from lerobot_lift.data.recovery import INTENT_FILE, recover
 from lerobot_lift.data.schema import feature_problems, with_wrench_info
 from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
 from lerobot_lift.data.validation import LiftDatasetError, flag_problems, wrench_problems
@@ -62,7 +62,6 @@ logger = logging.getLogger(__name__)
 
 # Per-episode ``info`` (e.g. {"reason": "time_limit"}) is stored as JSON in this episodes-metadata column.
 EPISODE_INFO_COLUMN = "lift/info"
-_INTENT_FILE = "commit-intent.json"
 # Smaller frames make SVT-AV1 raise SIGFPE (observed at 24x24, fine at 28x28 and up).
 MIN_SVTAV1_SIZE = 32
 
@@ -81,9 +80,17 @@ def _next_file(chunk_file: tuple[int, int] | None, chunks_size: int) -> tuple[in
     return update_chunk_file_indices(chunk_file[0], chunk_file[1], chunks_size)
 
 
-def _chunk_file_of(path: Path) -> tuple[int, int]:
-    # ".../chunk-003/file-017.parquet" -> (3, 17)
-    return int(path.parent.name.split("-")[1]), int(path.stem.split("-")[1])
+@dataclass
+class _StagedEpisode:
+    """An episode ready to be committed: where it goes and what is written."""
+
+    index: int
+    from_index: int  # its first frame's dataset index
+    length: int
+    tasks: list[str]
+    buffer: dict[str, Any]
+    stats: dict[str, Any]
+    videos: dict[str, tuple[Path, dict]]  # camera key -> (staged mp4, its stats)
 
 
 class ForceEpisodeRecorder:
@@ -395,87 +402,110 @@ class ForceEpisodeRecorder:
         except TypeError as e:
             raise TypeError(f"save_episode(info=...) must be JSON-serialisable: {e}") from e
         self._wait_images()
+        episode = self._stage_episode()
+        # Until info.json counts the episode, recover() removes whatever of it reached the disk.
+        fsutil.write_json(
+            self.root, fsutil.staging_dir(self.root) / INTENT_FILE, {"episode_index": episode.index}
+        )
+        files = dict(self._next_files)
+        location, video_info = self._publish_episode_files(episode, files)
+        self._publish_episode_metadata(episode, files, location, info_json)
+        stats = self._publish_stats(episode)
+        self._commit(episode, stats, video_info)
+        self._next_files = {kind: _next_file(cf, self.meta.chunks_size) for kind, cf in files.items()}
+        (fsutil.staging_dir(self.root) / INTENT_FILE).unlink(missing_ok=True)
+        self._delete_staged_images(episode.index)
+        self._reset_buffer()
+        return episode.index
 
+    def _stage_episode(self) -> _StagedEpisode:
+        """The buffered episode with its index, stats and encoded videos, nothing written yet."""
         meta = self.meta
-        ep_index = meta.total_episodes
-        length = self._size
-        from_index = meta.total_frames
+        ep_index, from_index = meta.total_episodes, meta.total_frames
         tasks = list(dict.fromkeys(self._tasks))
         self._register_tasks(tasks)
-
         buffer = self._episode_buffer(ep_index, from_index)
-        ep_stats = episode_stats(buffer, meta.features)
+        stats = episode_stats(buffer, meta.features)
         if self._encoded is None:  # kept, so that a save_episode that failed later can be retried
             self._encoded = self._videos.finish()
-        videos = self._encoded
-        for key, (_path, stats) in videos.items():
-            ep_stats[key] = stats
+        for key, (_path, video_stats) in self._encoded.items():
+            stats[key] = video_stats
+        return _StagedEpisode(ep_index, from_index, self._size, tasks, buffer, stats, self._encoded)
 
-        fsutil.write_json(
-            self.root, fsutil.staging_dir(self.root) / _INTENT_FILE, {"episode_index": ep_index}
-        )
-
-        files = dict(self._next_files)
-        ep_meta: dict[str, Any] = {}
+    def _publish_episode_files(
+        self, episode: _StagedEpisode, files: Mapping[str, tuple[int, int]]
+    ) -> tuple[dict[str, Any], dict[str, dict]]:
+        """Data parquet and videos into place; their location in the episodes metadata, and the
+        video info to record for videos that have none yet."""
+        meta = self.meta
         data_path = self.root / meta.data_path.format(
             chunk_index=files["data"][0], file_index=files["data"][1]
         )
-        fsutil.write_parquet(self.root, data_path, self._data_table(buffer), self._durable)
-        ep_meta.update(
-            {
-                "data/chunk_index": files["data"][0],
-                "data/file_index": files["data"][1],
-                "dataset_from_index": from_index,
-                "dataset_to_index": from_index + length,
-            }
-        )
-        video_info_updates = {}
+        fsutil.write_parquet(self.root, data_path, self._data_table(episode.buffer), self._durable)
+        location: dict[str, Any] = {
+            "data/chunk_index": files["data"][0],
+            "data/file_index": files["data"][1],
+            "dataset_from_index": episode.from_index,
+            "dataset_to_index": episode.from_index + episode.length,
+        }
+        video_info = {}
         for key in meta.video_keys:
             chunk, file = files[f"videos/{key}"]
-            ep_meta.update(self._publish_video(key, videos[key][0], chunk, file))
+            location.update(self._publish_video(key, episode.videos[key][0], chunk, file))
             if not (meta.features[key].get("info") or {}).get("video.codec"):
                 video_path = self.root / meta.video_path.format(
                     video_key=key, chunk_index=chunk, file_index=file
                 )
-                video_info_updates[key] = get_video_info(video_path, video_encoder=self._video_encoder)
+                video_info[key] = get_video_info(video_path, video_encoder=self._video_encoder)
+        return location, video_info
 
-        row = {"episode_index": ep_index, "tasks": tasks, "length": length, **ep_meta}
-        row.update(flatten_dict({"stats": ep_stats}))
+    def _publish_episode_metadata(
+        self,
+        episode: _StagedEpisode,
+        files: Mapping[str, tuple[int, int]],
+        location: Mapping[str, Any],
+        info_json: str,
+    ) -> None:
+        """The episode's own episodes-metadata file, and the tasks file when it has new tasks."""
+        meta = self.meta
+        row = {
+            "episode_index": episode.index,
+            "tasks": episode.tasks,
+            "length": episode.length,
+            **location,
+        }
+        row.update(flatten_dict({"stats": episode.stats}))
         row["meta/episodes/chunk_index"], row["meta/episodes/file_index"] = files["meta/episodes"]
         row[EPISODE_INFO_COLUMN] = info_json
         meta_path = self.root / DEFAULT_EPISODES_PATH.format(
             chunk_index=files["meta/episodes"][0], file_index=files["meta/episodes"][1]
         )
         fsutil.write_parquet(self.root, meta_path, _episode_row_table(row), self._durable)
-
         if len(meta.tasks) > meta.info.total_tasks:  # tasks not on disk yet (this or a failed save)
             fsutil.write_parquet(
                 self.root, self.root / DEFAULT_TASKS_PATH, pa.Table.from_pandas(meta.tasks), self._durable
             )
-        stats = (
-            aggregate_episode_stats([meta.stats, ep_stats])
-            if meta.stats
-            else aggregate_episode_stats([ep_stats])
-        )
-        fsutil.write_json(self.root, self.root / STATS_PATH, serialize_dict(stats), self._durable)
 
-        # Commit point: readers count episodes from info.json.
+    def _publish_stats(self, episode: _StagedEpisode) -> dict[str, Any]:
+        """stats.json with the episode folded in; returns the new dataset stats."""
+        meta = self.meta
+        stats = aggregate_episode_stats([meta.stats, episode.stats] if meta.stats else [episode.stats])
+        fsutil.write_json(self.root, self.root / STATS_PATH, serialize_dict(stats), self._durable)
+        return stats
+
+    def _commit(self, episode: _StagedEpisode, stats: dict[str, Any], video_info: Mapping[str, dict]) -> None:
+        """The commit point: readers count episodes from info.json."""
+        meta = self.meta
         info_obj = deepcopy(meta.info)
-        info_obj.total_episodes = ep_index + 1
-        info_obj.total_frames = from_index + length
+        info_obj.total_episodes = episode.index + 1
+        info_obj.total_frames = episode.from_index + episode.length
         info_obj.total_tasks = len(meta.tasks)
         info_obj.splits = {"train": f"0:{info_obj.total_episodes}"}
-        for key, vinfo in video_info_updates.items():
+        for key, vinfo in video_info.items():
             info_obj.features[key]["info"] = {**(info_obj.features[key].get("info") or {}), **vinfo}
         fsutil.write_json(self.root, self.root / INFO_PATH, info_obj.to_dict(), self._durable)
-
         meta.info = info_obj
         meta.stats = stats
-        self._next_files = {kind: _next_file(cf, meta.chunks_size) for kind, cf in files.items()}
-        (fsutil.staging_dir(self.root) / _INTENT_FILE).unlink(missing_ok=True)
-        self._delete_staged_images(ep_index)
-        self._reset_buffer()
-        return ep_index
 
     def _register_tasks(self, tasks: list[str]) -> None:
         meta = self.meta
@@ -581,86 +611,4 @@ def _episode_row_table(row: Mapping[str, Any]) -> pa.Table:
     return pa.Table.from_pydict(columns)
 
 
-# ── Recovery ────────────────────────────────────────────────────────────────────────────────────
-
-
-def _files(directory: Path, suffix: str) -> list[Path]:
-    return sorted(directory.glob(f"*/*{suffix}"))
-
-
-def recover(root: str | Path, durable: bool = True) -> list[Path]:
-    """Remove what an interrupted writer left in ``root``; return the removed files.
-
-    ``meta/info.json`` is the source of truth: data, video and episodes-metadata files past the last
-    episode it counts are deleted, staged frames are dropped and, if a commit was interrupted, the
-    dataset stats are recomputed from the committed episodes' stats. Safe to call on a clean dataset.
-    """
-    root = Path(root)
-    info = load_info(root)
-    committed = info.total_episodes
-    removed: list[Path] = []
-    interrupted = (root / fsutil.STAGING_DIR / _INTENT_FILE).exists()
-
-    # The last committed episode's row names the last file of each kind that is in use.
-    last_row: dict[str, Any] | None = None
-    for path in reversed(_files(root / "meta/episodes", ".parquet")):
-        episodes = pq.read_table(path, columns=["episode_index"]).column("episode_index").to_numpy()
-        if len(episodes) and episodes.min() >= committed:
-            path.unlink()
-            removed.append(path)
-            continue
-        if len(episodes) and episodes.max() >= committed:
-            logger.warning(f"{path} holds episodes past the {committed} committed ones; leaving it as is.")
-        table = pq.read_table(path)
-        rows = table.filter(pc.less(table.column("episode_index"), committed))
-        if len(rows):
-            last_row = {k: v[0] for k, v in rows.slice(len(rows) - 1).to_pydict().items()}
-        break
-
-    def sweep(directory: Path, suffix: str, last: tuple[int, int] | None) -> None:
-        for path in _files(directory, suffix):
-            if last is None or _chunk_file_of(path) > last:
-                path.unlink()
-                removed.append(path)
-
-    def last_of(kind: str) -> tuple[int, int] | None:
-        if last_row is None or f"{kind}/chunk_index" not in last_row:
-            return None
-        return int(last_row[f"{kind}/chunk_index"]), int(last_row[f"{kind}/file_index"])
-
-    sweep(root / "data", ".parquet", last_of("data"))
-    for key, ft in info.features.items():
-        if ft["dtype"] == "video":
-            sweep(root / "videos" / key, ".mp4", last_of(f"videos/{key}"))
-
-    # Frames staged by an episode that was never saved.
-    for key, ft in info.features.items():
-        if ft["dtype"] in ("image", "video"):
-            shutil.rmtree(root / "images" / key, ignore_errors=True)
-
-    if interrupted or removed:
-        _rewrite_stats(root, committed, durable)
-    shutil.rmtree(root / fsutil.STAGING_DIR, ignore_errors=True)
-    if removed:
-        logger.warning(f"Recovered {root}: removed {len(removed)} file(s) of an interrupted episode commit.")
-    return removed
-
-
-def _rewrite_stats(root: Path, committed: int, durable: bool) -> None:
-    """stats.json from the committed episodes' own stats (a crash may have left it one episode ahead)."""
-    per_episode = []
-    for path in _files(root / "meta/episodes", ".parquet"):
-        table = pq.read_table(path)
-        stat_cols = [c for c in table.column_names if c.startswith("stats/")]
-        for row in table.select(["episode_index", *stat_cols]).to_pylist():
-            if row.pop("episode_index") < committed:
-                flat = {k.removeprefix("stats/"): np.asarray(v) for k, v in row.items() if v is not None}
-                per_episode.append(unflatten_dict(flat))
-    if per_episode:
-        stats = aggregate_episode_stats(per_episode)
-        fsutil.write_json(root, root / STATS_PATH, serialize_dict(stats), durable)
-    elif load_stats(root) is not None:
-        (root / STATS_PATH).unlink()
-
-
-__all__ = ["EPISODE_INFO_COLUMN", "ForceEpisodeRecorder", "episode_info", "recover"]
+__all__ = ["EPISODE_INFO_COLUMN", "ForceEpisodeRecorder", "episode_info"]
