@@ -11,7 +11,7 @@ import torch
 from lift_test_utils import sim_dataset, untrained_stage_one
 from safetensors.torch import save_file, save_model
 
-from lerobot_lift.online.actor import PolicyBundle
+from lerobot_lift.online.bundle import PolicyBundle
 from lerobot_lift.policy.grafting import CheckpointKeyError
 
 

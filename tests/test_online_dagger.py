@@ -18,7 +18,7 @@ from lift_test_utils import REPO_ROOT, sim_dataset, untrained_stage_one
 
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
-from lerobot_lift.online.status import read_jsonl
+from lerobot_lift.online.rollout_log import read_jsonl
 
 pytestmark = pytest.mark.slow
 

@@ -11,7 +11,7 @@ from lift_rollout_fakes import learner_checkpoint, stage_one
 from safetensors.torch import load_file, save_file
 
 from lerobot_lift import LIFTPolicy
-from lerobot_lift.online.actor import PolicyBundle
+from lerobot_lift.online.bundle import PolicyBundle
 from lerobot_lift.online.swap import CheckpointMismatchError, config_differences, swap_in_place
 from lerobot_lift.policy.grafting import CheckpointKeyError
 

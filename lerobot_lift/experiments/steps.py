@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_lift.online.evaluate import evaluate_checkpoint
-from lerobot_lift.online.status import read_jsonl
+from lerobot_lift.online.rollout_log import read_jsonl
 
 IMAGE_SIZE = 32  # px, the wrist camera of the sim experiments
 MAX_STEPS = 300  # control steps per rollout

@@ -16,117 +16,63 @@ or a log line): nothing saved is lost or repeated, and the online sample count i
 
 from __future__ import annotations
 
-import copy
+import argparse
 import json
 import logging
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
-import numpy as np
 import torch
+from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
-from lerobot_lift.data.frames import dataset_frame, policy_batch
+from lerobot_lift.data.frames import dataset_frame
+from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
+from lerobot_lift.online.bundle import PolicyBundle
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
-from lerobot_lift.online.corrector import Corrector
+from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.corrector import Corrector, ScriptedCorrector
+from lerobot_lift.online.rollout_log import RolloutLog
+from lerobot_lift.sim import make_env
+from lerobot_lift.sim.experts import make_expert
 
 logger = logging.getLogger(__name__)
 
-ROLLOUT_LOG = "rollouts.jsonl"
-
 
 @dataclass
-class PolicyBundle:
-    """A loaded policy with its processors, and the checkpoint step it came from."""
+class ActorTiming:
+    """Where the actor's time went, in seconds, since it started."""
 
-    policy: Any
-    preprocessor: Any
-    postprocessor: Any
-    step: int
-    source: str
-    saved_config: Any = None  # the checkpoint's own config, before overrides: how its weights load
+    waiting_s: float = 0.0  # for the first checkpoint
+    round_wait_s: float = 0.0  # for a newer checkpoint at the end of a DAgger round (by design)
+    loading_s: float = 0.0
+    rolling_s: float = 0.0
+    loads: int = 0
+    started_at: float = field(default_factory=time.time)
 
-    @classmethod
-    def load(
-        cls, path: str | Path, step: int, device: str = "cpu", overrides: dict | None = None
-    ) -> PolicyBundle:
-        from lerobot.configs import PreTrainedConfig
-        from lerobot.policies.factory import has_peft_adapter_config, make_pre_post_processors
-
-        from lerobot_lift import LIFTPolicy
-
-        config = PreTrainedConfig.from_pretrained(path)
-        saved = copy.deepcopy(config)
-        for key, value in (overrides or {}).items():
-            setattr(config, key, value)
-        config.device = device
-        if has_peft_adapter_config(str(path)):  # a PEFT learner's: its base model, then the adapter
-            from peft import PeftConfig, PeftModel
-
-            peft_config = PeftConfig.from_pretrained(str(path))
-            base = LIFTPolicy.from_pretrained(peft_config.base_model_name_or_path, config=config)
-            policy = PeftModel.from_pretrained(base, str(path), config=peft_config)
-        else:
-            policy = LIFTPolicy.from_pretrained(path, config=config)
-        pre, post = make_pre_post_processors(
-            policy.config,
-            pretrained_path=str(path),
-            preprocessor_overrides={"device_processor": {"device": device}},
-        )
-        return cls(policy, pre, post, step, str(path), saved)
-
-    def swap_weights(self, path: str | Path, step: int) -> PolicyBundle | None:
-        """This bundle running checkpoint ``path``'s weights, copied in place; None if it cannot be.
-
-        A learner's checkpoints share one config and one set of normaliser stats, so between them only
-        ``model.safetensors`` changes: copying the weights into the running policy skips rebuilding the
-        model, the config parse and the processors (about 6x faster at the tiny size). Any other file
-        differing from the running checkpoint's means a whole ``load``. The weights load by the same
-        rule as ``from_pretrained`` (``grafting.load_weights``), which checks every name and shape
-        before copying, so a file that does not fit raises and leaves the running weights untouched.
-        """
-        from safetensors.torch import load_file
-
-        from lerobot_lift.policy.grafting import SAFETENSORS_FILE, load_weights
-
-        new = Path(path)
-        if self.saved_config is None or not _same_except_weights(new, Path(self.source)):
-            return None
-        with torch.no_grad():
-            load_weights(self.policy, self.saved_config, load_file(str(new / SAFETENSORS_FILE)))
-        self.policy.reset()
-        return PolicyBundle(
-            self.policy, self.preprocessor, self.postprocessor, step, str(new), self.saved_config
-        )
-
-    @torch.no_grad()
-    def act(self, observation: dict, task: str) -> np.ndarray:
-        batch = self.preprocessor(policy_batch(observation, task))
-        action = self.postprocessor(self.policy.select_action(batch))
-        return action[0].cpu().numpy().astype(np.float32)
+    def summary(self, rollouts: int, new_samples: int) -> dict[str, float]:
+        """``waiting_fraction``: loading checkpoints and waiting for the first push, over all but the
+        deliberate end-of-round waits (reported apart, as ``round_wait_s``)."""
+        total = self.rolling_s + self.loading_s + self.waiting_s
+        return {
+            "rolling_s": self.rolling_s,
+            "loading_s": self.loading_s,
+            "waiting_s": self.waiting_s,
+            "round_wait_s": self.round_wait_s,
+            "waiting_fraction": (self.loading_s + self.waiting_s) / total if total else 0.0,
+            "mean_rollout_s": self.rolling_s / max(1, rollouts),
+            "mean_load_s": self.loading_s / max(1, self.loads),
+            "online_samples_per_minute": new_samples / max(1e-9, (time.time() - self.started_at) / 60),
+        }
 
 
-def _same_except_weights(new: Path, old: Path) -> bool:
-    """Whether two checkpoint directories hold the same config and processor files.
-
-    Folders count too: since LeRobot 0.7 the tokenizer step saves its tokenizer in ``tokenizer/``.
-    """
-    from lerobot.configs.train import TRAIN_CONFIG_NAME
-
-    from lerobot_lift.policy.grafting import SAFETENSORS_FILE
-
-    def files(root: Path) -> set[Path]:
-        found = {p.relative_to(root) for p in root.rglob("*") if p.is_file()}
-        return found - {Path(SAFETENSORS_FILE), Path(TRAIN_CONFIG_NAME)}
-
-    try:  # the old directory may have been pruned from the channel meanwhile
-        names = files(new)
-        return names == files(old) and all((old / n).read_bytes() == (new / n).read_bytes() for n in names)
-    except OSError:
-        return False
+def resume_index(log: RolloutLog, meta: LeRobotDatasetMetadata) -> int:
+    """The rollout after the last one that left any trace: a log line or a saved D_f segment."""
+    last = log.last_rollout()
+    for ep in range(meta.total_episodes):
+        last = max(last, int(episode_info(meta, ep).get("rollout", -1)))
+    return last + 1
 
 
 @dataclass
@@ -149,7 +95,7 @@ class Actor:
         self,
         env,
         corrector: Corrector,
-        recorder,
+        recorder: ForceEpisodeRecorder,
         channel: CheckpointChannel,
         workdir: str | Path,
         initial_policy: str | Path | None,
@@ -168,56 +114,13 @@ class Actor:
         self.bundle: PolicyBundle | None = None
         self.rejected: set[int] = set()
         self.task = env.unwrapped.task_description
-        self._repair_log()
-        self.next_rollout = self._resume_index()
-        self.time_waiting_s = 0.0  # for the first checkpoint
-        self.time_round_wait_s = 0.0  # for a newer checkpoint at the end of a DAgger round (by design)
-        self.time_loading_s = 0.0
-        self.time_rolling_s = 0.0
-        self._samples_at_load = self.online_samples()
-        self._session_start = (time.time(), self.online_samples())
-        self.loads = 0
-
-    # ----- bookkeeping ------------------------------------------------------------------------------
-    @property
-    def log_path(self) -> Path:
-        return self.workdir / ROLLOUT_LOG
-
-    def _logged(self) -> list[dict]:
-        if not self.log_path.exists():
-            return []
-        lines = []
-        for line in self.log_path.read_text().splitlines():
-            try:
-                lines.append(json.loads(line))
-            except json.JSONDecodeError:  # a line cut by a kill: that rollout never finished
-                continue
-        return lines
-
-    def _repair_log(self) -> None:
-        """Drop a last line cut by a kill, so that the next record starts on a line of its own."""
-        if self.log_path.exists():
-            text = self.log_path.read_text()
-            if text and not text.endswith("\n"):
-                self.log_path.write_text(text[: text.rfind("\n") + 1])
-
-    def _resume_index(self) -> int:
-        from lerobot_lift.data.recorder import episode_info
-
-        last = max((r["rollout"] for r in self._logged()), default=-1)
-        meta = self.recorder.meta
-        for ep in range(meta.total_episodes):
-            last = max(last, int(episode_info(meta, ep).get("rollout", -1)))
-        return last + 1
+        self.log = RolloutLog(self.workdir)
+        self.next_rollout = resume_index(self.log, recorder.meta)
+        self.time_spent = ActorTiming()
+        self._samples_at_load = self._samples_at_start = self.online_samples()
 
     def online_samples(self) -> int:
         return int(self.recorder.meta.total_frames)
-
-    def _append_log(self, record: dict) -> None:
-        with open(self.log_path, "a") as f:
-            f.write(json.dumps(record) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
 
     # ----- policy swap --------------------------------------------------------------------------------
     def maybe_swap_policy(self) -> None:
@@ -229,7 +132,7 @@ class Actor:
             while ckpt is None and time.time() < deadline:
                 time.sleep(0.5)
                 ckpt = self.channel.latest()
-            self.time_waiting_s += time.perf_counter() - start
+            self.time_spent.waiting_s += time.perf_counter() - start
         round_size = self.settings.samples_per_checkpoint
         if (
             self.bundle is not None
@@ -256,19 +159,19 @@ class Actor:
         ) and time.time() < deadline:
             time.sleep(0.2)
             ckpt = self.channel.latest()
-        self.time_round_wait_s += time.perf_counter() - start
+        self.time_spent.round_wait_s += time.perf_counter() - start
         return ckpt
 
     def _timed_load(self, path, step: int) -> PolicyBundle:
         start = time.perf_counter()
-        self.loads += 1
+        self.time_spent.loads += 1
         try:
             swapped = None if self.bundle is None else self.bundle.swap_weights(path, step)
             if swapped is not None:
                 return swapped
             return PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
         finally:
-            self.time_loading_s += time.perf_counter() - start
+            self.time_spent.loading_s += time.perf_counter() - start
 
     def _load(self, ckpt: PublishedCheckpoint) -> None:
         try:
@@ -349,8 +252,8 @@ class Actor:
             "duration_s": time.perf_counter() - start,
             "time": time.time(),
         }
-        self._append_log(record)
-        self.time_rolling_s += record["duration_s"]
+        self.log.append(record)
+        self.time_spent.rolling_s += record["duration_s"]
         self.next_rollout = index + 1
         if self.on_rollout is not None:
             self.on_rollout(record)
@@ -360,29 +263,14 @@ class Actor:
         return self.recorder.save_episode({"rollout": rollout, "segment": segment, "reason": reason})
 
     def timing(self) -> dict[str, float]:
-        """Where the actor's time went. ``waiting_fraction``: loading checkpoints and waiting for the first
-        push, over all but the deliberate end-of-round waits (reported apart, as ``round_wait_s``)."""
-        total = self.time_rolling_s + self.time_loading_s + self.time_waiting_s
-        return {
-            "rolling_s": self.time_rolling_s,
-            "loading_s": self.time_loading_s,
-            "waiting_s": self.time_waiting_s,
-            "round_wait_s": self.time_round_wait_s,
-            "waiting_fraction": (self.time_loading_s + self.time_waiting_s) / total if total else 0.0,
-            "mean_rollout_s": self.time_rolling_s / max(1, len(self._logged())),
-            "mean_load_s": self.time_loading_s / max(1, self.loads),
-            "online_samples_per_minute": (self.online_samples() - self._session_start[1])
-            / max(1e-9, (time.time() - self._session_start[0]) / 60),
-        }
+        """Where the actor's time went (:meth:`ActorTiming.summary`)."""
+        return self.time_spent.summary(
+            len(self.log.records()), self.online_samples() - self._samples_at_start
+        )
 
 
-def build_actor(cfg) -> Actor:
+def build_actor(cfg: DAggerConfig) -> Actor:
     """The sim actor of a :class:`~lerobot_lift.online.config.DAggerConfig`."""
-    from lerobot_lift.data.recorder import ForceEpisodeRecorder
-    from lerobot_lift.online.corrector import ScriptedCorrector
-    from lerobot_lift.sim import make_env
-    from lerobot_lift.sim.experts import make_expert
-
     env_kwargs = dict(cfg.env)
     if cfg.actor.max_steps is not None:
         env_kwargs["max_episode_steps"] = cfg.actor.max_steps
@@ -412,10 +300,6 @@ def build_actor(cfg) -> Actor:
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
-
-    from lerobot_lift.online.config import DAggerConfig
-
     parser = argparse.ArgumentParser(description="LIFT online DAgger actor (see lift-dagger)")
     parser.add_argument("--config", required=True)
     args = parser.parse_args(argv)

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from lerobot_lift.online.actor import PolicyBundle
+from lerobot_lift.online.bundle import PolicyBundle
 
 EVAL_SEED = 10_000  # evaluation seeds are far from any collection / rollout seed
 

@@ -2,25 +2,10 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
-from lerobot_lift.online.actor import ROLLOUT_LOG
 from lerobot_lift.online.config import DAggerConfig
-
-
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:  # a line being written, or cut by a kill
-            continue
-    return out
+from lerobot_lift.online.rollout_log import ROLLOUT_LOG, read_jsonl
 
 
 @dataclass
