@@ -1,0 +1,120 @@
+"""The package's import graph goes one way (docs/architecture.md): each part imports only those below it.
+
+Read from the source with ``ast`` (imports inside functions included), so a lazy import cannot hide an
+edge: the policy at the bottom (its reactive runtime inside it), data and the sim beside it, online,
+rollout, scripts and experiments composing them; compat imports LeRobot only. No module imports itself
+back, however far round.
+"""
+
+import ast
+import sys
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parents[1] / "lerobot_lift"
+
+# Part -> the parts it may import (besides itself). "keys" is a module, the others are subpackages.
+ALLOWED: dict[str, set[str]] = {
+    "keys": set(),
+    "compat": set(),
+    "policy": {"compat", "keys"},
+    "data": {"compat", "keys"},
+    "sim": {"keys"},
+    "online": {"compat", "keys", "policy", "data", "sim"},
+    "rollout": {"compat", "keys", "policy", "data", "online"},
+    "scripts": {"compat", "keys", "policy", "data", "sim", "online"},
+    "experiments": {"compat", "keys", "policy", "data", "sim", "online", "rollout", "scripts"},
+}
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = ("lerobot_lift", *path.relative_to(PACKAGE).with_suffix("").parts)
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _imports(module: str, path: Path) -> set[str]:
+    """The ``lerobot_lift`` modules ``module`` imports (a name imported from a package: that submodule)."""
+    package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, *([node.module] if node.module else [])])
+            names = [f"{base}.{a.name}" if f"{base}.{a.name}" in MODULES else base for a in node.names]
+        else:
+            continue
+        for name in names:
+            while name and name not in MODULES:
+                name = name.rpartition(".")[0]
+            if name.startswith("lerobot_lift") and name != module:
+                found.add(name)
+    return found
+
+
+GRAPH = {module: _imports(module, path) for module, path in MODULES.items()}
+
+
+def _part(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "<root>"
+
+
+def test_every_part_is_known():
+    assert {_part(m) for m in MODULES} - {"<root>"} == set(ALLOWED)
+
+
+def test_each_part_imports_only_the_parts_below_it():
+    wrong = sorted(
+        f"{module} imports {target}"
+        for module, targets in GRAPH.items()
+        for target in targets
+        if _part(module) != "<root>"
+        and _part(target) != _part(module)
+        and _part(target) not in ALLOWED[_part(module)]
+    )
+    assert wrong == []
+
+
+def test_nothing_imports_the_package_root():
+    # The root registers the policy and env types for LeRobot; parts import the modules they use.
+    assert sorted(m for m, targets in GRAPH.items() if "lerobot_lift" in targets) == []
+
+
+def test_no_import_cycle():
+    cycles, state = [], dict.fromkeys(GRAPH, 0)  # 0 unseen, 1 on the path, 2 done
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = 1
+        for target in sorted(GRAPH[module]):
+            if state[target] == 1:
+                cycles.append([*path[path.index(target) :], target])
+            elif state[target] == 0:
+                visit(target, [*path, target])
+        state[module] = 2
+
+    for module in sorted(GRAPH):
+        if state[module] == 0:
+            visit(module, [module])
+    assert cycles == []
+
+
+def test_compat_imports_lerobot_only():
+    third_party = set()
+    for module, path in MODULES.items():
+        if _part(module) != "compat":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and not node.level:
+                third_party.add(node.module.split(".")[0])
+            elif isinstance(node, ast.Import):
+                third_party.update(alias.name.split(".")[0] for alias in node.names)
+    assert third_party - set(sys.stdlib_module_names) <= {"lerobot", "lerobot_lift"}
