@@ -190,7 +190,7 @@ class SimExpert(Teleoperator):
         self.expert = None
 
 
-# ----- checkpoints for the arm ------------------------------------------------------------------------------
+# ----- checkpoints for the arm ------------------------------------------------------------------------
 def _stats(dim: int) -> dict[str, np.ndarray]:
     zeros, ones = np.zeros(dim, np.float32), np.ones(dim, np.float32)
     return {"mean": zeros, "std": ones, "min": -ones, "max": ones, "q01": -ones, "q99": ones}

@@ -12,7 +12,7 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def make_force_dataset(
+def make_wrench_action_dataset(
     root: Path,
     repo_id: str = "local/lift_tiny",
     episodes: int = 3,
@@ -21,7 +21,8 @@ def make_force_dataset(
     image_size: int = 16,
     seed: int = 0,
 ):
-    """A LeRobotDataset (v3.0, image columns) whose action depends on the wrench."""
+    """A LeRobotDataset (v3.0, image columns) whose action depends on the wrench, written with LeRobot's
+    own API for training tests (the recorder-written D_f of the data tests is data.synthetic.make_force_dataset)."""
     from lerobot.datasets import LeRobotDataset
 
     features = {

@@ -42,7 +42,7 @@ def is_online(mixed, indices):
     return np.asarray(indices) >= mixed.online_offset
 
 
-# ── 1. Symmetric ─────────────────────────────────────────────────────────────────────────────────
+# ----- 1. Symmetric -----------------------------------------------------------------------------------
 
 
 def test_symmetric_10000_draws_fraction_and_exact_16_16_batches(mixed):
@@ -83,7 +83,7 @@ def test_samplers_are_episode_aware(mixed):
     assert sorted(offline[:n_valid].tolist()) == sorted(valid(np.asarray(DV_LENGTHS)))
 
 
-# ── 2. Adaptive ──────────────────────────────────────────────────────────────────────────────────
+# ----- 2. Adaptive ------------------------------------------------------------------------------------
 
 # Worked by hand from w_on = exp(a*l_on) / (exp(a*l_on) + exp(l_off)), a = 1.5:
 #   equal losses 1, 1:     e^1.5 / (e^1.5 + e^1)   = 4.481689 / 7.199971 = 0.622459
@@ -183,7 +183,7 @@ def test_feed_publish_subscribe_unsubscribe():
     assert seen == [{"loss_offline": 0.25}]
 
 
-# ── Resume, sharding, empty D_f ──────────────────────────────────────────────────────────────────
+# ----- Resume, sharding, empty D_f --------------------------------------------------------------------
 
 
 def run_prefetched(sampler, steps, lookahead, losses=None, start=0):

@@ -4,7 +4,7 @@ import json
 
 import pytest
 import torch
-from lift_test_utils import REPO_ROOT, make_force_dataset, run_cli
+from lift_test_utils import REPO_ROOT, make_wrench_action_dataset, run_cli
 
 from lerobot_lift import LIFTPolicy
 
@@ -12,7 +12,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
-    make_force_dataset(tmp_path / "ds", episodes=3, length=14)
+    make_wrench_action_dataset(tmp_path / "ds", episodes=3, length=14)
     common = [
         "--dataset.repo_id=local/lift_tiny",
         f"--dataset.root={tmp_path / 'ds'}",

@@ -13,7 +13,7 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy
 from lerobot.policies.pi05 import PI05Policy
-from lift_test_utils import make_force_dataset, run_cli
+from lift_test_utils import make_wrench_action_dataset, run_cli
 
 from lerobot_lift import LIFTPolicy
 from lerobot_lift.compat import variants
@@ -181,7 +181,7 @@ def test_lerobot_train_with_peft_trains_and_saves_an_adapter(tmp_path):
     """`lerobot-train --policy.path=<lift> --peft.*`: LeRobot wraps the policy after make_policy."""
     from lerobot.policies.factory import make_pre_post_processors
 
-    ds = make_force_dataset(tmp_path / "ds", episodes=2, length=12)
+    ds = make_wrench_action_dataset(tmp_path / "ds", episodes=2, length=12)
     torch.manual_seed(0)
     config = tiny_lift_config()
     base = tmp_path / "base"

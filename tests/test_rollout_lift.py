@@ -37,7 +37,7 @@ from lerobot_lift.rollout import LIFTDAggerStrategy, LIFTDAggerStrategyConfig
 from lerobot_lift.rollout.corrections import CorrectionDataset
 
 
-# ----- the processor step ------------------------------------------------------------------------------------
+# ----- the processor step -----------------------------------------------------------------------------
 def test_wrench_from_state_step_takes_the_named_components_out_of_the_state():
     names = ["j0.pos", "fy", "fx", "j1.pos", "fz", "tx", "ty", "tz"]
     step = LIFTWrenchFromStateStep(state_names=names, wrench_names=list(WRENCH_NAMES))
@@ -67,7 +67,7 @@ def test_wrench_from_state_step_errors_name_the_missing_components_and_the_expec
         )
 
 
-# ----- D_f ------------------------------------------------------------------------------------------------
+# ----- D_f --------------------------------------------------------------------------------------------
 def _rollout_features(state_names, use_videos=False):
     return {
         f"observation.images.{CAMERA}": {"dtype": "image", "shape": (IMAGE, IMAGE, 3), "names": None},
@@ -129,7 +129,7 @@ def test_correction_dataset_records_dagger_frames_in_the_lift_schema(tmp_path):
         )
 
 
-# ----- discovery and config ---------------------------------------------------------------------------------
+# ----- discovery and config ---------------------------------------------------------------------------
 def test_lerobots_plugin_discovery_registers_the_strategy():
     """In a fresh interpreter, LeRobot's own discovery (what lerobot-rollout runs first) finds lift_dagger."""
     code = (

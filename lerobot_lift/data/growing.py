@@ -92,7 +92,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
         self._hf_features = get_hf_features_from_features(self._meta.features)
         self.refresh()
 
-    # ── LeRobotDataset-like surface ───────────────────────────────────────────────────────────────
+    # ----- LeRobotDataset-like surface ----------------------------------------------------------------
 
     @property
     def meta(self) -> LeRobotDatasetMetadata:
@@ -145,7 +145,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             f"{type(self).__name__}({self.repo_id!r}, episodes={self.num_episodes}, frames={self.num_frames})"
         )
 
-    # ── Growth ───────────────────────────────────────────────────────────────────────────────────
+    # ----- Growth -------------------------------------------------------------------------------------
 
     def committed_episodes(self) -> int:
         """Episodes committed on disk right now (cheap: one small JSON read, skipped if unchanged)."""

@@ -154,7 +154,7 @@ class LiftMixedDataset(torch.utils.data.Dataset):
             f"{key}_is_pad": torch.ones(len(offsets), dtype=torch.bool),
         }
 
-    # ── Size and indices ─────────────────────────────────────────────────────────────────────────
+    # ----- Size and indices ---------------------------------------------------------------------------
 
     @property
     def num_offline_frames(self) -> int:

@@ -125,7 +125,7 @@ class ForceEpisodeRecorder:
         self._finalized = False
         self._reset_buffer()
 
-    # ── Construction ─────────────────────────────────────────────────────────────────────────────
+    # ----- Construction -------------------------------------------------------------------------------
 
     @classmethod
     def create(
@@ -260,7 +260,7 @@ class ForceEpisodeRecorder:
                     last[kind] = (int(row[f"{kind}/chunk_index"]), int(row[f"{kind}/file_index"]))
         return {kind: _next_file(last[kind], self.meta.chunks_size) for kind in kinds}
 
-    # ── Public state ─────────────────────────────────────────────────────────────────────────────
+    # ----- Public state -------------------------------------------------------------------------------
 
     @property
     def root(self) -> Path:
@@ -293,7 +293,7 @@ class ForceEpisodeRecorder:
         """Frames added to the current, not yet saved, episode."""
         return self._size
 
-    # ── Recording ────────────────────────────────────────────────────────────────────────────────
+    # ----- Recording ----------------------------------------------------------------------------------
 
     def _reset_buffer(self) -> None:
         self._size = 0
@@ -569,7 +569,7 @@ class ForceEpisodeRecorder:
             with contextlib.suppress(OSError):  # only if empty: other episodes may be staged there
                 path.parent.parent.rmdir()
 
-    # ── Teardown ─────────────────────────────────────────────────────────────────────────────────
+    # ----- Teardown -----------------------------------------------------------------------------------
 
     def finalize(self) -> None:
         """Stop the background writers and release the dataset. Idempotent.

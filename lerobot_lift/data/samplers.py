@@ -55,7 +55,7 @@ STATE_VERSION = 1
 MAX_INFLIGHT = 4096
 
 
-# ── The adaptive ratio ───────────────────────────────────────────────────────────────────────────
+# ----- The adaptive ratio -----------------------------------------------------------------------------
 
 
 def adaptive_online_weight(
@@ -127,7 +127,7 @@ class SourceLossWindows:
             self._pending = {k: float(v) for k, v in state.get("pending", {}).items()}
 
 
-# ── D_f frames ───────────────────────────────────────────────────────────────────────────────────
+# ----- D_f frames -------------------------------------------------------------------------------------
 
 
 class OnlineFrames:
@@ -172,7 +172,7 @@ class OnlineFrames:
         return self._starts[ep] + (positions - before)
 
 
-# ── Samplers ─────────────────────────────────────────────────────────────────────────────────────
+# ----- Samplers ---------------------------------------------------------------------------------------
 
 
 @dataclass
@@ -268,7 +268,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
         self._warned_empty = False
         self.last_batch: dict[str, float] = {}
 
-    # ── Public ───────────────────────────────────────────────────────────────────────────────────
+    # ----- Public -------------------------------------------------------------------------------------
 
     @property
     def next_batch(self) -> int:
@@ -315,7 +315,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
         while True:
             yield from self._draw(self._next_batch)
 
-    # ── Drawing ──────────────────────────────────────────────────────────────────────────────────
+    # ----- Drawing ------------------------------------------------------------------------------------
 
     def _before_draw(self) -> None:
         """Hook run once per batch drawn, before it is planned (the adaptive sampler commits losses)."""
@@ -360,7 +360,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
         self.last_batch = {"batch": g, "online_fraction": n_on / self.batch_size, "w_on": record.w_on}
         return batch.tolist()
 
-    # ── Checkpointing ────────────────────────────────────────────────────────────────────────────
+    # ----- Checkpointing ------------------------------------------------------------------------------
 
     def state_dict(self, consumed_batches: int | None = None) -> dict[str, Any]:
         """State to resume at batch ``consumed_batches`` (default: the next batch to draw).

@@ -187,7 +187,7 @@ class Actor:
                 None if self.bundle is None else self.bundle.step,
             )
 
-    # ----- rollouts -------------------------------------------------------------------------------------
+    # ----- rollouts -----------------------------------------------------------------------------------
     def done(self) -> bool:
         s = self.settings
         return (s.max_rollouts is not None and self.next_rollout >= s.max_rollouts) or (

@@ -98,7 +98,7 @@ class DAggerConfig:
     def threads(self) -> int:
         return self.torch_threads or max(1, (os.cpu_count() or 2) // 2)
 
-    # ----- paths -----------------------------------------------------------------------------------
+    # ----- paths --------------------------------------------------------------------------------------
     @property
     def root(self) -> Path:
         return Path(self.workdir)
@@ -129,7 +129,7 @@ class DAggerConfig:
     def learner_trace(self) -> Path:
         return self.root / "learner_trace.jsonl"
 
-    # ----- io --------------------------------------------------------------------------------------
+    # ----- io -----------------------------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | Path, overrides: Sequence[str] = ()) -> "DAggerConfig":
         """Parse a run config file; ``overrides`` are ``key.subkey=value`` strings (``lift-dagger --set``)."""

@@ -121,7 +121,7 @@ class LiftTrainingHooks:
         self._distributed = False
         self._orig: dict[str, Any] = {}
 
-    # ── Installation ─────────────────────────────────────────────────────────────────────────────
+    # ----- Installation -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
     def installed(self) -> Iterator["LiftTrainingHooks"]:
@@ -140,7 +140,7 @@ class LiftTrainingHooks:
             if isinstance(self.sampler, AdaptiveMixSampler):
                 self.sampler.close()
 
-    # ── Datasets ─────────────────────────────────────────────────────────────────────────────────
+    # ----- Datasets -----------------------------------------------------------------------------------
 
     def make_train_eval_datasets(self, cfg: TrainPipelineConfig):
         offline, eval_dataset = self._orig["make_train_eval_datasets"](cfg)
@@ -199,7 +199,7 @@ class LiftTrainingHooks:
         self._distributed = distributed
         return self.sampler
 
-    # ── Checkpoints ──────────────────────────────────────────────────────────────────────────────
+    # ----- Checkpoints --------------------------------------------------------------------------------
 
     def save_checkpoint(self, *args: Any, **kwargs: Any) -> None:
         # Called on every rank; LeRobot writes from the main process, and so does this.
@@ -239,7 +239,7 @@ class LiftTrainingHooks:
         state.update(next_batch=consumed, offline_cursor=consumed * sampler.batch_size - online, inflight=[])
         return state
 
-    # ── Per step ─────────────────────────────────────────────────────────────────────────────────
+    # ----- Per step -----------------------------------------------------------------------------------
 
     def update_policy(
         self, train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator, *args, **kwargs

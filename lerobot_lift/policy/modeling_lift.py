@@ -79,7 +79,7 @@ class LIFTPytorch(PI05Pytorch):
         backbone.to_bfloat16_for_selected_params(config.dtype)
         self.copy_base_to_reactive()
 
-    # ----- initialisation ---------------------------------------------------------------------------
+    # ----- initialisation -----------------------------------------------------------------------------
     @torch.no_grad()
     def copy_base_to_reactive(self) -> None:
         """Copy the base expert, its action in/out projections and adaRMS time MLP into the reactive ones."""
@@ -88,7 +88,7 @@ class LIFTPytorch(PI05Pytorch):
         for name in ("action_in_proj", "action_out_proj", "time_mlp_in", "time_mlp_out"):
             getattr(self, f"reactive_{name}").load_state_dict(getattr(self, name).state_dict())
 
-    # ----- embeddings -------------------------------------------------------------------------------
+    # ----- embeddings ---------------------------------------------------------------------------------
     def embed_reactive_suffix(self, noisy_actions: Tensor, timestep: Tensor) -> tuple[Tensor, Tensor]:
         """The reactive stream's ``embed_suffix``: its own action projection and adaRMS time condition."""
         return self.reactive_action_in_proj(noisy_actions), self.reactive_time_cond(timestep)
@@ -373,7 +373,7 @@ class LIFTPolicy(PI05Policy):
         """Graft LIFT onto a pi0.5: an instance, a local checkpoint directory or a hub id."""
         return graft(cls, pi05, **config_overrides)
 
-    # ----- runtime state --------------------------------------------------------------------------------
+    # ----- runtime state ------------------------------------------------------------------------------
     def reset(self, env_indices: list[int] | None = None) -> None:
         """Clear action queues and reactive chunk state; ``env_indices`` resets only those batch entries."""
         if env_indices is None:
@@ -580,7 +580,7 @@ class LIFTPolicy(PI05Policy):
                 out[loss_key] = detached[sel].mean().item()
         return out
 
-    # ----- PEFT -----------------------------------------------------------------------------------------
+    # ----- PEFT ---------------------------------------------------------------------------------------
     def _get_default_peft_targets(self) -> dict[str, Any]:
         """LoRA on the VLM's language model and the base expert; LIFT's new modules trained in full.
 

@@ -190,7 +190,7 @@ class ReactiveRuntime:
             return self._refresh(None, k)
         return self._pending.pop(k).result()
 
-    # ----- chunk start -----------------------------------------------------------------------------------
+    # ----- chunk start --------------------------------------------------------------------------------
     def _start_chunk(self, batch: dict, idx: Tensor | None, bsz: int) -> None:
         """Prefix KV, noise, empty force history and the full base stream, for envs ``idx`` (None: all)."""
         self._drain()
@@ -248,7 +248,7 @@ class ReactiveRuntime:
             actions=torch.zeros_like(noise),
         )
 
-    # ----- force -----------------------------------------------------------------------------------------
+    # ----- force --------------------------------------------------------------------------------------
     def _append_force(self, frame: Tensor, valid: Tensor) -> None:
         """One incremental GRU step per env at its own chunk index."""
         chunk = self.state
@@ -270,7 +270,7 @@ class ReactiveRuntime:
         allowed = admissible[None, None, :] & valid[:, None, None]
         return ForceMemory(_take(memory, idx)[:, : i + 1], allowed)
 
-    # ----- refresh -----------------------------------------------------------------------------------------
+    # ----- refresh ------------------------------------------------------------------------------------
     def _prefix(self, idx: Tensor | None) -> PrefixCache:
         chunk = self.state
         k, v = _take(chunk.prefix_k, idx, 1), _take(chunk.prefix_v, idx, 1)

@@ -125,7 +125,7 @@ class CorrectionDataset:
             )
         return cls(recorder, split, episode_info)
 
-    # ----- what DAggerStrategy and VideoEncodingManager use ---------------------------------------------
+    # ----- what DAggerStrategy and VideoEncodingManager use -------------------------------------------
     @property
     def root(self) -> Path:
         return self.recorder.root

@@ -111,7 +111,7 @@ class LIFTDAggerStrategy(DAggerStrategy):
         self._running_config: PreTrainedConfig | None = None
         self._teleop = None
 
-    # ----- setup -----------------------------------------------------------------------------------------
+    # ----- setup --------------------------------------------------------------------------------------
     def setup(self, ctx: RolloutContext) -> None:
         """Check the policy and robot, route the wrench, open D_f; then DAgger's engine and input devices."""
         cfg = ctx.runtime.cfg
@@ -193,7 +193,7 @@ class LIFTDAggerStrategy(DAggerStrategy):
         }
         return LIFTWrenchFromStateStep(state_names=state_names, wrench_names=names, force_key=force_key)
 
-    # ----- checkpoints --------------------------------------------------------------------------------------
+    # ----- checkpoints --------------------------------------------------------------------------------
     def pull_checkpoint(self, ctx: RolloutContext) -> bool:
         """Copy the channel's newest verified checkpoint into the running policy if it is newer than ours.
 
@@ -226,7 +226,7 @@ class LIFTDAggerStrategy(DAggerStrategy):
         logger.info("lift_dagger: running checkpoint step %d from %s", ckpt.step, ckpt.path)
         return True
 
-    # ----- DAgger's loop hooks --------------------------------------------------------------------------------
+    # ----- DAgger's loop hooks ------------------------------------------------------------------------
     def _tick(self, timer: CycleTimer, *, new_cycle: bool = False) -> None:
         super()._tick(timer, new_cycle=new_cycle)
         if self.config.input_device == "teleop":

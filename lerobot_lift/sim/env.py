@@ -149,14 +149,14 @@ class LiftEnv(gym.Env):
         self._stream = np.zeros((self.n_substeps, 6), dtype=np.float32)
         self._obs_wrench = np.zeros(6, dtype=np.float32)
 
-    # ----------------------------------------------------------------- model
+    # ----- model --------------------------------------------------------------------------------------
     def _build_xml(self) -> str:
         root: ET.Element = new_scene(self.task, self.flags, self.lift_task.front_target, self.timestep)
         add_robot(root, self.lift_task.workspace, self.embodiment, self.n_substeps)
         self.lift_task.build(root)
         return to_string(root)
 
-    # ----------------------------------------------------------------- gym API
+    # ----- gym API ------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         model, data, rng = self.model, self.data, self.np_random
@@ -222,7 +222,7 @@ class LiftEnv(gym.Env):
             renderer.close()
         self._renderers.clear()
 
-    # ----------------------------------------------------------------- internals
+    # ----- internals ----------------------------------------------------------------------------------
     def _advance(self) -> None:
         """Run one control period of physics and read the F/T sensor over it."""
         model, data, ft = self.model, self.data, self.ft

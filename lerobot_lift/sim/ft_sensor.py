@@ -71,7 +71,7 @@ class WristFTSensor:
             body = int(model.body_parentid[body])
         return False
 
-    # ----------------------------------------------------------------- instantaneous values
+    # ----- instantaneous values -----------------------------------------------------------------------
     def raw(self) -> np.ndarray:
         """Uncompensated reading now: external wrench incl. the tool's weight, plus the sensor offset (site frame)."""
         sd = self.data.sensordata
@@ -128,7 +128,7 @@ class WristFTSensor:
         """Compensated instantaneous reading (at reset, before any control period has run)."""
         return self.compensated(self.raw())
 
-    # ----------------------------------------------------------------- episode life cycle
+    # ----- episode life cycle -------------------------------------------------------------------------
     def new_episode(self, rng: np.random.Generator, offset_std: tuple[float, float]) -> None:
         self.offset = np.concatenate([rng.normal(0.0, offset_std[0], 3), rng.normal(0.0, offset_std[1], 3)])
         self.bias = np.zeros(6)
@@ -139,7 +139,7 @@ class WristFTSensor:
         self.bias = self.raw() - self.gravity_wrench()
         self._gravity_end = None
 
-    # ----------------------------------------------------------------- one control period
+    # ----- one control period -------------------------------------------------------------------------
     def start_period(self) -> None:
         """Call before the physics steps of a control period."""
         # The period starts where the last one ended: reuse the weight's wrench computed there.

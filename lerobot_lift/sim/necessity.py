@@ -37,7 +37,7 @@ STALL_STEPS = 300
 CONTROLLERS = ("force", "blind", "state_only")
 
 
-# ----------------------------------------------------------------------------------------------------- state only
+# ----- state only -------------------------------------------------------------------------------------
 class StateOnlyPolicy:
     """A script that reads only ``agent_pos`` (and counts steps) and acts on the nominal world.
 
@@ -165,7 +165,7 @@ STATE_ONLY: dict[str, type[StateOnlyPolicy]] = {
 }
 
 
-# ----------------------------------------------------------------------------------------------------- evaluation
+# ----- evaluation -------------------------------------------------------------------------------------
 @dataclass
 class Outcome:
     success: bool

@@ -355,7 +355,7 @@ class Robot:
         self.rpy_limit = np.asarray(workspace.rpy_limit, float)
         self.target = RobotState()
 
-    # ------------------------------------------------------------------ measured state
+    # ----- measured state -----------------------------------------------------------------------------
     @property
     def tcp_pos(self) -> np.ndarray:
         return self.data.site_xpos[self.tcp_site].copy()
@@ -390,7 +390,7 @@ class Robot:
         high = np.concatenate([rng[ids, 1] + 0.01, [1.0]]).astype(np.float32)
         return low, high
 
-    # ------------------------------------------------------------------ commands
+    # ----- commands -----------------------------------------------------------------------------------
     def set_pose(self, pos: np.ndarray, rpy: np.ndarray, opening: float) -> None:
         """Teleport to a pose at rest and make it the servo target (used at reset)."""
         q = self.data.qpos

@@ -14,21 +14,6 @@ _EYE = np.eye(3)
 # Scalar trigonometry goes through `math`: numpy ufuncs on scalars are ~10x slower on this hot path.
 
 
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def euler_to_ee(rpy: np.ndarray) -> np.ndarray:
     """End-effector rotation for the wrist joint angles (roll, pitch, yaw): Rz(yaw) Ry(pitch) Rx(roll) R_DOWN."""
     cr, sr = math.cos(rpy[0]), math.sin(rpy[0])

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -15,6 +16,35 @@ from lerobot_lift.sim.mjcf import section, sub
 
 TIMESTEP = 0.002  # s, physics step (a task may use another, LiftTask.timestep)
 CONTROL_HZ = 10  # policy rate of the paper's robot
+
+
+# The table's cloth, as MJCF texture and material attributes: the default and the paper's shifted one.
+TABLECLOTHS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    # Rough cartoon-style brown cloth: coarse checks speckled with dark marks.
+    "default": (
+        dict(
+            builtin="checker",
+            rgb1=(0.55, 0.36, 0.20),
+            rgb2=(0.47, 0.30, 0.16),
+            mark="random",
+            random=0.08,
+            markrgb=(0.25, 0.14, 0.07),
+        ),
+        dict(texrepeat=(6, 6), specular=0.0, shininess=0.0),
+    ),
+    # Smoother yellow cloth with soft "brush stroke" dabs (oil-painting look).
+    "alt": (
+        dict(
+            builtin="gradient",
+            rgb1=(0.93, 0.80, 0.35),
+            rgb2=(0.80, 0.62, 0.22),
+            mark="random",
+            random=0.03,
+            markrgb=(0.98, 0.90, 0.55),
+        ),
+        dict(texrepeat=(3, 3), specular=0.2, shininess=0.3),
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -67,56 +97,9 @@ def new_scene(
     sub(visual, "map", znear=0.005, zfar=20.0)
 
     asset = section(root, "asset")
-    if flags.alt_tablecloth:
-        # Smoother yellow cloth with soft "brush stroke" dabs (oil-painting look).
-        sub(
-            asset,
-            "texture",
-            name="tablecloth",
-            type="2d",
-            builtin="gradient",
-            rgb1=(0.93, 0.80, 0.35),
-            rgb2=(0.80, 0.62, 0.22),
-            mark="random",
-            random=0.03,
-            markrgb=(0.98, 0.90, 0.55),
-            width=256,
-            height=256,
-        )
-        sub(
-            asset,
-            "material",
-            name="tablecloth",
-            texture="tablecloth",
-            texrepeat=(3, 3),
-            specular=0.2,
-            shininess=0.3,
-        )
-    else:
-        # Rough cartoon-style brown cloth: coarse checks speckled with dark marks.
-        sub(
-            asset,
-            "texture",
-            name="tablecloth",
-            type="2d",
-            builtin="checker",
-            rgb1=(0.55, 0.36, 0.20),
-            rgb2=(0.47, 0.30, 0.16),
-            mark="random",
-            random=0.08,
-            markrgb=(0.25, 0.14, 0.07),
-            width=256,
-            height=256,
-        )
-        sub(
-            asset,
-            "material",
-            name="tablecloth",
-            texture="tablecloth",
-            texrepeat=(6, 6),
-            specular=0.0,
-            shininess=0.0,
-        )
+    texture, material = TABLECLOTHS["alt" if flags.alt_tablecloth else "default"]
+    sub(asset, "texture", name="tablecloth", type="2d", **texture, width=256, height=256)
+    sub(asset, "material", name="tablecloth", texture="tablecloth", **material)
     sub(
         asset,
         "texture",

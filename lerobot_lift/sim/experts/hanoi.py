@@ -88,7 +88,7 @@ class HanoiExpert(Expert):
         self.released = False
         self.release_steps = 0
 
-    # ----------------------------------------------------------------- believed geometry
+    # ----- believed geometry --------------------------------------------------------------------------
     def _ring(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray, float]:
         """Believed ring centre (world), its axis pointing down (world) and its bottom height."""
         rot = env.robot.tcp_rot

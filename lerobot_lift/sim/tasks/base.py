@@ -95,7 +95,7 @@ class LiftTask(abc.ABC):
     def evaluate(self) -> TaskStatus:
         """Score the current state."""
 
-    # ----------------------------------------------------------------- shared helpers
+    # ----- shared helpers -----------------------------------------------------------------------------
     def contact_force(self, geoms_a: Iterable[int], geoms_b: Iterable[int] | None = None) -> float:
         """Total normal force (N) of the active contacts between geoms in ``geoms_a`` and ``geoms_b``.
 

@@ -263,7 +263,7 @@ class BookInsertion(LiftTask):
         }
         self.world = BookWorld.nominal()
 
-    # ----------------------------------------------------------------- reset
+    # ----- reset --------------------------------------------------------------------------------------
     def start_pose(
         self, rng: np.random.Generator, world: BookWorld | None = None
     ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -304,7 +304,7 @@ class BookInsertion(LiftTask):
         self.sim.data.qpos[robot.finger_qpos] = BOOK_HALF[1] - 2e-4
         robot.command_opening(0.0)
 
-    # ----------------------------------------------------------------- privileged state
+    # ----- privileged state ---------------------------------------------------------------------------
     @property
     def slot_y(self) -> float:
         return self.world.slot_y

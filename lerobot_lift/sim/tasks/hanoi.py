@@ -267,7 +267,7 @@ class HanoiRing(LiftTask):
     def base_top(self) -> float:
         return self.world.base_top
 
-    # ----------------------------------------------------------------- reset
+    # ----- reset --------------------------------------------------------------------------------------
     def start_pose(
         self, rng: np.random.Generator, world: HanoiWorld | None = None
     ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -316,7 +316,7 @@ class HanoiRing(LiftTask):
         self.sim.data.qpos[robot.finger_qpos] = RING_R_OUT - 2e-4
         robot.command_opening(0.0)
 
-    # ----------------------------------------------------------------- privileged state for experts / scoring
+    # ----- privileged state for experts / scoring -----------------------------------------------------
     def ring_pose(self) -> tuple[np.ndarray, np.ndarray]:
         d = self.sim.data
         return d.xpos[self.ring_body].copy(), d.xmat[self.ring_body].reshape(3, 3).copy()

@@ -189,7 +189,7 @@ class TowelFold(LiftTask):
     def _vertex_at(self, i: int, j: int) -> int:
         return int(np.flatnonzero((self.grid_ij[:, 0] == i) & (self.grid_ij[:, 1] == j))[0])
 
-    # ----------------------------------------------------------------- reset
+    # ----- reset --------------------------------------------------------------------------------------
     def start_pose(
         self, rng: np.random.Generator, world: TowelWorld | None = None
     ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -225,7 +225,7 @@ class TowelFold(LiftTask):
         self.sim.data.eq_active[self.pinch_eq] = 0
         self._set_pad_cloth_contact(True)
 
-    # ----------------------------------------------------------------- grasp rule
+    # ----- grasp rule ---------------------------------------------------------------------------------
     def before_physics(self, action: np.ndarray) -> None:
         opening_cmd = self.sim.robot.target.opening
         if opening_cmd >= CLOSE_CMD:
@@ -306,7 +306,7 @@ class TowelFold(LiftTask):
         self.grasped = vertex
         self._set_pad_cloth_contact(False)
 
-    # ----------------------------------------------------------------- privileged state
+    # ----- privileged state ---------------------------------------------------------------------------
     def vertices(self) -> np.ndarray:
         return self.sim.data.flexvert_xpos[self.vert_adr : self.vert_adr + len(self.vert_body)].copy()
 
