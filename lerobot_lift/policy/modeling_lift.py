@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable, Mapping
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from lerobot.policies.chunk import ChunkPolicySpec
@@ -45,6 +46,13 @@ from lerobot_lift.policy.streams import (
     joint_forward,
     rotary,
 )
+
+
+def _normed(hidden: Tensor | None) -> Tensor:
+    """A stream's output of ``joint_forward``; only a stream without a final norm (the prefix) has none."""
+    if hidden is None:
+        raise RuntimeError("joint_forward returned no output for a stream with a final norm")
+    return hidden
 
 
 class LIFTPytorch(PI05Pytorch):
@@ -150,10 +158,11 @@ class LIFTPytorch(PI05Pytorch):
         crosses: list[Callable[[Tensor], Tensor] | None] = [None] * depth
         if memory is None:
             return crosses
-        for key, block in self.force_cross_attn.items():
+        for key, module in self.force_cross_attn.items():
+            block = cast(ForceCrossAttention, module)
             # Keys/values once per call, not per use: the incremental refresh reuses them across steps.
             kv = block.memory_kv(memory.memory)
-            crosses[int(key)] = lambda h, block=block, kv=kv: block.attend(h, kv, memory.allowed)
+            crosses[int(key)] = partial(block.attend, kv=kv, allowed=memory.allowed)
         return crosses
 
     # ----- training -----------------------------------------------------------------------------------
@@ -206,8 +215,8 @@ class LIFTPytorch(PI05Pytorch):
             crosses=[[None] * depth, [None] * depth, self.reactive_crosses(memory)],
             checkpoint=self.gradient_checkpointing_enabled and self.training,
         )
-        v_t = self.action_out_proj(outs[1].to(torch.float32))
-        vr_t = self.reactive_action_out_proj(outs[2].to(torch.float32))
+        v_t = self.action_out_proj(_normed(outs[1]).to(torch.float32))
+        vr_t = self.reactive_action_out_proj(_normed(outs[2]).to(torch.float32))
         return mse_loss(u_t, v_t, reduction="none"), mse_loss(ur_t, vr_t, reduction="none")
 
     # ----- inference ----------------------------------------------------------------------------------
@@ -253,7 +262,7 @@ class LIFTPytorch(PI05Pytorch):
             past_kvs=prefix.kvs,
             collect_kv=collect_kv,
         )
-        return self.action_out_proj(outs[0].to(torch.float32)), kvs
+        return self.action_out_proj(_normed(outs[0]).to(torch.float32)), kvs
 
     @torch.no_grad()
     def velocity_joint(
@@ -280,8 +289,8 @@ class LIFTPytorch(PI05Pytorch):
             crosses=[[None] * depth, self.reactive_crosses(memory)],
         )
         return (
-            self.action_out_proj(outs[0].to(torch.float32)),
-            self.reactive_action_out_proj(outs[1].to(torch.float32)),
+            self.action_out_proj(_normed(outs[0]).to(torch.float32)),
+            self.reactive_action_out_proj(_normed(outs[1]).to(torch.float32)),
         )
 
     @torch.no_grad()
@@ -328,7 +337,7 @@ class LIFTPytorch(PI05Pytorch):
             crosses=[crosses],
             collect_kv=True,
         )
-        return self.reactive_action_out_proj(outs[0].to(torch.float32)), kvs
+        return self.reactive_action_out_proj(_normed(outs[0]).to(torch.float32)), kvs
 
     @torch.no_grad()
     def sample_joint(
