@@ -61,7 +61,7 @@ def lift_train_args(tmp_path, *extra):
 
 def run_lift_train(args, timeout=400):
     proc = subprocess.run(
-        [sys.executable, "-m", "lerobot_lift.data.train", *args],
+        [sys.executable, "-m", "lerobot_lift.scripts.lift_train", *args],
         env=ENV,
         capture_output=True,
         text=True,
@@ -132,7 +132,7 @@ TRAINER = textwrap.dedent(
         return loss, out
     ACTPolicy.forward = forward
 
-    from lerobot_lift.data.train import main
+    from lerobot_lift.scripts.lift_train import main
     sys.argv = ["lift-train", *sys.argv[2:]]
     main()
     """
@@ -225,7 +225,7 @@ def test_adaptive_w_on_and_episode_appended_mid_training(tmp_path):
 
 
 def test_lift_policy_end_to_end(tmp_path):
-    """--policy.type=lift: the LIFT policy reports per-source losses and its update() feeds the sampler."""
+    """--policy.type=lift: the LIFT policy reports per-source losses, which the training hook feeds the sampler."""
     cams = {"wrist": (16, 16, 3)}
     make_vision_dataset(tmp_path / "dv", (12, 12), cameras=cams, state_dim=8, action_dim=7)
     make_force_dataset(tmp_path / "df", (12, 11), cameras=cams, state_dim=8, action_dim=7)
@@ -260,7 +260,7 @@ def test_two_ranks_shard_the_global_sequence(datasets):
             "torch.distributed.run",
             "--nproc_per_node=2",
             "-m",
-            "lerobot_lift.data.train",
+            "lerobot_lift.scripts.lift_train",
             *args,
         ],
         env={**ENV, "OMP_NUM_THREADS": "1"},

@@ -1,8 +1,8 @@
-"""A process-local feed of per-source training losses, from the policy to the adaptive sampler.
+"""A process-local feed of per-source training losses, from the training loop to the adaptive sampler.
 
-The policy (or the ``lift-train`` hook, from the policy's output dict) publishes ``loss_offline`` /
-``loss_online`` once per learner step; the adaptive sampler subscribes. Decoupling the two keeps the
-policy free of any reference to the data loader, and lets any policy that reports these keys drive it.
+The ``lift-train`` hook publishes ``loss_offline`` / ``loss_online`` once per learner step, from the
+policy's output dict (averaged over ranks); the adaptive sampler subscribes. The policy only reports the
+losses: any policy whose output dict has these keys drives the sampler, and none knows the data loader.
 """
 
 from __future__ import annotations
@@ -12,11 +12,9 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 
-logger = logging.getLogger(__name__)
+from lerobot_lift.keys import SOURCE_LOSS_KEYS
 
-OFFLINE_LOSS_KEY = "loss_offline"
-ONLINE_LOSS_KEY = "loss_online"
-SOURCE_LOSS_KEYS = (OFFLINE_LOSS_KEY, ONLINE_LOSS_KEY)
+logger = logging.getLogger(__name__)
 
 Callback = Callable[[Mapping[str, float]], None]
 

@@ -46,6 +46,7 @@ from lerobot.datasets.sampler import EpisodeAwareSampler
 
 from lerobot_lift.data import feedback
 from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_LOSS_KEYS
 
 logger = logging.getLogger(__name__)
 
@@ -54,7 +55,7 @@ STATE_VERSION = 1
 MAX_INFLIGHT = 4096
 
 
-# ── The adaptive ratio ───────────────────────────────────────────────────────────────────────────
+# ----- The adaptive ratio -----------------------------------------------------------------------------
 
 
 def adaptive_online_weight(
@@ -73,9 +74,9 @@ class SourceLossWindows:
     """Sliding-window means of ``loss_offline`` / ``loss_online`` over the last ``window`` steps.
 
     Losses published during a step are held as pending and committed as one step when the next batch
-    is drawn, so a step counts once however many times it is published (the policy's ``update()`` and
-    the training hook may both publish). A step that reports only one source leaves a gap in the other
-    source's window; each mean is over the values present in the last ``window`` steps.
+    is drawn (a second publication in the same step replaces the first). A step that reports only one
+    source leaves a gap in the other source's window; each mean is over the values present in the last
+    ``window`` steps.
     """
 
     def __init__(self, window: int = 200):
@@ -83,7 +84,7 @@ class SourceLossWindows:
             raise ValueError(f"window must be positive, got {window}")
         self.window = window
         self.step = 0
-        self._values: dict[str, deque[tuple[int, float]]] = {k: deque() for k in feedback.SOURCE_LOSS_KEYS}
+        self._values: dict[str, deque[tuple[int, float]]] = {k: deque() for k in SOURCE_LOSS_KEYS}
         self._pending: dict[str, float] = {}
         self._lock = threading.Lock()
 
@@ -126,7 +127,7 @@ class SourceLossWindows:
             self._pending = {k: float(v) for k, v in state.get("pending", {}).items()}
 
 
-# ── D_f frames ───────────────────────────────────────────────────────────────────────────────────
+# ----- D_f frames -------------------------------------------------------------------------------------
 
 
 class OnlineFrames:
@@ -171,7 +172,7 @@ class OnlineFrames:
         return self._starts[ep] + (positions - before)
 
 
-# ── Samplers ─────────────────────────────────────────────────────────────────────────────────────
+# ----- Samplers ---------------------------------------------------------------------------------------
 
 
 @dataclass
@@ -267,7 +268,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
         self._warned_empty = False
         self.last_batch: dict[str, float] = {}
 
-    # ── Public ───────────────────────────────────────────────────────────────────────────────────
+    # ----- Public -------------------------------------------------------------------------------------
 
     @property
     def next_batch(self) -> int:
@@ -314,7 +315,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
         while True:
             yield from self._draw(self._next_batch)
 
-    # ── Drawing ──────────────────────────────────────────────────────────────────────────────────
+    # ----- Drawing ------------------------------------------------------------------------------------
 
     def _before_draw(self) -> None:
         """Hook run once per batch drawn, before it is planned (the adaptive sampler commits losses)."""
@@ -359,7 +360,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
         self.last_batch = {"batch": g, "online_fraction": n_on / self.batch_size, "w_on": record.w_on}
         return batch.tolist()
 
-    # ── Checkpointing ────────────────────────────────────────────────────────────────────────────
+    # ----- Checkpointing ------------------------------------------------------------------------------
 
     def state_dict(self, consumed_batches: int | None = None) -> dict[str, Any]:
         """State to resume at batch ``consumed_batches`` (default: the next batch to draw).
@@ -463,11 +464,11 @@ class AdaptiveMixSampler(MixSampler):
 
     def record_losses(self, loss_offline: float | None = None, loss_online: float | None = None) -> None:
         """Publish one step's losses directly (what the feed does)."""
-        losses = {feedback.OFFLINE_LOSS_KEY: loss_offline, feedback.ONLINE_LOSS_KEY: loss_online}
+        losses = {LOSS_OFFLINE: loss_offline, LOSS_ONLINE: loss_online}
         self.windows.publish({k: v for k, v in losses.items() if v is not None})
 
     def window_means(self) -> tuple[float | None, float | None]:
-        return self.windows.mean(feedback.OFFLINE_LOSS_KEY), self.windows.mean(feedback.ONLINE_LOSS_KEY)
+        return self.windows.mean(LOSS_OFFLINE), self.windows.mean(LOSS_ONLINE)
 
     def current_w_on(self) -> float:
         l_off, l_on = self.window_means()
@@ -491,3 +492,58 @@ class AdaptiveMixSampler(MixSampler):
 
     def __del__(self):
         self.close()
+
+
+SAMPLERS: dict[str, type[MixSampler]] = {"symmetric": SymmetricMixSampler, "adaptive": AdaptiveMixSampler}
+
+
+@dataclass
+class MixSamplerConfig:
+    """How a batch is split between D_v and D_f (``--sampler.*`` of ``lift-train``, ``learner.sampler``)."""
+
+    # "symmetric" (RLPD: a fixed online fraction per batch) or "adaptive" (SOP: set by the losses).
+    kind: str = "symmetric"
+    # Symmetric: the fraction of each batch drawn from D_f (0.5 = 1:1).
+    online_ratio: float = 0.5
+    # Adaptive: w_on = exp(alpha*l_on) / (exp(alpha*l_on) + exp(l_off)) over the last `window` steps,
+    # clipped to [w_min, w_max]; `initial_w_on` until both sources have reported a loss.
+    window: int = 200
+    alpha: float = 1.5
+    w_min: float = 0.2
+    w_max: float = 0.8
+    initial_w_on: float = 0.5
+    # Look for new D_f episodes every N steps (0: never after start-up).
+    refresh_every: int = 1
+    # Optional JSON-lines file of every consumed batch's (source, index) per step (debugging / audits).
+    trace_path: str | None = None
+
+    def __post_init__(self) -> None:
+        # The one place the sampler kinds are checked.
+        if self.kind not in SAMPLERS:
+            raise ValueError(f"sampler.kind must be one of {tuple(SAMPLERS)}, got {self.kind!r}")
+        if not 0.0 <= self.online_ratio <= 1.0:
+            raise ValueError(f"sampler.online_ratio must be in [0, 1], got {self.online_ratio}")
+        if self.window <= 0:
+            raise ValueError(f"sampler.window must be positive, got {self.window}")
+        if not 0.0 <= self.w_min <= self.w_max <= 1.0:
+            raise ValueError(f"need 0 <= sampler.w_min <= sampler.w_max <= 1, got {self.w_min}, {self.w_max}")
+        if self.refresh_every < 0:
+            raise ValueError(f"sampler.refresh_every must be >= 0, got {self.refresh_every}")
+
+
+def make_mix_sampler(
+    config: MixSamplerConfig, dataset: LiftMixedDataset, batch_size: int, **kwargs: Any
+) -> MixSampler:
+    """The sampler ``config`` names over ``dataset``; ``kwargs`` go to :class:`MixSampler` (seed, drops, ...)."""
+    if config.kind == "symmetric":
+        return SymmetricMixSampler(dataset, batch_size, online_ratio=config.online_ratio, **kwargs)
+    return AdaptiveMixSampler(
+        dataset,
+        batch_size,
+        window=config.window,
+        alpha=config.alpha,
+        w_min=config.w_min,
+        w_max=config.w_max,
+        initial_w_on=config.initial_w_on,
+        **kwargs,
+    )

@@ -86,7 +86,7 @@ class HanoiExpert(Expert):
         self.released = False
         self.release_steps = 0
 
-    # ----------------------------------------------------------------- believed geometry
+    # ----- believed geometry --------------------------------------------------------------------------
     def _ring_in_hand(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray]:
         """The ring's centre and axis (pointing down the approach axis) in the TCP frame, as seen."""
         rot = env.robot.tcp_rot

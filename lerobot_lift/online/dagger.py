@@ -1,19 +1,15 @@
-"""``lift-dagger --config run.json``: the online DAgger loop as two processes, with live progress.
-
-    lift-dagger --config configs/dagger/lift.json --dry-run     # print the plan
-    lift-dagger --config configs/dagger/lift.json               # run (resumes if the workdir has state)
-    lift-dagger --config ... --set actor.max_online_samples=500 --set workdir=outputs/x
+"""The online DAgger run as two processes, with live progress (``lift-dagger``).
 
 The actor (rollouts, corrections, D_f) and the learner (lift-train on D_v + D_f, checkpoint pushes) are
 separate processes that share only files: D_f's dataset directory and the checkpoint channel. The same
 layout works across machines on a shared filesystem. Either can be killed and restarted on its own
 (``--only actor`` / ``--only learner``); the run continues where it was. The run ends when the actor has
-spent its budget; the learner is then stopped, its last checkpoint kept.
+spent its budget; the learner is then stopped, its last checkpoint kept. The command is
+:mod:`lerobot_lift.scripts.lift_dagger`.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -21,46 +17,26 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
+from lerobot_lift.data.recorder import ForceEpisodeRecorder
+from lerobot_lift.data.schema import lift_schema
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.learner import resume_config
 from lerobot_lift.online.status import run_status
+from lerobot_lift.sim import make_env
+from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
 
 RESOLVED_CONFIG = "dagger_config.json"
-
-
-def _parse_override(item: str) -> tuple[list[str], Any]:
-    key, _, raw = item.partition("=")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key.split("."), value
-
-
-def load_with_overrides(path: str, overrides: list[str]) -> DAggerConfig:
-    data = json.loads(Path(path).read_text())
-    for item in overrides:
-        keys, value = _parse_override(item)
-        node = data
-        for k in keys[:-1]:
-            node = node.setdefault(k, {})
-        node[keys[-1]] = value
-    return DAggerConfig.from_dict(data)
 
 
 def ensure_online_dataset(cfg: DAggerConfig) -> None:
     """Create an empty D_f with the LIFT schema of the task's observations, unless it exists."""
     if (cfg.online_root / "meta" / "info.json").exists():
         return
-    from lerobot_lift.data.recorder import ForceEpisodeRecorder
-    from lerobot_lift.data.schema import lift_schema
-    from lerobot_lift.sim import make_env
-    from lerobot_lift.sim.env import ACTION_NAMES, STATE_NAMES
-
     env = make_env(cfg.task, **cfg.env)
     try:
-        cameras = {cam: space.shape for cam, space in env.observation_space["pixels"].spaces.items()}
+        cameras = {cam: space.shape for cam, space in env.observation_space[ENV_PIXELS].spaces.items()}
     finally:
         env.close()
     features = lift_schema(
@@ -76,8 +52,8 @@ def ensure_online_dataset(cfg: DAggerConfig) -> None:
         cfg.online_root,
         fps=10,
         features=features,
-        robot_type="lift_sim",
-        wrench_frame="end_effector",
+        robot_type=ROBOT_TYPE,
+        wrench_frame=DEFAULT_WRENCH_FRAME,
         use_videos=False,
     )
     recorder.finalize()
@@ -101,8 +77,7 @@ def commands(cfg: DAggerConfig, config_path: Path) -> dict[str, list[str]]:
 
 
 def plan(cfg: DAggerConfig, config_path: Path) -> str:
-    from lerobot_lift.online.learner import learner_args, resume_config
-
+    """What :func:`run` would do, in words: paths, budgets, the two processes."""
     a, lc = cfg.actor, cfg.learner
     second = cfg.second_dataset()
     lines = [
@@ -116,14 +91,14 @@ def plan(cfg: DAggerConfig, config_path: Path) -> str:
         f"  checkpoint channel {cfg.channel_root} (push every {lc.push_every} learner steps)",
         f"  actor budget       rollouts {a.max_rollouts or '-'}, online samples {a.max_online_samples or '-'},"
         f" {a.max_steps or 'task limit'} steps per rollout, corrector {a.corrector}",
-        f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler} sampler"
-        f" (online ratio {lc.online_ratio}), {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
+        f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler.kind} sampler"
+        f" (online ratio {lc.sampler.online_ratio}), policy overrides {lc.policy_overrides or '-'},"
+        f" {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
         "  processes:",
     ]
     for name, cmd in commands(cfg, config_path).items():
         if cfg.mode == "online" or name == "learner":
             lines.append(f"    {name}: {' '.join(cmd)}")
-    lines.append("  learner arguments: " + " ".join(learner_args(cfg)))
     return "\n".join(lines)
 
 
@@ -189,31 +164,3 @@ def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval:
             f"{s['mean_load_s']:.2f} s = {s['mean_load_s'] / max(1e-9, s['mean_rollout_s']):.1%} of a mean rollout"
         )
     return code
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--config", required=True, help="a DAgger run config (JSON), e.g. configs/dagger/lift.json"
-    )
-    parser.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
-    )
-    parser.add_argument("--dry-run", action="store_true", help="print the plan and exit")
-    parser.add_argument("--only", choices=["actor", "learner"], help="(re)start one process only")
-    parser.add_argument("--interval", type=float, default=5.0, help="seconds between progress lines")
-    args = parser.parse_args(argv)
-    cfg = load_with_overrides(args.config, args.set)
-    config_path = cfg.root / RESOLVED_CONFIG
-    if args.dry_run:
-        print(plan(cfg, config_path))
-        return
-    cfg.root.mkdir(parents=True, exist_ok=True)
-    cfg.save(config_path)
-    sys.exit(run(cfg, config_path, args.only, args.interval))
-
-
-if __name__ == "__main__":
-    main()
