@@ -49,7 +49,14 @@ def frames_of(root: Path) -> int:
 
 
 def collect(
-    task: str, embodiment: str, root: Path, repo_id: str, episodes: int, seed: int, logs: Path
+    task: str,
+    embodiment: str,
+    root: Path,
+    repo_id: str,
+    episodes: int,
+    seed: int,
+    logs: Path,
+    image_size: int = IMAGE_SIZE,
 ) -> None:
     """``lift-collect`` scripted-expert episodes (png frames) into ``root``, unless a dataset is there."""
     if (root / "meta" / "info.json").exists():
@@ -63,7 +70,7 @@ def collect(
             f"--root={root}",
             f"--repo_id={repo_id}",
             f"--seed={seed}",
-            f"--image_size={IMAGE_SIZE}",
+            f"--image_size={image_size}",
             "--use_videos=false",
         ],
         logs / f"collect_{root.name}.log",

@@ -1,0 +1,74 @@
+"""The positive control: offline behaviour cloning with and without force, where the sim makes force necessary.
+
+    .venv/bin/python examples/positive_control.py --task book_insertion            # 3 modes x 3 seeds
+    .venv/bin/python examples/positive_control.py --task hanoi_ring --seeds 0 1 2 --jobs 2
+    .venv/bin/python examples/positive_control.py --quick                           # smoke run, minutes
+    .venv/bin/python examples/positive_control.py --aggregate                       # the report only
+
+Per task: 100 robot demonstrations (with force) from the scripted expert, then per mode (reactive,
+single_frame, none) and seed one tiny LIFT trained 2500 steps on them and scored on 20 evaluation episodes
+(common random numbers: every run meets the same episodes and noise). One job takes about 10 minutes on a
+2-core machine. A job's result is kept beside its checkpoint, so a rerun resumes; `--aggregate` writes
+results/positive_control.{md,json,png}, with the scripted experts (force-using and force-blind) on the same
+episodes for reference.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from lerobot_lift.experiments import positive_control as pc
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _limit_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--task", nargs="*", default=["book_insertion"], choices=pc.TASKS)
+    parser.add_argument("--modes", nargs="*", default=list(pc.MODES), choices=pc.MODES)
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    parser.add_argument("--jobs", type=int, default=1, help="jobs at once (each gets cores / jobs threads)")
+    parser.add_argument("--latency_offset", type=int, default=0)
+    parser.add_argument("--quick", action="store_true", help="smoke-test budget (minutes, not meaningful)")
+    parser.add_argument(
+        "--out", default=None, help="work directory (default outputs/positive_control[_quick])"
+    )
+    parser.add_argument("--results", default=str(REPO / "results"))
+    parser.add_argument("--aggregate", action="store_true", help="write the report from finished jobs only")
+    args = parser.parse_args()
+    if any(s < 0 for s in args.seeds):
+        parser.error(f"--seeds must be >= 0, got {args.seeds}")
+    if args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    base = Path(args.out or REPO / "outputs" / ("positive_control" + ("_quick" if args.quick else "")))
+    if not args.aggregate:
+        b = pc.budget(args.quick)
+        for task in args.task:  # data and expert references first: every job of a task shares them
+            pc.collect_data(task, base, b)
+            pc.expert_reference(task, base, args.quick)
+        jobs = [(t, m, s) for t in args.task for s in args.seeds for m in args.modes]
+        threads = max(1, (os.cpu_count() or 1) // args.jobs)
+        os.environ["OMP_NUM_THREADS"] = str(threads)  # the lift-train subprocesses inherit it
+        with ProcessPoolExecutor(args.jobs, initializer=_limit_threads, initargs=(threads,)) as pool:
+            futures = [
+                pool.submit(pc.run_job, t, m, s, base, args.quick, REPO / "configs", args.latency_offset)
+                for t, m, s in jobs
+            ]
+            for f in futures:
+                f.result()
+    pc.aggregate(base, Path(args.results), args.quick)
+
+
+if __name__ == "__main__":
+    main()

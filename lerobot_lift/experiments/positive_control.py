@@ -1,0 +1,296 @@
+"""The positive control: can the model use force where the sim makes force necessary?
+
+Offline behaviour cloning on the same robot demonstrations (with force), same model, steps and seeds,
+only ``force_mode`` differs: ``reactive`` (LIFT's within-chunk refresh from the force memory),
+``single_frame`` (an open-loop chunk from the chunk's first frame) and ``none`` (vision only, pi0.5).
+Each run is scored on the same evaluation episodes with common random numbers, beside the sim's scripted
+experts on those episodes (the force-using one and its force-blind twin), so the gap a policy could close
+is on the same page as the gap it did close.
+
+The latency offset is 0: the sim executes synchronously, so a wrench observed at step t was measured during
+step t-1 and there is no inference delay for L to model (``latency_offset`` is a run option).
+
+One job is one (task, mode, seed): train, then score; its result is a JSON file beside its checkpoint, so a
+rerun skips finished jobs and several jobs may run at once. :func:`aggregate` writes the report.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from lerobot_lift.experiments import steps
+from lerobot_lift.experiments.steps import log
+
+MODES = ("reactive", "single_frame", "none")
+TASKS = ("book_insertion", "hanoi_ring", "towel_fold")
+IMAGE_SIZE = 64  # px: a 3-4 mm lateral offset is a pixel or two at 32
+LABELS = {"reactive": "LIFT (reactive force)", "single_frame": "single frame", "none": "vision only"}
+
+
+@dataclass(frozen=True)
+class Budget:
+    episodes: int  # robot demonstrations
+    steps: int  # training steps
+    batch_size: int
+    evals: int  # evaluation rollouts per checkpoint
+    max_steps: int  # control steps per rollout
+
+
+def budget(quick: bool) -> Budget:
+    if quick:
+        return Budget(episodes=4, steps=30, batch_size=4, evals=2, max_steps=40)
+    return Budget(episodes=100, steps=2500, batch_size=16, evals=20, max_steps=200)
+
+
+def data_root(base: Path, task: str) -> Path:
+    return base / task / "data_robot"
+
+
+def collect_data(task: str, base: Path, b: Budget) -> Path:
+    """The task's robot demonstrations (fixed seed: the same data for every mode and seed)."""
+    root = data_root(base, task)
+    logs = base / task / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    steps.collect(task, "robot", root, f"local/{task}_robot", b.episodes, 0, logs, image_size=IMAGE_SIZE)
+    return root
+
+
+def job_dir(base: Path, task: str, mode: str, seed: int) -> Path:
+    return base / task / f"{mode}_s{seed}"
+
+
+def run_job(
+    task: str, mode: str, seed: int, base: Path, quick: bool, configs: Path, latency_offset: int = 0
+) -> dict[str, Any]:
+    """Train one policy on the task's robot data and score it; skipped when its result exists."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    out = job_dir(base, task, mode, seed)
+    result_path = out / "eval.json"
+    if result_path.exists():
+        return json.loads(result_path.read_text())
+    b = budget(quick)
+    root = collect_data(task, base, b)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ckpt = steps.train_policy(
+        out / "train",
+        configs / "policy" / "lift_tiny.json",
+        f"local/{task}_robot",
+        root,
+        steps=b.steps,
+        seed=1000 + seed,
+        logfile=base / task / "logs" / f"train_{mode}_s{seed}.log",
+        batch_size=b.batch_size,
+        policy={
+            "force_mode": mode,
+            "latency_offset": latency_offset,
+            "image_resolution": f"[{IMAGE_SIZE},{IMAGE_SIZE}]",
+        },
+    )
+    log(f"scoring {task} {mode} seed {seed} ({b.evals} rollouts)")
+    res = steps.evaluate_checkpoint(
+        ckpt, task, {"image_size": IMAGE_SIZE}, n_rollouts=b.evals, max_steps=b.max_steps
+    )
+    result = {"task": task, "mode": mode, "seed": seed, "latency_offset": latency_offset, **res.to_dict()}
+    tmp = result_path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=1))
+    os.replace(tmp, result_path)  # a kill mid-write leaves no half result to be mistaken for a finished job
+    log(f"  {task} {mode} s{seed}: score {res.mean_score:.2f}, success {res.success_rate:.0%}")
+    return result
+
+
+def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
+    """The scripted experts (force-using, force-blind) on the policies' evaluation episodes."""
+    from lerobot_lift.online.evaluate import EVAL_SEED
+    from lerobot_lift.sim.necessity import evaluate
+
+    path = base / task / "experts.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    b = budget(quick)
+    seeds = range(EVAL_SEED, EVAL_SEED + b.evals)
+    ref = {}
+    for controller in ("force", "blind"):
+        r = evaluate(task, controller, seeds, max_steps=b.max_steps)
+        ref[controller] = {"successes": r.successes, "n": r.n, "mean_score": r.mean_score}
+    path.write_text(json.dumps(ref, indent=1))
+    return ref
+
+
+# ----- report -----------------------------------------------------------------------------------------
+def _mean_sd(values: list[float]) -> tuple[float, float]:
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else float("nan")
+
+
+def _t95(n: int) -> float:
+    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (n = 2..10; normal beyond)."""
+    table = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
+    return table.get(n, 1.96)
+
+
+def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per mode: mean and sd over seeds of success and score, how rollouts ended; per pair of modes: the
+    paired (same seed, same episodes) gap in success with its 95% t interval over seeds."""
+    by_mode: dict[str, dict[int, dict[str, Any]]] = {}
+    for r in results:
+        by_mode.setdefault(r["mode"], {})[r["seed"]] = r
+    modes: dict[str, Any] = {}
+    for mode, runs in by_mode.items():
+        succ = [runs[s]["success_rate"] for s in sorted(runs)]
+        score = [runs[s]["mean_score"] for s in sorted(runs)]
+        ends = Counter(reason for s in runs for reason in runs[s]["reasons"])
+        modes[mode] = {
+            "seeds": sorted(runs),
+            "success": succ,
+            "success_mean_sd": _mean_sd(succ),
+            "score_mean_sd": _mean_sd(score),
+            "ended": dict(ends.most_common()),
+        }
+    gaps = {}
+    for a, c in (("reactive", "none"), ("reactive", "single_frame"), ("single_frame", "none")):
+        if a not in by_mode or c not in by_mode:
+            continue
+        common = sorted(set(by_mode[a]) & set(by_mode[c]))
+        diffs = [by_mode[a][s]["success_rate"] - by_mode[c][s]["success_rate"] for s in common]
+        if not diffs:
+            continue
+        mean, sd = _mean_sd(diffs)
+        half = _t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
+        gaps[f"{a}-{c}"] = {
+            "seeds": common,
+            "diffs": diffs,
+            "mean": mean,
+            "sd": sd,
+            "ci95": [mean - half, mean + half],
+        }
+    return {"task": task, "modes": modes, "gaps": gaps}
+
+
+def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:
+    mean, sd = mean_sd
+    return f"{mean:.2f} ± {sd:.2f}" if not math.isnan(sd) else f"{mean:.2f}"
+
+
+def markdown(summary: dict[str, Any], experts: dict[str, Any] | None, b: Budget) -> str:
+    task = summary["task"]
+    lines = [
+        f"### {task}",
+        "",
+        f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
+        f"{IMAGE_SIZE} px, latency offset 0; {b.evals} evaluation rollouts per seed, common random numbers.",
+        "",
+        "| policy | seeds | success (mean ± sd over seeds) | score | how rollouts ended |",
+        "|---|---|---|---|---|",
+    ]
+    for mode in MODES:
+        m = summary["modes"].get(mode)
+        if m is None:
+            continue
+        ended = ", ".join(f"{k} {v}" for k, v in m["ended"].items())
+        lines.append(
+            f"| {LABELS[mode]} | {len(m['seeds'])} | {_fmt(m['success_mean_sd'])} "
+            f"(per seed {', '.join(f'{s:.2f}' for s in m['success'])}) | {_fmt(m['score_mean_sd'])} | {ended} |"
+        )
+    if experts:
+        for name, label in (("force", "scripted expert, force"), ("blind", "scripted expert, force-blind")):
+            e = experts[name]
+            lines.append(
+                f"| {label} | - | {e['successes'] / e['n']:.2f} ({e['successes']}/{e['n']}) | "
+                f"{e['mean_score']:.2f} | |"
+            )
+    lines.append("")
+    for name, g in summary["gaps"].items():
+        a, c = name.split("-")
+        lo, hi = g["ci95"]
+        ci = f", 95% CI [{lo:+.2f}, {hi:+.2f}]" if not math.isnan(lo) else ""
+        lines.append(
+            f"- {LABELS[a]} − {LABELS[c]}: {g['mean']:+.2f} success (paired over {len(g['seeds'])} seeds, "
+            f"sd {g['sd']:.2f}{ci})"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(summaries), figsize=(4 * len(summaries), 3.4), squeeze=False)
+    for ax, summary in zip(axes[0], summaries, strict=True):
+        task = summary["task"]
+        modes = [m for m in MODES if m in summary["modes"]]
+        for x, mode in enumerate(modes):
+            m = summary["modes"][mode]
+            mean, sd = m["success_mean_sd"]
+            ax.bar(
+                x,
+                mean,
+                yerr=0 if math.isnan(sd) else sd,
+                color="C0" if mode == "reactive" else "C7",
+                capsize=4,
+                alpha=0.8,
+            )
+            ax.scatter([x] * len(m["success"]), m["success"], color="k", s=12, zorder=3)
+        ref = experts.get(task)
+        if ref:
+            for name, style in (("force", "-"), ("blind", "--")):
+                ax.axhline(
+                    ref[name]["successes"] / ref[name]["n"],
+                    color="C3",
+                    ls=style,
+                    lw=1,
+                    label=f"expert ({name})",
+                )
+            ax.legend(fontsize=7, loc="upper right")
+        ax.set_xticks(range(len(modes)), [LABELS[m] for m in modes], fontsize=7)
+        ax.set_ylim(0, 1.05)
+        ax.set_title(task, fontsize=9)
+        ax.set_ylabel("success rate")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def aggregate(
+    base: Path, results_dir: Path, quick: bool, tasks: tuple[str, ...] = TASKS
+) -> list[dict[str, Any]]:
+    """Pool every finished job under ``base`` into results/positive_control{_quick}.{json,md,png}."""
+    b = budget(quick)
+    tag = "positive_control" + ("_quick" if quick else "")
+    summaries, experts, runs = [], {}, {}
+    for task in tasks:
+        found = [json.loads(p.read_text()) for p in sorted((base / task).glob("*_s*/eval.json"))]
+        if not found:
+            continue
+        summaries.append(summarise(task, found))
+        runs[task] = [
+            {k: r[k] for k in ("mode", "seed", "mean_score", "success_rate", "reasons")} for r in found
+        ]
+        ref = base / task / "experts.json"
+        if ref.exists():
+            experts[task] = json.loads(ref.read_text())
+    results_dir.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "budget": b.__dict__,
+        "image_size": IMAGE_SIZE,
+        "summaries": summaries,
+        "experts": experts,
+        "runs": runs,
+    }
+    (results_dir / f"{tag}.json").write_text(json.dumps(payload, indent=1))
+    md = ["## Positive control: offline behaviour cloning with and without force", ""]
+    md += [markdown(s, experts.get(s["task"]), b) for s in summaries]
+    (results_dir / f"{tag}.md").write_text("\n".join(md))
+    if summaries:
+        plot(summaries, experts, results_dir / f"{tag}.png")
+    log(f"wrote {results_dir / tag}.{{json,md,png}} ({sum(len(r) for r in runs.values())} runs)")
+    return summaries
