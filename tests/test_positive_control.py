@@ -1,0 +1,97 @@
+"""examples/positive_control.py (lerobot_lift.experiments.positive_control): the report against numbers worked
+by hand, resuming, and the --quick smoke run end to end."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_lift.experiments import positive_control as pc
+
+SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "positive_control.py"
+
+
+def _job(base: Path, task: str, mode: str, seed: int, reasons: list[str]) -> None:
+    out = pc.job_dir(base, task, mode, seed)
+    out.mkdir(parents=True)
+    success = sum(r == "success" for r in reasons) / len(reasons)
+    scores = [1.0 if r == "success" else 0.5 for r in reasons]
+    (out / "eval.json").write_text(
+        json.dumps(
+            {
+                "task": task,
+                "mode": mode,
+                "seed": seed,
+                "mean_score": sum(scores) / len(scores),
+                "success_rate": success,
+                "reasons": reasons,
+                "scores": scores,
+            }
+        )
+    )
+
+
+def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
+    # reactive: 0.75, 0.50, 1.00; none: 0.25, 0.25, 0.50 -> paired gaps 0.50, 0.25, 0.50:
+    # mean 5/12, sd = sqrt(((1/12)^2 * 2 + (2/12)^2) / 2) = sqrt(1/48), half width 4.303 * sd / sqrt(3).
+    s, f, c = "success", "excessive_force", "side_collision"
+    for seed, (r, n) in enumerate(
+        [([s, s, s, f], [s, f, f, c]), ([s, s, f, f], [s, f, f, f]), ([s, s, s, s], [s, s, f, c])]
+    ):
+        _job(tmp_path, "book_insertion", "reactive", seed, r)
+        _job(tmp_path, "book_insertion", "none", seed, n)
+    (tmp_path / "book_insertion" / "experts.json").write_text(
+        json.dumps(
+            {
+                "force": {"successes": 4, "n": 4, "mean_score": 1.0},
+                "blind": {"successes": 1, "n": 4, "mean_score": 0.6},
+            }
+        )
+    )
+    summaries = pc.aggregate(tmp_path, tmp_path / "results", quick=False, tasks=("book_insertion",))
+    gap = summaries[0]["gaps"]["reactive-none"]
+    assert gap["diffs"] == pytest.approx([0.5, 0.25, 0.5])
+    assert gap["mean"] == pytest.approx(5 / 12)
+    sd = math.sqrt(1 / 48)
+    assert gap["sd"] == pytest.approx(sd)
+    half = 4.303 * sd / math.sqrt(3)
+    assert gap["ci95"] == pytest.approx([5 / 12 - half, 5 / 12 + half])
+    modes = summaries[0]["modes"]
+    assert modes["reactive"]["success_mean_sd"][0] == pytest.approx(0.75)
+    assert modes["none"]["ended"] == {"excessive_force": 6, "success": 4, "side_collision": 2}
+    md = (tmp_path / "results" / "positive_control.md").read_text()
+    assert "| LIFT (reactive force) | 3 | 0.75 ± 0.25" in md
+    assert "scripted expert, force-blind | - | 0.25 (1/4)" in md
+    assert (tmp_path / "results" / "positive_control.png").stat().st_size > 0
+    saved = json.loads((tmp_path / "results" / "positive_control.json").read_text())
+    assert len(saved["runs"]["book_insertion"]) == 6
+
+
+def test_a_finished_job_is_not_rerun(tmp_path):
+    _job(tmp_path, "hanoi_ring", "none", 0, ["success"])
+    # No data, no configs: a job that tried to train would fail; the kept result is returned instead.
+    result = pc.run_job("hanoi_ring", "none", 0, tmp_path, quick=True, configs=tmp_path / "missing")
+    assert result["success_rate"] == 1.0
+
+
+def test_an_unknown_mode_is_refused_by_name(tmp_path):
+    with pytest.raises(ValueError, match="mode must be one of"):
+        pc.run_job("hanoi_ring", "sometimes", 0, tmp_path, quick=True, configs=tmp_path)
+
+
+@pytest.mark.slow
+def test_quick_run_trains_scores_and_reports(tmp_path):
+    out, results = tmp_path / "work", tmp_path / "results"
+    cmd = [sys.executable, str(SCRIPT), "--quick", "--task", "hanoi_ring", "--modes", "reactive", "none"]
+    cmd += ["--seeds", "0", "--out", str(out), "--results", str(results)]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=1800)
+    report = json.loads((results / "positive_control_quick.json").read_text())
+    runs = report["runs"]["hanoi_ring"]
+    assert sorted(r["mode"] for r in runs) == ["none", "reactive"]
+    assert all(len(r["reasons"]) == pc.budget(True).evals for r in runs)
+    assert set(report["experts"]["hanoi_ring"]) == {"force", "blind"}
+    assert "reactive-none" in report["summaries"][0]["gaps"]
+    assert (results / "positive_control_quick.png").exists()
