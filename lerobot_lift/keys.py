@@ -31,6 +31,13 @@ ENV_WRENCH = "wrench"  # becomes observation.wrench
 ENV_WRENCH_STREAM = "wrench_stream"  # the control period's raw F/T samples
 OBS_WRENCH_STREAM = "observation.wrench_stream"
 
+# The env's step info. ``reason`` names why an episode ended (``success``, ``time_limit``, a task failure such as
+# ``side_collision``); LeRobot keeps only floats from ``metrics`` (the last value of each per episode, written to
+# ``eval_info.json``), so there the reason is one-hot: ``end_<reason>: 1.0``.
+ENV_REASON = "reason"
+ENV_METRICS = "metrics"
+END_REASON_PREFIX = "end_"
+
 # Per-source training losses: in the policy's output dict and on the feed to the adaptive sampler.
 LOSS_OFFLINE = "loss_offline"
 LOSS_ONLINE = "loss_online"

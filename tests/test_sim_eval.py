@@ -16,6 +16,7 @@ from lerobot.envs.utils import env_to_policy_features, prepare_canonical_observa
 
 import lerobot_lift  # noqa: F401  # registers the env type
 from lerobot_lift.sim import GYM_IDS
+from lerobot_lift.sim.ending import end_reason
 from lerobot_lift.sim.lerobot_env import LiftEnvConfig
 
 TASKS = list(GYM_IDS)
@@ -138,6 +139,50 @@ def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):
     assert 0.0 <= overall["avg_sum_reward"] <= 1.0
     videos = [Path(p) for p in overall["video_paths"]]
     assert len(videos) == 2 and all(p.is_file() and p.stat().st_size > 0 for p in videos)
+    # Each episode's end reason, one-hot in LeRobot's per-episode metrics.
+    episodes = [ep for t in info["per_task"] for ep in t["metrics"]["per_episode"]]
+    assert len(episodes) == 2 and all(end_reason(ep["metrics"]) is not None for ep in episodes)
+
+
+def _eval_in_process(policy_dir: Path, env_cfg: LiftEnvConfig, n_episodes: int) -> dict:
+    """LeRobot's own ``eval_policy`` on the lift vector env, as ``lerobot-eval`` runs it, in this process."""
+    from lerobot.configs import PreTrainedConfig
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy
+
+    policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
+    policy_cfg.pretrained_path = policy_dir
+    policy_cfg.device = "cpu"
+    vec = make_env(env_cfg, n_envs=n_episodes)[env_cfg.task][0]
+    env_pre, env_post = make_env_pre_post_processors(env_cfg, policy_cfg=policy_cfg)
+    policy = make_policy(policy_cfg, env_cfg=env_cfg)
+    pre, post = make_pre_post_processors(policy_cfg, pretrained_path=str(policy_dir))
+    try:
+        with torch.no_grad():
+            return eval_policy(vec, policy, env_pre, env_post, pre, post, n_episodes=n_episodes, start_seed=0)
+    finally:
+        vec.close()
+
+
+def test_eval_info_carries_each_episodes_end_reason(trivial_policy):
+    timed_out = LiftEnvConfig(task="hanoi_ring", image_size=64, episode_length=3)
+    info = _eval_in_process(trivial_policy, timed_out, n_episodes=2)
+    # The random policy may open the gripper and drop the ring before the limit: one reason per episode.
+    for ep in info["per_episode"]:
+        assert end_reason(ep["metrics"]) in {"time_limit", "ring_dropped"}
+        assert sorted(ep["metrics"].values())[-1:] == [1.0] and sum(ep["metrics"].values()) == 1.0
+    # The ring's weight (about 0.3 N) trips a 1 mN safety stop on the first step.
+    stopped = LiftEnvConfig(task="hanoi_ring", image_size=64, episode_length=3, safety_wrench_threshold=1e-3)
+    info = _eval_in_process(trivial_policy, stopped, n_episodes=2)
+    assert [end_reason(ep["metrics"]) for ep in info["per_episode"]] == ["safety_wrench"] * 2
+    assert not any(ep["success"] for ep in info["per_episode"])
+
+
+def test_end_reason_reads_one_reason_or_none():
+    assert end_reason({"end_side_collision": 1.0, "end_time_limit": 0.0}) == "side_collision"
+    assert end_reason({}) is None
+    with pytest.raises(ValueError, match="More than one end reason"):
+        end_reason({"end_success": 1.0, "end_time_limit": 1.0})
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from lerobot_lift.keys import ENV_AGENT_POS, ENV_PIXELS, ENV_WRENCH, ENV_WRENCH_STREAM
+from lerobot_lift.sim.ending import end_info
 from lerobot_lift.sim.ft_sensor import WristFTSensor
 from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, OBS_TYPES
 from lerobot_lift.sim.mjcf import to_string
@@ -199,15 +200,17 @@ class LiftEnv(gym.Env):
         previous = self.score
         self.score = max(self.score, float(status.score))
         info: dict[str, Any] = {"is_success": bool(status.success), "score": self.score}
-        terminated, truncated = False, False
+        terminated, truncated, reason = False, False, None
         if status.success:
-            terminated, info["reason"] = True, "success"
+            terminated, reason = True, "success"
         elif status.failure is not None:
-            terminated, info["reason"] = True, status.failure
+            terminated, reason = True, status.failure
         elif self.safety_wrench_threshold is not None and self.peak_force > self.safety_wrench_threshold:
-            terminated, info["reason"] = True, "safety_wrench"
+            terminated, reason = True, "safety_wrench"
         elif self._max_steps is not None and self.elapsed_steps >= self._max_steps:
-            truncated, info["reason"] = True, "time_limit"
+            truncated, reason = True, "time_limit"
+        if reason is not None:
+            info = end_info(info, reason)
         # The return of an episode is its graded score (lerobot-eval reports it as avg_sum_reward).
         reward = self.score - previous
         return self._observation(), reward, terminated, truncated, info

@@ -8,7 +8,9 @@ action components; LeRobot 0.7's env descriptor names no other observation's (th
 ``lerobot_lift.keys.WRENCH_NAMES``, as in the datasets).
 
 The env's reward is the increment of the graded score, so in ``lerobot-eval``'s ``eval_info.json`` the
-``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate.
+``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate. Each episode's end
+reason is one-hot in its ``metrics`` there (``per_task[i].metrics.per_episode[j].metrics``, e.g.
+``{"end_side_collision": 1.0}``; read it with :func:`lerobot_lift.sim.ending.end_reason`).
 """
 
 from __future__ import annotations

@@ -7,6 +7,8 @@ from typing import Any
 import gymnasium as gym
 from gymnasium.envs.registration import WrapperSpec
 
+from lerobot_lift.keys import ENV_REASON
+from lerobot_lift.sim.ending import end_info
 from lerobot_lift.sim.scene import CONTROL_HZ
 
 EPISODE_SECONDS = 120  # the paper's 2-minute limit
@@ -20,7 +22,7 @@ TASK_NAMES = tuple(GYM_IDS)
 
 
 class TimeLimitReason(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Names gymnasium's ``TimeLimit`` truncation in ``info["reason"]`` (the env cannot see that wrapper)."""
+    """Names gymnasium's ``TimeLimit`` truncation in ``info["reason"]`` and ``info["metrics"]`` (the env cannot see that wrapper)."""
 
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
@@ -28,8 +30,8 @@ class TimeLimitReason(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        if truncated and not terminated and "reason" not in info:
-            info = {**info, "reason": "time_limit"}
+        if truncated and not terminated and ENV_REASON not in info:
+            info = end_info(info, "time_limit")
         return obs, reward, terminated, truncated, info
 
 
