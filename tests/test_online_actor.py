@@ -11,8 +11,9 @@ import torch
 from lift_test_utils import sim_dataset, untrained_stage_one
 from safetensors.torch import save_file, save_model
 
-from lerobot_lift.online.bundle import PolicyBundle
+from lerobot_lift.online.bundle import ImageSizeMismatchError, PolicyBundle
 from lerobot_lift.policy.grafting import CheckpointKeyError
+from lerobot_lift.sim import make_env
 
 
 @pytest.fixture(scope="module")
@@ -125,3 +126,16 @@ def test_evaluation_repeats_exactly_and_leaves_the_global_rng_alone(checkpoints)
     assert all(np.array_equal(x, y) for x, y in zip(actions[0], actions[1], strict=True))
     assert runs[0].steps == runs[1].steps and runs[0].scores == runs[1].scores
     assert not np.array_equal(actions[0][0], actions[0][runs[0].steps[0]])  # rollouts differ (seed + i)
+
+
+def test_an_env_at_another_image_size_is_refused_naming_both_sizes(checkpoints):
+    """A policy trained on 32 px images, evaluated on a 48 px env: an error, not a silent resize."""
+    from lerobot_lift.online.evaluate import evaluate_policy
+
+    bundle = PolicyBundle.load(checkpoints[0], 0)
+    with pytest.raises(
+        ImageSizeMismatchError, match=r"trained on 32x32 'wrist' images but the env renders 48x48"
+    ):
+        evaluate_policy(bundle, "book_insertion", {"image_size": 48}, n_rollouts=1, max_steps=2)
+    bundle.check_env(make_env("book_insertion", image_size=32))  # the policy's own size passes
+    bundle.check_env(make_env("book_insertion", obs_type="state"))  # no cameras, nothing to compare

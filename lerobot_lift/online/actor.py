@@ -169,7 +169,9 @@ class Actor:
             swapped = None if self.bundle is None else self.bundle.swap_weights(path, step)
             if swapped is not None:
                 return swapped
-            return PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
+            bundle = PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
+            bundle.check_env(self.env)
+            return bundle
         finally:
             self.time_spent.loading_s += time.perf_counter() - start
 

@@ -16,6 +16,8 @@ from peft import PeftConfig, PeftModel
 from safetensors.torch import load_file
 
 from lerobot_lift.data.frames import policy_batch
+from lerobot_lift.data.schema import camera_key
+from lerobot_lift.keys import ENV_PIXELS
 from lerobot_lift.policy.grafting import SAFETENSORS_FILE, load_weights
 from lerobot_lift.policy.modeling_lift import LIFTPolicy
 
@@ -73,11 +75,41 @@ class PolicyBundle:
             self.policy, self.preprocessor, self.postprocessor, step, str(new), self.saved_config
         )
 
+    def check_env(self, env: Any) -> None:
+        """Raise :class:`ImageSizeMismatchError` if ``env`` renders images at another size than the policy's."""
+        check_image_sizes(self.saved_config or self.policy.config, getattr(env, "observation_space", None))
+
     @torch.no_grad()
     def act(self, observation: dict, task: str) -> np.ndarray:
         batch = self.preprocessor(policy_batch(observation, task))
         action = self.postprocessor(self.policy.select_action(batch))
         return action[0].cpu().numpy().astype(np.float32)
+
+
+class ImageSizeMismatchError(ValueError):
+    """The env's camera images are not the size the policy was trained on."""
+
+
+def check_image_sizes(config: Any, observation_space: Any) -> None:
+    """Refuse an env whose cameras render at another size than the policy's image features.
+
+    pi0.5 would resize (with padding) whatever it gets to ``image_resolution``, so a policy trained on 32 px
+    images runs on 224 px ones with no error, on pictures unlike any it was trained on.
+    """
+    pixels = (getattr(observation_space, "spaces", None) or {}).get(ENV_PIXELS)
+    if pixels is None:  # a state-only env
+        return
+    for cam, space in pixels.spaces.items():
+        feature = (config.input_features or {}).get(camera_key(cam))
+        if feature is None:
+            continue
+        trained, rendered = tuple(feature.shape[-2:]), tuple(space.shape[:2])
+        if trained != rendered:
+            raise ImageSizeMismatchError(
+                f"The policy was trained on {trained[0]}x{trained[1]} {cam!r} images but the env renders "
+                f"{rendered[0]}x{rendered[1]}: make the env at the policy's size (env image_size={trained[0]}; "
+                f"lerobot-eval --env.image_size={trained[0]})."
+            )
 
 
 def _same_except_weights(new: Path, old: Path) -> bool:

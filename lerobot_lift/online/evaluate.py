@@ -47,6 +47,11 @@ def evaluate_policy(
     if max_steps is not None:
         kwargs["max_episode_steps"] = max_steps
     env = make_env(task, **kwargs)
+    try:
+        bundle.check_env(env)
+    except ValueError:
+        env.close()
+        raise
     text = env.unwrapped.task_description
     scores, reasons, steps = [], [], []
     start = time.perf_counter()
