@@ -1,13 +1,15 @@
 """``lift-collect``: scripted-expert episodes in the force schema, for the robot and the handheld embodiment."""
 
 import sys
+from dataclasses import fields
 
 import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data.recorder import episode_info
-from lerobot_lift.scripts.lift_collect import CollectConfig, collect, main
+from lerobot_lift.scripts.lift_collect import CollectConfig, CollectRootError, collect, main
+from lerobot_lift.sim import GYM_IDS
 
 
 def _load(root, repo_id="local/test") -> LeRobotDataset:
@@ -82,3 +84,39 @@ def test_collect_config_rejects_bad_values_by_name():
         CollectConfig(task="laundry", root="x")
     with pytest.raises(ValueError, match="root"):
         CollectConfig()
+
+
+def test_help_shows_every_default_and_the_task_choices(capsys, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["lift-collect", "--help"])
+    with pytest.raises(SystemExit):
+        main()
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    text = text.split("CollectConfig:", 1)[1]  # the options, past the usage line
+    for task in GYM_IDS:
+        assert task in text
+    assert "--task str One of towel_fold, book_insertion, hanoi_ring. (default: book_insertion)" in text
+    assert "(default: 10)" in text and "(default: 64)" in text
+    # Every option says its default (draccus prints one only for a commented field).
+    options = [f.name for f in fields(CollectConfig)]
+    for name, nxt in zip(options, [*options[1:], None], strict=True):
+        section = text.split(f"--{name} ", 1)[1]
+        section = section.split(f"--{nxt} ", 1)[0] if nxt else section
+        assert "(default:" in section, name
+
+
+def test_an_existing_root_points_at_append_in_one_line(tmp_path, monkeypatch, capsys):
+    root = tmp_path / "ds"
+    root.mkdir()
+    (root / "meta").mkdir()
+    args = ["lift-collect", "--task=hanoi_ring", "--image_size=32", f"--root={root}", "--num_episodes=1"]
+    monkeypatch.setattr(sys, "argv", args)
+    with pytest.raises(SystemExit) as exit_info:
+        main()
+    message = str(exit_info.value.code)
+    assert message.startswith("lift-collect: ") and "--append=true" in message and "\n" not in message
+    assert "Recorder" not in message  # not a Python class name
+    monkeypatch.setattr(sys, "argv", [*args[:-1], f"--root={tmp_path / 'none'}", "--append=true"])
+    with pytest.raises(SystemExit, match="drop --append"):
+        main()
+    with pytest.raises(CollectRootError):  # the API raises it as an error
+        collect(CollectConfig(task="hanoi_ring", num_episodes=1, image_size=32, root=str(root)))

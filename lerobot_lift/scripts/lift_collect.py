@@ -40,30 +40,45 @@ logger = logging.getLogger(__name__)
 
 @dataclass
 class CollectConfig:
+    # One of towel_fold, book_insertion, hanoi_ring.
     task: str = "book_insertion"
     # "robot" (force recorded, has_force=1) or "handheld" (vision only: has_force=0, zero wrench).
     embodiment: str = "robot"
+    # Episodes the expert attempts (only successes are saved unless --keep_failures=true).
     num_episodes: int = 10
-    # Local dataset directory; with `append` it must hold a LIFT dataset, otherwise it must not exist.
+    # Local dataset directory (required); it must not exist yet, unless --append=true adds to the LIFT dataset there.
     root: str | None = None
+    # The dataset's repo id (its name on the hub with --push_to_hub=true).
     repo_id: str = "local/lift_sim"
+    # Add episodes to the dataset already at --root.
     append: bool = False
     # Episode i is reset with seed `seed + i` (add `num_episodes` when appending to keep seeds distinct).
     seed: int = 0
+    # Camera images are image_size x image_size px; train and evaluate at the same size (--env.image_size).
     image_size: int = 64
+    # Comma-separated subset of wrist,front.
     cameras: str = "wrist"
+    # Steps before an episode is cut (10 Hz; 1200 = the paper's 2 minutes).
     episode_length: int = MAX_EPISODE_STEPS
+    # White noise on the wrench's forces (N; torques get 0.05 m times it).
     wrench_noise_std: float = 0.05
     # Keep the expert's failed episodes too (default: only successes are saved).
     keep_failures: bool = False
+    # Store the camera frames as videos (false: PNG images).
     use_videos: bool = True
     # Video codec; default LeRobot's (libsvtav1), or h264 for frames below 32 px, which SVT-AV1 cannot encode.
     vcodec: str | None = None
+    # The paper's shifted conditions: a blue towel (towel_fold),
     blue_towel: bool = False
+    # another tablecloth (any task),
     alt_tablecloth: bool = False
+    # purple light (any task),
     purple_light: bool = False
+    # a grey book (book_insertion).
     grey_book: bool = False
+    # Upload the dataset to the hub as --repo_id when done.
     push_to_hub: bool = False
+    # Make the uploaded dataset private.
     private: bool = False
 
     def __post_init__(self) -> None:
@@ -79,6 +94,25 @@ class CollectConfig:
 
 def _cameras(cfg: CollectConfig) -> tuple[str, ...]:
     return tuple(c.strip() for c in cfg.cameras.split(",") if c.strip())
+
+
+class CollectRootError(FileExistsError):
+    """``--root`` holds a dataset without ``--append=true``, or none with it."""
+
+
+def check_root(cfg: CollectConfig) -> None:
+    """Refuse a ``--root`` that does not fit ``--append``, in one line naming the flag to use."""
+    root = Path(cfg.root)
+    has_data = root.is_dir() and any(root.iterdir())
+    if has_data and not cfg.append:
+        raise CollectRootError(
+            f"{root} already holds a dataset: add --append=true (with a --seed past the seeds used so far) "
+            "to add episodes to it, or choose another --root"
+        )
+    if cfg.append and not (root / "meta" / "info.json").is_file():
+        raise CollectRootError(
+            f"--append=true needs a LIFT dataset at {root}, and there is none: drop --append"
+        )
 
 
 def _open_recorder(cfg: CollectConfig) -> ForceEpisodeRecorder:
@@ -110,6 +144,7 @@ def _open_recorder(cfg: CollectConfig) -> ForceEpisodeRecorder:
 
 def collect(cfg: CollectConfig) -> dict[str, float]:
     """Record ``cfg.num_episodes`` expert episodes; return a summary (episodes saved, success rate, mean score)."""
+    check_root(cfg)
     env = make_env(
         cfg.task,
         image_size=cfg.image_size,
@@ -177,7 +212,10 @@ def collect_cli(cfg: CollectConfig) -> dict[str, float]:
 
 def main() -> None:
     init_logging()
-    collect_cli()
+    try:
+        collect_cli()
+    except CollectRootError as e:  # a usage mistake: one line, no traceback
+        raise SystemExit(f"lift-collect: {e}") from None
 
 
 if __name__ == "__main__":
