@@ -76,3 +76,39 @@ def test_processor_rejects_bad_wrench_before_normalisation(policy):
     del obs["observation.wrench"]
     with pytest.raises(ForceInputError, match=r"needs 'observation\.wrench'"):
         pre(obs)
+
+
+def _meta(root, with_wrench: bool):
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    features = {
+        "observation.images.wrist": {"dtype": "image", "shape": (32, 32, 3), "names": ["h", "w", "c"]},
+        "observation.state": {"dtype": "float32", "shape": (8,), "names": None},
+        "action": {"dtype": "float32", "shape": (7,), "names": None},
+    }
+    if with_wrench:
+        features["observation.wrench"] = {"dtype": "float32", "shape": (6,), "names": None}
+    return LeRobotDatasetMetadata.create(
+        "local/vision", fps=10, root=root, use_videos=False, features=features
+    )
+
+
+def test_a_dataset_without_a_wrench_is_refused_when_the_policy_is_made(tmp_path):
+    """`--policy.type=lift` on a vision-only dataset: an error at make_policy naming the fix, not at forward."""
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_lift import LIFTConfig
+    from lerobot_lift.policy.tiny import TINY_SETTINGS
+
+    meta = _meta(tmp_path / "vision", with_wrench=False)
+    with pytest.raises(
+        ForceInputError, match=r"force_mode='reactive'.*'observation\.wrench'.*lift-convert-vision"
+    ):
+        make_policy(LIFTConfig(**TINY_SETTINGS), ds_meta=meta)
+    with pytest.raises(ForceInputError, match="force_mode=none"):
+        make_policy(LIFTConfig(**TINY_SETTINGS, force_mode="single_frame"), ds_meta=meta)
+    assert not make_policy(LIFTConfig(**TINY_SETTINGS, force_mode="none"), ds_meta=meta).config.uses_force
+    with_wrench = make_policy(
+        LIFTConfig(**TINY_SETTINGS), ds_meta=_meta(tmp_path / "force", with_wrench=True)
+    )
+    assert "observation.wrench" in with_wrench.config.input_features

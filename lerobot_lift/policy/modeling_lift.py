@@ -34,7 +34,7 @@ from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask
 from lerobot_lift.policy.grafting import LIFT_ONLY_PREFIXES, graft, load_pretrained
-from lerobot_lift.policy.inputs import force_inputs, source_ids
+from lerobot_lift.policy.inputs import ForceInputError, force_inputs, source_ids
 from lerobot_lift.policy.masks import suffix_mask, suffix_positions, training_mask
 from lerobot_lift.policy.runtime import ReactiveRuntime
 from lerobot_lift.policy.streams import (
@@ -369,13 +369,20 @@ class LIFTPolicy(PI05Policy):
         None  # built on first use; a class default so pi0.5's __init__ can reset()
     )
 
+    def __init__(self, config: LIFTConfig, **kwargs: Any):
+        # LeRobot's make_policy passes the dataset's metadata when the policy is made from a dataset.
+        check_dataset_has_force(config, kwargs.get("dataset_meta"))
+        super().__init__(config, **kwargs)
+
     # ----- loading ------------------------------------------------------------------------------------
     @classmethod
     def from_pretrained(
         cls, pretrained_name_or_path: str | Path, *, config: LIFTConfig | None = None, **kwargs
     ):
         """Load a ``lift`` checkpoint, or graft a ``pi05`` one; missing or mismatched keys are errors."""
-        return load_pretrained(cls, pretrained_name_or_path, config=config, **kwargs)
+        policy = load_pretrained(cls, pretrained_name_or_path, config=config, **kwargs)
+        check_dataset_has_force(policy.config, kwargs.get("dataset_meta"))
+        return policy
 
     @classmethod
     def from_pi05(cls, pi05: PI05Policy | str | Path, **config_overrides: Any) -> LIFTPolicy:
@@ -634,3 +641,23 @@ class LIFTPolicy(PI05Policy):
             for name, p in self.named_parameters()
             if name.startswith(LIFT_ONLY_PREFIXES) and p.requires_grad
         )
+
+
+def check_dataset_has_force(config: LIFTConfig, dataset_meta: Any) -> None:
+    """Refuse a dataset without a wrench for a force-using LIFT when the policy is made, not at its first step.
+
+    A wrench under another name (``--rename_map``) is found in the policy's input features, which LeRobot
+    fills from the renamed dataset features.
+    """
+    features = getattr(dataset_meta, "features", None)
+    if not config.uses_force or features is None:
+        return
+    if config.force_key in features or config.force_key in (config.input_features or {}):
+        return
+    name = getattr(dataset_meta, "repo_id", "the dataset")
+    raise ForceInputError(
+        f"LIFT with force_mode={config.force_mode!r} reads a wrench '{config.force_key}', which {name} does "
+        f"not have (its features: {sorted(features)}). Convert a vision-only dataset with "
+        "`lift-convert-vision --repo_id=... --output_dir=...` (a zero wrench with has_force=0), or train "
+        "vision-only with --policy.force_mode=none."
+    )
