@@ -8,6 +8,7 @@ one of them fails here, not somewhere at run time.
 
 import dataclasses
 import inspect
+import os
 
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets import factory as dataset_factory
@@ -214,3 +215,42 @@ def test_dagger_strategy_internals_lift_dagger_builds_on():
     assert looks_up(VideoEncodingManager.__exit__, "writer") and looks_up(
         VideoEncodingManager.__exit__, "root"
     )
+
+
+def test_video_backend_fallback_warning_is_said_once_in_one_line(monkeypatch, caplog, capsys):
+    """LeRobot's pyav fallback warning: its logger and wording are what compat.video filters."""
+    import logging
+
+    from lerobot.utils import import_utils
+
+    from lerobot_lift.compat import video
+
+    def no_ffmpeg(name, *args, **kwargs):
+        raise RuntimeError("Could not load libtorchcodec.\n" + "Traceback (most recent call last):\n" * 100)
+
+    monkeypatch.setattr(import_utils.importlib.util, "find_spec", lambda name: object())
+    monkeypatch.setattr(import_utils.importlib, "import_module", no_ffmpeg)
+    logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
+    assert import_utils.get_safe_default_video_backend.__module__ == video.LEROBOT_BACKEND_LOGGER
+    with caplog.at_level(logging.WARNING):
+        assert import_utils.get_safe_default_video_backend() == "pyav"
+    assert any(video.LEROBOT_FALLBACK_TEXT in r.getMessage().lower() for r in caplog.records)
+
+    monkeypatch.setattr(video, "torchcodec_can_decode", lambda: False)
+    monkeypatch.delenv(video.ENV_VAR, raising=False)
+    video.quiet_video_backend.cache_clear()
+    try:
+        caplog.clear()
+        with caplog.at_level(logging.WARNING):
+            assert video.quiet_video_backend() == "pyav"
+            assert video.quiet_video_backend() == "pyav"
+            assert import_utils.get_safe_default_video_backend() == "pyav"
+        assert not caplog.records  # LeRobot's repeat is dropped
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and "install FFmpeg" in lines[0] and "pyav" in lines[0]
+        assert os.environ[video.ENV_VAR] == "pyav"
+        video.quiet_video_backend.cache_clear()  # a child process: inherits the answer, says nothing
+        assert video.quiet_video_backend() == "pyav" and not capsys.readouterr().err
+    finally:
+        logger.removeFilter(video._FILTER)
+        video.quiet_video_backend.cache_clear()

@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.frames import dataset_frame
 from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
 from lerobot_lift.online.bundle import PolicyBundle
@@ -306,6 +307,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", required=True)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s actor %(message)s")
+    quiet_video_backend()
     cfg = DAggerConfig.load(args.config)
     torch.set_num_threads(cfg.threads())
     actor = build_actor(cfg)

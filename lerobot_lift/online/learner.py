@@ -31,6 +31,7 @@ from lerobot.configs import DatasetConfig, PreTrainedConfig, TrackioConfig
 from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_lift.compat.train_loop import after_last_checkpoint
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.training import LiftTrainPipelineConfig, OnlineDatasetConfig, run
@@ -129,6 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="LIFT online DAgger learner (see lift-dagger)")
     parser.add_argument("--config", required=True)
     args = parser.parse_args(argv)
+    quiet_video_backend()
     cfg = DAggerConfig.load(args.config)
     torch.set_num_threads(cfg.threads())
     prepare_restart(cfg)

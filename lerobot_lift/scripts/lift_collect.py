@@ -26,6 +26,7 @@ from lerobot.configs.video import RGBEncoderConfig
 from lerobot.utils.utils import init_logging
 from tqdm import tqdm
 
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.frames import dataset_frame
 from lerobot_lift.data.recorder import MIN_SVTAV1_SIZE, ForceEpisodeRecorder
 from lerobot_lift.data.schema import lift_schema
@@ -212,6 +213,7 @@ def collect_cli(cfg: CollectConfig) -> dict[str, float]:
 
 def main() -> None:
     init_logging()
+    quiet_video_backend()
     try:
         collect_cli()
     except CollectRootError as e:  # a usage mistake: one line, no traceback

@@ -14,6 +14,7 @@ from lerobot.configs import parser
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.utils import init_logging
 
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.convert import convert_vision_dataset
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME
 
@@ -55,6 +56,7 @@ def convert(cfg: ConvertVisionConfig) -> LeRobotDataset:
 
 def main() -> None:
     init_logging()
+    quiet_video_backend()
     convert()
 
 

@@ -12,6 +12,7 @@ restarted on its own (``--only actor`` / ``--only learner``); the run continues 
 import argparse
 import sys
 
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.dagger import RESOLVED_CONFIG, plan, run
 
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.dry_run:
         print(plan(cfg, config_path))
         return
+    quiet_video_backend()  # detected once here; the learner and the actor inherit the answer
     cfg.root.mkdir(parents=True, exist_ok=True)
     cfg.save(config_path)
     sys.exit(run(cfg, config_path, args.only, args.interval))

@@ -11,6 +11,7 @@ Every ``lerobot-train`` option, plus ``--online.repo_id`` / ``--online.root`` (D
 from lerobot.configs import parser
 from lerobot.utils.import_utils import register_third_party_plugins
 
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.training import LiftTrainPipelineConfig, run
 
 
@@ -20,6 +21,7 @@ def train(cfg: LiftTrainPipelineConfig) -> None:
 
 
 def main() -> None:
+    quiet_video_backend()
     register_third_party_plugins()
     train()
 

@@ -1,0 +1,59 @@
+"""The video decoder, chosen once per command: torchcodec where it can load FFmpeg, otherwise pyav, quietly.
+
+Without system FFmpeg, LeRobot's ``lerobot.utils.import_utils.get_safe_default_video_backend`` warns each time
+it is called (each dataset, each ``DatasetConfig``), with torchcodec's load errors in the message: with some
+torchcodec releases a hundred lines per process. :func:`quiet_video_backend` (called by the project's
+commands, not by ``import lerobot_lift``) detects it once, says so in one line, drops LeRobot's repeats of
+that warning, and passes the answer on to the processes the command starts (``LIFT_VIDEO_BACKEND``).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import importlib.util
+import logging
+import os
+import sys
+
+# LeRobot's logger and the text of its fallback warning (tests/test_compat.py checks both).
+LEROBOT_BACKEND_LOGGER = "lerobot.utils.import_utils"
+LEROBOT_FALLBACK_TEXT = "falling back to 'pyav'"  # matched case-insensitively: LeRobot words it two ways
+ENV_VAR = "LIFT_VIDEO_BACKEND"  # set by the first process that detects; its children read it
+BACKENDS = ("torchcodec", "pyav")
+INSTALL_HINT = (
+    "torchcodec cannot load FFmpeg, so videos are decoded with pyav (slower seeks); for torchcodec install "
+    "FFmpeg 4 to 9 (`apt install ffmpeg`, or `conda install -c conda-forge ffmpeg`)"
+)
+
+
+def torchcodec_can_decode() -> bool:
+    """Whether torchcodec is installed and finds the FFmpeg libraries (what LeRobot's own check asks)."""
+    if importlib.util.find_spec("torchcodec") is None:
+        return False
+    try:
+        core = importlib.import_module("torchcodec._core")
+    except (ImportError, OSError, RuntimeError):  # older releases raise here instead
+        return False
+    return getattr(core, "ffmpeg_major_version", True) is not None
+
+
+class _DropFallbackWarning(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return LEROBOT_FALLBACK_TEXT not in record.getMessage().lower()
+
+
+_FILTER = _DropFallbackWarning()
+
+
+@functools.cache
+def quiet_video_backend() -> str:
+    """``"torchcodec"`` or ``"pyav"``, detected once (per process tree); a pyav fallback is said in one line."""
+    inherited = os.environ.get(ENV_VAR)
+    backend = inherited if inherited in BACKENDS else ("torchcodec" if torchcodec_can_decode() else "pyav")
+    if backend == "pyav":
+        logging.getLogger(LEROBOT_BACKEND_LOGGER).addFilter(_FILTER)
+        if inherited is None:
+            print(f"lerobot_lift: {INSTALL_HINT}", file=sys.stderr)
+    os.environ[ENV_VAR] = backend
+    return backend
