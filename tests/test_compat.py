@@ -225,17 +225,29 @@ def test_video_backend_fallback_warning_is_said_once_in_one_line(monkeypatch, ca
 
     from lerobot_lift.compat import video
 
-    def no_ffmpeg(name, *args, **kwargs):
-        raise RuntimeError("Could not load libtorchcodec.\n" + "Traceback (most recent call last):\n" * 100)
+    import_module, find_spec = import_utils.importlib.import_module, import_utils.importlib.util.find_spec
 
-    monkeypatch.setattr(import_utils.importlib.util, "find_spec", lambda name: object())
+    def no_ffmpeg(name, *args, **kwargs):  # torchcodec installed, its FFmpeg libraries not
+        if name.startswith("torchcodec"):
+            raise RuntimeError(
+                "Could not load libtorchcodec.\n" + "Traceback (most recent call last):\n" * 100
+            )
+        return import_module(name, *args, **kwargs)
+
+    monkeypatch.setattr(
+        import_utils.importlib.util,
+        "find_spec",
+        lambda name, *a: object() if name == "torchcodec" else find_spec(name, *a),
+    )
     monkeypatch.setattr(import_utils.importlib, "import_module", no_ffmpeg)
     logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
+    logger.removeFilter(video._FILTER)  # as a fresh process: an earlier command in this one may have added it
     assert import_utils.get_safe_default_video_backend.__module__ == video.LEROBOT_BACKEND_LOGGER
     with caplog.at_level(logging.WARNING):
         assert import_utils.get_safe_default_video_backend() == "pyav"
     assert any(video.LEROBOT_FALLBACK_TEXT in r.getMessage().lower() for r in caplog.records)
 
+    capsys.readouterr()  # what LeRobot's warning printed (through any handler an earlier test left) is not ours
     monkeypatch.setattr(video, "torchcodec_can_decode", lambda: False)
     monkeypatch.delenv(video.ENV_VAR, raising=False)
     video.quiet_video_backend.cache_clear()
