@@ -27,6 +27,7 @@ from pathlib import Path
 import torch
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
+from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.frames import dataset_frame
 from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
 from lerobot_lift.online.bundle import PolicyBundle
@@ -169,7 +170,9 @@ class Actor:
             swapped = None if self.bundle is None else self.bundle.swap_weights(path, step)
             if swapped is not None:
                 return swapped
-            return PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
+            bundle = PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
+            bundle.check_env(self.env)
+            return bundle
         finally:
             self.time_spent.loading_s += time.perf_counter() - start
 
@@ -304,6 +307,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--config", required=True)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s actor %(message)s")
+    quiet_video_backend()
     cfg = DAggerConfig.load(args.config)
     torch.set_num_threads(cfg.threads())
     actor = build_actor(cfg)
