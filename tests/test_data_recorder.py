@@ -216,6 +216,25 @@ def test_recorder_rejects_bad_frames(tmp_path, change, message):
         assert rec.pending_frames == 0
 
 
+@pytest.mark.parametrize(
+    ("key", "index", "value"),
+    [("observation.state", 1, np.nan), ("observation.state", 0, -np.inf), ("action", 2, np.inf)],
+)
+def test_recorder_refuses_nan_or_inf_state_and_action_naming_the_key(tmp_path, key, index, value):
+    # NaN state/action would otherwise reach the stats (state.q01 = [nan, ...]) and every batch.
+    with create(tmp_path / "d_f") as rec:
+        frame = frame_values(SEED, 0, 0, CAMS)
+        frame[key][index] = value
+        with pytest.raises(ValueError, match=rf"key '{key}' is NaN or Inf .* at index {index}"):
+            rec.add_frame({**frame, "task": "x"})
+        assert rec.pending_frames == 0
+        # a torch tensor and a float64 array are checked too
+        frame[key] = torch.from_numpy(frame[key].astype(np.float64))
+        with pytest.raises(ValueError, match=f"key '{key}' is NaN or Inf"):
+            rec.add_frame({**frame, "task": "x"})
+        assert rec.pending_frames == 0
+
+
 def test_recorder_rejects_missing_key_and_bad_schema(tmp_path):
     with create(tmp_path / "d_f") as rec:
         frame = frame_values(SEED, 0, 0, CAMS)

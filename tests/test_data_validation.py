@@ -79,6 +79,18 @@ def test_nan_or_inf_wrench_where_force_is_claimed(tmp_path):
         validate_lift_dataset(ds)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # LeRobot's stats of the NaN column, while writing it
+@pytest.mark.parametrize(("key", "value"), [("observation.state", np.nan), ("action", np.inf)])
+def test_nonfinite_stats_are_refused_naming_the_key(tmp_path, key, value):
+    # LeRobot's writer accepts a NaN state; training would then ship NaN normaliser stats.
+    bad = good_frame()
+    bad[key] = bad[key].copy()
+    bad[key][0] = value
+    ds = write(tmp_path / "bad", lift_schema(CAMS, 4, 3, use_videos=False), [good_frame(), bad])
+    with pytest.raises(LiftDatasetError, match=rf"stats of key '{key}' are NaN or Inf \(.*max.*\)"):
+        validate_lift_dataset(ds)
+
+
 def test_nonzero_wrench_where_no_force(tmp_path):
     frames = [
         good_frame(np.zeros(6), 0.0),

@@ -54,7 +54,12 @@ from lerobot_lift.data import fsutil
 from lerobot_lift.data.recovery import INTENT_FILE, recover
 from lerobot_lift.data.schema import feature_problems, with_wrench_info
 from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
-from lerobot_lift.data.validation import LiftDatasetError, flag_problems, wrench_problems
+from lerobot_lift.data.validation import (
+    LiftDatasetError,
+    flag_problems,
+    nonfinite_problems,
+    wrench_problems,
+)
 from lerobot_lift.data.video import EpisodeVideoWriter
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, HAS_FORCE, INTERVENTION, OBS_WRENCH
 
@@ -332,9 +337,10 @@ class ForceEpisodeRecorder:
     def add_frame(self, frame: Mapping[str, Any]) -> None:
         """Add one frame (every feature key, plus ``"task"``) to the current episode.
 
-        Raises ``ValueError`` naming the key for a missing/extra key, a wrong dtype or shape, a
-        ``has_force``/``intervention`` that is not 0/1, a NaN/Inf wrench with ``has_force`` = 1, or a
-        nonzero wrench with ``has_force`` = 0 (store the zero placeholder).
+        Raises ``ValueError`` naming the key for a missing/extra key, a wrong dtype or shape, a NaN/Inf
+        state, action or other float feature, a ``has_force``/``intervention`` that is not 0/1, a
+        NaN/Inf wrench with ``has_force`` = 1, or a nonzero wrench with ``has_force`` = 0 (store the
+        zero placeholder).
         """
         if self._finalized:
             raise RuntimeError("This recorder has been finalized; open a new one to record more episodes.")
@@ -344,7 +350,8 @@ class ForceEpisodeRecorder:
         if not isinstance(task, str):
             raise ValueError(f"'task' must be a string, got {type(task).__name__}")
         where = f"frame {self._size} of episode {self.meta.total_episodes}"
-        problems = flag_problems(HAS_FORCE, frame[HAS_FORCE]) + flag_problems(
+        problems = nonfinite_problems(frame, self.meta.features)
+        problems += flag_problems(HAS_FORCE, frame[HAS_FORCE]) + flag_problems(
             INTERVENTION, frame[INTERVENTION]
         )
         problems += wrench_problems(frame[OBS_WRENCH][None], frame[HAS_FORCE])

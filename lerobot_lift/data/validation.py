@@ -28,6 +28,44 @@ def flag_problems(key: str, values: np.ndarray) -> list[str]:
     return []
 
 
+def nonfinite_problems(frame: Mapping[str, Any], features: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Float features of one frame that hold NaN or Inf, by key.
+
+    The force keys are left to :func:`wrench_problems` (a wrench means nothing without ``has_force``)
+    and :func:`flag_problems`; NaN anywhere else ends up in the dataset stats and then in every
+    normalised batch.
+    """
+    problems = []
+    for key, value in frame.items():
+        ft = features.get(key)
+        if key in FORCE_KEYS or ft is None or not str(ft["dtype"]).startswith("float"):
+            continue
+        values = np.asarray(value, dtype=np.float64).reshape(-1)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            problems.append(
+                f"key {key!r} is NaN or Inf ({values[bad][0]!r} at index {int(np.flatnonzero(bad)[0])})"
+            )
+    return problems
+
+
+def stats_problems(stats: Mapping[str, Mapping[str, Any]] | None) -> list[str]:
+    """Dataset stats that are NaN or Inf, by key and statistic (they would normalise every batch to NaN)."""
+    problems = []
+    for key, key_stats in (stats or {}).items():
+        bad = []
+        for name, value in key_stats.items():
+            arr = np.asarray(value)
+            if arr.dtype.kind in "fc" and not np.isfinite(arr).all():
+                bad.append(name)
+        if bad:
+            problems.append(
+                f"stats of key {key!r} are NaN or Inf ({', '.join(sorted(bad))}); a frame holds a "
+                "non-finite value: fix the frames and recompute the stats"
+            )
+    return problems
+
+
 def wrench_problems(
     wrench: np.ndarray,
     has_force: np.ndarray,
@@ -132,8 +170,9 @@ def validate_lift_dataset(ds, other=None, *, allow_missing_force_keys: bool = Fa
 
     Checks: every required key is present with the schema's dtype and shape; ``has_force`` and
     ``intervention`` are 0/1; the wrench is finite where ``has_force`` = 1 and exactly the zero
-    placeholder where ``has_force`` = 0. With ``other`` (D_f, when ``ds`` is D_v), also checks that
-    the two can be mixed: same fps, same shapes for shared keys, no missing key but the force keys.
+    placeholder where ``has_force`` = 0; the dataset stats are finite (NaN stats would normalise
+    every batch to NaN). With ``other`` (D_f, when ``ds`` is D_v), also checks that the two can be
+    mixed: same fps, same shapes for shared keys, no missing key but the force keys.
     ``allow_missing_force_keys`` accepts a ``ds`` with no force keys at all (a vision dataset that
     was not converted; the mixed dataset fills the placeholders); ``other`` is always checked fully.
     """
@@ -143,11 +182,12 @@ def validate_lift_dataset(ds, other=None, *, allow_missing_force_keys: bool = Fa
     ]
     if not problems:
         problems += [f"{_describe(ds)}: {p}" for p in data_problems(_loaded_hf(ds))]
+        problems += [f"{_describe(ds)}: {p}" for p in stats_problems(ds.meta.stats)]
     if other is not None:
         if hasattr(other, "hf_dataset") or hasattr(other, "meta"):
             other_problems = feature_problems(other.meta.features)
             if not other_problems:
-                other_problems = data_problems(_loaded_hf(other))
+                other_problems = data_problems(_loaded_hf(other)) + stats_problems(other.meta.stats)
             problems += [f"{_describe(other)}: {p}" for p in other_problems]
         problems += compatibility_problems(ds.meta.features, ds.meta.fps, other.meta.features, other.meta.fps)
     if problems:
