@@ -5,13 +5,16 @@ The bad datasets are written with LeRobot's own API, which accepts what the LIFT
 
 import numpy as np
 import pytest
+from lerobot.datasets.dataset_tools import remove_feature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lerobot_lift.data.convert import convert_vision_dataset
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.mixing import LiftMixedDataset
 from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.synthetic import make_force_dataset, make_vision_dataset
 from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+from lerobot_lift.keys import FORCE_KEYS
 
 CAMS = {"wrist": (8, 8, 3)}
 
@@ -142,3 +145,47 @@ def test_vision_dataset_without_force_keys_is_only_accepted_when_asked(tmp_path)
     validate_lift_dataset(dv, allow_missing_force_keys=True)
     with pytest.raises(LiftDatasetError, match=r"missing key 'observation\.wrench'"):
         validate_lift_dataset(dv)
+
+
+def partial_vision_dataset(root, keep):
+    """A D_v written with LeRobot's API that has only ``keep`` of the force keys (values all 1)."""
+    features = {
+        k: v for k, v in lift_schema(CAMS, 4, 3, use_videos=False).items() if k not in FORCE_KEYS or k == keep
+    }
+    frame = {k: v for k, v in good_frame().items() if k in features}
+    return write(root, features, [frame, frame])
+
+
+@pytest.mark.parametrize(
+    ("keep", "fix"),
+    [
+        (
+            "has_force",
+            r"remove 'has_force' \(lerobot-edit-dataset .*\) and add the force keys with `lift-convert-vision`",
+        ),
+        ("observation.wrench", r"add 'has_force' .* or, .* `lift-convert-vision`"),
+    ],
+)
+def test_mixing_refuses_partial_force_schema_saying_how_to_fix(tmp_path, keep, fix):
+    # Filling the other half would give has_force = 1 over a zero wrench, or drop a real wrench's force.
+    dv = partial_vision_dataset(tmp_path / "dv", keep)
+    make_force_dataset(tmp_path / "df", (4,), cameras=CAMS)
+    df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
+    missing = "observation.wrench" if keep == "has_force" else "has_force"
+    message = rf"partial force schema: key '{keep}' is present but '{missing}' is missing.*{fix}"
+    with pytest.raises(LiftDatasetError, match=message):
+        validate_lift_dataset(dv, allow_missing_force_keys=True)
+    with pytest.raises(LiftDatasetError, match=message):
+        LiftMixedDataset(dv, df)
+    with pytest.raises(LiftDatasetError, match=message):
+        LiftMixedDataset(dv, df, validate=False)
+
+
+def test_partial_force_schema_fixed_as_advised_mixes(tmp_path):
+    dv = partial_vision_dataset(tmp_path / "dv", "has_force")
+    removed = remove_feature(dv, ["has_force"], output_dir=tmp_path / "dv_removed", repo_id="test/removed")
+    fixed = convert_vision_dataset(removed, tmp_path / "dv_lift")
+    make_force_dataset(tmp_path / "df", (4,), cameras=CAMS)
+    df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
+    mixed = LiftMixedDataset(fixed, df)
+    assert mixed[0]["has_force"].item() == 0.0 and not mixed[0]["observation.wrench"].any()

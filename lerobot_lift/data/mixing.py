@@ -24,9 +24,9 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import IMAGENET_STATS
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.schema import placeholder
+from lerobot_lift.data.schema import partial_force_problems, placeholder
 from lerobot_lift.data.stats import masked_wrench_stats
-from lerobot_lift.data.validation import validate_lift_dataset
+from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
 from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, OBS_WRENCH, SOURCE, SOURCE_OFFLINE, SOURCE_ONLINE
 
 logger = logging.getLogger(__name__)
@@ -115,6 +115,10 @@ class LiftMixedDataset(torch.utils.data.Dataset):
     ):
         if validate:
             validate_lift_dataset(offline, other=online, allow_missing_force_keys=True)
+        # Even unvalidated: filling half a force schema silently corrupts the force labels.
+        partial = partial_force_problems(offline.meta.features)
+        if partial:
+            raise LiftDatasetError(f"Cannot mix {offline.repo_id}: " + "; ".join(partial))
         self.offline = offline
         self.online = online
         off_ft, on_ft = offline.meta.features, online.meta.features

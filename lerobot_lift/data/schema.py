@@ -136,15 +136,42 @@ def expected_feature(key: str) -> dict[str, Any] | None:
     return None
 
 
+def partial_force_problems(features: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """A wrench without ``has_force`` or the reverse: the placeholders cannot fill such a schema right.
+
+    Filling the missing half would either keep ``has_force`` = 1 over a zero wrench (a measured zero
+    force that never was) or set ``has_force`` = 0 over a real wrench (its force lost).
+    """
+    if (OBS_WRENCH in features) == (HAS_FORCE in features):
+        return []
+    present, missing = (OBS_WRENCH, HAS_FORCE) if OBS_WRENCH in features else (HAS_FORCE, OBS_WRENCH)
+    remove = (
+        f"lerobot-edit-dataset --operation.type remove_feature --operation.feature_names \"['{present}']\""
+    )
+    if present == HAS_FORCE:
+        fix = f"if it has no force, remove {present!r} ({remove}) and add the force keys with `lift-convert-vision`"
+    else:
+        fix = (
+            f"add {HAS_FORCE!r} (1 where the wrench was measured, e.g. with LeRobot's "
+            "dataset_tools.add_features); or, if the wrench was never measured, remove it "
+            f"({remove}) and add the force keys with `lift-convert-vision`"
+        )
+    return [
+        f"partial force schema: key {present!r} is present but {missing!r} is missing, so the "
+        f"placeholders cannot be filled in; {fix}"
+    ]
+
+
 def feature_problems(
     features: Mapping[str, Mapping[str, Any]], allow_missing_force_keys: bool = False
 ) -> list[str]:
     """Schema problems of a features dict, one message per problem, each naming its key.
 
     ``allow_missing_force_keys`` accepts a vision-only dataset that lacks the force keys altogether
-    (the mixed dataset fills them with placeholders); keys that are present must still be right.
+    (the mixed dataset fills them with placeholders); keys that are present must still be right, and a
+    wrench must come with its ``has_force`` (:func:`partial_force_problems`).
     """
-    problems = []
+    problems = partial_force_problems(features) if allow_missing_force_keys else []
     for key in REQUIRED_KEYS:
         if key not in features and not (allow_missing_force_keys and key in FORCE_KEYS):
             problems.append(f"missing key {key!r}: a LIFT dataset needs {list(REQUIRED_KEYS)}")
