@@ -76,3 +76,50 @@ def test_processor_rejects_bad_wrench_before_normalisation(policy):
     del obs["observation.wrench"]
     with pytest.raises(ForceInputError, match=r"needs 'observation\.wrench'"):
         pre(obs)
+
+
+@pytest.mark.parametrize("bad", [0.7, 2.0, -1.0, float("nan")])
+def test_has_force_other_than_0_or_1_is_refused_by_name(policy, batch, bad):
+    # Not thresholded: NaN would otherwise count as "no force" and 0.7 as force.
+    batch["has_force"] = torch.tensor([1.0, bad])
+    with pytest.raises(ForceInputError, match=r"'has_force' must be 0 or 1, found .* \(first at sample 1\)"):
+        policy.forward(batch)
+    batch["has_force"] = torch.tensor([True, False])  # a bool mask is fine
+    assert torch.isfinite(policy.forward(batch)[0])
+
+
+@pytest.mark.parametrize("with_has_force", [True, False])
+def test_wrench_batch_size_differing_from_the_action_batch_blames_the_wrench(policy, batch, with_has_force):
+    # A wrench batch of 1 must not be broadcast to every sample, nor the error blame has_force.
+    batch["observation.wrench"] = batch["observation.wrench"][:1]
+    if not with_has_force:
+        del batch["has_force"]
+    with pytest.raises(
+        ForceInputError, match=r"'observation\.wrench' has batch size 1 .* but 'action' has batch size 2"
+    ):
+        policy.forward(batch)
+    del batch["action"]
+    with pytest.raises(
+        ForceInputError, match=r"'observation\.wrench' has batch size 1 .* 'observation\.state'"
+    ):
+        policy.predict_action_chunk(batch)
+
+
+def test_float64_wrench_beyond_float32_range_is_refused(policy, batch):
+    # 1e300 is finite in float64 but Inf in the float32 model: NaN actions.
+    batch["observation.wrench"] = batch["observation.wrench"].double()
+    batch["observation.wrench"][1, 3, 0] = 1e300
+    with pytest.raises(
+        ForceInputError, match=r"'observation\.wrench' has values beyond float32's range.*sample 1"
+    ):
+        policy.forward(batch)
+    batch["has_force"] = torch.tensor([1.0, 0.0])  # never read where no force is claimed
+    assert torch.isfinite(policy.forward(batch)[0])
+
+
+def test_zero_force_frames_are_refused_by_name(policy, batch):
+    batch["observation.wrench"] = torch.zeros(2, 0, 6)
+    with pytest.raises(
+        ForceInputError, match=r"'observation\.wrench' has shape \(2, 0, 6\): no force frames"
+    ):
+        policy.predict_action_chunk(batch)

@@ -10,9 +10,13 @@ from collections.abc import Mapping
 from typing import Any
 
 import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_lift.keys import SOURCE
+
+# The model runs in float32 (or bf16, whose range is the same): a wider wrench must fit in it.
+_FLOAT32_MAX = torch.finfo(torch.float32).max
 
 
 class ForceInputError(ValueError):
@@ -45,13 +49,18 @@ def check_wrench(key: str, wrench: Any, force_dim: int, horizon: int, training: 
         wrench = wrench[:, None, :]
     if mode == "reactive" and (wrench.shape[1] > horizon or (training and wrench.shape[1] != horizon)):
         raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
+    if wrench.shape[1] == 0:
+        # The force encoder is an RNN: zero frames would fail inside torch with no key named.
+        raise ForceInputError(
+            f"'{key}' has shape {tuple(wrench.shape)}: no force frames (T = 0); expected {expected}"
+        )
     if not torch.is_floating_point(wrench):
         wrench = wrench.float()
     return wrench
 
 
 def has_force_mask(batch: Mapping[str, Any], key: str, bsz: int, device) -> Tensor:
-    """``has_force`` as bool (B,); absent means every sample carries force."""
+    """``has_force`` as bool (B,); absent means every sample carries force. Values must be 0 or 1."""
     if key not in batch:
         return torch.ones(bsz, dtype=torch.bool, device=device)
     value = _as_tensor(key, batch[key]).to(device)
@@ -59,7 +68,26 @@ def has_force_mask(batch: Mapping[str, Any], key: str, bsz: int, device) -> Tens
         value = value[:, 0]
     if value.ndim != 1 or value.shape[0] != bsz:
         raise ForceInputError(f"'{key}' has shape {tuple(value.shape)}; expected ({bsz},) or ({bsz}, 1)")
-    return value > 0.5
+    if value.dtype == torch.bool:
+        return value
+    # Not thresholded: 0.7 is no flag, and NaN would silently count as "no force".
+    bad = ~((value == 0) | (value == 1))
+    if bad.any():
+        first = int(bad.nonzero()[0, 0])
+        raise ForceInputError(
+            f"'{key}' must be 0 or 1, found {value[first].item():g} in {int(bad.sum())} sample(s) "
+            f"(first at sample {first})"
+        )
+    return value == 1
+
+
+def reference_batch_size(batch: Mapping[str, Any]) -> tuple[str, int] | None:
+    """The batch size the action (or, at inference, the state) gives, with the key it comes from."""
+    for key in (ACTION, OBS_STATE):
+        value = batch.get(key)
+        if isinstance(value, Tensor) and value.ndim >= 2:
+            return key, int(value.shape[0])
+    return None
 
 
 def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tensor, Tensor, Tensor | None]:
@@ -73,6 +101,14 @@ def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tens
         )
     wrench = check_wrench(key, batch[key], config.force_dim, config.chunk_size, training, config.force_mode)
     bsz = wrench.shape[0]
+    reference = reference_batch_size(batch)
+    if reference is not None and reference[1] != bsz:
+        # Checked before has_force, so that a short wrench batch is blamed, not has_force; and never
+        # broadcast: one sample's force would be read by every sample.
+        raise ForceInputError(
+            f"'{key}' has batch size {bsz} (shape {tuple(wrench.shape)}) but '{reference[0]}' has "
+            f"batch size {reference[1]}; every sample needs its own wrench"
+        )
     valid = has_force_mask(batch, config.has_force_key, bsz, wrench.device)
     bad = ~torch.isfinite(wrench).all(dim=-1) & valid[:, None]
     if bad.any():
@@ -81,6 +117,15 @@ def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tens
             f"{config.has_force_key}=1 (first at sample {int(bad.nonzero()[0, 0])}); "
             "force must be finite where it is claimed"
         )
+    if wrench.dtype == torch.float64:
+        # Finite in float64 yet Inf once cast to float32 (1e300), which turns every action NaN.
+        huge = (wrench.abs() > _FLOAT32_MAX).any(dim=-1) & valid[:, None]
+        if huge.any():
+            raise ForceInputError(
+                f"'{key}' has values beyond float32's range (|x| > {_FLOAT32_MAX:.3g}) in "
+                f"{int(huge.sum())} frame(s) (first at sample {int(huge.nonzero()[0, 0])}); "
+                "they would become Inf in the model"
+            )
     pad = batch.get(f"{key}_is_pad")
     if pad is not None and config.force_mode == "reactive":
         pad = _as_tensor(f"{key}_is_pad", pad).to(wrench.device).bool()
