@@ -371,3 +371,53 @@ def test_grafting_a_pi05_checkpoint_builds_lifts_processors(tmp_path):
     torch.testing.assert_close(batch["observation.state"], torch.full((1, 8), 0.5))
     action = post(policy.select_action(batch))
     assert action.shape == (1, 7) and torch.isfinite(action).all()
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ({"force_hidden_dim": 0}, "force_hidden_dim must be positive"),
+        ({"force_hidden_dim": -4}, "force_hidden_dim must be positive"),
+        ({"num_inference_steps": 0}, "num_inference_steps must be positive"),
+        ({"force_scale": float("inf")}, "force_scale must be positive and finite"),
+        ({"force_scale": float("nan")}, "force_scale must be positive and finite"),
+        ({"force_cross_attn_layers": []}, "force_cross_attn_layers is empty: .* dead force path"),
+    ],
+)
+def test_lift_config_refuses_degenerate_force_and_sampling_settings(override, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_lift_config(**override)
+
+
+def test_empty_cross_attn_layers_are_fine_without_a_force_path():
+    assert tiny_lift_config(force_mode="none", force_cross_attn_layers=[]).force_cross_attn_layers == []
+
+
+def test_hand_edited_config_json_reports_the_real_cause(tmp_path, trained_like):
+    trained_like.save_pretrained(tmp_path)
+    config = json.loads((tmp_path / "config.json").read_text())
+    config["latency_offset"] = 99
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    # draccus alone says only "Couldn't instantiate class LIFTConfig using the given arguments."
+    cause = r"Invalid config.json in .*: latency_offset L=99 must be in \[0, chunk_size=10\)"
+    with pytest.raises(ValueError, match=cause):
+        LIFTConfig.from_pretrained(tmp_path)
+    with pytest.raises(ValueError, match=cause):
+        LIFTPolicy.from_pretrained(tmp_path)
+
+
+def test_constant_wrench_stats_do_not_blow_a_reading_up(trained_like):
+    # A D_f whose wrench never changed has q01 == q99 (and std 0); LeRobot's eps alone gives 1e9.
+    constant = {k: torch.full((6,), 2.0) for k in ("q01", "q99", "mean", "min", "max")}
+    stats = {"observation.wrench": {**constant, "std": torch.zeros(6)}}
+    pre, _ = make_pre_post_processors(trained_like.config, dataset_stats=stats)
+    raw = {
+        "observation.images.wrist": torch.rand(1, 3, 32, 32),
+        "observation.state": torch.zeros(1, 8),
+        "observation.wrench": torch.tensor([[5.0, 2.0, -1.0, 2.0, 2.0, 2.0]]),
+        "task": ["insert the book"],
+    }
+    out = pre(dict(raw))["observation.wrench"]
+    # Unit scale around the constant: 2 * (x - (c - 1)) / 2 - 1 = x - c.
+    torch.testing.assert_close(out, raw["observation.wrench"] - 2.0)
+    assert stats["observation.wrench"]["q01"].tolist() == [2.0] * 6  # the caller's stats are untouched

@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
+from draccus.utils import ParsingError
 from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
@@ -15,6 +21,22 @@ FORCE_MODES = ("reactive", "single_frame", "none")
 REACTIVE_NOISE_MODES = ("independent", "shared")
 REFRESH_MODES = ("incremental", "naive")
 EXECUTION_MODES = ("sync", "async")
+
+
+@contextmanager
+def config_file_errors(path: str | Path) -> Iterator[None]:
+    """Re-raise draccus's bare "Couldn't instantiate class LIFTConfig" with the check that failed.
+
+    draccus wraps every ``ValueError`` of ``__post_init__`` in a ``ParsingError`` whose message drops
+    the cause, so a hand-edited ``config.json`` (e.g. ``latency_offset`` = 99) would not say what is wrong.
+    """
+    try:
+        yield
+    except ParsingError as e:
+        cause = e.__cause__
+        if isinstance(cause, (TypeError, ValueError)):
+            raise ValueError(f"Invalid config.json in {path}: {cause}") from e
+        raise
 
 
 @PreTrainedConfig.register_subclass("lift")
@@ -85,14 +107,27 @@ class LIFTConfig(PI05Config):
         ):
             if value not in allowed:
                 raise ValueError(f"Invalid {name}: {value!r}; expected one of {list(allowed)}")
-        if not self.force_scale > 0:
-            raise ValueError(f"force_scale must be positive, got {self.force_scale}")
+        if not (math.isfinite(self.force_scale) and self.force_scale > 0):
+            raise ValueError(f"force_scale must be positive and finite, got {self.force_scale}")
         if self.force_dim <= 0:
             raise ValueError(f"force_dim must be positive, got {self.force_dim}")
+        if self.force_hidden_dim is not None and self.force_hidden_dim <= 0:
+            raise ValueError(
+                f"force_hidden_dim must be positive (or None for half the action-expert width), "
+                f"got {self.force_hidden_dim}"
+            )
+        if self.num_inference_steps <= 0:
+            # Zero flow-matching steps would return the initial noise as the action chunk.
+            raise ValueError(f"num_inference_steps must be positive, got {self.num_inference_steps}")
         if not 0 <= self.latency_offset < self.chunk_size:
             raise ValueError(
                 f"latency_offset L={self.latency_offset} must be in [0, chunk_size={self.chunk_size}): "
                 "with L >= H no action in the chunk could read any force"
+            )
+        if self.uses_force and self.force_cross_attn_layers is not None and not self.force_cross_attn_layers:
+            raise ValueError(
+                "force_cross_attn_layers is empty: no reactive layer would read force (a dead force path). "
+                "Use None for every layer, list the layers, or force_mode='none' for a vision-only policy"
             )
         depth = variants.get_gemma_config(self.action_expert_variant).depth
         for layer in self.force_cross_attn_layers or []:
@@ -100,6 +135,12 @@ class LIFTConfig(PI05Config):
                 raise ValueError(
                     f"force_cross_attn_layers has {layer}, but {self.action_expert_variant} has {depth} layers"
                 )
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any):  # type: ignore[override]
+        """LeRobot's loader, with the real cause of an invalid ``config.json`` in the error."""
+        with config_file_errors(pretrained_name_or_path):
+            return super().from_pretrained(pretrained_name_or_path, **kwargs)
 
     def _refuse_unsupported_pi05_options(self) -> None:
         """pi0.5 options that LIFT's training and sampling paths do not implement: an error, not a no-op."""

@@ -24,7 +24,7 @@ from safetensors.torch import load_file
 from torch import Tensor
 
 from lerobot_lift.compat import variants
-from lerobot_lift.policy.configuration_lift import LIFTConfig
+from lerobot_lift.policy.configuration_lift import LIFTConfig, config_file_errors
 
 SAFETENSORS_FILE = "model.safetensors"
 # Prefixes of the parameters LIFT adds on top of pi0.5: absent from a pi0.5 checkpoint being grafted.
@@ -194,7 +194,8 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
     """``LIFTPolicy.from_pretrained``: a ``lift`` checkpoint strictly, or a ``pi05`` one grafted."""
     revision = kwargs.get("revision")
     hub_kwargs = {k: kwargs[k] for k in ("cache_dir", "force_download", "token") if k in kwargs}
-    saved = PreTrainedConfig.from_pretrained(path, revision=revision, **hub_kwargs)
+    with config_file_errors(path):
+        saved = PreTrainedConfig.from_pretrained(path, revision=revision, **hub_kwargs)
     weights = load_file(resolve_weights_file(path, revision=revision, **hub_kwargs))
     if saved.type == "pi05":
         if config is None:

@@ -14,10 +14,12 @@ float a ``Robot`` reports there), :class:`LIFTWrenchFromStateStep` takes them ou
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from huggingface_hub.constants import CONFIG_NAME
 from lerobot.configs import PipelineFeatureType, PolicyFeature, PreTrainedConfig
@@ -48,6 +50,49 @@ from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.tokenizer import load_tokenizer
+
+# A wrench spread (q99 - q01, max - min, 2 std) below this is degenerate, e.g. a constant wrench in D_f.
+# LeRobot's normaliser divides such a spread by eps = 1e-8, so a 5 N reading becomes 1e9; here it is
+# replaced by the identity stats' unit scale ([c - 1, c + 1], std 1) around its centre c.
+DEGENERATE_WRENCH_SPREAD = 1e-4
+_SPREAD_PAIRS = (("min", "max"), ("q01", "q99"), ("q10", "q90"))
+
+
+def guard_degenerate_wrench_stats(stats: Mapping[str, Any] | None, key: str = OBS_WRENCH) -> Any:
+    """A copy of ``stats`` whose ``key`` stats have no degenerate spread (per dimension); see above.
+
+    Only the normaliser's copy is guarded: the dataset's own stats stay what the data says.
+    """
+    if not stats or key not in stats:
+        return stats
+    guarded = dict(stats[key])
+
+    def arr(name: str) -> np.ndarray:
+        value = guarded[name]
+        value = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else value
+        return np.asarray(value, dtype=np.float64)
+
+    def put(name: str, value: np.ndarray) -> None:
+        old = guarded[name]
+        if isinstance(old, torch.Tensor):
+            guarded[name] = torch.as_tensor(value, dtype=old.dtype, device=old.device)
+        else:
+            guarded[name] = value.astype(np.asarray(old).dtype)
+
+    for lo, hi in _SPREAD_PAIRS:
+        if lo in guarded and hi in guarded:
+            low, high = arr(lo), arr(hi)
+            narrow = ~(high - low >= DEGENERATE_WRENCH_SPREAD)
+            if narrow.any():
+                centre = (low + high) / 2
+                put(lo, np.where(narrow, centre - 1.0, low))
+                put(hi, np.where(narrow, centre + 1.0, high))
+    if "std" in guarded:
+        std = arr("std")
+        narrow = ~(2 * std >= DEGENERATE_WRENCH_SPREAD)
+        if narrow.any():
+            put("std", np.where(narrow, 1.0, std))
+    return {**stats, key: guarded}
 
 
 @ProcessorStepRegistry.register(name="lift_force_input")
@@ -230,6 +275,7 @@ def make_lift_pre_post_processors(
         exclude_joints=getattr(config, "relative_exclude_joints", []),
         action_names=getattr(config, "action_feature_names", None),
     )
+    dataset_stats = guard_degenerate_wrench_stats(dataset_stats, config.force_key)
     steps = make_default_policy_processor_steps(config, dataset_stats)
     input_steps: list[ProcessorStep] = [
         steps.rename_observations,
@@ -278,6 +324,17 @@ def make_lift_pre_post_processors_from_pretrained(
     """
     register_complementary_keys(config.has_force_key)
     preprocessor_overrides = dict(preprocessor_overrides or {})
+    postprocessor_overrides = dict(postprocessor_overrides or {})
+    # lerobot-train passes the dataset's stats here when fine-tuning from a checkpoint.
+    for overrides, name in (
+        (preprocessor_overrides, "normalizer_processor"),
+        (postprocessor_overrides, "unnormalizer_processor"),
+    ):
+        if "stats" in (overrides.get(name) or {}):
+            overrides[name] = {
+                **overrides[name],
+                "stats": guard_degenerate_wrench_stats(overrides[name]["stats"], config.force_key),
+            }
     grafting = _saved_policy_type(pretrained_path, revision) == "pi05"
     if grafting:
         # pi0.5's tokenizer step is replaced below: never load its (possibly gated) tokenizer.
