@@ -10,6 +10,7 @@ from gymnasium.utils.env_checker import check_env
 
 from lerobot_lift.sim import GYM_IDS, MAX_EPISODE_STEPS, make_env
 from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.robot import ActionScaling
 
 TASKS = list(GYM_IDS)
 
@@ -203,6 +204,35 @@ def test_bad_constructor_arguments_are_named():
         LiftEnv("hanoi_ring", safety_wrench_threshold=0.0)
     with pytest.raises(ValueError, match=r"embodiment must be one of \['handheld', 'robot'\]"):
         LiftEnv("hanoi_ring", embodiment="humanoid")
+
+
+@pytest.mark.parametrize("steps", [0, -1, 2.5])
+def test_non_positive_max_episode_steps_is_refused_by_name(steps):
+    # 0 would end every episode at its first step with reason "time_limit".
+    with pytest.raises(ValueError, match=r"max_episode_steps must be a positive int or None"):
+        LiftEnv("hanoi_ring", obs_type="state", max_episode_steps=steps)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"translation": float("nan")}, "translation"),
+        ({"translation": float("inf")}, "translation"),
+        ({"rotation": -float("inf")}, "rotation"),
+        ({"rotation": -0.1}, "rotation"),
+        ({"translation": 0.0}, "translation"),
+    ],
+)
+def test_non_finite_or_non_positive_action_scaling_is_refused_by_name(kwargs, name):
+    with pytest.raises(ValueError, match=rf"ActionScaling\.{name} must be a positive finite number"):
+        ActionScaling(**kwargs)
+    assert ActionScaling(translation=np.float32(0.01)).translation == np.float32(0.01)
+
+
+@pytest.mark.parametrize("std", [(-0.5, 0.02), (0.5, float("nan")), (0.5, float("inf")), (0.5,)])
+def test_negative_or_non_finite_wrench_offset_std_is_refused_by_name(std):
+    with pytest.raises(ValueError, match=r"wrench_offset_std must be .*non-negative and finite"):
+        LiftEnv("hanoi_ring", obs_type="state", wrench_offset_std=std)
 
 
 def test_the_handheld_device_has_its_own_camera_and_no_wrench():

@@ -41,6 +41,12 @@ def test_bad_env_config_is_rejected_by_name():
         LiftEnvConfig(cameras="wrist,top")
 
 
+@pytest.mark.parametrize("steps", [0, -5])
+def test_non_positive_episode_length_is_refused_by_name(steps):
+    with pytest.raises(ValueError, match=f"episode_length must be a positive number of steps, got {steps}"):
+        LiftEnvConfig(episode_length=steps)
+
+
 def test_sim_settings_name_the_state_action_and_instruction():
     settings = LiftEnvConfig(task="book_insertion").sim_settings()
     assert settings["task"] == "book_insertion" and settings["control_mode"] == "delta"

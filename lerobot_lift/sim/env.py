@@ -88,14 +88,24 @@ class LiftEnv(gym.Env):
         self.obs_type = obs_type
         self.render_mode = render_mode
         self.noise_std = _noise_std(wrench_noise_std)
-        if len(wrench_offset_std) != 2:
-            raise ValueError(f"wrench_offset_std must be (force_std, torque_std), got {wrench_offset_std!r}.")
-        self.offset_std = (float(wrench_offset_std[0]), float(wrench_offset_std[1]))
+        offset_std = np.asarray(wrench_offset_std, dtype=float)
+        if offset_std.shape != (2,) or (offset_std < 0).any() or not np.isfinite(offset_std).all():
+            # A negative std would be silently taken as its absolute value by the random draw.
+            raise ValueError(
+                f"wrench_offset_std must be (force_std, torque_std), non-negative and finite, "
+                f"got {wrench_offset_std!r}."
+            )
+        self.offset_std = (float(offset_std[0]), float(offset_std[1]))
         if safety_wrench_threshold is not None and not safety_wrench_threshold > 0:
             raise ValueError(
                 f"safety_wrench_threshold must be positive or None, got {safety_wrench_threshold!r}."
             )
         self.safety_wrench_threshold = safety_wrench_threshold
+        if max_episode_steps is not None and not (
+            isinstance(max_episode_steps, (int, np.integer)) and max_episode_steps > 0
+        ):
+            # 0 would truncate every episode at its first step (a "time_limit" with no time).
+            raise ValueError(f"max_episode_steps must be a positive int or None, got {max_episode_steps!r}.")
         self._max_steps = max_episode_steps
         self.flags = ShiftFlags(blue_towel, alt_tablecloth, purple_light, grey_book)
         if embodiment not in EMBODIMENTS:

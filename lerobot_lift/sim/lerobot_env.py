@@ -78,6 +78,8 @@ class LiftEnvConfig(EnvConfig):
             raise ValueError(f"Unknown lift task {self.task!r}; expected one of {list(GYM_IDS)}.")
         if self.fps != 10:
             raise ValueError(f"The lift sim runs at 10 Hz; got fps={self.fps}.")
+        if not self.episode_length > 0:
+            raise ValueError(f"episode_length must be a positive number of steps, got {self.episode_length}.")
         if self.embodiment not in EMBODIMENTS:
             raise ValueError(
                 f"Unknown lift embodiment {self.embodiment!r}; expected one of {list(EMBODIMENTS)}."

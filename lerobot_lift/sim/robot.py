@@ -14,6 +14,8 @@ pose: pushing against an obstacle builds force in proportion to how far the targ
 
 from __future__ import annotations
 
+import math
+import numbers
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
@@ -42,6 +44,13 @@ class ActionScaling:
 
     translation: float = 0.02  # m (0.2 m/s)
     rotation: float = 0.1  # rad (~5.7 deg)
+
+    def __post_init__(self) -> None:
+        # NaN or Inf here would put NaN into the commanded pose, and the physics would blow up a step later.
+        for name in ("translation", "rotation"):
+            value = getattr(self, name)
+            if not (isinstance(value, numbers.Real) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ActionScaling.{name} must be a positive finite number, got {value!r}.")
 
 
 @dataclass(frozen=True)
