@@ -18,12 +18,26 @@ from pathlib import Path
 from typing import Any
 
 import draccus
+from draccus.utils import DraccusException
 from lerobot.configs import PeftConfig
 
 from lerobot_lift.data.samplers import MixSamplerConfig
 from lerobot_lift.online.corrector import CorrectorConfig
 
 MODES = ("online", "offline")
+
+
+class DAggerConfigError(ValueError):
+    """A run config (file or ``--set`` override) that ``lift-dagger`` cannot run; the message names the field."""
+
+
+def _positive(owner: str, name: str, value: Any, optional: bool = False) -> None:
+    if optional and value is None:
+        return
+    # bool is an int to Python, never a count here.
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        allowed = "a positive int or null" if optional else "a positive int"
+        raise DAggerConfigError(f"{owner}.{name} must be {allowed}, got {value!r}")
 
 
 @dataclass
@@ -52,6 +66,17 @@ class LearnerConfig:
     # Multi-GPU: run the learner under `accelerate launch` with these arguments (e.g. ["--num_processes=8"]).
     accelerate_args: list[str] | None = None
 
+    def __post_init__(self) -> None:
+        # push_every = 0 would never publish a checkpoint (LeRobot's save_freq), so the actor never learns.
+        for name in ("steps", "batch_size", "push_every"):
+            _positive("learner", name, getattr(self, name))
+        if isinstance(self.keep_checkpoints, bool) or not (
+            isinstance(self.keep_checkpoints, int) and self.keep_checkpoints >= 0
+        ):
+            raise DAggerConfigError(
+                f"learner.keep_checkpoints must be an int >= 0 (0: keep all), got {self.keep_checkpoints!r}"
+            )
+
 
 @dataclass
 class ActorConfig:
@@ -63,6 +88,14 @@ class ActorConfig:
     # DAgger rounds: after this many samples with one checkpoint, wait for the next push. None: free-running.
     samples_per_checkpoint: int | None = None
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("max_rollouts", "max_online_samples", "max_steps", "samples_per_checkpoint"):
+            _positive("actor", name, getattr(self, name), optional=True)
+        if not self.first_checkpoint_timeout_s >= 0:
+            raise DAggerConfigError(
+                f"actor.first_checkpoint_timeout_s must be >= 0, got {self.first_checkpoint_timeout_s!r}"
+            )
 
 
 @dataclass
@@ -133,8 +166,13 @@ class DAggerConfig:
     @classmethod
     def load(cls, path: str | Path, overrides: Sequence[str] = ()) -> "DAggerConfig":
         """Parse a run config file; ``overrides`` are ``key.subkey=value`` strings (``lift-dagger --set``)."""
-        with draccus.config_type("json"):
-            return draccus.parse(cls, str(path), args=[f"--{item}" for item in overrides])
+        try:
+            with draccus.config_type("json"):
+                return draccus.parse(cls, str(path), args=[f"--{item}" for item in overrides])
+        except DraccusException as e:
+            # draccus reports a failed check as "Couldn't instantiate class ..."; the check is its cause.
+            cause = e.__cause__ if isinstance(e.__cause__, (TypeError, ValueError)) else e
+            raise DAggerConfigError(f"Invalid run config {path}: {cause}") from e
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "DAggerConfig":

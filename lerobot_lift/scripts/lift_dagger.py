@@ -12,7 +12,7 @@ restarted on its own (``--only actor`` / ``--only learner``); the run continues 
 import argparse
 import sys
 
-from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.config import DAggerConfig, DAggerConfigError
 from lerobot_lift.online.dagger import RESOLVED_CONFIG, plan, run
 
 
@@ -34,7 +34,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--only", choices=["actor", "learner"], help="(re)start one process only")
     parser.add_argument("--interval", type=float, default=5.0, help="seconds between progress lines")
     args = parser.parse_args(argv)
-    cfg = DAggerConfig.load(args.config, args.set)
+    try:
+        cfg = DAggerConfig.load(args.config, args.set)
+    except DAggerConfigError as e:
+        parser.error(str(e))  # exits 2 before anything is started or written, also under --dry-run
     config_path = cfg.root / RESOLVED_CONFIG
     if args.dry_run:
         print(plan(cfg, config_path))
