@@ -5,11 +5,18 @@ Fast (no policy, no sim rollout), unlike the end-to-end runs of test_online_dagg
 
 from __future__ import annotations
 
+import logging
 import re
+import signal
+import subprocess
+import sys
+import textwrap
 
 import pytest
 from lift_test_utils import REPO_ROOT
 
+from lerobot_lift.online import workdir_lock
+from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLock
 from lerobot_lift.scripts import lift_dagger
 
 PRESET = REPO_ROOT / "configs" / "dagger" / "lift.json"
@@ -46,3 +53,66 @@ def test_dry_run_of_a_valid_config_prints_the_plan(tmp_path, capsys):
     dry_run(tmp_path, "actor.max_online_samples=500", "actor.max_rollouts=null")
     out = capsys.readouterr().out
     assert "online samples 500" in out and "push every 100 learner steps" in out
+
+
+def hold_lock(workdir, role: str) -> subprocess.Popen:
+    """Another process holding the workdir's lock of ``role``; it prints READY once it holds it.
+
+    It loads the lock module by path (standard library only): importing the package would take minutes
+    on a busy machine."""
+    code = textwrap.dedent(
+        f"""
+        import importlib.util, time
+        spec = importlib.util.spec_from_file_location("workdir_lock", {str(workdir_lock.__file__)!r})
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        module.WorkdirLock({str(workdir)!r}, {role!r}).acquire()
+        print("READY", flush=True)
+        time.sleep(600)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "READY"
+    return proc
+
+
+@pytest.mark.parametrize(("held", "only"), [("actor", "actor"), ("learner", None), ("actor", None)])
+def test_second_run_on_one_workdir_is_refused_naming_the_pid(tmp_path, capsys, held, only):
+    workdir = tmp_path / "run"
+    holder = hold_lock(workdir, held)
+    try:
+        argv = ["--config", str(PRESET), "--set", f"workdir={workdir}"] + (["--only", only] if only else [])
+        with pytest.raises(SystemExit) as exit_info:
+            lift_dagger.main(argv)
+        assert exit_info.value.code == 3
+        err = capsys.readouterr().err
+        assert f"lift-dagger pid {holder.pid}" in err and f"lift-dagger.{held}.lock" in err
+        assert not (workdir / RESOLVED_CONFIG).exists()  # refused before writing anything
+        for role in ("actor", "learner"):  # all or none: a refused run holds no lock
+            if role != held:
+                lock = WorkdirLock(workdir, role)
+                lock.acquire()
+                lock.release()
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_lock_is_released_on_exit_and_a_dead_holders_lock_is_taken_over(tmp_path, caplog):
+    workdir = tmp_path / "run"
+    holder = hold_lock(workdir, "learner")
+    holder.send_signal(signal.SIGKILL)  # dies holding it: the pid stays in the file
+    holder.wait()
+    assert (workdir / "lift-dagger.learner.lock").read_text().strip() == str(holder.pid)
+    lock = WorkdirLock(workdir, "learner")
+    with caplog.at_level(logging.WARNING):
+        lock.acquire()
+    assert f"Taking over the stale lock {lock.path} of pid {holder.pid} (not running)" in caplog.text
+    lock.release()
+    assert lock.path.read_text() == ""  # released: nothing stale left for the next run
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        again = WorkdirLock(workdir, "learner")
+        again.acquire()
+        again.release()
+    assert "stale" not in caplog.text

@@ -24,10 +24,21 @@ from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.learner import resume_config
 from lerobot_lift.online.status import run_status
+from lerobot_lift.online.workdir_lock import WorkdirLock, WorkdirLockedError, workdir_locks
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
 
 RESOLVED_CONFIG = "dagger_config.json"
+
+__all__ = [
+    "RESOLVED_CONFIG",
+    "WorkdirLock",
+    "WorkdirLockedError",
+    "commands",
+    "ensure_online_dataset",
+    "plan",
+    "run",
+]
 
 
 def ensure_online_dataset(cfg: DAggerConfig) -> None:
@@ -107,20 +118,37 @@ def _tail(path: Path, n: int = 40) -> str:
 
 
 def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval: float = 5.0) -> int:
+    """Start the run's processes and follow them; refused (:class:`WorkdirLockedError`) while another
+    run drives the same process in this workdir. Writes the resolved config to ``config_path`` first."""
     if cfg.mode == "offline":
         only = "learner"
-    else:
-        ensure_online_dataset(cfg)
-    cfg.root.mkdir(parents=True, exist_ok=True)
+    roles = [name for name in commands(cfg, config_path) if only in (None, name)]
+    # Locked before anything in the workdir is written: a refused run changes nothing.
+    with workdir_locks(cfg.root, roles) as locks:
+        cfg.save(config_path)
+        if cfg.mode == "online":
+            ensure_online_dataset(cfg)
+        return _run_locked(cfg, config_path, roles, interval, [lock.fd for lock in locks])
+
+
+def _run_locked(
+    cfg: DAggerConfig, config_path: Path, roles: list[str], interval: float, lock_fds: list[int | None]
+) -> int:
+    only = roles[0] if len(roles) == 1 else None
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     for name, cmd in commands(cfg, config_path).items():
-        if only not in (None, name):
+        if name not in roles:
             continue
         logs[name] = cfg.root / f"{name}.log"
         with open(logs[name], "a") as log:
+            # The children inherit the lock: the workdir stays locked while any process of this run lives.
             procs[name] = subprocess.Popen(
-                cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+                cmd,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                pass_fds=[fd for fd in lock_fds if fd is not None],
             )
     tty = sys.stdout.isatty()
     code = 0

@@ -13,7 +13,7 @@ import argparse
 import sys
 
 from lerobot_lift.online.config import DAggerConfig, DAggerConfigError
-from lerobot_lift.online.dagger import RESOLVED_CONFIG, plan, run
+from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLockedError, plan, run
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -42,9 +42,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.dry_run:
         print(plan(cfg, config_path))
         return
-    cfg.root.mkdir(parents=True, exist_ok=True)
-    cfg.save(config_path)
-    sys.exit(run(cfg, config_path, args.only, args.interval))
+    try:
+        code = run(cfg, config_path, args.only, args.interval)
+    except WorkdirLockedError as e:
+        print(f"lift-dagger: {e}", file=sys.stderr)
+        code = 3
+    sys.exit(code)
 
 
 if __name__ == "__main__":
