@@ -1,6 +1,7 @@
 """Test group 5: lift-convert-vision keeps every original column and frame."""
 
 import filecmp
+import subprocess
 import sys
 
 import numpy as np
@@ -9,6 +10,7 @@ import torch
 from lerobot.configs import RGBEncoderConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+from lerobot_lift.data import convert as convert_module
 from lerobot_lift.data.convert import convert_vision_dataset
 from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
 from lerobot_lift.scripts.lift_convert_vision import convert
@@ -113,6 +115,33 @@ def test_never_in_place_and_no_double_conversion(source, converted, tmp_path):
         convert_vision_dataset(source, source.root)
     with pytest.raises(LiftDatasetError, match="already has"):
         convert_vision_dataset(converted, tmp_path / "again")
+
+
+def test_a_conversion_killed_mid_way_leaves_nothing_at_the_target(source, tmp_path, monkeypatch):
+    out = tmp_path / "lift"
+    seen = {}
+
+    def killed(root, features):
+        # After add_features, before the wrench stats: what a kill here used to leave at the target
+        # validated but had no wrench stats.
+        seen.update(target_exists=out.exists(), partial_written=(root / "meta" / "info.json").is_file())
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(convert_module, "_add_episode_stats", killed)
+    with pytest.raises(KeyboardInterrupt):
+        convert_vision_dataset(source, out)
+    assert seen == {"target_exists": False, "partial_written": True}
+    assert not out.exists() and not list(tmp_path.glob(".lift.lift-convert-*"))
+
+    # A SIGKILL leaves its temporary directory behind: the next conversion removes it, and succeeds.
+    monkeypatch.undo()
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    leftover = tmp_path / f".lift.lift-convert-{dead.pid}-0123abcd"
+    (leftover / "meta").mkdir(parents=True)
+    ds = convert_vision_dataset(source, out)
+    assert not leftover.exists() and len(ds) == sum(LENGTHS)
+    validate_lift_dataset(ds)
 
 
 def test_cli(source, tmp_path, monkeypatch):

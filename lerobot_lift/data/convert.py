@@ -5,12 +5,20 @@ column, frame, image and video is copied as is (videos byte for byte), and three
 ``observation.wrench`` = the zero placeholder, ``has_force`` = 0, ``intervention`` = 0. Their
 per-episode and dataset statistics are added too, so LeRobot's tools and normalisers find them.
 
+The conversion is atomic: it is written to a temporary directory beside the target and renamed into
+place at the end, so a conversion killed mid-way leaves no half-converted dataset at the target (one
+that would validate but lack the wrench stats). A killed run's temporary directory is removed by the next.
+
 The command is :mod:`lerobot_lift.scripts.lift_convert_vision`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import shutil
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +69,29 @@ def _add_episode_stats(root: Path, features: dict[str, dict]) -> None:
         fsutil.write_parquet(root, path, table)
 
 
+def _temporary_dir(output_dir: Path) -> Path:
+    # Beside the target (same filesystem, so the final rename is atomic), named after the writer's pid.
+    return output_dir.parent / f".{output_dir.name}.lift-convert-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def _remove_abandoned_temporaries(output_dir: Path) -> None:
+    """Temporary directories of conversions to ``output_dir`` whose process is gone (killed mid-way)."""
+    for path in output_dir.parent.glob(f".{output_dir.name}.lift-convert-*"):
+        try:
+            pid = int(path.name.rsplit("-", 2)[-2])
+        except ValueError:
+            continue
+        try:
+            os.kill(pid, 0)
+            continue  # a conversion still running
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        logger.info(f"Removing {path}, left by an interrupted conversion (pid {pid})")
+        shutil.rmtree(path, ignore_errors=True)
+
+
 def convert_vision_dataset(
     source: LeRobotDataset | str,
     output_dir: str | Path,
@@ -106,18 +137,29 @@ def convert_vision_dataset(
     }
     repo_id = repo_id or f"{source.repo_id}_lift"
     logger.info(f"Converting {source.repo_id} ({n} frames) to {repo_id} at {output_dir}")
-    add_features(
-        source,
-        {key: (values[key], new_features[key]) for key in FORCE_KEYS},
-        output_dir=output_dir,
-        repo_id=repo_id,
-    )
-
-    _add_episode_stats(output_dir, new_features)
-    stats = dict(source.meta.stats or {})
-    # No force anywhere: identity wrench stats, so the placeholder normalises to exactly zero.
-    stats[OBS_WRENCH] = identity_stats(WRENCH_DIM, count=max(n, 1))
-    stats[HAS_FORCE] = _zero_stats((1,), n)
-    stats[INTERVENTION] = _zero_stats((1,), n)
-    write_stats(stats, output_dir)
+    output_dir.parent.mkdir(parents=True, exist_ok=True)
+    _remove_abandoned_temporaries(output_dir)
+    tmp = _temporary_dir(output_dir)
+    try:
+        add_features(
+            source,
+            {key: (values[key], new_features[key]) for key in FORCE_KEYS},
+            output_dir=tmp,
+            repo_id=repo_id,
+        )
+        _add_episode_stats(tmp, new_features)
+        stats = dict(source.meta.stats or {})
+        # No force anywhere: identity wrench stats, so the placeholder normalises to exactly zero.
+        stats[OBS_WRENCH] = identity_stats(WRENCH_DIM, count=max(n, 1))
+        stats[HAS_FORCE] = _zero_stats((1,), n)
+        stats[INTERVENTION] = _zero_stats((1,), n)
+        write_stats(stats, tmp)
+        fsutil.fsync_dir(tmp)
+        # The commit point. rename() refuses a target created meanwhile rather than merging into it.
+        os.rename(tmp, output_dir)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(tmp)
+        raise
+    fsutil.fsync_dir(output_dir.parent)
     return LeRobotDataset(repo_id, root=output_dir)
