@@ -13,8 +13,8 @@ import argparse
 import sys
 
 from lerobot_lift.compat.video import quiet_video_backend
-from lerobot_lift.online.config import DAggerConfig
-from lerobot_lift.online.dagger import RESOLVED_CONFIG, plan, run
+from lerobot_lift.online.config import DAggerConfig, DAggerConfigError
+from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLockedError, plan, run
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -35,15 +35,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--only", choices=["actor", "learner"], help="(re)start one process only")
     parser.add_argument("--interval", type=float, default=5.0, help="seconds between progress lines")
     args = parser.parse_args(argv)
-    cfg = DAggerConfig.load(args.config, args.set)
+    try:
+        cfg = DAggerConfig.load(args.config, args.set)
+    except DAggerConfigError as e:
+        parser.error(str(e))  # exits 2 before anything is started or written, also under --dry-run
     config_path = cfg.root / RESOLVED_CONFIG
     if args.dry_run:
         print(plan(cfg, config_path))
         return
     quiet_video_backend()  # detected once here; the learner and the actor inherit the answer
-    cfg.root.mkdir(parents=True, exist_ok=True)
-    cfg.save(config_path)
-    sys.exit(run(cfg, config_path, args.only, args.interval))
+    try:
+        code = run(cfg, config_path, args.only, args.interval)
+    except WorkdirLockedError as e:
+        print(f"lift-dagger: {e}", file=sys.stderr)
+        code = 3
+    sys.exit(code)
 
 
 if __name__ == "__main__":
