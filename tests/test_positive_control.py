@@ -64,7 +64,11 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     assert modes["none"]["ended"] == {"excessive_force": 6, "success": 4, "side_collision": 2}
     md = (tmp_path / "results" / "positive_control.md").read_text()
     assert "| LIFT (reactive force) | 3 | 0.75 ± 0.25" in md
-    assert "scripted expert, force-blind | - | 0.25 (1/4)" in md
+    assert "scripted expert, force-blind | - | 0.25 | 1/4" in md
+    # Same-episode pairs: reactive alone succeeds in 2 + 1 + 2 rollouts, none alone in 0: p = 2 / 2^5.
+    assert gap["discordant"] == [5, 0]
+    assert gap["sign_test_p"] == pytest.approx(2 / 32)
+    assert modes["reactive"]["pooled"][:2] == [9, 12]
     assert (tmp_path / "results" / "positive_control.png").stat().st_size > 0
     saved = json.loads((tmp_path / "results" / "positive_control.json").read_text())
     assert len(saved["runs"]["book_insertion"]) == 6

@@ -27,6 +27,7 @@ from typing import Any
 
 from lerobot_lift.experiments import steps
 from lerobot_lift.experiments.steps import log
+from lerobot_lift.sim.necessity import wilson_interval
 
 MODES = ("reactive", "single_frame", "none")
 TASKS = ("book_insertion", "hanoi_ring", "towel_fold")
@@ -135,6 +136,15 @@ def _t95(n: int) -> float:
     return table.get(n, 1.96)
 
 
+def sign_test(wins: int, losses: int) -> float:
+    """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
 def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
     """Per mode: mean and sd over seeds of success and score, how rollouts ended; per pair of modes: the
     paired (same seed, same episodes) gap in success with its 95% t interval over seeds."""
@@ -146,8 +156,11 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
         succ = [runs[s]["success_rate"] for s in sorted(runs)]
         score = [runs[s]["mean_score"] for s in sorted(runs)]
         ends = Counter(reason for s in runs for reason in runs[s]["reasons"])
+        pooled = sum(reason == "success" for s in runs for reason in runs[s]["reasons"])
+        rollouts = sum(len(runs[s]["reasons"]) for s in runs)
         modes[mode] = {
             "seeds": sorted(runs),
+            "pooled": [pooled, rollouts, *wilson_interval(pooled, rollouts)],
             "success": succ,
             "success_mean_sd": _mean_sd(succ),
             "score_mean_sd": _mean_sd(score),
@@ -163,12 +176,23 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
             continue
         mean, sd = _mean_sd(diffs)
         half = _t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
+        # Common random numbers: rollout k of a seed meets the same episode under both modes, so the
+        # rollouts pair up; pairs where exactly one mode succeeds carry the evidence.
+        pairs = [
+            (ra == "success", rc == "success")
+            for s in common
+            for ra, rc in zip(by_mode[a][s]["reasons"], by_mode[c][s]["reasons"], strict=True)
+        ]
+        wins = sum(x and not y for x, y in pairs)
+        losses = sum(y and not x for x, y in pairs)
         gaps[f"{a}-{c}"] = {
             "seeds": common,
             "diffs": diffs,
             "mean": mean,
             "sd": sd,
             "ci95": [mean - half, mean + half],
+            "discordant": [wins, losses],
+            "sign_test_p": sign_test(wins, losses),
         }
     return {"task": task, "modes": modes, "gaps": gaps}
 
@@ -186,33 +210,39 @@ def markdown(summary: dict[str, Any], experts: dict[str, Any] | None, b: Budget)
         f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
         f"{IMAGE_SIZE} px, latency offset 0; {b.evals} evaluation rollouts per seed, common random numbers.",
         "",
-        "| policy | seeds | success (mean ± sd over seeds) | score | how rollouts ended |",
-        "|---|---|---|---|---|",
+        "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
+        "|---|---|---|---|---|---|",
     ]
     for mode in MODES:
         m = summary["modes"].get(mode)
         if m is None:
             continue
         ended = ", ".join(f"{k} {v}" for k, v in m["ended"].items())
+        k, n, lo, hi = m["pooled"]
         lines.append(
             f"| {LABELS[mode]} | {len(m['seeds'])} | {_fmt(m['success_mean_sd'])} "
-            f"(per seed {', '.join(f'{s:.2f}' for s in m['success'])}) | {_fmt(m['score_mean_sd'])} | {ended} |"
+            f"(per seed {', '.join(f'{s:.2f}' for s in m['success'])}) | {k}/{n} [{lo:.2f}, {hi:.2f}] "
+            f"| {_fmt(m['score_mean_sd'])} | {ended} |"
         )
     if experts:
         for name, label in (("force", "scripted expert, force"), ("blind", "scripted expert, force-blind")):
             e = experts[name]
+            lo, hi = wilson_interval(e["successes"], e["n"])
             lines.append(
-                f"| {label} | - | {e['successes'] / e['n']:.2f} ({e['successes']}/{e['n']}) | "
-                f"{e['mean_score']:.2f} | |"
+                f"| {label} | - | {e['successes'] / e['n']:.2f} | {e['successes']}/{e['n']} "
+                f"[{lo:.2f}, {hi:.2f}] | {e['mean_score']:.2f} | |"
             )
     lines.append("")
     for name, g in summary["gaps"].items():
         a, c = name.split("-")
         lo, hi = g["ci95"]
-        ci = f", 95% CI [{lo:+.2f}, {hi:+.2f}]" if not math.isnan(lo) else ""
+        # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
+        ci = f", 95% t interval [{lo:+.2f}, {hi:+.2f}]" if len(g["seeds"]) >= 3 else ""
+        wins, losses = g["discordant"]
         lines.append(
             f"- {LABELS[a]} − {LABELS[c]}: {g['mean']:+.2f} success (paired over {len(g['seeds'])} seeds, "
-            f"sd {g['sd']:.2f}{ci})"
+            f"sd {g['sd']:.2f}{ci}); same-episode pairs: {wins} won, {losses} lost, "
+            f"exact sign test p = {g['sign_test_p']:.2g}"
         )
     return "\n".join(lines) + "\n"
 
