@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lerobot_lift.experiments import steps
+from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.steps import log
 from lerobot_lift.sim.necessity import wilson_interval
 
@@ -248,12 +248,7 @@ def markdown(summary: dict[str, Any], experts: dict[str, Any] | None, b: Budget)
 
 
 def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, len(summaries), figsize=(4 * len(summaries), 3.4), squeeze=False)
+    fig, axes = reports.pyplot().subplots(1, len(summaries), figsize=(4 * len(summaries), 3.4), squeeze=False)
     for ax, summary in zip(axes[0], summaries, strict=True):
         task = summary["task"]
         modes = [m for m in MODES if m in summary["modes"]]
@@ -284,10 +279,8 @@ def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], pa
         ax.set_ylim(0, 1.05)
         ax.set_title(task, fontsize=9)
         ax.set_ylabel("success rate")
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    reports.save_figure(fig, path)
 
 
 def aggregate(
