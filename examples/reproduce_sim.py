@@ -6,12 +6,13 @@
     .venv/bin/python examples/reproduce_sim.py --seed 1                # another training seed
     .venv/bin/python examples/reproduce_sim.py --aggregate             # pool the seeds in results/
 
-Pipeline, all with the tiny model and 32 px wrist images:
+Pipeline, all with the tiny model, 64 px wrist images and latency offset 0:
 1. data: scripted-expert episodes -- D_v in the *handheld* embodiment (vision only, has_force = 0), extra
    handheld data and *robot* demos (with force), each of the online sample budget, for the offline baselines;
 2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
-3. stage two, the five variants with the same budget and seeds (presets in configs/dagger/):
-   pi0.5 + online DAgger, LIFT single-frame + online DAgger, LIFT offline, pi0.5 offline, LIFT;
+3. stage two, the five variants and LIFT with the adaptive (SOP) sampler, same budget and seeds
+   (presets in configs/dagger/):
+   pi0.5 + online DAgger, LIFT single-frame + online DAgger, LIFT offline, pi0.5 offline, LIFT, LIFT-SOP;
 4. every published checkpoint scored with twenty rollouts (the paper: ten), against its online samples;
 5. the final LIFT checkpoint under the shifted conditions.
 

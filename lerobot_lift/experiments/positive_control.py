@@ -31,7 +31,7 @@ from lerobot_lift.sim.necessity import wilson_interval
 
 MODES = ("reactive", "single_frame", "none")
 TASKS = ("book_insertion", "hanoi_ring", "towel_fold")
-IMAGE_SIZE = 64  # px: a 3-4 mm lateral offset is a pixel or two at 32
+IMAGE_SIZE = steps.IMAGE_SIZE
 LABELS = {"reactive": "LIFT (reactive force)", "single_frame": "single frame", "none": "vision only"}
 
 

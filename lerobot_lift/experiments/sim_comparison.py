@@ -1,12 +1,13 @@
 """The paper's comparison in the sim: five post-training variants, their curves, the generalisation check.
 
-Pipeline (``examples/reproduce_sim.py`` runs it), all with the tiny model and 32 px wrist images:
+Pipeline (``examples/reproduce_sim.py`` runs it), all with the tiny model, 64 px wrist images and latency offset 0:
 
 1. data: scripted-expert episodes -- D_v in the *handheld* embodiment (vision only, has_force = 0), extra
    handheld data and *robot* demos (with force), each of the online sample budget, for the offline
    baselines;
 2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
-3. stage two, the five variants with the same budget and seeds (presets in ``configs/dagger/``);
+3. stage two, the five variants and LIFT with the adaptive (SOP) sampler, with the same budget and
+   seeds (presets in ``configs/dagger/``);
 4. every published checkpoint scored (``budget["evals"]`` rollouts) against its online samples;
 5. the final LIFT checkpoint under the shifted conditions.
 
@@ -32,6 +33,7 @@ VARIANTS: dict[str, Variant] = {  # preset name -> how it is shown
     "lift_offline": Variant("LIFT w/o online DAgger", online=False),
     "pi05_offline": Variant("pi0.5 w/ offline handheld data", online=False),
     "lift": Variant("LIFT", online=True),
+    "lift_sop": Variant("LIFT, adaptive (SOP) sampler", online=True),
 }
 SHIFTS = {
     "towel_fold": ("blue_towel", "alt_tablecloth", "purple_light"),
@@ -58,7 +60,13 @@ def stage_one(task: str, data: Path, out: Path, steps_: int, logs: Path, seed: i
         steps=steps_,
         seed=1000 + seed,  # lerobot-train's default is 1000
         logfile=logs / "stage1.log",
-        policy={"optimizer_lr": "1e-3", "force_scale": "10.0"},
+        # L = 0: the sim runs synchronously, so there is no inference delay for L to model.
+        policy={
+            "optimizer_lr": "1e-3",
+            "force_scale": "10.0",
+            "latency_offset": 0,
+            "image_resolution": f"[{steps.IMAGE_SIZE},{steps.IMAGE_SIZE}]",
+        },
     )
 
 
@@ -122,7 +130,7 @@ def aggregate(tag: str, results: Path) -> None:
     paired = reports.paired_differences(per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame"))
     evals = sorted({r["budget"]["evals"] for r in runs.values()})
     md = (
-        f"# {tag}: the five variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
+        f"# {tag}: the variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
         f"Per-seed runs: {', '.join(f'[seed {s}]({tag}{f"_seed{s}" if s else ""}_summary.md)' for s in seeds)}. "
         f"Every seed shares the data and the evaluation episodes ({'/'.join(map(str, evals))} rollouts per "
         "checkpoint); seeds differ in stage one, the learners and the actors' rollouts. Cells are mean ± "
@@ -217,12 +225,12 @@ def reproduce(
         else ""
     )
     md = (
-        f"# {task}: the five variants in sim ({'quick smoke budget' if quick else 'full budget'}, "
+        f"# {task}: the variants in sim ({'quick smoke budget' if quick else 'full budget'}, "
         f"training seed {seed})\n\n"
         f"Budget: {b['online']} online samples, {b['per_ckpt']} per checkpoint, learner push every "
         f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint; D_v "
         f"{steps.frames_of(data / 'handheld')} handheld frames; stage one {b['stage1_steps']} steps. Tiny model "
-        "(dummy variant), 32 px wrist camera.\n\n"
+        f"(dummy variant), {steps.IMAGE_SIZE} px wrist camera, latency offset 0.\n\n"
         f"![curves]({tag}_curves.png)\n\n"
         "Points stacked at an online variant's last sample count are the learner's later checkpoints on the "
         "same data, published before the run ended.\n\n"

@@ -19,8 +19,8 @@ from typing import Any
 from lerobot_lift.online.evaluate import evaluate_checkpoint
 from lerobot_lift.online.rollout_log import read_jsonl
 
-IMAGE_SIZE = 32  # px, the wrist camera of the sim experiments
-MAX_STEPS = 300  # control steps per rollout
+IMAGE_SIZE = 64  # px, the wrist camera of the sim experiments: a 3-4 mm offset is a pixel or two at 32
+MAX_STEPS = 200  # control steps per rollout (the scripted experts finish well inside it)
 
 
 def log(msg: str) -> None:
