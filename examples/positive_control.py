@@ -1,12 +1,12 @@
 """The positive control: offline behaviour cloning with and without force, where the sim makes force necessary.
 
-    .venv/bin/python examples/positive_control.py --task book_insertion            # 3 modes x 3 seeds
+    .venv/bin/python examples/positive_control.py --task book_insertion            # 4 modes x 3 seeds
     .venv/bin/python examples/positive_control.py --task hanoi_ring --seeds 0 1 2 --jobs 2
     .venv/bin/python examples/positive_control.py --quick                           # smoke run, minutes
     .venv/bin/python examples/positive_control.py --aggregate                       # the report only
 
 Per task: 100 robot demonstrations (with force) from the scripted expert, then per mode (reactive,
-single_frame, none) and seed one tiny LIFT trained 2500 steps on them and scored on 20 evaluation episodes
+newest_frame, single_frame, none) and seed one tiny LIFT trained 2500 steps on them and scored on 20 evaluation episodes
 (common random numbers: every run meets the same episodes and noise). One job takes about 10 minutes on a
 2-core machine. A job's result is kept beside its checkpoint, so a rerun resumes; `--aggregate` writes
 results/positive_control.{md,json,png}, with the scripted experts (force-using and force-blind) on the same

@@ -124,3 +124,50 @@ def test_single_frame_mode_reads_only_the_first_frame():
     first["observation.wrench"][:, 0] += 20.0
     # No latency mask and no memory: the first frame reaches every action of the open-loop chunk.
     assert _changed_steps(react, _both(policy, first, noise, rnoise)[0]) == list(range(H))
+
+
+def _depth1(**overrides) -> LIFTPolicy:
+    one = {"width": 64, "depth": 1, "mlp_dim": 128, "num_heads": 8, "num_kv_heads": 1, "head_dim": 16}
+    tower = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
+    spec = {**one, **{f"vision_{k}": v for k, v in tower.items()}, "vision_patch_size": 8, "vocab_size": 1024}
+    return _trained_like(
+        action_expert_variant="dummy_depth1",
+        paligemma_variant="dummy_depth1",
+        custom_variants={"dummy_depth1": spec},
+        num_inference_steps=1,
+        **overrides,
+    )
+
+
+@pytest.mark.parametrize("mode", ["reactive", "newest_frame"])
+def test_one_layer_one_step_frame_j_reaches_r_j_plus_l_and_only_reactive_keeps_it(mode):
+    """One layer, one denoising step: r_i sees force only through its own cross attention (the other
+    reactive tokens' keys/values come from their noise), so what r_i reads is visible directly.
+    Reactive: r_i reads frames <= i - L (the GRU carries frame j on). newest_frame: only frame i - L."""
+    policy = _depth1(force_mode=mode)
+    g = torch.Generator().manual_seed(6)
+    batch = random_batch(policy.config, batch_size=2, generator=g)
+    noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
+    react, _ = _both(policy, batch, noise, rnoise)
+    j = 2
+    poked = dict(batch, **{"observation.wrench": batch["observation.wrench"].clone()})
+    poked["observation.wrench"][:, j] += 20.0
+    changed = _changed_steps(react, _both(policy, poked, noise, rnoise)[0])
+    assert changed == ([j + L] if mode == "newest_frame" else list(range(j + L, H)))
+
+
+def test_newest_frame_memory_encodes_each_frame_alone_and_admits_only_frame_i_minus_l():
+    policy = _trained_like(force_mode="newest_frame")
+    model = policy.model
+    g = torch.Generator().manual_seed(8)
+    force = torch.randn(2, H, 6, generator=g)
+    valid = torch.tensor([True, False])
+    with torch.no_grad():
+        mem = model.force_memory(force, valid)
+        alone = torch.stack([model.encode_force(force[:, j : j + 1], valid)[0][:, 0] for j in range(H)], 1)
+    assert torch.allclose(mem.memory, alone, atol=1e-6)
+    expected = torch.zeros(H, H, dtype=torch.bool)
+    for i in range(L, H):
+        expected[i, i - L] = True
+    assert torch.equal(mem.allowed[0], expected)
+    assert not mem.allowed[1].any()  # has_force = 0 reads nothing

@@ -237,6 +237,8 @@ def test_only_the_wrench_is_stacked_over_the_chunk():
     assert "observation.images.wrist" not in lift and "observation.state" not in lift
     single = resolve_delta_timestamps(tiny_lift_config(force_mode="single_frame"), _Meta)
     assert "observation.wrench" not in single
+    newest = resolve_delta_timestamps(tiny_lift_config(force_mode="newest_frame"), _Meta)
+    assert newest["observation.wrench"] == lift["observation.wrench"]  # it reads frame i - L for every i
     pi05 = tiny_pi05_config()
     assert resolve_delta_timestamps(pi05, _Meta) == resolve_delta_timestamps.__wrapped_original__(pi05, _Meta)
 

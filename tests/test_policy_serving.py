@@ -13,7 +13,8 @@ from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
 def policies():
     torch.manual_seed(0)
     return {
-        mode: LIFTPolicy(tiny_lift_config(force_mode=mode)) for mode in ("reactive", "single_frame", "none")
+        mode: LIFTPolicy(tiny_lift_config(force_mode=mode))
+        for mode in ("reactive", "newest_frame", "single_frame", "none")
     }
 
 
@@ -29,8 +30,9 @@ def test_only_the_vision_only_mode_advertises_rtc(policies):
 
 
 def test_chunk_serving_is_refused_for_reactive_lift_and_offered_otherwise(policies):
-    with pytest.raises(ValueError, match=r"force_mode='reactive'.*select_action"):
-        policies["reactive"].chunk_inference_spec()
+    for mode in ("reactive", "newest_frame"):  # both refresh every action inside select_action
+        with pytest.raises(ValueError, match=rf"force_mode='{mode}'.*select_action"):
+            policies[mode].chunk_inference_spec()
     single = policies["single_frame"].chunk_inference_spec()
     assert single.modes == (ExecutionMode.CHUNK,) and single.prediction_steps == 10
     none = policies["none"].chunk_inference_spec()
@@ -46,8 +48,9 @@ def test_rtc_arguments_are_an_error_where_they_would_be_ignored(policies, mode):
     assert policy.predict_action_chunk(batch, inference_delay=None).shape == (1, 10, 7)  # unset is fine
 
 
-def test_queued_actions_count_and_drop_the_reactive_chunk(policies):
-    policy = policies["reactive"]
+@pytest.mark.parametrize("mode", ["reactive", "newest_frame"])
+def test_queued_actions_count_and_drop_the_reactive_chunk(policies, mode):
+    policy = policies[mode]
     policy.reset()
     batch = random_batch(policy.config, 2)
     assert policy.count_queued_actions() == 0

@@ -35,10 +35,11 @@ def _rollout(policy, batch, wrench, steps=H):
     return torch.stack(out, dim=1)
 
 
-@pytest.fixture
-def setup(monkeypatch):
+@pytest.fixture(params=["reactive", "newest_frame"])
+def setup(monkeypatch, request):
+    """Both modes that refresh within the chunk go through the same runtime."""
     g = torch.Generator().manual_seed(7)
-    policy = _policy()
+    policy = _policy(force_mode=request.param)
     batch = random_batch(policy.config, batch_size=2, generator=g)
     noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
     _fix_noise(monkeypatch, policy, noise, rnoise)

@@ -2,7 +2,9 @@
 
 Offline behaviour cloning on the same robot demonstrations (with force), same model, steps and seeds,
 only ``force_mode`` differs: ``reactive`` (LIFT's within-chunk refresh from the force memory),
-``single_frame`` (an open-loop chunk from the chunk's first frame) and ``none`` (vision only, pi0.5).
+``newest_frame`` (refreshed within the chunk, but each action reads only its newest admissible frame, encoded
+alone: no force memory), ``single_frame`` (an open-loop chunk from the chunk's first frame) and ``none``
+(vision only, pi0.5). The two single-frame modes are the two readings of the paper's single-frame ablation.
 Each run is scored on the same evaluation episodes with common random numbers, beside the sim's scripted
 experts on those episodes (the force-using one and its force-blind twin), so the gap a policy could close
 is on the same page as the gap it did close.
@@ -29,10 +31,15 @@ from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.steps import log
 from lerobot_lift.sim.necessity import wilson_interval
 
-MODES = ("reactive", "single_frame", "none")
+MODES = ("reactive", "newest_frame", "single_frame", "none")
 TASKS = ("book_insertion", "hanoi_ring", "towel_fold")
 IMAGE_SIZE = steps.IMAGE_SIZE
-LABELS = {"reactive": "LIFT (reactive force)", "single_frame": "single frame", "none": "vision only"}
+LABELS = {
+    "reactive": "LIFT (reactive force)",
+    "newest_frame": "newest frame, no memory",
+    "single_frame": "single frame, open loop",
+    "none": "vision only",
+}
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,17 @@ class Budget:
     batch_size: int
     evals: int  # evaluation rollouts per checkpoint
     max_steps: int  # control steps per rollout
+
+
+# The gaps reported: the positive control, then what the memory and the refresh each add.
+GAPS = (
+    ("reactive", "none"),
+    ("reactive", "newest_frame"),
+    ("reactive", "single_frame"),
+    ("newest_frame", "single_frame"),
+    ("newest_frame", "none"),
+    ("single_frame", "none"),
+)
 
 
 def budget(quick: bool) -> Budget:
@@ -167,7 +185,7 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
             "ended": dict(ends.most_common()),
         }
     gaps = {}
-    for a, c in (("reactive", "none"), ("reactive", "single_frame"), ("single_frame", "none")):
+    for a, c in GAPS:
         if a not in by_mode or c not in by_mode:
             continue
         common = sorted(set(by_mode[a]) & set(by_mode[c]))

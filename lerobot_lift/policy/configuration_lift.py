@@ -17,7 +17,9 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot_lift.compat import variants
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 
-FORCE_MODES = ("reactive", "single_frame", "none")
+FORCE_MODES = ("reactive", "newest_frame", "single_frame", "none")
+# The modes that recompute each action at its own control step from the newest wrench (Algorithm 1).
+REFRESHING_MODES = ("reactive", "newest_frame")
 REACTIVE_NOISE_MODES = ("independent", "shared")
 REFRESH_MODES = ("incremental", "naive")
 EXECUTION_MODES = ("sync", "async")
@@ -63,8 +65,9 @@ class LIFTConfig(PI05Config):
     force_hidden_dim: int | None = None
     # r_i reads force memory m_j only where j <= i - L.
     latency_offset: int = 3
-    # "reactive" (LIFT), "single_frame" (ablation: the chunk's first frame only, no memory, open loop)
-    # or "none" (plain pi0.5: no reactive expert, no force).
+    # "reactive" (LIFT), "newest_frame" (ablation: refreshed within the chunk, but r_i reads only frame
+    # i - L, encoded alone: no force memory), "single_frame" (ablation: the chunk's first frame only, no
+    # memory, open loop) or "none" (plain pi0.5: no reactive expert, no force).
     force_mode: str = "reactive"
     # Reactive-expert layers that carry force cross attention; None means every layer.
     force_cross_attn_layers: list[int] | None = None
@@ -177,6 +180,10 @@ class LIFTConfig(PI05Config):
     def uses_force(self) -> bool:
         return self.force_mode != "none"
 
+    @property
+    def refreshes_within_chunk(self) -> bool:
+        return self.force_mode in REFRESHING_MODES
+
     def cross_attn_layer_indices(self) -> list[int]:
         depth = variants.get_gemma_config(self.action_expert_variant).depth
         if self.force_cross_attn_layers is None:
@@ -190,7 +197,7 @@ class LIFTConfig(PI05Config):
         The reactive stream trains on the wrench of frames t..t+H-1; only that key is stacked, so the
         images are not decoded H times. Read by :mod:`lerobot_lift.compat.datasets`.
         """
-        if self.force_mode == "reactive":
+        if self.refreshes_within_chunk:
             return {self.force_key: list(range(self.chunk_size))}
         return {}
 

@@ -37,6 +37,13 @@ def latency_mask(num_queries: int, num_memory: int, latency: int, device=None) -
     return j <= i - latency
 
 
+def newest_frame_mask(num_queries: int, num_memory: int, latency: int, device=None) -> Tensor:
+    """Bool (num_queries, num_memory): query i may read memory j iff j == i - latency (no history)."""
+    i = torch.arange(num_queries, device=device)[:, None]
+    j = torch.arange(num_memory, device=device)[None, :]
+    return j == i - latency
+
+
 class ForceCrossAttention(nn.Module):
     """Residual cross attention from reactive tokens to force memory.
 

@@ -32,22 +32,28 @@ def _as_tensor(key: str, value: Any) -> Tensor:
         raise ForceInputError(f"'{key}' must be a tensor, got {type(value).__name__}") from e
 
 
-def check_wrench(key: str, wrench: Any, force_dim: int, horizon: int, training: bool, mode: str) -> Tensor:
-    """Shape-check a wrench and return it as float (B, T, force_dim)."""
+def check_wrench(
+    key: str, wrench: Any, force_dim: int, horizon: int, training: bool, per_step: bool
+) -> Tensor:
+    """Shape-check a wrench and return it as float (B, T, force_dim).
+
+    per_step: the policy reads a frame per control step (``config.refreshes_within_chunk``), so training
+    needs the chunk's H frames; otherwise it reads the chunk's first frame only.
+    """
     wrench = _as_tensor(key, wrench)
-    if mode == "reactive" and training:
+    if per_step and training:
         expected = f"(B, {horizon}, {force_dim}) (the chunk's frames t..t+H-1)"
-    elif mode == "reactive":
+    elif per_step:
         expected = f"(B, {force_dim}) per control step or (B, T<={horizon}, {force_dim}) for a chunk"
     else:
         expected = f"(B, {force_dim}) (the chunk's first frame)"
     if wrench.ndim not in (2, 3) or wrench.shape[-1] != force_dim:
         raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
     if wrench.ndim == 2:
-        if mode == "reactive" and training:
+        if per_step and training:
             raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
         wrench = wrench[:, None, :]
-    if mode == "reactive" and (wrench.shape[1] > horizon or (training and wrench.shape[1] != horizon)):
+    if per_step and (wrench.shape[1] > horizon or (training and wrench.shape[1] != horizon)):
         raise ForceInputError(f"'{key}' has shape {tuple(wrench.shape)}; expected {expected}")
     if wrench.shape[1] == 0:
         # The force encoder is an RNN: zero frames would fail inside torch with no key named.
@@ -99,7 +105,9 @@ def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tens
             f"(B, {config.chunk_size}, {config.force_dim}) for training or (B, {config.force_dim}) per "
             f"control step; the batch has keys {sorted(batch)}. Set force_mode='none' for a vision-only policy."
         )
-    wrench = check_wrench(key, batch[key], config.force_dim, config.chunk_size, training, config.force_mode)
+    wrench = check_wrench(
+        key, batch[key], config.force_dim, config.chunk_size, training, config.refreshes_within_chunk
+    )
     bsz = wrench.shape[0]
     reference = reference_batch_size(batch)
     if reference is not None and reference[1] != bsz:
@@ -127,7 +135,7 @@ def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tens
                 "they would become Inf in the model"
             )
     pad = batch.get(f"{key}_is_pad")
-    if pad is not None and config.force_mode == "reactive":
+    if pad is not None and config.refreshes_within_chunk:
         pad = _as_tensor(f"{key}_is_pad", pad).to(wrench.device).bool()
         if pad.shape != wrench.shape[:2]:
             raise ForceInputError(

@@ -32,7 +32,7 @@ from torch.nn.functional import mse_loss, silu
 
 from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE
 from lerobot_lift.policy.configuration_lift import LIFTConfig
-from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask
+from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask, newest_frame_mask
 from lerobot_lift.policy.grafting import LIFT_ONLY_PREFIXES, graft, load_pretrained
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs, source_ids
 from lerobot_lift.policy.masks import suffix_mask, suffix_positions, training_mask
@@ -132,22 +132,34 @@ class LIFTPytorch(PI05Pytorch):
         memory = torch.where(keep, memory, torch.zeros_like(memory))
         return memory, hidden
 
+    def encode_frames(self, force: Tensor, valid: Tensor) -> Tensor:
+        """Each frame of force (B, T, 6) encoded alone, from a zero GRU state: no memory across frames."""
+        bsz, t, dim = force.shape
+        memory, _ = self.encode_force(force.reshape(bsz * t, 1, dim), valid.repeat_interleave(t))
+        return memory.reshape(bsz, t, -1)
+
     def force_memory(
         self, force: Tensor, valid: Tensor, pad: Tensor | None = None, first_index: int = 0
     ) -> ForceMemory:
         """Memory and admissibility for the chunk's reactive tokens.
 
         force: (B, T, 6), the chunk's frames first_index..first_index+T-1 that are known so far.
-        reactive: r_i reads m_j iff j <= i - L; single_frame: every r_i reads the chunk's first frame.
+        reactive: r_i reads m_j iff j <= i - L; newest_frame: r_i reads only frame i - L, encoded alone;
+        single_frame: every r_i reads the chunk's first frame.
         """
         horizon = self.config.chunk_size
         if self.config.force_mode == "single_frame":
             memory, _ = self.encode_force(force[:, :1], valid)
             allowed = valid[:, None, None].expand(-1, horizon, 1)
             return ForceMemory(memory, allowed)
-        memory, _ = self.encode_force(force, valid)
         t = force.shape[1]
-        allowed = latency_mask(horizon, first_index + t, self.config.latency_offset, force.device)
+        latency = self.config.latency_offset
+        if self.config.force_mode == "newest_frame":
+            memory = self.encode_frames(force, valid)
+            allowed = newest_frame_mask(horizon, first_index + t, latency, force.device)
+        else:
+            memory, _ = self.encode_force(force, valid)
+            allowed = latency_mask(horizon, first_index + t, latency, force.device)
         allowed = allowed[None, :, first_index:] & valid[:, None, None]
         if pad is not None:
             allowed = allowed & ~pad[:, None, :]
@@ -399,7 +411,7 @@ class LIFTPolicy(PI05Policy):
 
     @property
     def runtime(self) -> ReactiveRuntime:
-        """The reactive runtime that ``select_action`` steps (force_mode="reactive")."""
+        """The runtime that ``select_action`` steps when actions refresh within the chunk."""
         if self._runtime is None:
             self._runtime = ReactiveRuntime(self)
         return self._runtime
@@ -416,7 +428,7 @@ class LIFTPolicy(PI05Policy):
         In reactive mode each action is computed at its own step, but from the chunk's cached prefix and
         base stream: this counts the steps left before that cache is replaced.
         """
-        if self.config.force_mode == "reactive":
+        if self.config.refreshes_within_chunk:
             return self._runtime.queued_actions() if self._runtime is not None else 0
         return super().count_queued_actions()
 
@@ -426,10 +438,11 @@ class LIFTPolicy(PI05Policy):
         return not self.config.uses_force
 
     def chunk_inference_spec(self) -> ChunkPolicySpec:
-        """Chunk serving (``lerobot-policy-server``) for ``single_frame`` and ``none``; reactive mode refuses."""
-        if self.config.force_mode == "reactive":
+        """Chunk serving (``lerobot-policy-server``) for ``single_frame`` and ``none``; the modes that
+        refresh within the chunk refuse."""
+        if self.config.refreshes_within_chunk:
             raise ValueError(
-                "force_mode='reactive' refreshes every action from the newest wrench inside select_action; "
+                f"force_mode={self.config.force_mode!r} refreshes every action from the newest wrench inside select_action; "
                 "a chunk server would execute whole chunks open loop. Run it where select_action is called "
                 "every control step (lerobot-eval, the sync inference engine), or serve "
                 "force_mode='single_frame' or 'none'"
@@ -503,7 +516,7 @@ class LIFTPolicy(PI05Policy):
     def select_action(self, batch: dict[str, Tensor]) -> Tensor:
         """One action per env. Reactive mode refreshes it from the newest wrench (Algorithm 1)."""
         self.eval()
-        if self.config.force_mode == "reactive":
+        if self.config.refreshes_within_chunk:
             return self.runtime.step(batch)
         return super().select_action(batch)
 

@@ -47,7 +47,7 @@ from lerobot.utils.constants import (
 
 from lerobot_lift.compat.processor import register_complementary_keys
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM, WRENCH_NAMES
-from lerobot_lift.policy.configuration_lift import LIFTConfig
+from lerobot_lift.policy.configuration_lift import REFRESHING_MODES, LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.tokenizer import load_tokenizer
 
@@ -106,6 +106,10 @@ class LIFTForceInputStep(ProcessorStep):
     force_dim: int = WRENCH_DIM
     chunk_size: int = 10
     force_mode: str = "reactive"
+
+    @property
+    def refreshes_within_chunk(self) -> bool:  # read by force_inputs, as on LIFTConfig
+        return self.force_mode in REFRESHING_MODES
 
     def __call__(self, transition: EnvTransition) -> EnvTransition:
         if self.force_mode == "none":

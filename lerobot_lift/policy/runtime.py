@@ -4,8 +4,8 @@ Per chunk start (per env): the prefix KV cache is computed once, base and reacti
 force history is cleared, and -- our step beyond the paper -- the whole base stream is denoised once,
 keeping its keys/values at every denoising step and layer (it never reads force or reactive tokens).
 
-Per control step i: the newest wrench frame is appended and the causal GRU advances by one frame;
-then reactive token r_i is computed. r_i depends only on r_0..r_{i-1}, a_{i+1..} and force <= i - L, so
+Per control step i: the newest wrench frame is appended and the causal GRU advances by one frame (the
+``newest_frame`` ablation encodes it alone, from a zero state); then reactive token r_i is computed. r_i depends only on r_0..r_{i-1}, a_{i+1..} and force <= i - L, so
 the ``incremental`` refresh denoises that one token across the N steps against cached prefix, base and
 earlier reactive keys/values (O(1) tokens); ``naive`` re-denoises the whole 2H-token suffix against the
 cached prefix (the reference). No vision-language forward happens inside a chunk.
@@ -32,6 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_lift.policy.configuration_lift import LIFTConfig
+from lerobot_lift.policy.force import latency_mask, newest_frame_mask
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs
 from lerobot_lift.policy.streams import ForceMemory, PrefixCache, TimeCondition, euler_times
 
@@ -250,23 +251,28 @@ class ReactiveRuntime:
 
     # ----- force --------------------------------------------------------------------------------------
     def _append_force(self, frame: Tensor, valid: Tensor) -> None:
-        """One incremental GRU step per env at its own chunk index."""
+        """One incremental GRU step per env at its own chunk index (newest_frame: from a zero state)."""
         chunk = self.state
         rows = torch.arange(frame.shape[0], device=frame.device)
         chunk.valid = valid.to(chunk.valid.device)
         chunk.force[rows, chunk.index] = frame.to(chunk.force.dtype)
-        memory, chunk.hidden = self.model.encode_force(frame[:, None], chunk.valid, chunk.hidden)
+        if self.config.force_mode == "newest_frame":
+            memory, _ = self.model.encode_force(frame[:, None], chunk.valid)  # chunk.hidden stays zero
+        else:
+            memory, chunk.hidden = self.model.encode_force(frame[:, None], chunk.valid, chunk.hidden)
         chunk.memory[rows, chunk.index] = memory[:, 0]
 
     def _memory_for_token(self, idx: Tensor | None, i: int, memory: Tensor) -> ForceMemory | None:
-        """What token i may read: m_0..m_i known so far, admissible where j <= i - L.
+        """What token i may read: m_0..m_i known so far, admissible where j <= i - L (newest_frame: j = i - L).
 
         None for i < L: no frame is admissible, so the cross attention's update would be exactly zero.
         """
-        if i < self.config.latency_offset:
+        latency = self.config.latency_offset
+        if i < latency:
             return None
         valid = _take(self.state.valid, idx)
-        admissible = torch.arange(i + 1, device=memory.device) <= i - self.config.latency_offset
+        mask = newest_frame_mask if self.config.force_mode == "newest_frame" else latency_mask
+        admissible = mask(i + 1, i + 1, latency, memory.device)[i]
         allowed = admissible[None, None, :] & valid[:, None, None]
         return ForceMemory(_take(memory, idx)[:, : i + 1], allowed)
 
