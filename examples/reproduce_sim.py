@@ -1,8 +1,8 @@
 """Reproduce the paper's comparison (performance curves, Q1/Q2/Q4; generalisation, Q3) in the sim.
 
-    .venv/bin/python examples/reproduce_sim.py                         # book_insertion, ~1 hour on 2 CPU cores
+    .venv/bin/python examples/reproduce_sim.py                         # book_insertion, 6 presets, one seed
     .venv/bin/python examples/reproduce_sim.py --task hanoi_ring
-    .venv/bin/python examples/reproduce_sim.py --quick                 # smoke-test budget, a few minutes
+    .venv/bin/python examples/reproduce_sim.py --quick                 # smoke run: pi05_dagger and lift, minutes
     .venv/bin/python examples/reproduce_sim.py --seed 1                # another training seed
     .venv/bin/python examples/reproduce_sim.py --aggregate             # pool the seeds in results/
 
@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from lerobot_lift.experiments.sim_comparison import SHIFTS, VARIANTS, aggregate, reproduce
+from lerobot_lift.experiments.sim_comparison import QUICK_VARIANTS, SHIFTS, VARIANTS, aggregate, reproduce
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -43,7 +43,13 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke-test budget (minutes, not meaningful)")
     parser.add_argument("--out", default=None, help="work directory (default outputs/sim/<task>[_quick])")
     parser.add_argument("--results", default=str(REPO / "results"))
-    parser.add_argument("--variants", nargs="*", default=list(VARIANTS))
+    parser.add_argument(
+        "--variants",
+        nargs="*",
+        choices=list(VARIANTS),
+        default=None,
+        help=f"presets to run (default: all; with --quick: {' '.join(QUICK_VARIANTS)})",
+    )
     parser.add_argument("--seed", type=int, default=0, help="training seed (0: the presets' seeds)")
     parser.add_argument("--aggregate", action="store_true", help="pool the seeds in --results, run nothing")
     args = parser.parse_args()
@@ -55,7 +61,8 @@ def main() -> None:
         return
     tag = budget_tag + (f"_seed{args.seed}" if args.seed else "")
     base = Path(args.out or REPO / "outputs" / "sim" / tag)
-    reproduce(args.task, args.quick, args.seed, args.variants, base, Path(args.results), REPO / "configs")
+    variants = args.variants or list(QUICK_VARIANTS if args.quick else VARIANTS)
+    reproduce(args.task, args.quick, args.seed, variants, base, Path(args.results), REPO / "configs")
 
 
 if __name__ == "__main__":

@@ -75,3 +75,34 @@ def test_negative_seed_is_refused(tmp_path):
         [sys.executable, str(SCRIPT), "--seed=-1", f"--results={tmp_path}"], capture_output=True, text=True
     )
     assert proc.returncode == 2 and "--seed must be >= 0, got -1" in proc.stderr
+
+
+def test_score_cache_rolls_out_each_checkpoint_setting_once_and_persists(tmp_path, monkeypatch):
+    from lerobot_lift.experiments import steps
+    from lerobot_lift.online.evaluate import EvalResult
+
+    calls = []
+
+    def fake_eval(checkpoint, task, env, n_rollouts, overrides, max_steps):
+        calls.append((str(checkpoint), overrides.get("force_mode"), max_steps))
+        return EvalResult(0.5, 0.5, [0.5] * n_rollouts, ["success"] * n_rollouts, [10] * n_rollouts, 1.0)
+
+    monkeypatch.setattr(steps, "evaluate_checkpoint", fake_eval)
+    cache = steps.ScoreCache(tmp_path / "scores.json", max_steps=60)
+    stage1 = tmp_path / "stage1"
+    cache.score("lift@0", stage1, "book_insertion", {"force_mode": "reactive"}, 2)
+    cache.score("lift_sop@0", stage1, "book_insertion", {"force_mode": "reactive"}, 2)  # same setting: copied
+    cache.score(
+        "pi05_dagger@0", stage1, "book_insertion", {"force_mode": "none"}, 2
+    )  # another mode: rolled out
+    assert calls == [(str(stage1), "reactive", 60), (str(stage1), "none", 60)]
+    assert cache.results["lift_sop@0"]["reasons"] == ["success", "success"]
+    cache.save()
+    again = steps.ScoreCache(tmp_path / "scores.json", max_steps=60)
+    again.score("lift_offline@0", stage1, "book_insertion", {"force_mode": "reactive"}, 2)
+    assert len(calls) == 2 and set(again.results) == {
+        "lift@0",
+        "lift_sop@0",
+        "pi05_dagger@0",
+        "lift_offline@0",
+    }

@@ -35,6 +35,8 @@ VARIANTS: dict[str, Variant] = {  # preset name -> how it is shown
     "lift": Variant("LIFT", online=True),
     "lift_sop": Variant("LIFT, adaptive (SOP) sampler", online=True),
 }
+# --quick runs these two by default: the online pipeline end to end with and without force, in minutes.
+QUICK_VARIANTS = ("pi05_dagger", "lift")
 SHIFTS = {
     "towel_fold": ("blue_towel", "alt_tablecloth", "purple_light"),
     "book_insertion": ("grey_book", "alt_tablecloth", "purple_light"),
@@ -44,9 +46,26 @@ SHIFTS = {
 
 def budget(quick: bool) -> dict[str, int]:
     if quick:
-        return dict(dv_episodes=6, stage1_steps=60, online=120, per_ckpt=40, push_every=20, steps=80, evals=2)
+        return dict(
+            dv_episodes=4,
+            stage1_steps=30,
+            online=60,
+            per_ckpt=30,
+            push_every=20,
+            steps=40,
+            evals=2,
+            max_steps=60,
+        )
+    # One seed of one task in about 45 min on 2 CPU cores (64 px): the learners' steps dominate.
     return dict(
-        dv_episodes=40, stage1_steps=1500, online=1200, per_ckpt=150, push_every=100, steps=1400, evals=20
+        dv_episodes=40,
+        stage1_steps=1000,
+        online=1000,
+        per_ckpt=200,
+        push_every=200,
+        steps=1000,
+        evals=20,
+        max_steps=steps.MAX_STEPS,
     )
 
 
@@ -91,7 +110,7 @@ def run_variant(
         "learner.keep_checkpoints": 0,
         "actor.max_online_samples": b["online"],
         "actor.samples_per_checkpoint": b["per_ckpt"],
-        "actor.max_steps": steps.MAX_STEPS,
+        "actor.max_steps": b["max_steps"],
     }
     preset = json.loads(_preset(configs, name).read_text())
     if seed:  # seed 0 keeps the presets' seeds; rollout seeds stay clear of collection and evaluation ones
@@ -127,7 +146,9 @@ def aggregate(tag: str, results: Path) -> None:
     reports.style_score_axes(ax, title, "graded score", legend_size=7)
     reports.save_figure(fig, results / f"{tag}_seeds_curves.png")
 
-    paired = reports.paired_differences(per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame"))
+    paired = reports.paired_differences(
+        per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame", "lift_sop")
+    )
     evals = sorted({r["budget"]["evals"] for r in runs.values()})
     md = (
         f"# {tag}: the variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
@@ -172,7 +193,7 @@ def reproduce(
     log("2/5 stage one (LIFT on D_v, force masked)")
     stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
 
-    cache = steps.ScoreCache(base / "scores.json")
+    cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"])
     curves: dict[str, list[tuple[int, float]]] = {}
     markers: dict[str, tuple[int, float]] = {}
     for name in variants:

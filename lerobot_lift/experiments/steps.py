@@ -109,7 +109,7 @@ def train_policy(
             f"--batch_size={batch_size}",
             *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
             f"--output_dir={out}",
-            "--log_freq=100",
+            f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
             "--trackio.enable=false",
             "--num_workers=0",
         ],
@@ -149,24 +149,34 @@ def checkpoints_with_samples(workdir: Path) -> list[tuple[int, int, Path]]:
 class ScoreCache:
     """Evaluation results by key (e.g. ``"lift@300"``), kept in a JSON file: each is computed once."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, max_steps: int = MAX_STEPS):
         self.path = path
+        self.max_steps = max_steps
         self.results: dict[str, dict[str, Any]] = json.loads(path.read_text()) if path.exists() else {}
 
     def score(
         self, key: str, checkpoint: Path, task: str, overrides: Mapping[str, Any], n: int, **env: Any
     ) -> dict[str, Any]:
-        """``n`` evaluation rollouts of ``checkpoint`` (``overrides`` on its config, ``env`` LiftEnv kwargs)."""
+        """``n`` evaluation rollouts of ``checkpoint`` (``overrides`` on its config, ``env`` LiftEnv kwargs).
+
+        The same checkpoint, overrides, env and ``n`` under another key (the stage-one point of every
+        variant that shares a force mode) is copied, not rolled out again: the episodes are the same.
+        """
+        signature = json.dumps([str(checkpoint), dict(overrides), env, n], sort_keys=True)
         if key not in self.results:
+            same = [r for r in self.results.values() if r.get("signature") == signature]
+            if same:
+                self.results[key] = dict(same[0])
+                return self.results[key]
             res = evaluate_checkpoint(
                 checkpoint,
                 task,
                 {"image_size": IMAGE_SIZE, **env},
                 n_rollouts=n,
                 overrides=dict(overrides),
-                max_steps=MAX_STEPS,
+                max_steps=self.max_steps,
             )
-            self.results[key] = res.to_dict()
+            self.results[key] = {**res.to_dict(), "signature": signature}
             log(f"  {key}: score {res.mean_score:.2f}, success {res.success_rate:.0%} ({res.seconds:.0f} s)")
         return self.results[key]
 
