@@ -5,7 +5,9 @@ Fast (no policy, no sim rollout), unlike the end-to-end runs of test_online_dagg
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import re
 import signal
 import subprocess
@@ -22,8 +24,27 @@ from lerobot_lift.scripts import lift_dagger
 PRESET = REPO_ROOT / "configs" / "dagger" / "lift.json"
 
 
+def stand_in_inputs(tmp_path, dv: bool = True, policy: bool = True) -> list[str]:
+    """``--set`` items naming a D_v and a stage-one policy in ``tmp_path``, present as far as the input
+    check looks (the files it looks for), or absent."""
+    root, stage1 = tmp_path / "dv", tmp_path / "stage1"
+    if dv:
+        (root / "meta").mkdir(parents=True)
+        (root / "meta" / "info.json").write_text("{}")
+    if policy:
+        stage1.mkdir()
+        (stage1 / "config.json").write_text("{}")
+    return [
+        "--set",
+        f'offline={{"repo_id": "local/dv", "root": "{root}"}}',
+        "--set",
+        f"initial_policy={stage1}",
+    ]
+
+
 def dry_run(tmp_path, *sets: str) -> None:
     argv = ["--config", str(PRESET), "--dry-run", "--set", f"workdir={tmp_path / 'run'}"]
+    argv += stand_in_inputs(tmp_path)
     for item in sets:
         argv += ["--set", item]
     lift_dagger.main(argv)
@@ -55,6 +76,35 @@ def test_dry_run_of_a_valid_config_prints_the_plan(tmp_path, capsys):
     assert "online samples 500" in out and "push every 100 learner steps" in out
 
 
+@pytest.mark.parametrize("dry", [True, False], ids=["dry_run", "run"])
+@pytest.mark.parametrize(("dv", "policy"), [(False, False), (False, True), (True, False)])
+def test_missing_d_v_or_stage_one_policy_is_refused_naming_the_path_and_the_command(
+    tmp_path, capsys, dry, dv, policy
+):
+    workdir = tmp_path / "run"
+    argv = ["--config", str(PRESET), "--set", f"workdir={workdir}", *stand_in_inputs(tmp_path, dv, policy)]
+    with pytest.raises(SystemExit) as exit_info:
+        lift_dagger.main(argv + (["--dry-run"] if dry else []))
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    dv_line = f"lift-dagger: offline.root {tmp_path / 'dv'} holds no dataset (no meta/info.json); make it with: lift-collect --task=book_insertion --embodiment=handheld"
+    policy_line = f"lift-dagger: initial_policy {tmp_path / 'stage1'} holds no policy (no config.json); make it with: lift-train --policy.type=lift"
+    lines = err.splitlines()
+    assert any(line.startswith(dv_line) for line in lines) is (not dv)
+    assert any(line.startswith(policy_line) for line in lines) is (not policy)
+    assert lines[-1].endswith(f"lift-dagger --config {PRESET} --tiny")
+    assert not workdir.exists()  # refused before any process is started or anything written
+
+
+def test_dry_run_of_a_tiny_run_plans_inputs_under_the_workdir_and_the_smoke_budget(tmp_path, capsys):
+    lift_dagger.main(["--config", str(PRESET), "--dry-run", "--tiny", "--set", f"workdir={tmp_path / 'run'}"])
+    out = capsys.readouterr().out
+    assert f"stage-one policy   {tmp_path / 'run' / 'tiny' / 'stage1'}" in out
+    assert f"at {tmp_path / 'run' / 'tiny' / 'dv'}" in out
+    assert "online samples 60" in out and "20 steps, batch 4" in out
+    assert not (tmp_path / "run").exists()
+
+
 def hold_lock(workdir, role: str) -> subprocess.Popen:
     """Another process holding the workdir's lock of ``role``; it prints READY once it holds it.
 
@@ -81,7 +131,8 @@ def test_second_run_on_one_workdir_is_refused_naming_the_pid(tmp_path, capsys, h
     workdir = tmp_path / "run"
     holder = hold_lock(workdir, held)
     try:
-        argv = ["--config", str(PRESET), "--set", f"workdir={workdir}"] + (["--only", only] if only else [])
+        argv = ["--config", str(PRESET), "--set", f"workdir={workdir}", *stand_in_inputs(tmp_path)]
+        argv += ["--only", only] if only else []
         with pytest.raises(SystemExit) as exit_info:
             lift_dagger.main(argv)
         assert exit_info.value.code == 3
@@ -116,3 +167,27 @@ def test_lock_is_released_on_exit_and_a_dead_holders_lock_is_taken_over(tmp_path
         again.acquire()
         again.release()
     assert "stale" not in caplog.text
+
+
+@pytest.mark.slow
+def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path):
+    """One flag, nothing prepared: D_v collected, a fresh tiny policy, both processes, the budget spent."""
+    workdir = tmp_path / "run"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "lerobot_lift.scripts.lift_dagger", "--config", str(PRESET), "--tiny"]
+    proc = subprocess.run(
+        [*cmd, "--interval=2", "--set", f"workdir={workdir}"],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert (workdir / "tiny" / "stage1" / "config.json").is_file()
+    dv = json.loads((workdir / "tiny" / "dv" / "meta" / "info.json").read_text())
+    assert dv["total_episodes"] == 2
+    online = json.loads((workdir / "online" / "meta" / "info.json").read_text())
+    assert online["total_frames"] == 60
+    assert list((workdir / "checkpoints").glob("step_*"))
+    assert "60 online samples: the budget of 60 reached" in proc.stdout

@@ -183,3 +183,37 @@ class DAggerConfig:
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2))
+
+    # ----- inputs -------------------------------------------------------------------------------------
+    def missing_inputs(self, resumes: bool = False) -> list[str]:
+        """One line per input the run needs and does not find: D_v, the offline force data, the stage-one
+        policy (not needed when the learner ``resumes`` its own checkpoint). Each line names the path and
+        the command that makes it. Hub ids (``org/name``, no local root) are left to the processes."""
+        size = int(self.env.get("image_size", 64))
+        lines = []
+        for field_name, ref in (("offline", self.offline), ("offline_force_data", self.offline_force_data)):
+            if ref is None or ref.root is None or (Path(ref.root) / "meta" / "info.json").is_file():
+                continue
+            embodiment = "handheld" if field_name == "offline" else "robot"
+            lines.append(
+                f"{field_name}.root {ref.root} holds no dataset (no meta/info.json); make it with: "
+                f"lift-collect --task={self.task} --embodiment={embodiment} --num_episodes=40 "
+                f"--image_size={size} --use_videos=false --root={ref.root} --repo_id={ref.repo_id}"
+            )
+        if not resumes and not _is_hub_id(self.initial_policy):
+            policy = Path(self.initial_policy)
+            if not (policy / "config.json").is_file():
+                # LeRobot writes <output_dir>/checkpoints/last/pretrained_model.
+                out = policy.parents[2] if policy.parts[-3:-1] == ("checkpoints", "last") else "<dir>"
+                lines.append(
+                    f"initial_policy {policy} holds no policy (no config.json); make it with: lift-train "
+                    "--policy.type=lift --config_path=configs/policy/lift_tiny.json "
+                    f"--policy.image_resolution=[{size},{size}] --dataset.repo_id={self.offline.repo_id} "
+                    f"--dataset.root={self.offline.root} --output_dir={out}"
+                )
+        return lines
+
+
+def _is_hub_id(name: str) -> bool:
+    """``org/name`` that is not a local path: LeRobot resolves it on the hub."""
+    return name.count("/") == 1 and not name.startswith((".", "/", "~")) and not Path(name).exists()
