@@ -34,7 +34,7 @@ from lerobot_lift.online.bundle import PolicyBundle
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.corrector import Corrector, ScriptedCorrector
-from lerobot_lift.online.rollout_log import RolloutLog
+from lerobot_lift.online.rollout_log import BUDGET_REASON, RolloutLog, mean_rollout_s
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.experts import make_expert
 
@@ -228,6 +228,9 @@ class Actor:
                 in_segment = True
                 interventions += 1
                 action = decision.action
+                if self._budget_spent():  # stop at the budget, not past it by the rest of a correction
+                    reason = BUDGET_REASON
+                    break
             else:
                 if in_segment:  # handed back: the segment is complete, and the policy starts a new chunk
                     segments.append(self._save_segment(index, len(segments), reason="handback"))
@@ -262,14 +265,19 @@ class Actor:
             self.on_rollout(record)
         return record
 
+    def _budget_spent(self) -> bool:
+        budget = self.settings.max_online_samples
+        return budget is not None and self.online_samples() + self.recorder.pending_frames >= budget
+
     def _save_segment(self, rollout: int, segment: int, reason: str) -> int:
         return self.recorder.save_episode({"rollout": rollout, "segment": segment, "reason": reason})
 
     def timing(self) -> dict[str, float]:
-        """Where the actor's time went (:meth:`ActorTiming.summary`)."""
-        return self.time_spent.summary(
-            len(self.log.records()), self.online_samples() - self._samples_at_start
-        )
+        """Where the actor's time went (:meth:`ActorTiming.summary`); the mean rollout over every logged
+        rollout, this run's and a killed run's, as the run's summary computes it."""
+        records = self.log.records()
+        timing = self.time_spent.summary(len(records), self.online_samples() - self._samples_at_start)
+        return {**timing, "mean_rollout_s": mean_rollout_s(records)}
 
 
 def build_actor(cfg: DAggerConfig) -> Actor:
@@ -315,12 +323,13 @@ def main(argv: list[str] | None = None) -> None:
         actor.run()
     finally:
         actor.recorder.finalize()
-        summary = {
-            "next_rollout": actor.next_rollout,
-            "online_samples": actor.online_samples(),
-            **actor.timing(),
-        }
-        (actor.workdir / "actor_summary.json").write_text(json.dumps(summary, indent=1))
+        write_summary(actor)
+
+
+def write_summary(actor: Actor) -> None:
+    """``actor_summary.json``: this run's timing (what no log holds) for ``lift-dagger``'s summary."""
+    summary = {"next_rollout": actor.next_rollout, "online_samples": actor.online_samples(), **actor.timing()}
+    (actor.workdir / "actor_summary.json").write_text(json.dumps(summary, indent=1))
 
 
 if __name__ == "__main__":

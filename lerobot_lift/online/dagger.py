@@ -10,7 +10,6 @@ spent its budget; the learner is then stopped, its last checkpoint kept. The com
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -23,7 +22,7 @@ from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.learner import resume_config
-from lerobot_lift.online.status import run_status
+from lerobot_lift.online.status import run_status, summary_lines
 from lerobot_lift.online.workdir_lock import WorkdirLock, WorkdirLockedError, workdir_locks
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
@@ -178,17 +177,6 @@ def _run_locked(
             except subprocess.TimeoutExpired:
                 p.kill()
     print("\n" + run_status(cfg).line())
-    summary = cfg.actor_dir / "actor_summary.json"
-    if summary.exists():
-        s = json.loads(summary.read_text())
-        print(
-            f"actor: {s['online_samples']} online samples; time blocked on checkpoints "
-            f"{s['waiting_fraction']:.1%} (loading {s['loading_s']:.1f} s, first push {s['waiting_s']:.1f} s, "
-            f"rolling out {s['rolling_s']:.1f} s, mean rollout {s['mean_rollout_s']:.2f} s); "
-            f"end-of-round waits for a newer policy {s['round_wait_s']:.1f} s"
-        )
-        print(
-            f"throughput: {s['online_samples_per_minute']:.0f} online samples per minute; a checkpoint swap takes "
-            f"{s['mean_load_s']:.2f} s = {s['mean_load_s'] / max(1e-9, s['mean_rollout_s']):.1%} of a mean rollout"
-        )
+    for line in summary_lines(cfg):
+        print(line)
     return code

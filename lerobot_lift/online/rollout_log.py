@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 ROLLOUT_LOG = "rollouts.jsonl"
+BUDGET_REASON = "sample_budget"  # a rollout the actor ended because D_f reached its sample budget
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -21,6 +22,11 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def mean_rollout_s(records: list[dict[str, Any]]) -> float:
+    """Mean wall time of the logged rollouts (all of them, across restarts); 0 for none."""
+    return sum(float(r["duration_s"]) for r in records) / len(records) if records else 0.0
 
 
 class RolloutLog:

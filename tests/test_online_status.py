@@ -1,0 +1,142 @@
+"""The run's figures (issue 15): computed once from the files, the same in the live line and the summary.
+
+The resumed run is the real actor (its rollout loop, D_f recorder, log and summary) in the sim, with a
+stand-in policy and a corrector that always takes over, so it needs no model and no learner; the
+"kill" is the first actor stopping after two rollouts, the second resuming on the same workdir.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from lerobot_lift.online.config import DAggerConfig
+from lerobot_lift.online.corrector import Decision
+from lerobot_lift.online.rollout_log import BUDGET_REASON, read_jsonl
+from lerobot_lift.online.status import RunStatus, run_status, summary_lines
+from lerobot_lift.sim.layout import ACTION_DIM
+
+STEPS = 10  # per rollout
+
+
+def _cfg(workdir, **actor) -> DAggerConfig:
+    return DAggerConfig.from_dict(
+        {
+            "name": "t",
+            "task": "book_insertion",
+            "workdir": str(workdir),
+            "offline": {"repo_id": "local/dv", "root": str(workdir / "dv")},
+            "initial_policy": str(workdir / "stage1"),
+            "env": {"image_size": 32},
+            "actor": {"max_steps": STEPS, **actor},
+        }
+    )
+
+
+class _Policy:
+    def reset(self) -> None:
+        pass
+
+
+class _Bundle:
+    """A policy that holds still; the corrector acts anyway."""
+
+    step = 0
+    policy = _Policy()
+
+    def act(self, obs, text):
+        return np.zeros(ACTION_DIM, np.float32)
+
+
+class _AlwaysCorrects:
+    def reset(self) -> None:
+        pass
+
+    def step(self, env, observation, policy_action, info) -> Decision:
+        return Decision(True, np.zeros(ACTION_DIM, np.float32), "test")
+
+
+def _actor_run(cfg: DAggerConfig) -> None:
+    from lerobot_lift.online.actor import build_actor, write_summary
+
+    actor = build_actor(cfg)
+    actor.corrector, actor.bundle = _AlwaysCorrects(), _Bundle()
+    try:
+        actor.run()
+    finally:
+        actor.recorder.finalize()
+        actor.env.close()
+        write_summary(actor)
+
+
+@pytest.fixture(scope="module")
+def resumed(tmp_path_factory):
+    """Two rollouts (20 samples), then a resumed actor with a budget of 35: one more whole rollout, one
+    cut at the budget."""
+    from lerobot_lift.online.dagger import ensure_online_dataset
+
+    workdir = tmp_path_factory.mktemp("resumed") / "run"
+    first = _cfg(workdir, max_rollouts=2, max_online_samples=None)
+    ensure_online_dataset(first)
+    _actor_run(first)
+    second = _cfg(workdir, max_online_samples=35)
+    _actor_run(second)
+    return second
+
+
+def test_the_resumed_actor_stops_at_the_sample_budget_and_says_so(resumed):
+    rollouts = read_jsonl(resumed.actor_dir / "rollouts.jsonl")
+    assert [r["rollout"] for r in rollouts] == [0, 1, 2, 3]
+    assert [r["online_samples"] for r in rollouts] == [10, 20, 30, 35]
+    assert rollouts[-1]["reason"] == BUDGET_REASON
+    info = json.loads((resumed.online_root / "meta" / "info.json").read_text())
+    assert info["total_frames"] == 35  # not a frame past the budget
+    assert summary_lines(resumed)[0] == (
+        "actor: 4 rollouts, 35 online samples: the budget of 35 reached (the last rollout cut at the budget)"
+    )
+
+
+def test_after_a_resume_mean_rollout_and_samples_are_the_same_in_status_summary_and_actor_summary(resumed):
+    rollouts = read_jsonl(resumed.actor_dir / "rollouts.jsonl")
+    mean_s = sum(r["duration_s"] for r in rollouts) / len(rollouts)  # all four, not this run's two
+    actor_summary = json.loads((resumed.actor_dir / "actor_summary.json").read_text())
+    assert actor_summary["mean_rollout_s"] == pytest.approx(mean_s)
+    assert actor_summary["online_samples"] == 35
+    lines = summary_lines(resumed)
+    assert f"mean rollout {mean_s:.2f} s over all 4" in lines[1]
+    swap = actor_summary["mean_load_s"] / mean_s
+    assert f"= {swap:.1%} of a mean rollout" in lines[2]
+    status = run_status(resumed)
+    assert status.online_samples == 35 and status.rollouts == 4
+    assert "online samples 35 " in status.line() and "35 online samples" in lines[0]
+
+
+def test_summary_of_a_run_without_rollouts_prints_no_fractions(tmp_path):
+    lines = summary_lines(_cfg(tmp_path / "run"))
+    assert lines == ["actor: no rollout finished; D_f holds 0 samples"]
+
+
+def test_live_score_shows_the_autonomous_score_beside_the_rescued_one(tmp_path):
+    cfg = _cfg(tmp_path / "run")
+    cfg.actor_dir.mkdir(parents=True)
+    records = [  # the last five: two without intervention (0.2, 0.4), three rescued (1.0); a cut one
+        {"score": 0.9, "interventions": 0},
+        {"score": 0.2, "interventions": 0},
+        {"score": 1.0, "interventions": 7},
+        {"score": 0.4, "interventions": 0},
+        {"score": 1.0, "interventions": 3},
+        {"score": 1.0, "interventions": 9},
+        {"score": 0.0, "interventions": 2, "reason": BUDGET_REASON},
+    ]
+    lines = [
+        json.dumps({"rollout": i, "checkpoint_step": 0, "online_samples": 10 * i, **r})
+        for i, r in enumerate(records)
+    ]
+    (cfg.actor_dir / "rollouts.jsonl").write_text("\n".join(lines) + "\n")
+    status = run_status(cfg)
+    assert isinstance(status, RunStatus)
+    assert status.recent_score == pytest.approx(0.72) and status.recent_autonomous == pytest.approx(0.3)
+    assert re.search(r"score\(last 5\) 0\.72 with rescues, 0\.30 autonomous \(2 of them\)", status.line())
