@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_lift.experiments.reports import on_grid
+from lerobot_lift.experiments import reports
+from lerobot_lift.experiments.reports import Variant, on_grid
 from lerobot_lift.experiments.sim_comparison import aggregate
 
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "reproduce_sim.py"
@@ -75,3 +76,57 @@ def test_negative_seed_is_refused(tmp_path):
         [sys.executable, str(SCRIPT), "--seed=-1", f"--results={tmp_path}"], capture_output=True, text=True
     )
     assert proc.returncode == 2 and "--seed must be >= 0, got -1" in proc.stderr
+
+
+PLOT_VARIANTS = {
+    "pi05_dagger": Variant("pi0.5 w/ online DAgger", online=True),
+    "lift_offline": Variant("LIFT w/o online DAgger", online=False),
+    "pi05_offline": Variant("pi0.5 w/ offline handheld data", online=False),
+    "lift": Variant("LIFT", online=True),
+}
+
+
+def _drawn(ax) -> dict[str, tuple[str, tuple[float, float]]]:
+    """label -> (colour, first point) of each labelled line and scatter on ``ax``."""
+    from matplotlib.colors import to_hex
+
+    out = {
+        line.get_label(): (
+            to_hex(line.get_color()),
+            tuple(line.get_xydata()[0]) if len(line.get_xydata()) else None,
+        )
+        for line in ax.get_lines()
+    }
+    for coll in ax.collections:
+        if not coll.get_label().startswith("_"):
+            out[coll.get_label()] = (to_hex(coll.get_facecolor()[0]), tuple(coll.get_offsets()[0]))
+    return out
+
+
+def test_each_variant_keeps_its_colour_across_plots_and_offline_points_do_not_hide_each_other():
+    fig, (one, pooled) = reports.score_figure(panels=2)
+    # One seed's plot without pi05_dagger: LIFT must not take the colour pi05_dagger has elsewhere.
+    reports.plot_curves(
+        one,
+        {"lift": [(0, 0.1), (400, 0.5)]},
+        {"lift_offline": (400, 0.4), "pi05_offline": (400, 0.4)},
+        PLOT_VARIANTS,
+    )
+    run = _run(0, [(0, 0.1), (400, 0.5)], [(0, 0.1), (400, 0.3)], 0.4)
+    run["markers"]["pi05_offline"] = [400, 0.4]
+    reports.pooled_seeds(pooled, {0: run}, PLOT_VARIANTS)
+    a, b = _drawn(one), _drawn(pooled)
+    assert a["LIFT (dot: a checkpoint)"][0] == b["LIFT (mean of 1)"][0]
+    assert a["LIFT (dot: a checkpoint)"][0] != b["pi0.5 w/ online DAgger (mean of 1)"][0]
+    for ax_points, label in ((a, "LIFT w/o online DAgger (offline, trained on 400 samples)"), (b, None)):
+        offline = {k: v for k, v in ax_points.items() if "offline" in k and "(offline" in k}
+        assert len(offline) == 2, offline
+        (x1, y1), (x2, y2) = (v[1] for v in offline.values())
+        assert y1 == y2 and x1 != x2  # the same score, drawn side by side
+        assert label is None or label in ax_points
+    assert (
+        a["LIFT w/o online DAgger (offline, trained on 400 samples)"][0]
+        == b["LIFT w/o online DAgger (offline, 400 samples: mean of 1, small: each seed)"][0]
+    )
+    assert "thin faint line: one seed" in b
+    reports.pyplot().close(fig)

@@ -58,18 +58,56 @@ def save_figure(fig: Any, path: Path) -> None:
     pyplot().close(fig)
 
 
+OFFLINE_MARKERS = ("*", "D", "s", "P", "X")  # one shape per offline variant, so equal scores stay apart
+
+
+def variant_styles(variants: Mapping[str, Variant]) -> dict[str, tuple[str, str]]:
+    """(colour, offline marker) per variant, fixed by its place in ``variants``: the same in every plot,
+    whichever variants a plot has."""
+    colours = pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
+    offline = [name for name, v in variants.items() if not v.online]
+    return {
+        name: (
+            colours[k % len(colours)],
+            OFFLINE_MARKERS[offline.index(name) % len(OFFLINE_MARKERS)] if name in offline else "o",
+        )
+        for k, name in enumerate(variants)
+    }
+
+
+def _offline_x(x: float, name: str, variants: Mapping[str, Variant], span: float) -> float:
+    """The offline variants' points side by side around their budget (each at ``x`` would hide the others)."""
+    offline = [n for n, v in variants.items() if not v.online]
+    return x + (offline.index(name) - (len(offline) - 1) / 2) * 0.02 * span
+
+
 def plot_curves(
     ax: Any,
     curves: Mapping[str, Curve],
     markers: Mapping[str, tuple[int, float]],
     variants: Mapping[str, Variant],
 ) -> None:
-    """One seed's curves (lines) and offline markers (stars) on ``ax``."""
+    """One seed's curves (lines, a dot per scored checkpoint) and offline markers on ``ax``."""
+    styles = variant_styles(variants)
+    span = max([x for pts in curves.values() for x, _ in pts] + [x for x, _ in markers.values()] + [1])
     for name, pts in curves.items():
         xs, ys = zip(*pts, strict=True)
-        ax.plot(xs, ys, marker="o", label=variants[name].label)
+        ax.plot(
+            xs, ys, marker="o", color=styles[name][0], label=f"{variants[name].label} (dot: a checkpoint)"
+        )
     for name, (x, y) in markers.items():
-        ax.scatter([x], [y], marker="*", s=160, zorder=5, label=variants[name].label + " (offline)")
+        colour, shape = styles[name]
+        ax.scatter(
+            [_offline_x(x, name, variants, span)],
+            [y],
+            marker=shape,
+            s=120,
+            zorder=5,
+            color=colour,
+            edgecolors="black",
+            linewidths=0.6,
+            label=f"{variants[name].label} (offline, trained on {x} samples)",
+        )
 
 
 def curve_stats(pts: Curve) -> tuple[float, float, float]:
@@ -167,7 +205,6 @@ def pooled_seeds(
     Returns the markdown rows of the pooled table and, per online variant, each seed's mean over its
     online checkpoints (for paired comparisons).
     """
-    plt = pyplot()
     seeds = sorted(runs)
     online = max(r["budget"]["online"] for r in runs.values())
     grid = list(range(0, online + 1, max(1, online // 8)))
@@ -175,11 +212,11 @@ def pooled_seeds(
         "| variant | mean over online checkpoints | peak | final | per seed (mean over online checkpoints) |",
         "| --- | --- | --- | --- | --- |",
     ]
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = variant_styles(variants)
     per_seed_mean: dict[str, dict[int, float]] = {}
-    for k, (name, variant) in enumerate(variants.items()):
+    for name, variant in variants.items():
         label = variant.label
-        colour = colours[k % len(colours)]
+        colour, shape = styles[name]
         if variant.online:
             have = [s for s in seeds if name in runs[s]["curves"]]
             if not have:
@@ -206,16 +243,21 @@ def pooled_seeds(
             vals = [runs[s]["markers"][name][1] for s in have]
             each = ", ".join(f"seed {s}: {v:.2f}" for s, v in zip(have, vals, strict=True))
             rows.append(f"| {label} (offline, same budget) | - | - | {mean_sd(vals)} | {each} |")
-            ax.scatter([online] * len(vals), vals, color=colour, marker="*", s=90, alpha=0.5)
+            x = _offline_x(online, name, variants, online)
+            ax.scatter([x] * len(vals), vals, color=colour, marker=shape, s=40, alpha=0.5)
             ax.scatter(
-                [online],
+                [x],
                 [statistics.mean(vals)],
                 color=colour,
-                marker="*",
-                s=200,
+                marker=shape,
+                s=140,
                 zorder=5,
-                label=f"{label} (offline, mean)",
+                edgecolors="black",
+                linewidths=0.6,
+                label=f"{label} (offline, {online} samples: mean of {len(vals)}, small: each seed)",
             )
+    # What the faint lines are: one legend entry, in grey, for every online variant.
+    ax.plot([], [], color="grey", alpha=0.3, linewidth=1, label="thin faint line: one seed")
     return rows, per_seed_mean
 
 
