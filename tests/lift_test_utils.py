@@ -122,3 +122,49 @@ def untrained_stage_one(out: Path, dataset_root: Path, **overrides):
     for obj in (policy, pre, post):
         obj.save_pretrained(out)
     return out
+
+
+class _StillPolicy:
+    def reset(self) -> None:
+        pass
+
+
+class StillBundle:
+    """Stands in for a PolicyBundle: a policy that holds still (the corrector acts anyway)."""
+
+    step = 0
+    policy = _StillPolicy()
+
+    def act(self, obs, text):
+        from lerobot_lift.sim.layout import ACTION_DIM
+
+        return np.zeros(ACTION_DIM, np.float32)
+
+
+class AlwaysCorrects:
+    """A corrector that takes over at every step with a still action."""
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, env, observation, policy_action, info):
+        from lerobot_lift.online.corrector import Decision
+        from lerobot_lift.sim.layout import ACTION_DIM
+
+        return Decision(True, np.zeros(ACTION_DIM, np.float32), "test")
+
+
+def run_stand_in_actor(cfg):
+    """The real sim actor of ``cfg`` (rollout loop, D_f recorder, log, summary) with :class:`StillBundle`
+    and :class:`AlwaysCorrects`: no model, no learner. Returns the actor, after its summary is written."""
+    from lerobot_lift.online.actor import build_actor, write_summary
+
+    actor = build_actor(cfg)
+    actor.corrector, actor.bundle = AlwaysCorrects(), StillBundle()
+    try:
+        actor.run()
+    finally:
+        actor.recorder.finalize()
+        actor.env.close()
+        write_summary(actor)
+    return actor

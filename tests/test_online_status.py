@@ -10,14 +10,12 @@ from __future__ import annotations
 import json
 import re
 
-import numpy as np
 import pytest
+from lift_test_utils import run_stand_in_actor
 
 from lerobot_lift.online.config import DAggerConfig
-from lerobot_lift.online.corrector import Decision
 from lerobot_lift.online.rollout_log import BUDGET_REASON, read_jsonl
 from lerobot_lift.online.status import RunStatus, run_status, summary_lines
-from lerobot_lift.sim.layout import ACTION_DIM
 
 STEPS = 10  # per rollout
 
@@ -36,42 +34,6 @@ def _cfg(workdir, **actor) -> DAggerConfig:
     )
 
 
-class _Policy:
-    def reset(self) -> None:
-        pass
-
-
-class _Bundle:
-    """A policy that holds still; the corrector acts anyway."""
-
-    step = 0
-    policy = _Policy()
-
-    def act(self, obs, text):
-        return np.zeros(ACTION_DIM, np.float32)
-
-
-class _AlwaysCorrects:
-    def reset(self) -> None:
-        pass
-
-    def step(self, env, observation, policy_action, info) -> Decision:
-        return Decision(True, np.zeros(ACTION_DIM, np.float32), "test")
-
-
-def _actor_run(cfg: DAggerConfig) -> None:
-    from lerobot_lift.online.actor import build_actor, write_summary
-
-    actor = build_actor(cfg)
-    actor.corrector, actor.bundle = _AlwaysCorrects(), _Bundle()
-    try:
-        actor.run()
-    finally:
-        actor.recorder.finalize()
-        actor.env.close()
-        write_summary(actor)
-
-
 @pytest.fixture(scope="module")
 def resumed(tmp_path_factory):
     """Two rollouts (20 samples), then a resumed actor with a budget of 35: one more whole rollout, one
@@ -81,9 +43,9 @@ def resumed(tmp_path_factory):
     workdir = tmp_path_factory.mktemp("resumed") / "run"
     first = _cfg(workdir, max_rollouts=2, max_online_samples=None)
     ensure_online_dataset(first)
-    _actor_run(first)
+    run_stand_in_actor(first)
     second = _cfg(workdir, max_online_samples=35)
-    _actor_run(second)
+    run_stand_in_actor(second)
     return second
 
 

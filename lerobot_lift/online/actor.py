@@ -34,6 +34,7 @@ from lerobot_lift.online.bundle import PolicyBundle
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.corrector import Corrector, ScriptedCorrector
+from lerobot_lift.online.progress import ActorTracker, RolloutFilm
 from lerobot_lift.online.rollout_log import BUDGET_REASON, RolloutLog, mean_rollout_s
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.experts import make_expert
@@ -89,6 +90,9 @@ class ActorSettings:
     round_timeout_s: float = 600.0
     device: str = "cpu"
     policy_overrides: dict = field(default_factory=dict)  # config overrides when loading checkpoints
+    film_every: int | None = (
+        None  # every K-th rollout as a PNG strip in <workdir>/films (env renders "front")
+    )
 
 
 class Actor:
@@ -216,9 +220,13 @@ class Actor:
         interventions = steps = 0
         reason = "max_steps"
         limit = self.settings.max_steps
+        every = self.settings.film_every
+        film = RolloutFilm() if every and index % every == 0 else None
         while limit is None or steps < limit:
             policy_action = bundle.act(obs, self.task)
             decision = self.corrector.step(self.env, obs, policy_action, info)
+            if film is not None:
+                film.add(self.env, obs, decision.take_over)
             if decision.take_over:
                 if decision.trigger:
                     triggers.append(decision.trigger)
@@ -258,6 +266,9 @@ class Actor:
             "duration_s": time.perf_counter() - start,
             "time": time.time(),
         }
+        if film is not None:
+            title = f"rollout {index}, checkpoint step {bundle.step}: {reason}, score {record['score']:.2f}"
+            film.save(self.workdir / "films" / f"rollout_{index:05d}.png", title)
         self.log.append(record)
         self.time_spent.rolling_s += record["duration_s"]
         self.next_rollout = index + 1
@@ -285,6 +296,8 @@ def build_actor(cfg: DAggerConfig) -> Actor:
     env_kwargs = dict(cfg.env)
     if cfg.actor.max_steps is not None:
         env_kwargs["max_episode_steps"] = cfg.actor.max_steps
+    if cfg.actor.film_every:
+        env_kwargs["render_mode"] = "rgb_array"  # the front view, rendered only for filmed rollouts
     env = make_env(cfg.task, **env_kwargs)
     corrector = ScriptedCorrector(
         make_expert(env), cfg.actor.corrector, safety_threshold=env.unwrapped.safety_wrench_threshold
@@ -297,6 +310,7 @@ def build_actor(cfg: DAggerConfig) -> Actor:
         samples_per_checkpoint=cfg.actor.samples_per_checkpoint,
         device=cfg.device,
         policy_overrides=dict(cfg.policy_overrides),
+        film_every=cfg.actor.film_every,
     )
     recorder = ForceEpisodeRecorder.open(cfg.online_root)
     return Actor(
@@ -307,6 +321,7 @@ def build_actor(cfg: DAggerConfig) -> Actor:
         cfg.actor_dir,
         cfg.initial_policy,
         settings,
+        on_rollout=ActorTracker(cfg) if cfg.actor.trackio else None,
     )
 
 
@@ -324,6 +339,8 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         actor.recorder.finalize()
         write_summary(actor)
+        if isinstance(actor.on_rollout, ActorTracker):
+            actor.on_rollout.finish()
 
 
 def write_summary(actor: Actor) -> None:

@@ -88,14 +88,40 @@ class ActorConfig:
     # DAgger rounds: after this many samples with one checkpoint, wait for the next push. None: free-running.
     samples_per_checkpoint: int | None = None
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
+    # Every K-th rollout saved as a PNG strip (front view over the wrench) in <workdir>/actor/films. None: off.
+    film_every: int | None = None
+    # Each rollout's record to trackio, LeRobot's tracker (the learner's own: learner.trackio).
+    trackio: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("max_rollouts", "max_online_samples", "max_steps", "samples_per_checkpoint"):
+        for name in (
+            "max_rollouts",
+            "max_online_samples",
+            "max_steps",
+            "samples_per_checkpoint",
+            "film_every",
+        ):
             _positive("actor", name, getattr(self, name), optional=True)
         if not self.first_checkpoint_timeout_s >= 0:
             raise DAggerConfigError(
                 f"actor.first_checkpoint_timeout_s must be >= 0, got {self.first_checkpoint_timeout_s!r}"
             )
+
+
+@dataclass
+class EvaluationConfig:
+    """``lift-dagger``'s periodic evaluation (:mod:`lerobot_lift.online.progress`): the initial policy,
+    then the newest checkpoint every ``every`` learner steps, ``rollouts`` rollouts each, no corrector."""
+
+    every: int = 0  # learner steps between scored checkpoints; 0: off
+    rollouts: int = 5
+    max_steps: int | None = None  # per rollout; None: actor.max_steps
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every, bool) or not (isinstance(self.every, int) and self.every >= 0):
+            raise DAggerConfigError(f"evaluation.every must be an int >= 0 (0: off), got {self.every!r}")
+        _positive("evaluation", "rollouts", self.rollouts)
+        _positive("evaluation", "max_steps", self.max_steps, optional=True)
 
 
 @dataclass
@@ -117,6 +143,7 @@ class DAggerConfig:
     policy_overrides: dict[str, Any] = field(default_factory=dict)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     device: str = "cpu"
     # Torch CPU threads per process. Actor and learner share the machine: oversubscribed OpenMP threads
     # slow small matmuls by an order of magnitude, so each gets half the cores by default.

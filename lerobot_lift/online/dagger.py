@@ -22,6 +22,7 @@ from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.learner import resume_config
+from lerobot_lift.online.progress import PeriodicEvaluator
 from lerobot_lift.online.status import run_status, summary_lines
 from lerobot_lift.online.workdir_lock import WorkdirLock, WorkdirLockedError, workdir_locks
 from lerobot_lift.sim import make_env
@@ -104,6 +105,10 @@ def plan(cfg: DAggerConfig, config_path: Path) -> str:
         f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler.kind} sampler"
         f" (online ratio {lc.sampler.online_ratio}), policy overrides {lc.policy_overrides or '-'},"
         f" {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
+        f"  evaluation         every {cfg.evaluation.every} learner steps, {cfg.evaluation.rollouts} rollouts"
+        f" without corrector -> {cfg.root / 'evaluation.png'}"
+        if cfg.evaluation.every and cfg.mode == "online"
+        else "  evaluation         off (evaluation.every=N scores the newest checkpoint every N learner steps)",
         "  processes:",
     ]
     for name, cmd in commands(cfg, config_path).items():
@@ -151,10 +156,18 @@ def _run_locked(
             )
     tty = sys.stdout.isatty()
     code = 0
+    evaluator = PeriodicEvaluator(cfg) if cfg.mode == "online" and cfg.evaluation.every else None
     try:
         while True:
             line = run_status(cfg).line()
             print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+            scored = evaluator.maybe_run() if evaluator is not None else None
+            if scored is not None:
+                print(
+                    f"\nevaluation: step {scored['step']} ({scored['online_samples']} samples): score "
+                    f"{scored['mean_score']:.2f}, success {scored['success_rate']:.0%} -> {evaluator.plot}",
+                    flush=True,
+                )
             finished = {name: p.poll() for name, p in procs.items() if p.poll() is not None}
             failed = {name: rc for name, rc in finished.items() if rc != 0}
             if failed:
@@ -176,6 +189,8 @@ def _run_locked(
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+    if evaluator is not None and code == 0:
+        evaluator.maybe_run()  # the last checkpoint, if it is due
     print("\n" + run_status(cfg).line())
     for line in summary_lines(cfg):
         print(line)
