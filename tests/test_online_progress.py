@@ -113,3 +113,19 @@ def test_periodic_evaluation_is_off_by_default_and_refuses_a_negative_period(tmp
     path.write_text(json.dumps(_cfg(tmp_path / "run").to_dict()))
     with pytest.raises(DAggerConfigError, match=r"evaluation\.every must be an int >= 0 \(0: off\), got -1"):
         DAggerConfig.load(path, ["evaluation.every=-1"])  # as lift-dagger --set reads it
+
+
+def test_a_checkpoint_that_cannot_be_scored_is_logged_and_skipped_not_retried(tmp_path, monkeypatch):
+    cfg = _cfg(tmp_path / "run", evaluation={"every": 10})
+    cfg.root.mkdir(parents=True)
+    calls = []
+
+    def failing(path, *args, **kwargs):
+        calls.append(path)
+        raise FileNotFoundError(f"no policy at {path}")
+
+    monkeypatch.setattr("lerobot_lift.online.evaluate.evaluate_checkpoint", failing)
+    ev = PeriodicEvaluator(cfg)
+    assert ev.maybe_run() is None and ev.maybe_run() is None
+    assert len(calls) == 1  # not retried at every progress line
+    assert ev.results() == [{"step": 0, "error": f"no policy at {cfg.initial_policy}"}]

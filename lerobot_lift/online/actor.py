@@ -90,9 +90,8 @@ class ActorSettings:
     round_timeout_s: float = 600.0
     device: str = "cpu"
     policy_overrides: dict = field(default_factory=dict)  # config overrides when loading checkpoints
-    film_every: int | None = (
-        None  # every K-th rollout as a PNG strip in <workdir>/films (env renders "front")
-    )
+    # Every K-th rollout as a PNG strip in <workdir>/films; the env must render (render_mode="rgb_array").
+    film_every: int | None = None
 
 
 class Actor:

@@ -169,15 +169,20 @@ class PeriodicEvaluator:
 
         step, path = due
         ev = self.cfg.evaluation
-        res = evaluate_checkpoint(
-            path,
-            self.cfg.task,
-            dict(self.cfg.env),
-            n_rollouts=ev.rollouts,
-            overrides=dict(self.cfg.policy_overrides),
-            device=self.cfg.device,
-            max_steps=ev.max_steps if ev.max_steps is not None else self.cfg.actor.max_steps,
-        )
+        try:
+            res = evaluate_checkpoint(
+                path,
+                self.cfg.task,
+                dict(self.cfg.env),
+                n_rollouts=ev.rollouts,
+                overrides=dict(self.cfg.policy_overrides),
+                device=self.cfg.device,
+                max_steps=ev.max_steps if ev.max_steps is not None else self.cfg.actor.max_steps,
+            )
+        except Exception as e:  # a checkpoint that cannot be scored must not stop the run
+            logger.warning("evaluation: step %d could not be scored (%s); skipped", step, e)
+            self._append({"step": step, "error": str(e)})  # logged as done: not retried at every line
+            return None
         record = {
             "step": step,
             "online_samples": trained_samples(self.cfg, step),
@@ -186,8 +191,7 @@ class PeriodicEvaluator:
             "rollouts": ev.rollouts,
             "seconds": res.seconds,
         }
-        with open(self.log, "a") as f:
-            f.write(json.dumps(record) + "\n")
+        self._append(record)
         save_score_curve(
             self.results(), self.plot, f"{self.cfg.name} on {self.cfg.task}: newest checkpoint, no corrector"
         )
@@ -196,12 +200,16 @@ class PeriodicEvaluator:
         )
         return record
 
+    def _append(self, record: dict[str, Any]) -> None:
+        with open(self.log, "a") as f:
+            f.write(json.dumps(record) + "\n")
+
 
 def save_score_curve(results: list[dict[str, Any]], path: Path, title: str) -> Path:
     """Score (and success rate) against online samples, a dot per evaluated checkpoint."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.8))
-    pts = sorted(results, key=lambda r: (r["online_samples"], r["step"]))
+    pts = sorted((r for r in results if "mean_score" in r), key=lambda r: (r["online_samples"], r["step"]))
     xs = [r["online_samples"] for r in pts]
     n = pts[-1]["rollouts"] if pts else 0
     ax.plot(
