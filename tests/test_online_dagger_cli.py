@@ -96,6 +96,32 @@ def test_missing_d_v_or_stage_one_policy_is_refused_naming_the_path_and_the_comm
     assert not workdir.exists()  # refused before any process is started or anything written
 
 
+@pytest.mark.parametrize(("preset", "embodiment"), [("lift_offline", "robot"), ("pi05_offline", "handheld")])
+def test_offline_preset_without_its_force_data_is_refused_naming_it_and_its_embodiment(
+    tmp_path, capsys, preset, embodiment
+):
+    config = REPO_ROOT / "configs" / "dagger" / f"{preset}.json"
+    force = tmp_path / "force"
+    argv = [
+        "--config",
+        str(config),
+        "--dry-run",
+        "--set",
+        f"workdir={tmp_path / 'run'}",
+        *stand_in_inputs(tmp_path),
+    ]
+    argv += ["--set", f'offline_force_data={{"repo_id": "local/x", "root": "{force}"}}']
+    with pytest.raises(SystemExit) as exit_info:
+        lift_dagger.main(argv)
+    assert exit_info.value.code == 2
+    (line, hint) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"lift-dagger: offline_force_data.root {force} holds no dataset")
+    assert (
+        f"lift-collect --task=book_insertion --embodiment={embodiment} --num_episodes=40 --seed=1000" in line
+    )
+    assert hint.endswith("--tiny")
+
+
 def test_dry_run_of_a_tiny_run_plans_inputs_under_the_workdir_and_the_smoke_budget(tmp_path, capsys):
     lift_dagger.main(["--config", str(PRESET), "--dry-run", "--tiny", "--set", f"workdir={tmp_path / 'run'}"])
     out = capsys.readouterr().out

@@ -221,10 +221,12 @@ class DAggerConfig:
         for field_name, ref in (("offline", self.offline), ("offline_force_data", self.offline_force_data)):
             if ref is None or ref.root is None or (Path(ref.root) / "meta" / "info.json").is_file():
                 continue
-            embodiment = "handheld" if field_name == "offline" else "robot"
+            extra = field_name == "offline_force_data"
+            embodiment = force_data_embodiment(self) if extra else "handheld"
+            seed = " --seed=1000" if extra else ""  # other episodes than D_v's (seeds 0..)
             lines.append(
                 f"{field_name}.root {ref.root} holds no dataset (no meta/info.json); make it with: "
-                f"lift-collect --task={self.task} --embodiment={embodiment} --num_episodes=40 "
+                f"lift-collect --task={self.task} --embodiment={embodiment} --num_episodes=40{seed} "
                 f"--image_size={size} --use_videos=false --root={ref.root} --repo_id={ref.repo_id}"
             )
         if not resumes and not _is_hub_id(self.initial_policy):
@@ -239,6 +241,12 @@ class DAggerConfig:
                     f"--dataset.root={self.offline.root} --output_dir={out}"
                 )
         return lines
+
+
+def force_data_embodiment(cfg: DAggerConfig) -> str:
+    """The sim embodiment of an offline run's extra data, as the presets pair them: robot demonstrations
+    (with force) for a force-reading LIFT, more handheld data for a force-blind one (pi0.5's baseline)."""
+    return "handheld" if cfg.policy_overrides.get("force_mode") == "none" else "robot"
 
 
 def _is_hub_id(name: str) -> bool:

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 from lerobot_lift.compat.video import quiet_video_backend
-from lerobot_lift.online.config import DAggerConfig, DAggerConfigError
+from lerobot_lift.online.config import DAggerConfig, DAggerConfigError, force_data_embodiment
 from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLockedError, plan, run
 from lerobot_lift.online.learner import resume_config
 
@@ -45,8 +45,9 @@ def tiny_inputs(cfg: DAggerConfig) -> list[str]:
     base = cfg.root / "tiny"
     dv = {"repo_id": f"local/{cfg.task}_tiny_dv", "root": str(base / "dv")}
     sets = [f"offline={json.dumps(dv)}", f"initial_policy={base / 'stage1'}"]
-    if cfg.offline_force_data is not None:
-        force = {"repo_id": f"local/{cfg.task}_tiny_force", "root": str(base / "force")}
+    if cfg.offline_force_data is not None:  # named as the preset's, so that its embodiment is kept
+        name = Path(cfg.offline_force_data.root or cfg.offline_force_data.repo_id).name
+        force = {"repo_id": f"local/{cfg.task}_tiny_{name}", "root": str(base / name)}
         sets.append(f"offline_force_data={json.dumps(force)}")
     return sets
 
@@ -83,7 +84,7 @@ def build_tiny_inputs(cfg: DAggerConfig) -> None:
     _collect_tiny(cfg, Path(cfg.offline.root), cfg.offline.repo_id, "handheld", seed=0)
     if cfg.offline_force_data is not None:
         ref = cfg.offline_force_data
-        _collect_tiny(cfg, Path(ref.root), ref.repo_id, "robot", seed=100)
+        _collect_tiny(cfg, Path(ref.root), ref.repo_id, force_data_embodiment(cfg), seed=100)
     out = Path(cfg.initial_policy)
     if not (out / "config.json").is_file():
         print(f"lift-dagger --tiny: an untrained tiny LIFT policy into {out}", flush=True)
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:
             for line in missing:
                 print(f"lift-dagger: {line}", file=sys.stderr)
             print(
-                "lift-dagger: examples/reproduce_sim.py makes both at the presets' paths; or run from zero "
+                "lift-dagger: examples/reproduce_sim.py makes these at the presets' paths; or run from zero "
                 f"at the tiny size: lift-dagger --config {args.config} --tiny",
                 file=sys.stderr,
             )
