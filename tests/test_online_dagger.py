@@ -102,9 +102,10 @@ def test_short_online_run_records_only_interventions_and_swaps_to_newer_checkpoi
     out = proc.stdout
     assert "online samples" in out and "w_on" in out  # the live progress line
     assert "online samples per minute" in out and "of a mean rollout" in out
+    assert "150 online samples: the budget of 150 reached" in out
 
     ds, intervention, has_force = _online_frames(workdir)
-    assert ds.num_frames >= 150
+    assert ds.num_frames == 150  # stopped at the budget, not past it
     assert (intervention == 1).all() and (has_force == 1).all()
 
     pushes = sorted(p.name for p in (workdir / "checkpoints").glob("step_*"))
