@@ -128,6 +128,7 @@ def test_dry_run_of_a_tiny_run_plans_inputs_under_the_workdir_and_the_smoke_budg
     assert f"stage-one policy   {tmp_path / 'run' / 'tiny' / 'stage1'}" in out
     assert f"at {tmp_path / 'run' / 'tiny' / 'dv'}" in out
     assert "online samples 60" in out and "20 steps, batch 4" in out
+    assert "--tiny: D_v (2 scripted episodes) and an untrained tiny LIFT are made" in out
     assert not (tmp_path / "run").exists()
 
 

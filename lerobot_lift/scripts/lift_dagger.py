@@ -164,6 +164,11 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(2)
     if args.dry_run:
         print(plan(cfg, config_path))
+        if args.tiny:
+            print(
+                f"  --tiny: D_v ({TINY_EPISODES} scripted episodes) and an untrained tiny LIFT are made at the "
+                "paths above where missing"
+            )
         return
     quiet_video_backend()  # detected once here; the learner and the actor inherit the answer
     if args.tiny:
