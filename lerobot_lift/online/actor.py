@@ -34,7 +34,8 @@ from lerobot_lift.online.bundle import PolicyBundle
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.corrector import Corrector, ScriptedCorrector
-from lerobot_lift.online.rollout_log import RolloutLog
+from lerobot_lift.online.progress import ActorTracker, RolloutFilm
+from lerobot_lift.online.rollout_log import BUDGET_REASON, RolloutLog, mean_rollout_s
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.experts import make_expert
 
@@ -89,6 +90,8 @@ class ActorSettings:
     round_timeout_s: float = 600.0
     device: str = "cpu"
     policy_overrides: dict = field(default_factory=dict)  # config overrides when loading checkpoints
+    # Every K-th rollout as a PNG strip in <workdir>/films; the env must render (render_mode="rgb_array").
+    film_every: int | None = None
 
 
 class Actor:
@@ -216,9 +219,13 @@ class Actor:
         interventions = steps = 0
         reason = "max_steps"
         limit = self.settings.max_steps
+        every = self.settings.film_every
+        film = RolloutFilm() if every and index % every == 0 else None
         while limit is None or steps < limit:
             policy_action = bundle.act(obs, self.task)
             decision = self.corrector.step(self.env, obs, policy_action, info)
+            if film is not None:
+                film.add(self.env, obs, decision.take_over)
             if decision.take_over:
                 if decision.trigger:
                     triggers.append(decision.trigger)
@@ -228,6 +235,9 @@ class Actor:
                 in_segment = True
                 interventions += 1
                 action = decision.action
+                if self._budget_spent():  # stop at the budget, not past it by the rest of a correction
+                    reason = BUDGET_REASON
+                    break
             else:
                 if in_segment:  # handed back: the segment is complete, and the policy starts a new chunk
                     segments.append(self._save_segment(index, len(segments), reason="handback"))
@@ -255,6 +265,9 @@ class Actor:
             "duration_s": time.perf_counter() - start,
             "time": time.time(),
         }
+        if film is not None:
+            title = f"rollout {index}, checkpoint step {bundle.step}: {reason}, score {record['score']:.2f}"
+            film.save(self.workdir / "films" / f"rollout_{index:05d}.png", title)
         self.log.append(record)
         self.time_spent.rolling_s += record["duration_s"]
         self.next_rollout = index + 1
@@ -262,14 +275,19 @@ class Actor:
             self.on_rollout(record)
         return record
 
+    def _budget_spent(self) -> bool:
+        budget = self.settings.max_online_samples
+        return budget is not None and self.online_samples() + self.recorder.pending_frames >= budget
+
     def _save_segment(self, rollout: int, segment: int, reason: str) -> int:
         return self.recorder.save_episode({"rollout": rollout, "segment": segment, "reason": reason})
 
     def timing(self) -> dict[str, float]:
-        """Where the actor's time went (:meth:`ActorTiming.summary`)."""
-        return self.time_spent.summary(
-            len(self.log.records()), self.online_samples() - self._samples_at_start
-        )
+        """Where the actor's time went (:meth:`ActorTiming.summary`); the mean rollout over every logged
+        rollout, this run's and a killed run's, as the run's summary computes it."""
+        records = self.log.records()
+        timing = self.time_spent.summary(len(records), self.online_samples() - self._samples_at_start)
+        return {**timing, "mean_rollout_s": mean_rollout_s(records)}
 
 
 def build_actor(cfg: DAggerConfig) -> Actor:
@@ -277,6 +295,8 @@ def build_actor(cfg: DAggerConfig) -> Actor:
     env_kwargs = dict(cfg.env)
     if cfg.actor.max_steps is not None:
         env_kwargs["max_episode_steps"] = cfg.actor.max_steps
+    if cfg.actor.film_every:
+        env_kwargs["render_mode"] = "rgb_array"  # the front view, rendered only for filmed rollouts
     env = make_env(cfg.task, **env_kwargs)
     corrector = ScriptedCorrector(
         make_expert(env), cfg.actor.corrector, safety_threshold=env.unwrapped.safety_wrench_threshold
@@ -289,6 +309,7 @@ def build_actor(cfg: DAggerConfig) -> Actor:
         samples_per_checkpoint=cfg.actor.samples_per_checkpoint,
         device=cfg.device,
         policy_overrides=dict(cfg.policy_overrides),
+        film_every=cfg.actor.film_every,
     )
     recorder = ForceEpisodeRecorder.open(cfg.online_root)
     return Actor(
@@ -299,6 +320,7 @@ def build_actor(cfg: DAggerConfig) -> Actor:
         cfg.actor_dir,
         cfg.initial_policy,
         settings,
+        on_rollout=ActorTracker(cfg) if cfg.actor.trackio else None,
     )
 
 
@@ -315,12 +337,15 @@ def main(argv: list[str] | None = None) -> None:
         actor.run()
     finally:
         actor.recorder.finalize()
-        summary = {
-            "next_rollout": actor.next_rollout,
-            "online_samples": actor.online_samples(),
-            **actor.timing(),
-        }
-        (actor.workdir / "actor_summary.json").write_text(json.dumps(summary, indent=1))
+        write_summary(actor)
+        if isinstance(actor.on_rollout, ActorTracker):
+            actor.on_rollout.finish()
+
+
+def write_summary(actor: Actor) -> None:
+    """``actor_summary.json``: this run's timing (what no log holds) for ``lift-dagger``'s summary."""
+    summary = {"next_rollout": actor.next_rollout, "online_samples": actor.online_samples(), **actor.timing()}
+    (actor.workdir / "actor_summary.json").write_text(json.dumps(summary, indent=1))
 
 
 if __name__ == "__main__":

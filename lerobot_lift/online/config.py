@@ -88,14 +88,40 @@ class ActorConfig:
     # DAgger rounds: after this many samples with one checkpoint, wait for the next push. None: free-running.
     samples_per_checkpoint: int | None = None
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
+    # Every K-th rollout saved as a PNG strip (front view over the wrench) in <workdir>/actor/films. None: off.
+    film_every: int | None = None
+    # Each rollout's record to trackio, LeRobot's tracker (the learner's own: learner.trackio).
+    trackio: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("max_rollouts", "max_online_samples", "max_steps", "samples_per_checkpoint"):
+        for name in (
+            "max_rollouts",
+            "max_online_samples",
+            "max_steps",
+            "samples_per_checkpoint",
+            "film_every",
+        ):
             _positive("actor", name, getattr(self, name), optional=True)
         if not self.first_checkpoint_timeout_s >= 0:
             raise DAggerConfigError(
                 f"actor.first_checkpoint_timeout_s must be >= 0, got {self.first_checkpoint_timeout_s!r}"
             )
+
+
+@dataclass
+class EvaluationConfig:
+    """``lift-dagger``'s periodic evaluation (:mod:`lerobot_lift.online.progress`): the initial policy,
+    then the newest checkpoint every ``every`` learner steps, ``rollouts`` rollouts each, no corrector."""
+
+    every: int = 0  # learner steps between scored checkpoints; 0: off
+    rollouts: int = 5
+    max_steps: int | None = None  # per rollout; None: actor.max_steps
+
+    def __post_init__(self) -> None:
+        if isinstance(self.every, bool) or not (isinstance(self.every, int) and self.every >= 0):
+            raise DAggerConfigError(f"evaluation.every must be an int >= 0 (0: off), got {self.every!r}")
+        _positive("evaluation", "rollouts", self.rollouts)
+        _positive("evaluation", "max_steps", self.max_steps, optional=True)
 
 
 @dataclass
@@ -117,6 +143,7 @@ class DAggerConfig:
     policy_overrides: dict[str, Any] = field(default_factory=dict)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     actor: ActorConfig = field(default_factory=ActorConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     device: str = "cpu"
     # Torch CPU threads per process. Actor and learner share the machine: oversubscribed OpenMP threads
     # slow small matmuls by an order of magnitude, so each gets half the cores by default.
@@ -183,3 +210,45 @@ class DAggerConfig:
 
     def save(self, path: str | Path) -> None:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2))
+
+    # ----- inputs -------------------------------------------------------------------------------------
+    def missing_inputs(self, resumes: bool = False) -> list[str]:
+        """One line per input the run needs and does not find: D_v, the offline force data, the stage-one
+        policy (not needed when the learner ``resumes`` its own checkpoint). Each line names the path and
+        the command that makes it. Hub ids (``org/name``, no local root) are left to the processes."""
+        size = int(self.env.get("image_size", 64))
+        lines = []
+        for field_name, ref in (("offline", self.offline), ("offline_force_data", self.offline_force_data)):
+            if ref is None or ref.root is None or (Path(ref.root) / "meta" / "info.json").is_file():
+                continue
+            extra = field_name == "offline_force_data"
+            embodiment = force_data_embodiment(self) if extra else "handheld"
+            seed = " --seed=1000" if extra else ""  # other episodes than D_v's (seeds 0..)
+            lines.append(
+                f"{field_name}.root {ref.root} holds no dataset (no meta/info.json); make it with: "
+                f"lift-collect --task={self.task} --embodiment={embodiment} --num_episodes=40{seed} "
+                f"--image_size={size} --use_videos=false --root={ref.root} --repo_id={ref.repo_id}"
+            )
+        if not resumes and not _is_hub_id(self.initial_policy):
+            policy = Path(self.initial_policy)
+            if not (policy / "config.json").is_file():
+                # LeRobot writes <output_dir>/checkpoints/last/pretrained_model.
+                out = policy.parents[2] if policy.parts[-3:-1] == ("checkpoints", "last") else "<dir>"
+                lines.append(
+                    f"initial_policy {policy} holds no policy (no config.json); make it with: lift-train "
+                    "--policy.type=lift --config_path=configs/policy/lift_tiny.json "
+                    f"--policy.image_resolution=[{size},{size}] --dataset.repo_id={self.offline.repo_id} "
+                    f"--dataset.root={self.offline.root} --output_dir={out}"
+                )
+        return lines
+
+
+def force_data_embodiment(cfg: DAggerConfig) -> str:
+    """The sim embodiment of an offline run's extra data, as the presets pair them: robot demonstrations
+    (with force) for a force-reading LIFT, more handheld data for a force-blind one (pi0.5's baseline)."""
+    return "handheld" if cfg.policy_overrides.get("force_mode") == "none" else "robot"
+
+
+def _is_hub_id(name: str) -> bool:
+    """``org/name`` that is not a local path: LeRobot resolves it on the hub."""
+    return name.count("/") == 1 and not name.startswith((".", "/", "~")) and not Path(name).exists()

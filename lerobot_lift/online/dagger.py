@@ -10,7 +10,6 @@ spent its budget; the learner is then stopped, its last checkpoint kept. The com
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -23,7 +22,8 @@ from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.learner import resume_config
-from lerobot_lift.online.status import run_status
+from lerobot_lift.online.progress import PeriodicEvaluator
+from lerobot_lift.online.status import run_status, summary_lines
 from lerobot_lift.online.workdir_lock import WorkdirLock, WorkdirLockedError, workdir_locks
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
@@ -105,6 +105,10 @@ def plan(cfg: DAggerConfig, config_path: Path) -> str:
         f"  learner            {lc.steps} steps, batch {lc.batch_size}, {lc.sampler.kind} sampler"
         f" (online ratio {lc.sampler.online_ratio}), policy overrides {lc.policy_overrides or '-'},"
         f" {'resumes ' + str(resume_config(cfg)) if resume_config(cfg) else 'fresh'}",
+        f"  evaluation         every {cfg.evaluation.every} learner steps, {cfg.evaluation.rollouts} rollouts"
+        f" without corrector -> {cfg.root / 'evaluation.png'}"
+        if cfg.evaluation.every and cfg.mode == "online"
+        else "  evaluation         off (evaluation.every=N scores the newest checkpoint every N learner steps)",
         "  processes:",
     ]
     for name, cmd in commands(cfg, config_path).items():
@@ -152,10 +156,18 @@ def _run_locked(
             )
     tty = sys.stdout.isatty()
     code = 0
+    evaluator = PeriodicEvaluator(cfg) if cfg.mode == "online" and cfg.evaluation.every else None
     try:
         while True:
             line = run_status(cfg).line()
             print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
+            scored = evaluator.maybe_run() if evaluator is not None else None
+            if scored is not None:
+                print(
+                    f"\nevaluation: step {scored['step']} ({scored['online_samples']} samples): score "
+                    f"{scored['mean_score']:.2f}, success {scored['success_rate']:.0%} -> {evaluator.plot}",
+                    flush=True,
+                )
             finished = {name: p.poll() for name, p in procs.items() if p.poll() is not None}
             failed = {name: rc for name, rc in finished.items() if rc != 0}
             if failed:
@@ -177,18 +189,9 @@ def _run_locked(
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+    if evaluator is not None and code == 0:
+        evaluator.maybe_run()  # the last checkpoint, if it is due
     print("\n" + run_status(cfg).line())
-    summary = cfg.actor_dir / "actor_summary.json"
-    if summary.exists():
-        s = json.loads(summary.read_text())
-        print(
-            f"actor: {s['online_samples']} online samples; time blocked on checkpoints "
-            f"{s['waiting_fraction']:.1%} (loading {s['loading_s']:.1f} s, first push {s['waiting_s']:.1f} s, "
-            f"rolling out {s['rolling_s']:.1f} s, mean rollout {s['mean_rollout_s']:.2f} s); "
-            f"end-of-round waits for a newer policy {s['round_wait_s']:.1f} s"
-        )
-        print(
-            f"throughput: {s['online_samples_per_minute']:.0f} online samples per minute; a checkpoint swap takes "
-            f"{s['mean_load_s']:.2f} s = {s['mean_load_s'] / max(1e-9, s['mean_rollout_s']):.1%} of a mean rollout"
-        )
+    for line in summary_lines(cfg):
+        print(line)
     return code
