@@ -9,6 +9,8 @@ one of them fails here, not somewhere at run time.
 import dataclasses
 import inspect
 import os
+import subprocess
+import sys
 
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets import factory as dataset_factory
@@ -266,3 +268,38 @@ def test_video_backend_fallback_warning_is_said_once_in_one_line(monkeypatch, ca
     finally:
         logger.removeFilter(video._FILTER)
         video.quiet_video_backend.cache_clear()
+
+
+_ENCODE_224PX = """
+import sys
+from pathlib import Path
+import numpy as np
+from PIL import Image
+from lerobot.datasets.video_utils import encode_video_frames
+if sys.argv[1] == "quiet":
+    from lerobot_lift.compat.video import quiet_video_backend
+    quiet_video_backend()
+frames = Path(sys.argv[2])
+frames.mkdir()
+for i in range(3):
+    Image.fromarray(np.full((224, 224, 3), 40 * i, np.uint8)).save(frames / f"frame-{i:06d}.png")
+encode_video_frames(frames, frames.parent / "out.mp4", fps=10)
+"""
+
+
+def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path):
+    """LeRobot's default encoder (libsvtav1) prints its banner per video unless SVT_LOG lowers its level."""
+    env = {k: v for k, v in os.environ.items() if k != "SVT_LOG"}
+    runs = {}
+    for mode in ("plain", "quiet"):
+        proc = subprocess.run(
+            [sys.executable, "-c", _ENCODE_224PX, mode, str(tmp_path / mode)],
+            capture_output=True,
+            text=True,
+            env=env,
+            check=True,
+            timeout=300,
+        )
+        runs[mode] = proc.stdout + proc.stderr
+    assert "Svt[info]" in runs["plain"]  # the banner the commands silence is really there
+    assert "Svt" not in runs["quiet"]

@@ -5,6 +5,10 @@ it is called (each dataset, each ``DatasetConfig``), with torchcodec's load erro
 torchcodec releases a hundred lines per process. :func:`quiet_video_backend` (called by the project's
 commands, not by ``import lerobot_lift``) detects it once, says so in one line, drops LeRobot's repeats of
 that warning, and passes the answer on to the processes the command starts (``LIFT_VIDEO_BACKEND``).
+
+The encoder is quieted there too: SVT-AV1 (LeRobot's default codec) prints a 20-line banner per encoder, that
+is per episode and camera, unless ``SVT_LOG`` asks for less; the commands keep its errors only, unless the
+user set ``SVT_LOG``.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ LEROBOT_BACKEND_LOGGER = "lerobot.utils.import_utils"
 LEROBOT_FALLBACK_TEXT = "falling back to 'pyav'"  # matched case-insensitively: LeRobot words it two ways
 ENV_VAR = "LIFT_VIDEO_BACKEND"  # set by the first process that detects; its children read it
 BACKENDS = ("torchcodec", "pyav")
+SVT_LOG_VAR, SVT_LOG_ERRORS = "SVT_LOG", "1"  # SVT-AV1's log level: 0 fatal, 1 error, 2 warn, 3 info
 INSTALL_HINT = (
     "torchcodec cannot load FFmpeg, so videos are decoded with pyav (slower seeks); for torchcodec install "
     "FFmpeg 4 to 9 (`apt install ffmpeg`, or `conda install -c conda-forge ffmpeg`)"
@@ -49,6 +54,7 @@ _FILTER = _DropFallbackWarning()
 @functools.cache
 def quiet_video_backend() -> str:
     """``"torchcodec"`` or ``"pyav"``, detected once (per process tree); a pyav fallback is said in one line."""
+    os.environ.setdefault(SVT_LOG_VAR, SVT_LOG_ERRORS)  # read by each SVT-AV1 encoder as it starts
     inherited = os.environ.get(ENV_VAR)
     backend = inherited if inherited in BACKENDS else ("torchcodec" if torchcodec_can_decode() else "pyav")
     if backend == "pyav":
