@@ -38,7 +38,12 @@ def main() -> None:
     parser.add_argument("--task", nargs="*", default=["book_insertion"], choices=pc.TASKS)
     parser.add_argument("--modes", nargs="*", default=list(pc.MODES), choices=pc.MODES)
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
-    parser.add_argument("--jobs", type=int, default=1, help="jobs at once (each gets cores / jobs threads)")
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="jobs at once (each gets $OMP_NUM_THREADS or cores / jobs threads)",
+    )
     parser.add_argument("--latency_offset", type=int, default=0)
     parser.add_argument("--quick", action="store_true", help="smoke-test budget (minutes, not meaningful)")
     parser.add_argument(
@@ -58,7 +63,9 @@ def main() -> None:
             pc.collect_data(task, base, b)
             pc.expert_reference(task, base, args.quick)
         jobs = [(t, m, s) for t in args.task for s in args.seeds for m in args.modes]
-        threads = max(1, (os.cpu_count() or 1) // args.jobs)
+        # A thread count the caller set is kept: on a busy machine two OpenMP threads per job spin at
+        # their barriers while the other is descheduled, several times slower than one.
+        threads = int(os.environ.get("OMP_NUM_THREADS") or max(1, (os.cpu_count() or 1) // args.jobs))
         os.environ["OMP_NUM_THREADS"] = str(threads)  # the lift-train subprocesses inherit it
         with ProcessPoolExecutor(args.jobs, initializer=_limit_threads, initargs=(threads,)) as pool:
             futures = [

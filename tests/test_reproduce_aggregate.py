@@ -161,3 +161,24 @@ def test_each_variant_keeps_its_colour_across_plots_and_offline_points_do_not_hi
     )
     assert "thin faint line: one seed" in b
     reports.pyplot().close(fig)
+
+
+def test_an_online_variant_whose_run_ended_early_finishes_its_learner_alone(tmp_path, monkeypatch):
+    """The run ends when the actor has spent its budget; the learner then completes its steps alone."""
+    from lerobot_lift.experiments import sim_comparison, steps
+
+    calls = []
+    workdir = tmp_path / "runs" / "lift"
+    (workdir / "learner" / "checkpoints" / "000600").mkdir(parents=True)
+    (workdir / "learner" / "checkpoints" / "last").symlink_to("000600")
+    monkeypatch.setattr(steps, "dagger_finished", lambda *a: True)  # the actor has spent its budget
+    monkeypatch.setattr(steps, "run_dagger", lambda preset, sets, log, only=None: calls.append(only))
+    b = sim_comparison.budget(False)
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    sim_comparison.run_variant("lift", "book_insertion", tmp_path, b, tmp_path / "s1", tmp_path, 0, configs)
+    assert calls == ["learner"]
+    (workdir / "learner" / "checkpoints" / "last").unlink()
+    (workdir / "learner" / "checkpoints" / f"{b['steps']:06d}").mkdir()
+    (workdir / "learner" / "checkpoints" / "last").symlink_to(f"{b['steps']:06d}")
+    sim_comparison.run_variant("lift", "book_insertion", tmp_path, b, tmp_path / "s1", tmp_path, 0, configs)
+    assert calls == ["learner"]  # at its steps: nothing more to run

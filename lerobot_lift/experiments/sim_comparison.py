@@ -121,6 +121,10 @@ def run_variant(
         sets["offline_force_data"] = {"repo_id": f"local/{task}_{kind}", "root": str(data / kind)}
     if not steps.dagger_finished(workdir, VARIANTS[name].online, b["online"], b["steps"]):
         steps.run_dagger(_preset(configs, name), sets, logs / f"{name}.log")
+    if VARIANTS[name].online and steps.learner_step(workdir) < b["steps"]:
+        # The run ends when the actor has spent its budget, wherever the learner is (how far depends on
+        # the machine's load); every variant's learner then finishes its steps on the same final D_f.
+        steps.run_dagger(_preset(configs, name), sets, logs / f"{name}.log", only="learner")
     return workdir
 
 

@@ -123,13 +123,21 @@ def dagger_finished(workdir: Path, online: bool, online_samples: int, steps: int
     if online:
         summary = workdir / "actor" / "actor_summary.json"
         return summary.exists() and json.loads(summary.read_text())["online_samples"] >= online_samples
+    return learner_step(workdir) >= steps
+
+
+def learner_step(workdir: Path) -> int:
+    """The step of the learner's last checkpoint in ``workdir`` (0: none yet)."""
     last = workdir / "learner" / "checkpoints" / "last"
-    return last.exists() and int(last.resolve().name) >= steps
+    return int(last.resolve().name) if last.exists() else 0
 
 
-def run_dagger(preset: Path, sets: Mapping[str, Any], logfile: Path, interval: float = 30) -> None:
+def run_dagger(
+    preset: Path, sets: Mapping[str, Any], logfile: Path, interval: float = 30, only: str | None = None
+) -> None:
     """``lift-dagger`` on a preset (``configs/dagger/*.json``) with ``sets`` overriding its fields."""
     args = [console_script("lift-dagger"), f"--config={preset}", f"--interval={interval:g}"]
+    args += [f"--only={only}"] if only else []
     args += [f"--set={key}={json.dumps(value)}" for key, value in sets.items()]
     run_logged(args, logfile)
 
