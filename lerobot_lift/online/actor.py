@@ -10,17 +10,23 @@ Per rollout:
    ends, with the rollout index, the segment index and the rollout's end reason in the episode info;
 4. one line per finished rollout goes to ``rollouts.jsonl`` (reason, score, interventions, checkpoint).
 
+Stopping (SIGINT or SIGTERM, e.g. from ``lift-dagger``) ends the current rollout at the next step: its
+open intervention segment is saved as an episode and the rollout is logged with reason ``interrupted``.
 Restarting after a kill resumes at the rollout after the last one that left any trace (a saved segment
-or a log line): nothing saved is lost or repeated, and the online sample count is D_f's frame count.
+or a log line); a killed rollout's saved segments are first logged as a rollout with reason ``killed``, so
+every D_f episode belongs to exactly one logged rollout. Nothing saved is lost or repeated, and the
+online sample count is D_f's frame count.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,12 +74,57 @@ class ActorTiming:
         }
 
 
+# The end reasons of rollouts that did not run to their end.
+INTERRUPTED = "interrupted"  # stopped by a signal: the open segment was saved
+KILLED = "killed"  # the process died: logged on restart from the segments it had saved
+
+
 def resume_index(log: RolloutLog, meta: LeRobotDatasetMetadata) -> int:
     """The rollout after the last one that left any trace: a log line or a saved D_f segment."""
     last = log.last_rollout()
     for ep in range(meta.total_episodes):
         last = max(last, int(episode_info(meta, ep).get("rollout", -1)))
     return last + 1
+
+
+def log_killed_rollouts(log: RolloutLog, meta: LeRobotDatasetMetadata) -> list[dict]:
+    """Log the rollouts whose segments are in D_f but which have no log line (the process was killed).
+
+    So that every D_f episode is named by exactly one line of the log. Returns the records appended.
+    """
+    logged = log.last_rollout()
+    orphans: dict[int, list[int]] = {}
+    for ep in range(meta.total_episodes):
+        rollout = int(episode_info(meta, ep).get("rollout", -1))
+        if rollout > logged:
+            orphans.setdefault(rollout, []).append(ep)
+    records = []
+    for rollout, episodes in sorted(orphans.items()):
+        infos = [episode_info(meta, ep) for ep in episodes]
+        record = {
+            "rollout": rollout,
+            "checkpoint_step": infos[-1].get("checkpoint_step"),
+            "reason": KILLED,
+            "interrupted": True,
+            "score": None,  # the rollout's end was never seen
+            "is_success": False,
+            "steps": None,
+            "interventions": int(sum(meta.episodes[ep]["length"] for ep in episodes)),
+            "triggers": [],
+            "episodes": episodes,
+            "online_samples": int(meta.episodes[episodes[-1]]["dataset_to_index"]),
+            "duration_s": None,
+            "time": time.time(),
+        }
+        log.append(record)
+        records.append(record)
+        logger.warning(
+            "actor: rollout %d was killed after saving D_f episodes %s; logged with reason %r",
+            rollout,
+            episodes,
+            KILLED,
+        )
+    return records
 
 
 @dataclass
@@ -116,12 +167,20 @@ class Actor:
         self.rejected: set[int] = set()
         self.task = env.unwrapped.task_description
         self.log = RolloutLog(self.workdir)
+        log_killed_rollouts(self.log, recorder.meta)
         self.next_rollout = resume_index(self.log, recorder.meta)
+        # Set by request_stop() (from a signal handler: a plain flag, no lock): the rollout ends at its
+        # next step, saving its open segment.
+        self.stopping = False
         self.time_spent = ActorTiming()
         self._samples_at_load = self._samples_at_start = self.online_samples()
 
     def online_samples(self) -> int:
         return int(self.recorder.meta.total_frames)
+
+    def request_stop(self) -> None:
+        """End the current rollout at its next step (its open segment saved) and run no other."""
+        self.stopping = True
 
     # ----- policy swap --------------------------------------------------------------------------------
     def maybe_swap_policy(self) -> None:
@@ -130,7 +189,7 @@ class Actor:
         ckpt = self.channel.latest()
         if self.bundle is None and ckpt is None and self.settings.first_checkpoint_timeout_s > 0:
             deadline = time.time() + self.settings.first_checkpoint_timeout_s
-            while ckpt is None and time.time() < deadline:
+            while ckpt is None and time.time() < deadline and not self.stopping:
                 time.sleep(0.5)
                 ckpt = self.channel.latest()
             self.time_spent.waiting_s += time.perf_counter() - start
@@ -156,8 +215,10 @@ class Actor:
         start = time.perf_counter()
         deadline = time.time() + self.settings.round_timeout_s
         while (
-            ckpt is None or ckpt.step <= self.bundle.step or ckpt.step in self.rejected
-        ) and time.time() < deadline:
+            (ckpt is None or ckpt.step <= self.bundle.step or ckpt.step in self.rejected)
+            and time.time() < deadline
+            and not self.stopping
+        ):
             time.sleep(0.2)
             ckpt = self.channel.latest()
         self.time_spent.round_wait_s += time.perf_counter() - start
@@ -198,11 +259,14 @@ class Actor:
         )
 
     def run(self) -> None:
-        while not self.done():
+        while not self.done() and not self.stopping:
             self.maybe_swap_policy()
+            if self.stopping:
+                break
             self.rollout()
 
-    def rollout(self) -> dict:
+    def rollout(self) -> dict | None:
+        """One rollout; its record, or None if a stop came before its first step (nothing logged)."""
         index = self.next_rollout
         start = time.perf_counter()
         bundle = self.bundle
@@ -217,6 +281,9 @@ class Actor:
         reason = "max_steps"
         limit = self.settings.max_steps
         while limit is None or steps < limit:
+            if self.stopping:
+                reason = INTERRUPTED
+                break
             policy_action = bundle.act(obs, self.task)
             decision = self.corrector.step(self.env, obs, policy_action, info)
             if decision.take_over:
@@ -241,10 +308,13 @@ class Actor:
                 break
         if in_segment:
             segments.append(self._save_segment(index, len(segments), reason=reason))
+        if steps == 0:  # stopped before it began: no trace, so a restart runs this rollout
+            return None
         record = {
             "rollout": index,
             "checkpoint_step": bundle.step,
             "reason": reason,
+            "interrupted": reason == INTERRUPTED,
             "score": float(info.get("score", 0.0)),
             "is_success": bool(info.get("is_success", False)),
             "steps": steps,
@@ -263,7 +333,8 @@ class Actor:
         return record
 
     def _save_segment(self, rollout: int, segment: int, reason: str) -> int:
-        return self.recorder.save_episode({"rollout": rollout, "segment": segment, "reason": reason})
+        info = {"rollout": rollout, "segment": segment, "reason": reason, "checkpoint_step": self.bundle.step}
+        return self.recorder.save_episode(info)
 
     def timing(self) -> dict[str, float]:
         """Where the actor's time went (:meth:`ActorTiming.summary`)."""
@@ -302,6 +373,26 @@ def build_actor(cfg: DAggerConfig) -> Actor:
     )
 
 
+@contextlib.contextmanager
+def stop_on_signals(actor: Actor) -> Iterator[None]:
+    """SIGINT and SIGTERM ask ``actor`` to stop after saving what was corrected; a second one aborts."""
+
+    def handler(signum: int, _frame) -> None:
+        if actor.stopping:
+            raise KeyboardInterrupt  # asked twice: do not wait for the rollout to end
+        logger.info(
+            "actor: %s received; ending the rollout, saving its open segment", signal.Signals(signum).name
+        )
+        actor.request_stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="LIFT online DAgger actor (see lift-dagger)")
     parser.add_argument("--config", required=True)
@@ -312,7 +403,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(cfg.threads())
     actor = build_actor(cfg)
     try:
-        actor.run()
+        with stop_on_signals(actor):
+            actor.run()
     finally:
         actor.recorder.finalize()
         summary = {

@@ -65,6 +65,9 @@ class LearnerConfig:
     peft: PeftConfig | None = None
     # Multi-GPU: run the learner under `accelerate launch` with these arguments (e.g. ["--num_processes=8"]).
     accelerate_args: list[str] | None = None
+    # lift-dagger restarts a learner that exits with an error this many times (it resumes from its last
+    # checkpoint) before it stops the run; the actor keeps running meanwhile.
+    max_restarts: int = 3
 
     def __post_init__(self) -> None:
         # push_every = 0 would never publish a checkpoint (LeRobot's save_freq), so the actor never learns.
@@ -76,6 +79,10 @@ class LearnerConfig:
             raise DAggerConfigError(
                 f"learner.keep_checkpoints must be an int >= 0 (0: keep all), got {self.keep_checkpoints!r}"
             )
+        if isinstance(self.max_restarts, bool) or not (
+            isinstance(self.max_restarts, int) and self.max_restarts >= 0
+        ):
+            raise DAggerConfigError(f"learner.max_restarts must be an int >= 0, got {self.max_restarts!r}")
 
 
 @dataclass

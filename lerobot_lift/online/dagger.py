@@ -4,8 +4,10 @@ The actor (rollouts, corrections, D_f) and the learner (lift-train on D_v + D_f,
 separate processes that share only files: D_f's dataset directory and the checkpoint channel. The same
 layout works across machines on a shared filesystem. Either can be killed and restarted on its own
 (``--only actor`` / ``--only learner``); the run continues where it was. The run ends when the actor has
-spent its budget; the learner is then stopped, its last checkpoint kept. The command is
-:mod:`lerobot_lift.scripts.lift_dagger`.
+spent its budget; the learner is then stopped, its last checkpoint kept. A learner that exits with an error
+is restarted (``learner.max_restarts`` times, each logged) while the actor keeps running; past that, or
+when the actor fails, the other process is stopped with SIGINT (the actor then saves its open segment).
+The command is :mod:`lerobot_lift.scripts.lift_dagger`.
 """
 
 from __future__ import annotations
@@ -135,21 +137,22 @@ def _run_locked(
     cfg: DAggerConfig, config_path: Path, roles: list[str], interval: float, lock_fds: list[int | None]
 ) -> int:
     only = roles[0] if len(roles) == 1 else None
-    procs: dict[str, subprocess.Popen] = {}
-    logs = {}
-    for name, cmd in commands(cfg, config_path).items():
-        if name not in roles:
-            continue
-        logs[name] = cfg.root / f"{name}.log"
+    cmds = commands(cfg, config_path)
+    logs = {name: cfg.root / f"{name}.log" for name in roles}
+
+    def start(name: str) -> subprocess.Popen:
         with open(logs[name], "a") as log:
             # The children inherit the lock: the workdir stays locked while any process of this run lives.
-            procs[name] = subprocess.Popen(
-                cmd,
+            return subprocess.Popen(
+                cmds[name],
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
                 pass_fds=[fd for fd in lock_fds if fd is not None],
             )
+
+    procs = {name: start(name) for name in cmds if name in roles}
+    restarts = 0
     tty = sys.stdout.isatty()
     code = 0
     try:
@@ -158,6 +161,22 @@ def _run_locked(
             print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
             finished = {name: p.poll() for name, p in procs.items() if p.poll() is not None}
             failed = {name: rc for name, rc in finished.items() if rc != 0}
+            actor_running = "actor" in procs and procs["actor"].poll() is None
+            if (
+                "learner" in failed
+                and restarts < cfg.learner.max_restarts
+                and (actor_running or only == "learner")
+            ):
+                # It resumes from its last checkpoint; the actor keeps collecting meanwhile.
+                restarts += 1
+                print(
+                    f"\nlearner exited with {failed.pop('learner')}; restarting it "
+                    f"({restarts}/{cfg.learner.max_restarts}); last lines of {logs['learner']}:\n"
+                    f"{_tail(logs['learner'], 10)}",
+                    flush=True,
+                )
+                procs["learner"] = start("learner")
+                finished.pop("learner")
             if failed:
                 for name, rc in failed.items():
                     print(f"\n{name} exited with {rc}; last lines of {logs[name]}:\n{_tail(logs[name])}")

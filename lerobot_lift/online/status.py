@@ -36,7 +36,8 @@ def run_status(cfg: DAggerConfig) -> RunStatus:
     rollouts = read_jsonl(cfg.actor_dir / ROLLOUT_LOG)
     trace = read_jsonl(cfg.learner_trace)
     last = trace[-1] if trace else {}
-    recent = [r["score"] for r in rollouts[-5:]]
+    # A killed rollout's score was never seen (None).
+    recent = [r["score"] for r in rollouts[-5:] if r.get("score") is not None]
     return RunStatus(
         rollouts=len(rollouts),
         online_samples=rollouts[-1]["online_samples"] if rollouts else 0,
