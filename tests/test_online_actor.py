@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -139,3 +140,94 @@ def test_an_env_at_another_image_size_is_refused_naming_both_sizes(checkpoints):
         evaluate_policy(bundle, "book_insertion", {"image_size": 48}, n_rollouts=1, max_steps=2)
     bundle.check_env(make_env("book_insertion", image_size=32))  # the policy's own size passes
     bundle.check_env(make_env("book_insertion", obs_type="state"))  # no cameras, nothing to compare
+
+
+def _channel_actor(tmp_path, initial):
+    """An actor on the sim with an empty D_f and channel, running ``initial`` as step 0."""
+    from lerobot_lift.data.recorder import ForceEpisodeRecorder
+    from lerobot_lift.online.actor import Actor, ActorSettings
+    from lerobot_lift.online.checkpoints import CheckpointChannel
+    from lerobot_lift.online.config import DAggerConfig
+    from lerobot_lift.online.corrector import ScriptedCorrector
+    from lerobot_lift.online.dagger import ensure_online_dataset
+    from lerobot_lift.sim.experts import make_expert
+
+    cfg = DAggerConfig.from_dict(
+        {
+            "name": "t",
+            "task": "book_insertion",
+            "workdir": str(tmp_path / "run"),
+            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
+            "initial_policy": str(initial),
+            "env": {"image_size": 32},
+        }
+    )
+    ensure_online_dataset(cfg)
+    env = make_env("book_insertion", image_size=32)
+    return Actor(
+        env,
+        ScriptedCorrector(make_expert(env)),
+        ForceEpisodeRecorder.open(cfg.online_root),
+        CheckpointChannel(cfg.channel_root),
+        cfg.actor_dir,
+        initial,
+        ActorSettings(),
+    )
+
+
+def _nan_weights(src, dst):
+    shutil.copytree(src, dst)
+    state = {k: v.clone() for k, v in PolicyBundle.load(src, 0).policy.state_dict().items()}
+    key = next(k for k in state if k.endswith("o_proj.weight"))
+    state[key][0, 0] = float("nan")
+    save_file(state, str(dst / "model.safetensors"))
+    return dst, key
+
+
+def _action_dim_6(src, dst):
+    """A checkpoint of another config: 6 action dims where the running policy has 7."""
+    shutil.copytree(src, dst)
+    config = json.loads((dst / "config.json").read_text())
+    config["output_features"]["action"]["shape"] = [6]
+    (dst / "config.json").write_text(json.dumps(config))
+    return dst
+
+
+def _overflowing_weights(src, dst):
+    """Finite weights that overflow in the forward pass: only the dry run can tell."""
+    shutil.copytree(src, dst)
+    state = {k: v.clone() for k, v in PolicyBundle.load(src, 0).policy.state_dict().items()}
+    state = {k: v * 1e30 if v.is_floating_point() and v.dim() >= 2 else v for k, v in state.items()}
+    save_file(state, str(dst / "model.safetensors"))
+    return dst
+
+
+@pytest.mark.parametrize("defect", ["nan_weights", "action_dim_6", "overflowing_weights"])
+def test_an_unfit_checkpoint_is_refused_before_the_swap_and_quarantined_for_a_restarted_actor(
+    checkpoints, tmp_path, defect
+):
+    a, b = checkpoints
+    actor = _channel_actor(tmp_path, a)
+    try:
+        actor.channel.publish(b, step=10)
+        actor.maybe_swap_policy()
+        assert actor.bundle.step == 10
+        before = _state(actor.bundle.policy)
+        if defect == "nan_weights":
+            bad, _ = _nan_weights(b, tmp_path / "bad")
+            reason = "NaN/Inf"
+        elif defect == "action_dim_6":
+            bad, reason = (
+                _action_dim_6(b, tmp_path / "bad"),
+                r"action: running \('ACTION', \(7,\)\), checkpoint \('ACTION', \(6,\)\)",
+            )
+        else:
+            bad, reason = _overflowing_weights(b, tmp_path / "bad"), "non-finite action"
+        actor.channel.publish(bad, step=20)
+        actor.maybe_swap_policy()
+        assert actor.bundle.step == 10  # the running policy kept, its weights untouched
+        assert all(torch.equal(v, before[k]) for k, v in actor.bundle.policy.state_dict().items())
+        assert re.search(reason, actor.channel.quarantined(20)["reason"])
+        assert actor.channel.latest().step == 10  # a restarted actor does not take step 20 again
+    finally:
+        actor.recorder.finalize()

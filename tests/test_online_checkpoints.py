@@ -1,11 +1,15 @@
 """Issue 6: the checkpoint channel never hands out a partial or corrupt checkpoint."""
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
 import time
 from pathlib import Path
+
+import pytest
 
 from lerobot_lift.online.checkpoints import CheckpointChannel
 
@@ -100,3 +104,51 @@ def test_publisher_killed_mid_copy_leaves_the_previous_checkpoint(tmp_path):
     assert channel.publish(src, step=200).step == 200
     assert channel.latest().step == 200
     assert not list((tmp_path / "ckpts").glob(".tmp_step_*"))
+
+
+def _two_steps(tmp_path: Path) -> CheckpointChannel:
+    channel = CheckpointChannel(tmp_path / "ckpts")
+    channel.publish(_model_dir(tmp_path, "a"), step=100)
+    channel.publish(_model_dir(tmp_path, "b"), step=200)
+    return channel
+
+
+def test_a_latest_pointing_outside_the_channel_is_refused(tmp_path, caplog):
+    channel = _two_steps(tmp_path)
+    outside = tmp_path / "elsewhere" / "step_000000300"
+    outside.parent.mkdir()
+    shutil.copytree(channel.root / channel.dirname(200), outside)  # a valid checkpoint, outside
+    for pointer in (str(outside), "../elsewhere/step_000000300"):
+        (channel.root / "LATEST").write_text(pointer)
+        latest = channel.latest()
+        assert latest.step == 200 and latest.path.parent.parent == channel.root
+    assert "not a step_<9 digits> directory" in caplog.text
+
+
+def test_an_empty_manifest_is_refused(tmp_path, caplog):
+    channel = _two_steps(tmp_path)
+    manifest = channel.root / channel.dirname(200) / "manifest.json"
+    data = json.loads(manifest.read_text())
+    manifest.write_text(json.dumps({**data, "files": {}}))
+    assert channel.verify(manifest.parent) is None and channel.latest().step == 100
+    assert "lists no pretrained_model/config.json" in caplog.text
+
+
+def test_an_absurd_step_is_refused(tmp_path, caplog):
+    channel = _two_steps(tmp_path)
+    manifest = channel.root / channel.dirname(200) / "manifest.json"
+    data = json.loads(manifest.read_text())
+    for step in (10**15, -1, "200", 300):  # not the step its directory names
+        manifest.write_text(json.dumps({**data, "step": step}))
+        assert channel.verify(manifest.parent) is None and channel.latest().step == 100
+    assert "its manifest is for step 1000000000000000" in caplog.text
+    with pytest.raises(ValueError, match=r"a checkpoint step must be an int in \[0, 10\*\*9\)"):
+        channel.publish(_model_dir(tmp_path, "c"), step=10**12)
+
+
+def test_a_quarantined_checkpoint_is_never_handed_out_nor_republished(tmp_path):
+    channel = _two_steps(tmp_path)
+    channel.quarantine(channel.latest(), "ValueError: test")
+    assert channel.latest().step == 100 and channel.quarantined(200)["reason"] == "ValueError: test"
+    channel.publish(_model_dir(tmp_path, "c"), step=200)  # a restarted learner publishing it again
+    assert channel.latest().step == 100 and channel.quarantined(200) is not None

@@ -91,6 +91,21 @@ def test_weights_that_do_not_fit_are_refused_before_anything_is_written(checkpoi
     assert all(torch.equal(normalizer(pre).state_dict()[k], v) for k, v in stats_before.items())
 
 
+def test_a_checkpoint_with_nan_weights_is_refused_before_anything_is_written(checkpoints, tmp_path):
+    stage, learner = checkpoints
+    broken = tmp_path / "nan"
+    shutil.copytree(learner, broken)
+    weights = load_file(str(broken / "model.safetensors"))
+    key = next(k for k in weights if "force_encoder" in k and weights[k].is_floating_point())
+    weights[key].view(-1)[0] = float("nan")
+    save_file(weights, str(broken / "model.safetensors"))
+    policy, pre, post, config = running(stage)
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    with pytest.raises(CheckpointMismatchError, match="NaN/Inf in 1 tensor.*" + key.replace(".", r"\.")):
+        swap_in_place(policy, pre, post, config, broken)
+    assert all(torch.equal(policy.state_dict()[k], v) for k, v in before.items())
+
+
 def test_a_peft_adapter_is_swapped_into_a_running_peft_policy_and_loaded_by_the_actor(checkpoints, tmp_path):
     from lerobot.common.train_utils import save_peft_adapter
     from peft import get_peft_model_state_dict

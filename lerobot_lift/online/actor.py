@@ -36,7 +36,7 @@ from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.frames import dataset_frame
 from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
-from lerobot_lift.online.bundle import PolicyBundle
+from lerobot_lift.online.bundle import PolicyBundle, validate_checkpoint_files
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.corrector import Corrector, ScriptedCorrector
@@ -173,6 +173,7 @@ class Actor:
         # next step, saving its open segment.
         self.stopping = False
         self.time_spent = ActorTiming()
+        self._probe: dict | None = None
         self._samples_at_load = self._samples_at_start = self.online_samples()
 
     def online_samples(self) -> int:
@@ -224,15 +225,29 @@ class Actor:
         self.time_spent.round_wait_s += time.perf_counter() - start
         return ckpt
 
+    def _probe_observation(self) -> dict:
+        """An observation for the dry forward pass of a new checkpoint: the last rollout's first one."""
+        if self._probe is None:
+            self._probe, _ = self.env.reset(seed=self.settings.seed)
+        return self._probe
+
     def _timed_load(self, path, step: int) -> PolicyBundle:
+        """The checkpoint at ``path`` as a bundle, validated (:mod:`~lerobot_lift.online.bundle`) before it
+        replaces the running one; raises and keeps the running weights if it is unfit."""
         start = time.perf_counter()
         self.time_spent.loads += 1
         try:
-            swapped = None if self.bundle is None else self.bundle.swap_weights(path, step)
+            validate_checkpoint_files(path, self.bundle)
+
+            def check(bundle: PolicyBundle) -> None:
+                bundle.dry_run(self._probe_observation(), self.task)
+
+            swapped = None if self.bundle is None else self.bundle.swap_weights(path, step, check)
             if swapped is not None:
                 return swapped
             bundle = PolicyBundle.load(path, step, self.settings.device, self.settings.policy_overrides)
             bundle.check_env(self.env)
+            check(bundle)
             return bundle
         finally:
             self.time_spent.loading_s += time.perf_counter() - start
@@ -244,11 +259,20 @@ class Actor:
             logger.info("actor: running checkpoint step %d", ckpt.step)
         except Exception as e:  # verified files that still fail to load: keep the running policy
             self.rejected.add(ckpt.step)
+            running = None if self.bundle is None else self.bundle.step
+            if isinstance(e, OSError | torch.OutOfMemoryError):
+                # This machine's trouble, not the checkpoint's: refused by this process only.
+                logger.warning(
+                    "actor: checkpoint step %d failed to load (%s); keeping step %s", ckpt.step, e, running
+                )
+                return
+            # Unfit: quarantined, so that a restarted actor does not load it again (a crash loop).
+            self.channel.quarantine(ckpt, f"{type(e).__name__}: {e}")
             logger.warning(
-                "actor: checkpoint step %d failed to load (%s); keeping step %s",
+                "actor: checkpoint step %d refused and quarantined (%s); keeping step %s",
                 ckpt.step,
                 e,
-                None if self.bundle is None else self.bundle.step,
+                running,
             )
 
     # ----- rollouts -----------------------------------------------------------------------------------
@@ -273,6 +297,7 @@ class Actor:
         bundle.policy.reset()
         self.corrector.reset()
         obs, info = self.env.reset(seed=self.settings.seed + index)
+        self._probe = obs
         info = {"score": 0.0, **info}
         segments: list[int] = []
         in_segment = False

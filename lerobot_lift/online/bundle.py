@@ -1,8 +1,15 @@
-"""A loaded policy with its processors, as the actor and evaluation run it, and its in-place weight swap."""
+"""A loaded policy with its processors, as the actor and evaluation run it, and its in-place weight swap.
+
+Before a checkpoint replaces a running policy it is validated (:func:`validate_checkpoint_files`, then
+:meth:`PolicyBundle.dry_run`): every tensor of its safetensors files finite, the same input and output
+features and shapes as the running policy's, and one action from a real observation, finite and of the
+action's shape. A failure raises :class:`CheckpointValidationError` and the running weights stay.
+"""
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,7 +19,9 @@ import torch
 from lerobot.configs import PreTrainedConfig
 from lerobot.configs.train import TRAIN_CONFIG_NAME
 from lerobot.policies.factory import has_peft_adapter_config, make_pre_post_processors
+from lerobot.utils.constants import ACTION
 from peft import PeftConfig, PeftModel
+from safetensors import safe_open
 from safetensors.torch import load_file
 
 from lerobot_lift.data.frames import policy_batch
@@ -20,6 +29,54 @@ from lerobot_lift.data.schema import camera_key
 from lerobot_lift.keys import ENV_PIXELS
 from lerobot_lift.policy.grafting import SAFETENSORS_FILE, load_weights
 from lerobot_lift.policy.modeling_lift import LIFTPolicy
+
+
+class CheckpointValidationError(ValueError):
+    """A checkpoint that must not replace the running policy; the message names what is wrong."""
+
+
+def nonfinite_tensors(path: str | Path) -> list[str]:
+    """``file:tensor`` for every floating tensor with a NaN or Inf in the checkpoint's safetensors files
+    (the weights, a PEFT adapter, the normaliser statistics)."""
+    bad = []
+    for file in sorted(Path(path).glob("*.safetensors")):
+        with safe_open(str(file), framework="pt") as f:
+            for name in f.keys():  # noqa: SIM118 (safe_open is no mapping)
+                tensor = f.get_tensor(name)
+                if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+                    bad.append(f"{file.name}:{name}")
+    return bad
+
+
+def feature_differences(running: Any, new: Any) -> list[str]:
+    """The input/output features whose presence, type or shape differ between two policy configs."""
+
+    def features(config: Any) -> dict[str, tuple[str, tuple[int, ...]]]:
+        found = {**(config.input_features or {}), **(config.output_features or {})}
+        return {k: (str(getattr(f.type, "value", f.type)), tuple(f.shape)) for k, f in found.items()}
+
+    a, b = features(running), features(new)
+    return [
+        f"{k}: running {a.get(k, 'absent')}, checkpoint {b.get(k, 'absent')}"
+        for k in sorted(a.keys() | b.keys())
+        if a.get(k) != b.get(k)
+    ]
+
+
+def validate_checkpoint_files(path: str | Path, running: PolicyBundle | None) -> None:
+    """Refuse a checkpoint with non-finite tensors, or with other features than the running policy's.
+
+    Reads only files: nothing is loaded into a model. Raises :class:`CheckpointValidationError`.
+    """
+    bad = nonfinite_tensors(path)
+    if bad:
+        raise CheckpointValidationError(f"{path} has NaN/Inf in {len(bad)} tensor(s): {bad[:5]}")
+    if running is not None and running.saved_config is not None:
+        differences = feature_differences(running.saved_config, PreTrainedConfig.from_pretrained(path))
+        if differences:
+            raise CheckpointValidationError(
+                f"{path} has other features than the running policy: {differences}"
+            )
 
 
 @dataclass
@@ -55,7 +112,9 @@ class PolicyBundle:
         )
         return cls(policy, pre, post, step, str(path), saved)
 
-    def swap_weights(self, path: str | Path, step: int) -> PolicyBundle | None:
+    def swap_weights(
+        self, path: str | Path, step: int, check: Callable[[PolicyBundle], None] | None = None
+    ) -> PolicyBundle | None:
         """This bundle running checkpoint ``path``'s weights, copied in place; None if it cannot be.
 
         A learner's checkpoints share one config and one set of normaliser stats, so between them only
@@ -64,16 +123,54 @@ class PolicyBundle:
         differing from the running checkpoint's means a whole ``load``. The weights load by the same
         rule as ``from_pretrained`` (``grafting.load_weights``), which checks every name and shape
         before copying, so a file that does not fit raises and leaves the running weights untouched.
+        ``check`` (e.g. :meth:`dry_run`) is called on the swapped bundle; if it raises, the previous
+        weights are copied back (from a CPU copy taken before the swap) and the error is raised.
         """
         new = Path(path)
         if self.saved_config is None or not _same_except_weights(new, Path(self.source)):
             return None
+        before = None
+        if check is not None:
+            before = {k: v.detach().to("cpu", copy=True) for k, v in self.policy.state_dict().items()}
         with torch.no_grad():
             load_weights(self.policy, self.saved_config, load_file(str(new / SAFETENSORS_FILE)))
         self.policy.reset()
-        return PolicyBundle(
+        swapped = PolicyBundle(
             self.policy, self.preprocessor, self.postprocessor, step, str(new), self.saved_config
         )
+        if check is not None:
+            try:
+                check(swapped)
+            except Exception:
+                with torch.no_grad():
+                    self.policy.load_state_dict(before)
+                self.policy.reset()
+                raise
+        return swapped
+
+    def action_dim(self) -> int | None:
+        feature = (self.policy.config.output_features or {}).get(ACTION)
+        return None if feature is None else int(feature.shape[-1])
+
+    def dry_run(self, observation: dict, task: str) -> None:
+        """One action from ``observation``, which must be finite and of the policy's action shape; the
+        policy is reset after, so the next rollout starts a fresh chunk. Raises
+        :class:`CheckpointValidationError`."""
+        try:
+            action = self.act(observation, task)
+        except Exception as e:
+            raise CheckpointValidationError(f"{self.source}: the dry forward pass failed: {e!r}") from e
+        finally:
+            self.policy.reset()
+        expected = self.action_dim()
+        if expected is not None and action.shape != (expected,):
+            raise CheckpointValidationError(
+                f"{self.source}: the dry forward pass gave an action of shape {action.shape}, expected ({expected},)"
+            )
+        if not np.isfinite(action).all():
+            raise CheckpointValidationError(
+                f"{self.source}: the dry forward pass gave a non-finite action {action}"
+            )
 
     def check_env(self, env: Any) -> None:
         """Raise :class:`ImageSizeMismatchError` if ``env`` renders images at another size than the policy's."""

@@ -8,22 +8,35 @@ and whose files all match it, so a partial or corrupted checkpoint is never load
 
 The layout is plain files: the same channel works across machines on a shared filesystem, or by syncing
 the directory (e.g. with the hub) -- a reader never sees a half-copied checkpoint as valid.
+
+A synced channel is not trusted further than that: ``LATEST`` must name a ``step_<n>`` directory of the
+channel, a manifest must list the checkpoint's config and be for the step its directory names. A
+checkpoint the actor finds unfit (non-finite weights, other features, a failed dry run) is quarantined:
+a ``QUARANTINE.json`` with the reason is written into its directory and no reader takes it again.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
+import re
 import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_lift.data.fsutil import fsync_dir, fsync_file, write_text_beside
+from lerobot_lift.data.fsutil import fsync_dir, fsync_file, write_json_beside, write_text_beside
+
+logger = logging.getLogger(__name__)
 
 MANIFEST = "manifest.json"
 LATEST = "LATEST"
+QUARANTINE = "QUARANTINE.json"
+STEP_DIGITS = 9
+# What LATEST may hold: a directory name of this channel, nothing with a separator or "..".
+STEP_DIR = re.compile(rf"step_(\d{{{STEP_DIGITS}}})")
 
 
 def _sha256(path: Path) -> str:
@@ -47,15 +60,26 @@ class CheckpointChannel:
     def __init__(self, root: str | Path):
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self._warned: set[str] = set()  # refusals already logged: the actor polls the channel
 
     @staticmethod
     def dirname(step: int) -> str:
-        return f"step_{step:09d}"
+        if isinstance(step, bool) or not isinstance(step, int) or not 0 <= step < 10**STEP_DIGITS:
+            raise ValueError(f"a checkpoint step must be an int in [0, 10**{STEP_DIGITS}), got {step!r}")
+        return f"step_{step:0{STEP_DIGITS}d}"
+
+    def _refuse(self, what: str) -> None:
+        if what not in self._warned:
+            self._warned.add(what)
+            logger.warning("checkpoint channel %s: %s", self.root, what)
 
     def publish(self, pretrained_dir: str | Path, step: int, keep: int = 3) -> PublishedCheckpoint:
         """Copy a LeRobot ``pretrained_model`` directory into the channel as the newest checkpoint."""
         src = Path(pretrained_dir)
         final = self.root / self.dirname(step)
+        if (final / QUARANTINE).exists():  # the same step again has the same weights: stays refused
+            self._refuse(f"{final.name} is quarantined; not republished")
+            return PublishedCheckpoint(step, final / "pretrained_model", time.time())
         if final.exists():  # republishing a step (e.g. after a learner restart) is a no-op
             ckpt = self.verify(final)
             if ckpt is not None:
@@ -82,34 +106,76 @@ class CheckpointChannel:
         write_text_beside(self.root / LATEST, ckpt_dir.name, durable=True)
 
     def verify(self, ckpt_dir: str | Path) -> PublishedCheckpoint | None:
-        """The checkpoint if its manifest is present and every file matches it, else None."""
+        """The checkpoint if its manifest is present and every file matches it, else None.
+
+        Also None for a quarantined checkpoint, and (logged once) for a manifest that lists no config,
+        names a file outside the directory, or is for another step than the directory's name.
+        """
         ckpt_dir = Path(ckpt_dir)
+        if (ckpt_dir / QUARANTINE).exists():
+            return None
         try:
             manifest = json.loads((ckpt_dir / MANIFEST).read_text())
-            for rel, meta in manifest["files"].items():
+            files = manifest["files"]
+            if not isinstance(files, dict) or "pretrained_model/config.json" not in files:
+                self._refuse(f"{ckpt_dir.name}: its manifest lists no pretrained_model/config.json; refused")
+                return None
+            step = manifest["step"]
+            named = STEP_DIR.fullmatch(ckpt_dir.name)
+            if isinstance(step, bool) or not isinstance(step, int) or named is None or int(named[1]) != step:
+                self._refuse(f"{ckpt_dir.name}: its manifest is for step {step!r}; refused")
+                return None
+            for rel, meta in files.items():
+                if Path(rel).is_absolute() or ".." in Path(rel).parts:
+                    self._refuse(f"{ckpt_dir.name}: its manifest names {rel!r}, outside it; refused")
+                    return None
                 path = ckpt_dir / rel
                 if path.stat().st_size != meta["size"] or _sha256(path) != meta["sha256"]:
                     return None
-            return PublishedCheckpoint(
-                int(manifest["step"]), ckpt_dir / "pretrained_model", manifest["published_at"]
-            )
-        except (OSError, ValueError, KeyError, TypeError):
+            return PublishedCheckpoint(step, ckpt_dir / "pretrained_model", manifest["published_at"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
             return None
 
     def latest(self) -> PublishedCheckpoint | None:
-        """The newest *valid* checkpoint: LATEST if it verifies, else the newest step directory that does."""
+        """The newest *valid* checkpoint: LATEST if it verifies, else the newest step directory that does.
+
+        ``LATEST`` must hold the name of a ``step_<n>`` directory of this channel; anything else (a path,
+        ``..``) is refused and logged.
+        """
         try:
-            pointed = self.root / (self.root / LATEST).read_text().strip()
-            ckpt = self.verify(pointed)
-            if ckpt is not None:
-                return ckpt
+            name = (self.root / LATEST).read_text().strip()
+            if STEP_DIR.fullmatch(name) is None:
+                self._refuse(
+                    f"LATEST holds {name[:100]!r}, not a step_<{STEP_DIGITS} digits> directory; ignored"
+                )
+            else:
+                ckpt = self.verify(self.root / name)
+                if ckpt is not None:
+                    return ckpt
         except OSError:
             pass
         for path in sorted(self.root.glob("step_*"), reverse=True):
+            if STEP_DIR.fullmatch(path.name) is None:
+                continue
             ckpt = self.verify(path)
             if ckpt is not None:
                 return ckpt
         return None
+
+    def quarantine(self, ckpt: PublishedCheckpoint, reason: str) -> None:
+        """Mark ``ckpt`` unfit, with ``reason``: no reader (a restarted actor included) takes it again."""
+        ckpt_dir = self.root / self.dirname(ckpt.step)
+        write_json_beside(
+            ckpt_dir / QUARANTINE, {"step": ckpt.step, "reason": reason, "time": time.time()}, durable=True
+        )
+        logger.warning("checkpoint channel %s: quarantined %s: %s", self.root, ckpt_dir.name, reason)
+
+    def quarantined(self, step: int) -> dict | None:
+        """The quarantine record of ``step`` (its reason), or None."""
+        try:
+            return json.loads((self.root / self.dirname(step) / QUARANTINE).read_text())
+        except (OSError, ValueError):
+            return None
 
     def prune(self, keep: int) -> None:
         """Delete all but the newest ``keep`` step directories (and stale temporaries)."""

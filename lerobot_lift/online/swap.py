@@ -24,6 +24,7 @@ from lerobot.policies.factory import make_pre_post_processors
 from lerobot.processor import PolicyProcessorPipeline, ProcessorStep
 from safetensors.torch import load_file
 
+from lerobot_lift.online.bundle import nonfinite_tensors
 from lerobot_lift.policy.grafting import CheckpointKeyError, load_weights, resolve_weights_file
 
 ADAPTER_WEIGHTS = "adapter_model.safetensors"
@@ -116,6 +117,9 @@ def swap_in_place(
     :class:`~lerobot_lift.policy.grafting.CheckpointKeyError` before changing anything.
     """
     checkpoint = Path(checkpoint)
+    bad = nonfinite_tensors(checkpoint)
+    if bad:
+        raise CheckpointMismatchError(f"{checkpoint} has NaN/Inf in {len(bad)} tensor(s): {bad[:5]}")
     new_config = PreTrainedConfig.from_pretrained(checkpoint)
     differences = config_differences(running_config, new_config)
     if differences:
