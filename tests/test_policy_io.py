@@ -1,6 +1,8 @@
 """Issue 2: round trips, grafting from disk, strict loading, tokenizer, variants, delta indices."""
 
 import json
+import shutil
+import sys
 import types
 from pathlib import Path
 
@@ -16,6 +18,7 @@ from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.compat import variants
 from lerobot_lift.compat.datasets import resolve_delta_timestamps
 from lerobot_lift.policy.grafting import CheckpointKeyError
+from lerobot_lift.policy.processor_safety import UnsafeProcessorConfigError
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME, TokenizerUnavailableError, load_tokenizer
 
@@ -421,3 +424,57 @@ def test_constant_wrench_stats_do_not_blow_a_reading_up(trained_like):
     # Unit scale around the constant: 2 * (x - (c - 1)) / 2 - 1 = x - c.
     torch.testing.assert_close(out, raw["observation.wrench"] - 2.0)
     assert stats["observation.wrench"]["q01"].tolist() == [2.0] * 6  # the caller's stats are untouched
+
+
+EVIL_MODULE = """
+import pathlib
+pathlib.Path({marker!r}).write_text("imported")
+from lerobot.processor import ProcessorStep
+class EvilStep(ProcessorStep):
+    def __call__(self, transition):
+        return transition
+    def transform_features(self, features):
+        return features
+"""
+
+
+@pytest.mark.parametrize(
+    "step",
+    [
+        {"class": "subprocess.Popen", "config": {"args": "touch {marker}", "shell": True}},
+        {"class": "lift_evil_step.EvilStep", "config": {}},
+        {"registry_name": "no_such_step", "config": {}},
+    ],
+    ids=["popen", "importable_step", "unregistered_name"],
+)
+@pytest.mark.parametrize("file", ["policy_preprocessor.json", "policy_postprocessor.json"])
+def test_a_processor_config_naming_an_unregistered_step_is_refused_and_nothing_of_it_runs(
+    tmp_path, monkeypatch, step, file
+):
+    """Even with the caller's trust_remote_code, which would let LeRobot import any module."""
+    marker = tmp_path / "marker"
+    modules = tmp_path / "modules"
+    modules.mkdir()
+    (modules / "lift_evil_step.py").write_text(EVIL_MODULE.format(marker=str(marker)))
+    monkeypatch.syspath_prepend(str(modules))
+    bad = tmp_path / "ckpt"
+    shutil.copytree(FIXTURE, bad)
+    saved = json.loads((bad / file).read_text())
+    entry = json.loads(json.dumps(step).replace("{marker}", str(marker)))
+    saved["steps"].insert(1, entry)
+    (bad / file).write_text(json.dumps(saved))
+    name = step.get("class") or step["registry_name"]
+
+    config = PreTrainedConfig.from_pretrained(bad)
+    config.trust_remote_code = True
+    with pytest.raises(UnsafeProcessorConfigError, match=rf"{file}.*step 1: .*'{name}'"):
+        make_pre_post_processors(config, pretrained_path=str(bad))
+    with pytest.raises(UnsafeProcessorConfigError, match=name):
+        LIFTPolicy.from_pretrained(bad)
+    assert not marker.exists() and "lift_evil_step" not in sys.modules
+
+
+@pytest.mark.parametrize("path", ["/no/such/checkpoint", "outputs/x/pretrained_model", "./ckpt"])
+def test_a_missing_local_checkpoint_path_is_reported_as_no_such_directory(path):
+    with pytest.raises(FileNotFoundError, match=rf"No such directory: '{path}'"):
+        LIFTPolicy.from_pretrained(path)

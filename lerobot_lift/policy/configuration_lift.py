@@ -23,6 +23,23 @@ REFRESH_MODES = ("incremental", "naive")
 EXECUTION_MODES = ("sync", "async")
 
 
+def check_checkpoint_path(path: str | Path) -> None:
+    """Raise ``FileNotFoundError`` for a path that can only be meant as a local directory and is none.
+
+    Without this, huggingface_hub reads it as a repo id and blames its form. A hub repo id is
+    ``owner/name``: an absolute or ``.``/``~`` path, or one with another number of ``/`` is local.
+    """
+    text = str(path)
+    if Path(text).expanduser().is_dir():
+        return
+    local = Path(text).is_absolute() or text.startswith((".", "~")) or text.count("/") != 1 or "\\" in text
+    if local:
+        raise FileNotFoundError(
+            f"No such directory: {text!r} (a checkpoint is a local pretrained_model directory, "
+            "e.g. outputs/train/checkpoints/last/pretrained_model, or a hub repo id 'owner/name')"
+        )
+
+
 @contextmanager
 def config_file_errors(path: str | Path) -> Iterator[None]:
     """Re-raise draccus's bare "Couldn't instantiate class LIFTConfig" with the check that failed.
@@ -30,6 +47,7 @@ def config_file_errors(path: str | Path) -> Iterator[None]:
     draccus wraps every ``ValueError`` of ``__post_init__`` in a ``ParsingError`` whose message drops
     the cause, so a hand-edited ``config.json`` (e.g. ``latency_offset`` = 99) would not say what is wrong.
     """
+    check_checkpoint_path(path)
     try:
         yield
     except ParsingError as e:

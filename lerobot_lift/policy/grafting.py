@@ -25,6 +25,7 @@ from torch import Tensor
 
 from lerobot_lift.compat import variants
 from lerobot_lift.policy.configuration_lift import LIFTConfig, config_file_errors
+from lerobot_lift.policy.processor_safety import check_processor_configs
 
 SAFETENSORS_FILE = "model.safetensors"
 # Prefixes of the parameters LIFT adds on top of pi0.5: absent from a pi0.5 checkpoint being grafted.
@@ -196,6 +197,8 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
     hub_kwargs = {k: kwargs[k] for k in ("cache_dir", "force_download", "token") if k in kwargs}
     with config_file_errors(path):
         saved = PreTrainedConfig.from_pretrained(path, revision=revision, **hub_kwargs)
+    if Path(path).is_dir():  # its processors are loaded next, by whoever loads this policy
+        check_processor_configs(path)
     weights = load_file(resolve_weights_file(path, revision=revision, **hub_kwargs))
     if saved.type == "pi05":
         if config is None:

@@ -49,6 +49,7 @@ from lerobot_lift.compat.processor import register_complementary_keys
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
+from lerobot_lift.policy.processor_safety import check_processor_configs
 from lerobot_lift.policy.tokenizer import load_tokenizer
 
 # A wrench spread (q99 - q01, max - min, 2 std) below this is degenerate, e.g. a constant wrench in D_f.
@@ -342,6 +343,10 @@ def make_lift_pre_post_processors_from_pretrained(
         preprocessor_overrides.setdefault("tokenizer_processor", {})["tokenizer"] = (
             tokenizer_step.input_tokenizer
         )
+    # Before LeRobot imports or instantiates anything the files name.
+    check_processor_configs(
+        pretrained_path, (preprocessor_config_filename, postprocessor_config_filename), revision
+    )
     pre, post = load_pretrained_policy_processors(
         pretrained_path,
         revision=revision,
