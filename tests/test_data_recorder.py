@@ -301,3 +301,45 @@ def test_video_episodes_keep_every_frame(tmp_path):
     stats = ds.meta.stats["observation.images.wrist"]
     assert stats["mean"].shape == (3, 1, 1) and 0 < stats["mean"].min() < stats["mean"].max() < 1
     assert not list((tmp_path / "v/images").rglob("*.mp4"))
+
+
+@pytest.mark.parametrize("threads", [0, 2], ids=["synchronous", "background"])
+def test_a_full_disk_while_writing_a_frame_raises_naming_it_and_the_episode_can_be_retried(
+    tmp_path, monkeypatch, threads
+):
+    import errno
+
+    import PIL.Image
+
+    from lerobot_lift.data.fsutil import ImageWriteError
+
+    full = {"disk": True}
+    save = PIL.Image.Image.save
+
+    def save_or_enospc(self, fp, *args, **kwargs):
+        if full["disk"] and str(fp).endswith("frame-000003.png"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return save(self, fp, *args, **kwargs)
+
+    monkeypatch.setattr(PIL.Image.Image, "save", save_or_enospc)
+    frame = lambda f: {**frame_values(SEED, 1, f, CAMS), "task": "force task"}  # noqa: E731
+    with create(tmp_path / "d_f", image_writer_threads=threads) as rec:
+        record_force_episode(rec, 0, 3, seed=SEED, cameras=CAMS)
+        for f in range(3):
+            rec.add_frame(frame(f))
+        match = r"frame 3 of episode 1, camera 'observation.images.wrist'.*No space left.*frame-000003\.png"
+        if threads == 0:  # raised by the add_frame that hit it, which adds nothing
+            with pytest.raises(ImageWriteError, match=match) as raised:
+                rec.add_frame(frame(3))
+            assert rec.pending_frames == 3
+        else:  # written in the background: raised by the next call that waits for it
+            rec.add_frame(frame(3))
+            with pytest.raises(ImageWriteError, match=match) as raised:
+                rec.save_episode()
+            assert rec.pending_frames == 4
+        assert raised.value.errno == errno.ENOSPC and rec.num_episodes == 1
+        full["disk"] = False  # space freed: the same episode goes through
+        if threads == 0:
+            rec.add_frame(frame(3))
+        assert rec.save_episode() == 1
+    assert_episodes_exact(tmp_path / "d_f", [3, 4])

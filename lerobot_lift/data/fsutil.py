@@ -13,9 +13,11 @@ import fcntl
 import json
 import os
 import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
@@ -127,3 +129,94 @@ class WriterLock:
     @property
     def held(self) -> bool:
         return self._fd is not None
+
+
+class ImageWriteError(OSError):
+    """A camera frame could not be written; ``errno`` and ``filename`` are the failed write's."""
+
+
+class ImageFiles:
+    """Camera frames written as image files, in background threads, with no failure swallowed.
+
+    LeRobot's ``write_image`` (and so its ``AsyncImageWriter``) logs a failed write and goes on, so a full
+    disk leaves an episode with missing frames. Here a failed write is kept (its image in memory) and
+    raised as :class:`ImageWriteError` naming the frame and the path, from the next :meth:`check` (the
+    recorder's next ``add_frame`` or ``save_episode``); every check first retries the kept writes, so once
+    space is freed the same call goes through and nothing is lost.
+    """
+
+    def __init__(self, threads: int = 4):
+        self._pool = ThreadPoolExecutor(threads, thread_name_prefix="lift-images") if threads > 0 else None
+        self._pending: dict[Path, tuple[Future, Any, int, str]] = {}
+        self._failed: dict[Path, tuple[Any, int, str, OSError]] = {}
+
+    def save(self, image: Any, path: Path, compress_level: int, where: str) -> None:
+        """Write ``image`` to ``path``; ``where`` (e.g. "frame 3 of episode 0") names it in an error."""
+        if self._pool is None:
+            try:
+                _write_image(image, path, compress_level)
+            except OSError as e:  # raised at this very frame: the caller does not add it
+                raise _write_error(e, where, path) from e
+            return
+        self._pending[path] = (
+            self._pool.submit(_write_image, image, path, compress_level),
+            image,
+            compress_level,
+            where,
+        )
+
+    def check(self) -> None:
+        """Retry the failed writes; raise :class:`ImageWriteError` for the first that fails again."""
+        for path, (future, image, level, where) in list(self._pending.items()):
+            if future.done():
+                del self._pending[path]
+                error = future.exception()
+                if error is not None:
+                    if not isinstance(error, OSError):
+                        raise error
+                    self._failed[path] = (image, level, where, error)
+        for path, (image, level, where, _) in list(self._failed.items()):
+            try:
+                _write_image(image, path, level)
+            except OSError as e:
+                self._failed[path] = (image, level, where, e)
+                raise _write_error(e, where, path) from e
+            del self._failed[path]
+
+    def wait(self) -> None:
+        """Every write done (or raised, as :meth:`check`)."""
+        for future, *_ in list(self._pending.values()):
+            with contextlib.suppress(Exception):  # collected by check()
+                future.result()
+        self.check()
+
+    def cancel(self) -> None:
+        """Forget every write (the episode is discarded): wait for those running, keep no failure."""
+        for future, *_ in list(self._pending.values()):
+            with contextlib.suppress(Exception):
+                future.result()
+        self._pending.clear()
+        self._failed.clear()
+
+    def stop(self) -> None:
+        self.cancel()
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+
+def _write_error(error: OSError, where: str, path: Path) -> ImageWriteError:
+    return ImageWriteError(
+        error.errno,
+        f"{where}: could not write its image ({error.strerror or error}); the episode is kept: free the "
+        "space and call add_frame() or save_episode() again",
+        str(path),
+    )
+
+
+def _write_image(image: Any, path: Path, compress_level: int) -> None:
+    """LeRobot's png/tiff encoding (``write_image``), with errors raised instead of logged."""
+    from lerobot.datasets.image_writer import image_array_to_pil_image, save_kwargs_for_path
+
+    img = image_array_to_pil_image(image) if isinstance(image, np.ndarray) else image
+    img.save(path, **save_kwargs_for_path(Path(path), compress_level))

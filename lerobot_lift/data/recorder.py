@@ -36,7 +36,6 @@ import torch
 from lerobot.configs import VideoEncoderConfig, rgb_encoder_defaults
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.datasets.feature_utils import get_hf_features_from_features, validate_frame
-from lerobot.datasets.image_writer import AsyncImageWriter, write_image
 from lerobot.datasets.io_utils import embed_images
 from lerobot.datasets.utils import (
     DEFAULT_EPISODES_PATH,
@@ -122,8 +121,7 @@ class ForceEpisodeRecorder:
         self._video_encoder: VideoEncoderConfig = options.get("video_encoder") or rgb_encoder_defaults()
         self._encoder_threads: int | None = options.get("encoder_threads")
         self._durable: bool = options.get("durable", True)
-        threads = options.get("image_writer_threads", 4)
-        self._image_writer = AsyncImageWriter(num_processes=0, num_threads=threads) if threads > 0 else None
+        self._images = fsutil.ImageFiles(options.get("image_writer_threads", 4))
         self._videos = EpisodeVideoWriter(meta.fps, self._video_encoder, self._encoder_threads)
         self._check_encoder()
         self._next_files = self._scan_next_files()
@@ -344,6 +342,8 @@ class ForceEpisodeRecorder:
         """
         if self._finalized:
             raise RuntimeError("This recorder has been finalized; open a new one to record more episodes.")
+        # A frame whose image could not be written (a full disk) raises here, before this frame is added.
+        self._images.check()
         frame = self._coerce(frame)
         validate_frame(frame, self.meta.features)
         task = frame.pop("task")
@@ -359,26 +359,27 @@ class ForceEpisodeRecorder:
             raise ValueError(f"Invalid {where}: " + "; ".join(problems))
 
         frame_index = self._size
+        row: dict[str, Any] = {}
+        # Images first: a write that fails at once (synchronous writer) leaves nothing of this frame added.
+        for key in self.meta.image_keys:
+            path = self._image_path(key, frame_index)
+            if frame_index == 0:
+                if path.parent.exists():  # leftovers of a discarded attempt at this index
+                    shutil.rmtree(path.parent)
+                path.parent.mkdir(parents=True, exist_ok=True)
+            # LeRobot's compression level for pngs kept in the parquet files.
+            self._images.save(frame[key], path, 6, f"{where}, camera {key!r}")
+            row[key] = str(path)
         for key, value in frame.items():
             ft = self.meta.features[key]
             if ft["dtype"] == "video":
                 # Encoded while recording (no png round trip); the file is staged until the commit.
                 self._videos.feed(key, np.asarray(value), self._video_paths[key])
-            elif ft["dtype"] == "image":
-                path = self._image_path(key, frame_index)
-                if frame_index == 0:
-                    if path.parent.exists():  # leftovers of a discarded attempt at this index
-                        shutil.rmtree(path.parent)
-                    path.parent.mkdir(parents=True, exist_ok=True)
-                # LeRobot's compression level for pngs kept in the parquet files.
-                if self._image_writer is not None:
-                    self._image_writer.save_image(image=value, fpath=path, compress_level=6)
-                else:
-                    write_image(value, path, compress_level=6)
-                self._columns[key].append(str(path))
-            else:
+            elif ft["dtype"] != "image":
                 # A copy: callers often reuse one buffer per sensor across frames.
-                self._columns[key].append(np.array(value, copy=True))
+                row[key] = np.array(value, copy=True)
+        for key, value in row.items():
+            self._columns[key].append(value)
         self._columns["frame_index"].append(frame_index)
         self._columns["timestamp"].append(frame_index / self.meta.fps)
         self._tasks.append(task)
@@ -389,7 +390,7 @@ class ForceEpisodeRecorder:
         self._videos.cancel()
         for path, _stats in (self._encoded or {}).values():
             path.unlink(missing_ok=True)
-        self._wait_images()
+        self._images.cancel()
         self._delete_staged_images()
         self._reset_buffer()
 
@@ -565,8 +566,7 @@ class ForceEpisodeRecorder:
         }
 
     def _wait_images(self) -> None:
-        if self._image_writer is not None:
-            self._image_writer.wait_until_done()
+        self._images.wait()
 
     def _delete_staged_images(self, ep_index: int | None = None) -> None:
         ep_index = self.meta.total_episodes if ep_index is None else ep_index
@@ -591,9 +591,7 @@ class ForceEpisodeRecorder:
                 f"Discarding {self._size} unsaved frame(s) at finalize(); call save_episode() first."
             )
             self.discard_episode()
-        if self._image_writer is not None:
-            self._image_writer.stop()
-            self._image_writer = None
+        self._images.stop()
         shutil.rmtree(self.root / fsutil.STAGING_DIR, ignore_errors=True)
         self._lock.release()
         self._finalized = True
