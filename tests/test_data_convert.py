@@ -160,3 +160,36 @@ def test_cli(source, tmp_path, monkeypatch):
     ds = convert()
     assert ds.repo_id == "user/handheld_lift" and len(ds) == sum(LENGTHS)
     assert ds.meta.features["observation.wrench"]["info"]["frame"] == "tcp"
+
+
+def _assert_converted_like(out: LeRobotDataset, edited: LeRobotDataset) -> None:
+    """A LIFT dataset with every frame of ``edited``, no force, readable by LeRobot and the validator."""
+    validate_lift_dataset(out)
+    assert out.num_episodes == edited.num_episodes and out.num_frames == edited.num_frames
+    assert list(out.meta.episodes["length"]) == list(edited.meta.episodes["length"])
+    for i in range(out.num_frames):
+        a, b = out[i], edited[i]
+        assert torch.equal(a["observation.state"], b["observation.state"])
+        for camera in ("observation.images.wrist", "observation.images.front"):
+            assert torch.equal(a[camera], b[camera]), camera
+        assert a["episode_index"] == b["episode_index"] and a["task"] == b["task"]
+        assert a["has_force"].item() == 0.0 and not a["observation.wrench"].any()
+
+
+def test_datasets_split_and_merged_by_lerobots_edit_tools_convert(source, tmp_path):
+    """lerobot-edit-dataset's split and merge (LeRobot's dataset_tools), then lift-convert-vision."""
+    from lerobot.datasets.dataset_tools import merge_datasets, split_dataset
+
+    parts = split_dataset(source, {"first": [0], "second": [1]}, output_dir=tmp_path / "split")
+    assert [parts[k].num_frames for k in ("first", "second")] == list(LENGTHS)
+    for name, part in parts.items():
+        part = LeRobotDataset(part.repo_id, root=part.root, video_backend="pyav")
+        out = convert_vision_dataset(part, tmp_path / f"{name}_lift")
+        _assert_converted_like(LeRobotDataset(out.repo_id, root=out.root, video_backend="pyav"), part)
+
+    reloaded = [LeRobotDataset(p.repo_id, root=p.root, video_backend="pyav") for p in parts.values()]
+    merged = merge_datasets(reloaded[::-1], "user/merged", output_dir=tmp_path / "merged")
+    merged = LeRobotDataset("user/merged", root=merged.root, video_backend="pyav")
+    assert merged.num_episodes == 2 and list(merged.meta.episodes["length"]) == list(LENGTHS[::-1])
+    out = convert_vision_dataset(merged, tmp_path / "merged_lift")
+    _assert_converted_like(LeRobotDataset(out.repo_id, root=out.root, video_backend="pyav"), merged)
