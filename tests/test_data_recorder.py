@@ -343,3 +343,34 @@ def test_a_full_disk_while_writing_a_frame_raises_naming_it_and_the_episode_can_
             rec.add_frame(frame(3))
         assert rec.save_episode() == 1
     assert_episodes_exact(tmp_path / "d_f", [3, 4])
+
+
+def test_a_full_disk_during_save_episode_commits_nothing_and_the_same_call_succeeds_later(
+    tmp_path, monkeypatch
+):
+    import errno
+
+    from lerobot_lift.data import fsutil
+
+    write_parquet = fsutil.write_parquet
+    full = {"disk": True}
+
+    def write_or_enospc(root, dst, table, durable=True):
+        if full["disk"] and "meta/episodes" in str(dst):  # after the data file was published
+            raise OSError(errno.ENOSPC, "No space left on device", str(dst))
+        return write_parquet(root, dst, table, durable)
+
+    monkeypatch.setattr(fsutil, "write_parquet", write_or_enospc)
+    with create(tmp_path / "d_f") as rec:
+        full["disk"] = False
+        record_force_episode(rec, 0, 3, seed=SEED, cameras=CAMS)
+        full["disk"] = True
+        for f in range(4):
+            rec.add_frame({**frame_values(SEED, 1, f, CAMS), "task": "force task"})
+        with pytest.raises(OSError, match="No space left on device"):
+            rec.save_episode()
+        assert rec.num_episodes == 1 and rec.pending_frames == 4
+        assert_episodes_exact(tmp_path / "d_f", [3])  # a reader sees only the committed episode
+        full["disk"] = False
+        assert rec.save_episode() == 1
+    assert_episodes_exact(tmp_path / "d_f", [3, 4])
