@@ -168,8 +168,11 @@ def _fake_commands(tmp_path: Path, learner_fails: int):
         signal.signal(signal.SIGINT, stop)
         deadline = time.time() + 300
         while time.time() < deadline:
-            if starts.exists() and starts.read_text() and int(starts.read_text()) > {learner_fails}:
-                sys.exit(0)
+            try:  # the learner may be writing the file (empty for an instant)
+                if int(starts.read_text()) > {learner_fails}:
+                    sys.exit(0)
+            except (OSError, ValueError):
+                pass
             time.sleep(0.05)
         sys.exit(2)
         """
