@@ -44,7 +44,9 @@ def _children(pid: int) -> dict[int, str]:
 
 
 def _child(pid: int, module: str) -> int:
-    return next(p for p, cmd in _children(pid).items() if module in cmd)
+    found = [p for p, cmd in _children(pid).items() if module in cmd]
+    assert found, f"lift-dagger ({pid}) runs no {module}"
+    return found[0]
 
 
 def _wait_for(predicate, what: str, proc: subprocess.Popen | None = None) -> None:
@@ -77,7 +79,7 @@ def config(tmp_path_factory) -> Path:
         initial_policy=str(stage1),
         env={"image_size": 32},
     )
-    data["learner"].update(steps=20, batch_size=2, push_every=5, max_restarts=2)
+    data["learner"].update(steps=24, batch_size=2, push_every=5, max_restarts=2)
     # A free-running actor (no DAgger rounds): its progress does not wait on the learner's.
     data["actor"].update(
         max_rollouts=ROLLOUTS, max_online_samples=None, max_steps=30, samples_per_checkpoint=None
@@ -89,7 +91,8 @@ def config(tmp_path_factory) -> Path:
 
 def test_learner_and_actor_killed_at_seeded_points_lose_and_duplicate_no_frame_or_rollout(config):
     rng = random.Random(SEED)
-    kill_learner_at_step = rng.randint(6, 14)  # past its first checkpoint (step 5): it resumes
+    # Past its first checkpoint (step 5), so it resumes; well before its last (24), so it is still running.
+    kill_learner_at_step = rng.randint(6, 10)
     kill_actor_after_rollouts = rng.randint(1, 3)
     cfg = DAggerConfig.load(config)
     exe = Path(sys.executable).parent / "lift-dagger"
