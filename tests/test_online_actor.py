@@ -231,3 +231,27 @@ def test_an_unfit_checkpoint_is_refused_before_the_swap_and_quarantined_for_a_re
         assert actor.channel.latest().step == 10  # a restarted actor does not take step 20 again
     finally:
         actor.recorder.finalize()
+
+
+def test_an_unfit_checkpoint_in_a_read_only_channel_is_refused_by_this_actor(
+    checkpoints, tmp_path, monkeypatch
+):
+    """A channel synced read-only cannot take the quarantine mark: the actor still refuses the checkpoint."""
+    a, b = checkpoints
+    actor = _channel_actor(tmp_path, a)
+    try:
+        actor.channel.publish(b, step=10)
+        actor.maybe_swap_policy()
+        bad, _ = _nan_weights(b, tmp_path / "bad")
+        actor.channel.publish(bad, step=20)
+
+        def read_only(ckpt, reason):
+            raise PermissionError(13, "Read-only file system", str(ckpt.path))
+
+        monkeypatch.setattr(actor.channel, "quarantine", read_only)
+        actor.maybe_swap_policy()
+        assert actor.bundle.step == 10 and 20 in actor.rejected
+        actor.maybe_swap_policy()  # not tried again by this process
+        assert actor.bundle.step == 10
+    finally:
+        actor.recorder.finalize()

@@ -267,7 +267,10 @@ class Actor:
                 )
                 return
             # Unfit: quarantined, so that a restarted actor does not load it again (a crash loop).
-            self.channel.quarantine(ckpt, f"{type(e).__name__}: {e}")
+            try:
+                self.channel.quarantine(ckpt, f"{type(e).__name__}: {e}")
+            except OSError as write_error:  # a read-only channel: refused by this process only
+                logger.warning("actor: could not quarantine step %d (%s)", ckpt.step, write_error)
             logger.warning(
                 "actor: checkpoint step %d refused and quarantined (%s); keeping step %s",
                 ckpt.step,
