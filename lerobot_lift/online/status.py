@@ -65,8 +65,14 @@ def run_status(cfg: DAggerConfig) -> RunStatus:
     rollouts = read_jsonl(cfg.actor_dir / ROLLOUT_LOG)
     trace = read_jsonl(cfg.learner_trace)
     last = trace[-1] if trace else {}
-    # A rollout cut at the sample budget has the score of a partial rollout: not counted.
-    recent = [r for r in rollouts if r.get("reason") != BUDGET_REASON][-RECENT:]
+    # Only whole rollouts are counted: not one cut at the sample budget, stopped by a signal or killed
+    # (whose score was never seen: None).
+    whole = [
+        r
+        for r in rollouts
+        if r.get("reason") != BUDGET_REASON and not r.get("interrupted") and r.get("score") is not None
+    ]
+    recent = whole[-RECENT:]
     alone = [r["score"] for r in recent if r["interventions"] == 0]
     return RunStatus(
         rollouts=len(rollouts),
