@@ -346,7 +346,7 @@ class Actor:
                 break
         if in_segment:
             segments.append(self._save_segment(index, len(segments), reason=reason))
-        if steps == 0:  # stopped before it began: no trace, so a restart runs this rollout
+        if steps == 0 and not segments:  # stopped before it began: no trace, so a restart runs this rollout
             return None
         record = {
             "rollout": index,
