@@ -238,3 +238,82 @@ def test_single_frame_mode_is_open_loop_per_chunk(monkeypatch):
         dict(batch, **{"observation.wrench": first}), noise=noise, reactive_noise=noise
     )
     assert (torch.stack(got, 1) - expected).abs().max() <= 1e-5
+
+
+def test_batched_refresh_of_envs_at_different_phases_is_one_pass_equal_to_single_refreshes():
+    """Four envs, each reset at its own step, so that their chunk phases all differ (0, 2, 5, 7 at the
+    last steps): one incremental pass per control step serves them all, and each env's actions equal
+    its own rollout at batch 1."""
+    policy = _policy()
+    g = torch.Generator().manual_seed(11)
+    n_env, steps, resets = 4, H, {1: 2, 2: 5, 3: 7}
+    batch = random_batch(policy.config, batch_size=n_env, generator=g)
+    wrench = torch.randn(n_env, steps, 6, generator=g)
+    first = [torch.randn(n_env, H, D, generator=g) for _ in range(2)]
+    second = [torch.randn(n_env, H, D, generator=g) for _ in range(2)]
+    starting: list[list[int]] = []
+
+    def draw(bsz, device, n, r):  # the noise rows of the envs whose chunk starts now
+        envs = starting[-1]
+        table = first if bsz == n_env else second
+        return table[0][envs].clone(), table[1][envs].clone()
+
+    policy.draw_noise = draw
+    runtime = policy.runtime
+    start_chunk = runtime._start_chunk
+
+    def recording_start(b, idx, bsz):
+        starting.append(list(range(bsz)) if idx is None else idx.tolist())
+        start_chunk(b, idx, bsz)
+
+    runtime._start_chunk = recording_start
+    q_calls = []
+    q_proj = policy.model.paligemma_with_expert.reactive_expert.model.layers[0].self_attn.q_proj
+    hook = q_proj.register_forward_hook(lambda *a: q_calls.append(1))
+    policy.reset()
+    together = []
+    try:
+        for t in range(steps):
+            if t in resets.values():
+                policy.reset(env_indices=[e for e, s in resets.items() if s == t])
+            q_calls.clear()
+            together.append(policy.select_action(dict(batch, **{"observation.wrench": wrench[:, t]})))
+            assert len(q_calls) == policy.config.num_inference_steps, t  # one pass, whatever the phases
+    finally:
+        hook.remove()
+    together = torch.stack(together, 1)
+    assert runtime.state.index.tolist() == [10, 8, 5, 3]
+
+    for env in range(n_env):
+        begin = resets.get(env, 0)
+        noise = first if begin == 0 else second
+        policy.draw_noise = lambda bsz, dev, n, r, env=env, noise=noise: (
+            noise[0][env : env + 1].clone(),
+            noise[1][env : env + 1].clone(),
+        )
+        runtime._start_chunk = start_chunk
+        sub = {k: v[env : env + 1] if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        policy.reset()
+        alone = torch.stack(
+            [
+                policy.select_action(dict(sub, **{"observation.wrench": wrench[env : env + 1, t]}))
+                for t in range(begin, steps)
+            ],
+            1,
+        )
+        assert (together[env : env + 1, begin:] - alone).abs().max().item() <= 1e-5, env
+
+
+def test_force_blocks_for_a_bf16_expert_are_bf16_copies_and_float32_ones_are_the_blocks():
+    policy = _policy()
+    model = policy.model
+    assert model.force_blocks_in(torch.float32) is model.force_cross_attn  # float32: exact, no copy
+    blocks = model.force_blocks_in(torch.bfloat16)
+    for key, block in blocks.items():
+        original = model.force_cross_attn[key]
+        assert block is not original and original.q_proj.weight.dtype == torch.float32
+        assert all(
+            p.weight.dtype == torch.bfloat16 for p in (block.q_proj, block.k_proj, block.v_proj, block.o_proj)
+        )
+        assert block.norm.weight.dtype == torch.float32  # norms stay float32, as pi0.5 keeps them
+        assert torch.equal(block.o_proj.weight, original.o_proj.weight.to(torch.bfloat16))

@@ -153,17 +153,47 @@ class LIFTPytorch(PI05Pytorch):
             allowed = allowed & ~pad[:, None, :]
         return ForceMemory(memory, allowed)
 
-    def reactive_crosses(self, memory: ForceMemory | None) -> list[Callable[[Tensor], Tensor] | None]:
+    def reactive_crosses(
+        self, memory: ForceMemory | None, blocks: Mapping[str, nn.Module] | None = None
+    ) -> list[Callable[[Tensor], Tensor] | None]:
+        """Per reactive layer, its force cross attention over ``memory`` (None: no such layer).
+
+        ``blocks``: the cross attention modules to run, by layer (default ``force_cross_attn``), e.g.
+        ``force_blocks_in(dtype)``'s copies.
+        """
         depth = len(self.paligemma_with_expert.reactive_expert.model.layers)
         crosses: list[Callable[[Tensor], Tensor] | None] = [None] * depth
         if memory is None:
             return crosses
-        for key, module in self.force_cross_attn.items():
+        for key, module in (blocks if blocks is not None else self.force_cross_attn).items():
             block = cast(ForceCrossAttention, module)
             # Keys/values once per call, not per use: the incremental refresh reuses them across steps.
             kv = block.memory_kv(memory.memory)
             crosses[int(key)] = partial(block.attend, kv=kv, allowed=memory.allowed)
         return crosses
+
+    @torch.no_grad()
+    def force_blocks_in(self, dtype: torch.dtype) -> Mapping[str, nn.Module]:
+        """The force cross attention with its projections in ``dtype``, for inference.
+
+        The blocks themselves where they already are (float32 stays exact); otherwise copies whose
+        Linear weights are cast (the norm stays float32, as pi0.5 keeps its norms). Under a bf16 expert
+        this halves the bytes that each denoising step reads from the cross attention. Copies, so a
+        later weight update needs a new call (the reactive runtime makes one per chunk).
+        """
+        if all(block.q_proj.weight.dtype == dtype for block in self.force_cross_attn.values()):
+            return self.force_cross_attn
+        blocks = {}
+        for key, block in self.force_cross_attn.items():
+            block = copy.deepcopy(block)
+            for proj in (block.q_proj, block.k_proj, block.v_proj, block.o_proj):
+                proj.to(dtype)
+            blocks[key] = block
+        return blocks
+
+    def expert_dtype(self) -> torch.dtype:
+        """The dtype of the action experts' projections (bf16 or float32)."""
+        return self._expert_dtype()
 
     # ----- training -----------------------------------------------------------------------------------
     def forward_lift(
@@ -293,49 +323,49 @@ class LIFTPytorch(PI05Pytorch):
             self.reactive_action_out_proj(_normed(outs[1]).to(torch.float32)),
         )
 
+    def reactive_token_inputs(self, prefix_pad: Tensor, index: Tensor, n_suffix: int) -> tuple[Tensor, ...]:
+        """(cos, sin, additive mask) of reactive tokens ``index`` (B,) seeing the prefix and n_suffix tokens.
+
+        The same at every denoising step: computed once per refresh, for ``velocity_reactive_token``.
+        r_i takes a_i's position id; every cached token behind the prefix is visible.
+        """
+        cos, sin = self._suffix_rotary((torch.sum(prefix_pad, dim=-1) + index)[:, None])
+        mask = torch.cat([prefix_pad, prefix_pad.new_ones(prefix_pad.shape[0], n_suffix)], dim=1)
+        return cos, sin, prepare_attention_masks_4d(mask[:, None, :])
+
     @torch.no_grad()
     def velocity_reactive_token(
         self,
-        prefix: PrefixCache,
-        base_kv: list[KV],
-        reactive_kv: list[KV],
+        past: list[KV],
+        inputs: tuple[Tensor, ...],
         x_tok: Tensor,
-        index: int,
         condition: TimeCondition,
         crosses: list[Callable[[Tensor], Tensor] | None],
     ) -> tuple[Tensor, list[KV]]:
-        """Velocity of reactive token ``index`` alone, reading cached keys/values.
+        """Velocity of one reactive token per env (its own index each), reading cached keys/values.
 
-        base_kv: the base stream's per-layer KV at this denoising step (all H tokens); reactive_kv: the
-        reactive tokens 0..index-1 at this step. Only a_{index+1..} of the base are visible, as in training.
-        condition: ``reactive_condition`` at this step's time; crosses: ``reactive_crosses`` of the
-        token's force memory (both reused across calls).
+        past: per layer (B, kv, P + H, hd), a preallocated cache: the prefix, the H - 1 suffix tokens
+        r_index sees at this denoising step (a_{index+1..}, r_0..r_{index-1}; their order is free, RoPE
+        is already in the keys), then one slot that receives r_index's own key/value in place.
+        inputs: ``reactive_token_inputs``; condition: ``reactive_condition`` at this step's time;
+        crosses: ``reactive_crosses`` of the tokens' force memory (all reused across calls).
+        Returns the velocity (B, 1, D) and, per layer, views of the filled slot.
         """
-        bsz = x_tok.shape[0]
-        embs = self.reactive_action_in_proj(x_tok)
+        cos, sin, mask = inputs
         backbone = self.paligemma_with_expert
-        offsets = torch.sum(prefix.pad, dim=-1)[:, None]
-        cos, sin = self._suffix_rotary(offsets + index)
-        past = [
-            (
-                torch.cat([pk, bk[:, :, index + 1 :], rk], dim=2),
-                torch.cat([pv, bv[:, :, index + 1 :], rv], dim=2),
-            )
-            for (pk, pv), (bk, bv), (rk, rv) in zip(prefix.kvs, base_kv, reactive_kv, strict=True)
-        ]
-        n_visible = past[0][0].shape[2] - prefix.pad.shape[1] + 1
-        mask = torch.cat([prefix.pad, prefix.pad.new_ones(bsz, n_visible)], dim=1)[:, None, :]
+        embs = self.reactive_action_in_proj(x_tok).to(self._expert_dtype())
         outs, kvs = joint_forward(
             [backbone.reactive_expert.model.layers],
             [backbone.reactive_expert.model.norm],
-            [embs.to(self._expert_dtype())],
+            [embs],
             [condition],
             cos,
             sin,
-            prepare_attention_masks_4d(mask),
+            mask,
             past_kvs=past,
             crosses=[crosses],
             collect_kv=True,
+            fill_past=True,
         )
         return self.reactive_action_out_proj(_normed(outs[0]).to(torch.float32)), kvs
 

@@ -55,21 +55,52 @@ class ReactivePolicy(Protocol):
 class ChunkState:
     """Per-env state of the current chunk; dim B everywhere (for the KV tensors after (N, depth))."""
 
-    prefix_k: Tensor  # (depth, B, kv, P, hd)
-    prefix_v: Tensor
+    # (depth, B, kv, P + H, hd): the prefix's keys/values, then H slots that each incremental refresh
+    # fills per denoising step (the suffix tokens the new one sees, then its own): one preallocated
+    # cache instead of a concatenation that copies the prefix per layer and step.
+    past_k: Tensor
+    past_v: Tensor
     prefix_pad: Tensor  # (B, P)
     noise: Tensor  # (B, H, D)
     reactive_noise: Tensor
-    base_k: Tensor  # (N, depth, B, kv, H, hd): base stream at every denoising step
-    base_v: Tensor
-    react_k: Tensor  # (N, depth, B, kv, H, hd): reactive tokens computed so far
-    react_v: Tensor
+    # (N, depth, B, kv, 2H, hd) at every denoising step: the base stream, then the reactive tokens
+    # computed so far. r_i sees a_{i+1..H-1} and r_0..r_{i-1}: the contiguous slots i+1..i+H-1.
+    suffix_k: Tensor
+    suffix_v: Tensor
     force: Tensor  # (B, H, 6) frames read this chunk
     memory: Tensor  # (B, H, W) GRU memory
     hidden: Tensor  # (1, B, d_h) GRU state
     valid: Tensor  # (B,) has_force
     index: Tensor  # (B,) next control step in the chunk; -1: start a new chunk
     actions: Tensor  # (B, H, D) reactive actions computed so far
+
+    @property
+    def horizon(self) -> int:
+        return self.noise.shape[1]
+
+    @property
+    def prefix_k(self) -> Tensor:  # (depth, B, kv, P, hd), a view
+        return self.past_k[:, :, :, : self.prefix_pad.shape[1]]
+
+    @property
+    def prefix_v(self) -> Tensor:
+        return self.past_v[:, :, :, : self.prefix_pad.shape[1]]
+
+    @property
+    def base_k(self) -> Tensor:  # (N, depth, B, kv, H, hd), a view
+        return self.suffix_k[..., : self.horizon, :]
+
+    @property
+    def base_v(self) -> Tensor:
+        return self.suffix_v[..., : self.horizon, :]
+
+    @property
+    def react_k(self) -> Tensor:
+        return self.suffix_k[..., self.horizon :, :]
+
+    @property
+    def react_v(self) -> Tensor:
+        return self.suffix_v[..., self.horizon :, :]
 
 
 def _take(t: Tensor, idx: Tensor | None, dim: int = 0) -> Tensor:
@@ -91,6 +122,10 @@ class ReactiveRuntime:
         self._executor: ThreadPoolExecutor | None = None
         self._pending: dict[int, Future] = {}
         self._chunk_conditions: list[TimeCondition] | None = None
+        self._chunk_force_blocks: Mapping[str, nn.Module] | None = None
+        # The incremental refresh runs the force cross attention in the expert's dtype (bf16 under a
+        # bf16 expert: half its bytes); False keeps the trained float32 blocks.
+        self.cast_force_blocks = True
         # Counters for tests and benchmarks.
         self.chunks_started = 0
         self.refreshes = 0
@@ -99,6 +134,7 @@ class ReactiveRuntime:
     def reset(self, env_indices: list[int] | None = None) -> None:
         self._drain()
         self._chunk_conditions = None
+        self._chunk_force_blocks = None
         if self.state is None:
             return
         if env_indices is None:
@@ -157,6 +193,9 @@ class ReactiveRuntime:
 
     def _step_sync(self) -> Tensor:
         chunk = self.state
+        if self.config.refresh == "incremental":  # one pass for every env, whatever its phase
+            self.refreshes += 1
+            return self._refresh_incremental(chunk.index, chunk.memory)
         out = torch.empty_like(chunk.noise[:, 0])
         for i in torch.unique(chunk.index).tolist():
             group = (chunk.index == i).nonzero()[:, 0]
@@ -194,7 +233,9 @@ class ReactiveRuntime:
     def _start_chunk(self, batch: dict, idx: Tensor | None, bsz: int) -> None:
         """Prefix KV, noise, empty force history and the full base stream, for envs ``idx`` (None: all)."""
         self._drain()
-        self._chunk_conditions = None  # recomputed lazily: the weights may have changed between chunks
+        # Recomputed lazily: the weights may have changed between chunks.
+        self._chunk_conditions = None
+        self._chunk_force_blocks = None
         sub = batch if idx is None else _batch_subset(batch, idx, bsz)
         prefix = self.model.encode_prefix(*self.policy.prefix_inputs(sub))
         n = prefix.pad.shape[0]
@@ -207,14 +248,17 @@ class ReactiveRuntime:
             base_k.append(torch.stack([k for k, _ in kvs]))
             base_v.append(torch.stack([v for _, v in kvs]))
             x_t = x_t + dt * v_t
+        prefix_k = torch.stack([k for k, _ in prefix.kvs])
+        prefix_v = torch.stack([v for _, v in prefix.kvs])
+        base_k, base_v = torch.stack(base_k), torch.stack(base_v)
         fresh = {
-            "prefix_k": torch.stack([k for k, _ in prefix.kvs]),
-            "prefix_v": torch.stack([v for _, v in prefix.kvs]),
+            "past_k": torch.cat([prefix_k, prefix_k.new_zeros(base_k.shape[1:])], dim=3),
+            "past_v": torch.cat([prefix_v, prefix_v.new_zeros(base_v.shape[1:])], dim=3),
             "prefix_pad": prefix.pad,
             "noise": noise,
             "reactive_noise": reactive_noise,
-            "base_k": torch.stack(base_k),
-            "base_v": torch.stack(base_v),
+            "suffix_k": torch.cat([base_k, torch.zeros_like(base_k)], dim=4),
+            "suffix_v": torch.cat([base_v, torch.zeros_like(base_v)], dim=4),
         }
         if idx is None:
             self.state = self._empty_state(fresh, bsz)
@@ -222,7 +266,7 @@ class ReactiveRuntime:
             return
         chunk = self.state
         for name, value in fresh.items():
-            dim = 2 if name in ("base_k", "base_v") else 1 if name in ("prefix_k", "prefix_v") else 0
+            dim = 2 if name in ("suffix_k", "suffix_v") else 1 if name in ("past_k", "past_v") else 0
             getattr(chunk, name).index_copy_(dim, idx, value)
         for name in ("force", "memory", "actions"):
             getattr(chunk, name)[idx] = 0
@@ -231,15 +275,12 @@ class ReactiveRuntime:
         self.chunks_started += 1
 
     def _empty_state(self, fresh: dict, bsz: int) -> ChunkState:
-        base_k = fresh["base_k"]
         noise = fresh["noise"]
         width = self.model.action_in_proj.out_features
         hidden = self.config.resolved_force_hidden_dim
         horizon = self.config.chunk_size
         return ChunkState(
             **fresh,
-            react_k=torch.zeros_like(base_k),
-            react_v=torch.zeros_like(fresh["base_v"]),
             force=noise.new_zeros(bsz, horizon, self.config.force_dim),
             memory=noise.new_zeros(bsz, horizon, width),
             hidden=noise.new_zeros(1, bsz, hidden),
@@ -258,17 +299,19 @@ class ReactiveRuntime:
         memory, chunk.hidden = self.model.encode_force(frame[:, None], chunk.valid, chunk.hidden)
         chunk.memory[rows, chunk.index] = memory[:, 0]
 
-    def _memory_for_token(self, idx: Tensor | None, i: int, memory: Tensor) -> ForceMemory | None:
-        """What token i may read: m_0..m_i known so far, admissible where j <= i - L.
+    def _memory_for_tokens(self, index: Tensor, memory: Tensor) -> ForceMemory | None:
+        """What token index[b] of env b may read: m_0..m_index known so far, admissible where j <= index - L.
 
-        None for i < L: no frame is admissible, so the cross attention's update would be exactly zero.
+        None when no env has an admissible frame (index < L): the cross attention's update would be
+        exactly zero. An env with none among others gets an all-false row, also an exact zero update.
         """
-        if i < self.config.latency_offset:
+        latest = int(index.max())
+        if latest < self.config.latency_offset:
             return None
-        valid = _take(self.state.valid, idx)
-        admissible = torch.arange(i + 1, device=memory.device) <= i - self.config.latency_offset
-        allowed = admissible[None, None, :] & valid[:, None, None]
-        return ForceMemory(_take(memory, idx)[:, : i + 1], allowed)
+        j = torch.arange(latest + 1, device=memory.device)
+        admissible = j[None, :] <= (index - self.config.latency_offset)[:, None]
+        allowed = (admissible & self.state.valid[:, None])[:, None, :]
+        return ForceMemory(memory[:, : latest + 1], allowed)
 
     # ----- refresh ------------------------------------------------------------------------------------
     def _prefix(self, idx: Tensor | None) -> PrefixCache:
@@ -283,7 +326,9 @@ class ReactiveRuntime:
         memory = self.state.memory if memory is None else memory
         if self.config.refresh == "naive":
             return self._refresh_naive(idx, i, memory)
-        return self._refresh_incremental(idx, i, memory)
+        if idx is not None:
+            raise ValueError("the incremental refresh runs every env in one pass; give idx=None")
+        return self._refresh_incremental(torch.full_like(self.state.index, i), memory)
 
     def _refresh_naive(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
         chunk = self.state
@@ -295,6 +340,14 @@ class ReactiveRuntime:
         self._store_action(idx, i, action)
         return action
 
+    def _force_blocks(self) -> Mapping[str, nn.Module] | None:
+        """The force cross attention in the expert's dtype, memoised for the chunk (None: as they are)."""
+        if not self.cast_force_blocks:
+            return None
+        if self._chunk_force_blocks is None:
+            self._chunk_force_blocks = self.model.force_blocks_in(self.model.expert_dtype())
+        return self._chunk_force_blocks
+
     def _conditions(self, device: torch.device) -> list[TimeCondition]:
         """The reactive stream's adaRMS conditions per denoising step, memoised for the chunk."""
         if self._chunk_conditions is None:
@@ -302,35 +355,38 @@ class ReactiveRuntime:
             self._chunk_conditions = [self.model.reactive_condition(t, device) for t in times]
         return self._chunk_conditions
 
-    def _refresh_incremental(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
+    def _refresh_incremental(self, index: Tensor, memory: Tensor) -> Tensor:
+        """Reactive action index[b] (B, D) of every env b in one pass: the weights are read once for all.
+
+        Per denoising step, the H - 1 suffix tokens each env's token sees are gathered into the
+        preallocated cache behind the prefix (the new token's key/value lands in its last slot), and
+        the new key/value is then scattered into the reactive slots: no copy of the prefix.
+        """
         chunk = self.state
-        prefix = self._prefix(idx)
+        horizon = chunk.horizon
+        p = chunk.prefix_pad.shape[1]
         # Force keys/values once per refresh, shared by the N denoising steps.
-        crosses = self.model.reactive_crosses(self._memory_for_token(idx, i, memory))
-        x_tok = _take(chunk.reactive_noise, idx)[:, i : i + 1]
+        memory_for_tokens = self._memory_for_tokens(index, memory)
+        crosses = self.model.reactive_crosses(memory_for_tokens, self._force_blocks())
+        rows = torch.arange(index.shape[0], device=index.device)
+        x_tok = chunk.reactive_noise[rows, index][:, None]
+        depth, bsz, kv, _, hd = chunk.past_k.shape
+        seen = index[:, None] + 1 + torch.arange(horizon - 1, device=index.device)  # slots i+1..i+H-1
+        seen = seen[None, :, None, :, None].expand(depth, bsz, kv, horizon - 1, hd)
+        own = (index + horizon)[None, :, None, None, None].expand(depth, bsz, kv, 1, hd)
+        past = list(zip(chunk.past_k.unbind(0), chunk.past_v.unbind(0), strict=True))
+        inputs = self.model.reactive_token_inputs(chunk.prefix_pad, index, horizon)
         dt = -1.0 / self.config.num_inference_steps
-        conditions = self._conditions(x_tok.device)
-        for step, condition in enumerate(conditions):
-            base_k = _take(chunk.base_k[step], idx, 1)
-            base_v = _take(chunk.base_v[step], idx, 1)
-            base_kv = list(zip(base_k.unbind(0), base_v.unbind(0), strict=True))
-            react_k = _take(chunk.react_k[step], idx, 1)[:, :, :, :i]
-            react_v = _take(chunk.react_v[step], idx, 1)[:, :, :, :i]
-            reactive_kv = list(zip(react_k.unbind(0), react_v.unbind(0), strict=True))
-            v_t, kvs = self.model.velocity_reactive_token(
-                prefix, base_kv, reactive_kv, x_tok, i, condition, crosses
-            )
-            new_k = torch.stack([k[:, :, 0] for k, _ in kvs])  # (depth, B_idx, kv, hd)
-            new_v = torch.stack([v[:, :, 0] for _, v in kvs])
-            if idx is None:
-                chunk.react_k[step, :, :, :, i] = new_k
-                chunk.react_v[step, :, :, :, i] = new_v
-            else:  # index_copy_ on the basic-indexed view writes through to the cache
-                chunk.react_k[step, :, :, :, i].index_copy_(1, idx, new_k)
-                chunk.react_v[step, :, :, :, i].index_copy_(1, idx, new_v)
+        for step, condition in enumerate(self._conditions(x_tok.device)):
+            suffix_k, suffix_v = chunk.suffix_k[step], chunk.suffix_v[step]
+            chunk.past_k[:, :, :, p : p + horizon - 1] = torch.gather(suffix_k, 3, seen)
+            chunk.past_v[:, :, :, p : p + horizon - 1] = torch.gather(suffix_v, 3, seen)
+            v_t, _ = self.model.velocity_reactive_token(past, inputs, x_tok, condition, crosses)
+            suffix_k.scatter_(3, own, chunk.past_k[:, :, :, -1:])
+            suffix_v.scatter_(3, own, chunk.past_v[:, :, :, -1:])
             x_tok = x_tok + dt * v_t
         action = x_tok[:, 0]
-        self._store_action(idx, i, action)
+        chunk.actions[rows, index] = action
         return action
 
     def _store_action(self, idx: Tensor | None, i: int, action: Tensor) -> None:

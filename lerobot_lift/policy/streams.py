@@ -60,20 +60,19 @@ class TimeCondition:
 
     def __init__(self, cond: Tensor):
         self.cond = cond[:1]
-        self._modulation: dict[nn.Module, Tensor] = {}
+        self._modulation: dict[tuple[nn.Module, torch.dtype], tuple[Tensor, Tensor, Tensor]] = {}
 
     def __call__(self, norm: nn.Module, x: Tensor) -> tuple[Tensor, Tensor | None]:
         if getattr(norm, "dense", None) is None:
             return layernorm_forward(norm, x)
-        modulation = self._modulation.get(norm)
-        if modulation is None:
-            modulation = self._modulation[norm] = norm.dense(self.cond)
-        modulation = modulation.expand(x.shape[0], -1)
-        if x.dim() == 3:
-            modulation = modulation.unsqueeze(1)
-        scale, shift, gate = modulation.chunk(3, dim=-1)
-        normed = norm._norm(x) * (1 + scale.float()) + shift.float()
-        return normed.to(x.dtype), gate.to(x.dtype)
+        memo = self._modulation.get((norm, x.dtype))
+        if memo is None:
+            # (1, W) rows, broadcast over batch and tokens; kept in the dtypes the norm uses them in.
+            scale, shift, gate = norm.dense(self.cond).chunk(3, dim=-1)
+            memo = self._modulation[(norm, x.dtype)] = (1 + scale.float(), shift.float(), gate.to(x.dtype))
+        scale, shift, gate = memo
+        normed = norm._norm(x) * scale + shift
+        return normed.to(x.dtype), gate
 
 
 def ada_norm(norm: nn.Module, x: Tensor, cond: Tensor | TimeCondition | None) -> tuple[Tensor, Tensor | None]:
@@ -124,11 +123,14 @@ def joint_layer(
     sin: Tensor,
     attention_mask: Tensor,
     past_kv: KV | None = None,
+    fill_past: bool = False,
 ) -> tuple[list[Tensor], KV]:
     """One decoder layer over the concatenated streams.
 
     attention_mask is additive, (B, 1, T_new, T_past + T_new). Returns each stream's output and the
-    new tokens' (keys, values), post-RoPE, shaped (B, kv_heads, T_new, head_dim).
+    new tokens' (keys, values), post-RoPE, shaped (B, kv_heads, T_new, head_dim). With ``fill_past``,
+    past_kv is a preallocated cache whose last T_new slots receive the new keys/values in place (then
+    returned as views of it), instead of a concatenation that copies the whole cache per layer.
     """
     queries, keys, values, gates = [], [], [], []
     for s in streams:
@@ -139,12 +141,19 @@ def joint_layer(
         queries.append(attn.q_proj(hidden).view(shape).transpose(1, 2))
         keys.append(attn.k_proj(hidden).view(shape).transpose(1, 2))
         values.append(attn.v_proj(hidden).view(shape).transpose(1, 2))
-    q = torch.cat(queries, dim=2)
-    k = torch.cat(keys, dim=2)
-    v = torch.cat(values, dim=2)
+    # One stream (a cached decode) needs no concatenation: cat would copy each tensor once more.
+    q = queries[0] if len(queries) == 1 else torch.cat(queries, dim=2)
+    k = keys[0] if len(keys) == 1 else torch.cat(keys, dim=2)
+    v = values[0] if len(values) == 1 else torch.cat(values, dim=2)
     q, k = modeling_gemma.apply_rotary_pos_emb(q, k, cos, sin, unsqueeze_dim=1)
     new_kv = (k, v)
-    if past_kv is not None:
+    if past_kv is not None and fill_past:
+        t = k.shape[2]
+        past_kv[0][:, :, -t:] = k
+        past_kv[1][:, :, -t:] = v
+        new_kv = (past_kv[0][:, :, -t:], past_kv[1][:, :, -t:])
+        k, v = past_kv
+    elif past_kv is not None:
         k = torch.cat([past_kv[0].to(k.dtype), k], dim=2)
         v = torch.cat([past_kv[1].to(v.dtype), v], dim=2)
 
@@ -182,11 +191,12 @@ def joint_forward(
     crosses: Sequence[Sequence[Callable[[Tensor], Tensor] | None]] | None = None,
     collect_kv: bool = False,
     checkpoint: bool = False,
+    fill_past: bool = False,
 ) -> tuple[list[Tensor | None], list[KV]]:
     """All layers over the streams, then each stream's final norm (``None`` skips a stream's norm).
 
     ``crosses[s][l]`` is stream s's residual hook at layer l. Returns the normed outputs and, when
-    ``collect_kv``, the new tokens' (keys, values) per layer.
+    ``collect_kv``, the new tokens' (keys, values) per layer. ``fill_past``: see :func:`joint_layer`.
     """
     hiddens = list(hiddens)
     kvs: list[KV] = []
@@ -198,7 +208,7 @@ def joint_forward(
                 for si, (h, layer, cond) in enumerate(zip(hs, layers, conds, strict=True))
             ]
             past = past_kvs[li] if past_kvs is not None else None
-            outs, kv = joint_layer(streams, cos, sin, attention_mask, past)
+            outs, kv = joint_layer(streams, cos, sin, attention_mask, past, fill_past)
             return (*outs, *kv)
 
         if checkpoint and torch.is_grad_enabled():
