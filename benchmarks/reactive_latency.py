@@ -12,18 +12,32 @@ the ratios full/naive, full/incremental and naive/incremental are printed and sa
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import gc
+import os
+import statistics
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import depth_variants, device_name, median_time, print_table, save_results, setup_threads
+from _common import (
+    depth_variants,
+    device_name,
+    interleaved_times,
+    median_time,
+    print_table,
+    save_results,
+    setup_threads,
+)
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.keys import OBS_WRENCH, WRENCH_DIM
+from lerobot_lift.policy.runtime import ChunkState
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
 
 
@@ -43,6 +57,66 @@ def _real_config_kwargs(layers: int | None, dtype: str, device: str) -> dict[str
     }
 
 
+def gemv_bandwidth(device: str, mib: int = 512, repeats: int = 7) -> float:
+    """Bytes/s at which a bf16 matrix-vector product at batch 1 streams a ``mib`` MiB weight (torch)."""
+    side = int((mib * 2**20 / 2) ** 0.5)
+    weight = torch.randn(side, side, device=device).to(torch.bfloat16)
+    x = torch.randn(1, side, device=device).to(torch.bfloat16)
+    nbytes = weight.numel() * weight.element_size()
+    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
+    times = []
+    for _ in range(repeats + 2):
+        sync()
+        start = time.perf_counter()
+        torch.nn.functional.linear(x, weight)
+        sync()
+        times.append(time.perf_counter() - start)
+    del weight
+    return nbytes / statistics.median(times[2:])
+
+
+def parameter_bytes_read(fn: Callable[[], Any]) -> dict[str, int]:
+    """Bytes of parameters ``fn`` reads, in their stored dtypes, by module call (each call reads its own).
+
+    Counted by a global forward pre-hook on every module, so a module that runs N times counts N times
+    and one that a cache skips (the memoised adaRMS denses) counts zero. Keyed by the parameters' dtype.
+    """
+    by_dtype: dict[str, int] = {}
+
+    def hook(module: torch.nn.Module, _args: Any) -> None:
+        for p in module.parameters(recurse=False):
+            key = str(p.dtype).removeprefix("torch.")
+            by_dtype[key] = by_dtype.get(key, 0) + p.numel() * p.element_size()
+
+    handle = torch.nn.modules.module.register_module_forward_pre_hook(hook)
+    try:
+        fn()
+    finally:
+        handle.remove()
+    return by_dtype
+
+
+def build_low_memory(make: Callable[[], torch.nn.Module]) -> Any:
+    """A pi0.5 or LIFT policy built with bf16 parameters from the start, then given pi0.5's dtypes.
+
+    Built as usual, the real shapes pass through float32 (4.6 B parameters, 18.6 GB) before the cast
+    to bf16; this peaks at about half. The dtypes end as a normal build leaves them: bf16 backbone with
+    float32 norms and vision tower, float32 modules outside the backbone (checked at tiny size).
+    """
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(torch.bfloat16)
+    try:
+        policy = make()
+    finally:
+        torch.set_default_dtype(previous)
+    model = policy.model
+    for name, module in model.named_children():
+        if name != "paligemma_with_expert":
+            module.float()
+    model.paligemma_with_expert.to_bfloat16_for_selected_params(policy.config.dtype)
+    return policy
+
+
 def _to_device(batch: dict, device: str) -> dict:
     return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
@@ -50,16 +124,63 @@ def _to_device(batch: dict, device: str) -> dict:
 def _measure_pi05(pi05_kwargs: dict[str, Any], batch: dict, repeats: int) -> dict[str, float]:
     from lerobot.policies.pi05 import PI05Config, PI05Policy
 
-    pi05 = PI05Policy(PI05Config(**pi05_kwargs)).eval()
+    pi05 = build_low_memory(lambda: PI05Policy(PI05Config(**pi05_kwargs))).eval()
     with torch.no_grad():
         return {"pi05_full_chunk_s": median_time(lambda: pi05.predict_action_chunk(batch), repeats)}
 
 
-def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> dict[str, float]:
-    policy = LIFTPolicy(LIFTConfig(**config_kwargs)).eval()
+BATCHES = (1, 4, 8)
+
+
+def _tiled_state(state: ChunkState, bsz: int) -> ChunkState:
+    """The batch-1 chunk state repeated for ``bsz`` envs (a refresh's cost does not depend on values)."""
+    batch_dim = {"past_k": 1, "past_v": 1, "suffix_k": 2, "suffix_v": 2, "hidden": 1}
+    tiled = {}
+    for f in dataclasses.fields(state):
+        value = getattr(state, f.name)
+        dim = batch_dim.get(f.name, 0)
+        tiled[f.name] = value.repeat_interleave(bsz, dim=dim).contiguous()
+    return ChunkState(**tiled)
+
+
+def _agreement(policy: LIFTPolicy, batch: dict) -> dict[str, float]:
+    """Max |difference| of the actions of one chunk: incremental against naive and the offline chunk.
+
+    Same noise for all three; the state left behind is the incremental rollout's (its reactive keys
+    and values are real, so the refreshes timed afterwards read what a rollout would).
+    """
     runtime = policy.runtime
+    horizon = policy.config.chunk_size
+    noise, rnoise = policy.draw_noise(1, batch[OBS_WRENCH].device, None, None)
+    policy.draw_noise = lambda bsz, device, n, r: (noise.clone(), rnoise.clone())
+    actions = {}
+    for refresh, cast in (("naive", True), ("float32_force", False), ("incremental", True)):
+        policy.config.refresh = "naive" if refresh == "naive" else "incremental"
+        runtime.cast_force_blocks = cast
+        policy.reset()
+        steps = [runtime.step(dict(batch, **{OBS_WRENCH: batch[OBS_WRENCH][:, t]})) for t in range(horizon)]
+        actions[refresh] = torch.stack(steps, 1).float()
+    offline = policy.predict_action_chunk(batch, noise=noise, reactive_noise=rnoise).float()
+    del policy.draw_noise
+    return {
+        "incremental_vs_naive_max_abs": (actions["incremental"] - actions["naive"]).abs().max().item(),
+        "float32_force_vs_naive_max_abs": (actions["float32_force"] - actions["naive"]).abs().max().item(),
+        "incremental_vs_full_chunk_max_abs": (actions["incremental"] - offline).abs().max().item(),
+        "action_max_abs": offline.abs().max().item(),
+    }
+
+
+def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> dict[str, Any]:
+    policy = build_low_memory(lambda: LIFTPolicy(LIFTConfig(**config_kwargs))).eval()
+    # Random weights: the zero-initialised output projections would make the force path a no-op.
+    with torch.no_grad():
+        for block in policy.model.force_cross_attn.values():
+            block.o_proj.weight.normal_(std=0.02)
+    runtime = policy.runtime
+    model = policy.model
+    device = batch[OBS_WRENCH].device
     step = dict(batch, **{OBS_WRENCH: batch[OBS_WRENCH][:, 0]})
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
 
     def chunk_start():
         policy.reset()
@@ -68,7 +189,9 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
     with torch.no_grad():
         out["lift_full_chunk_s"] = median_time(lambda: policy.predict_action_chunk(batch), repeats)
         out["lift_chunk_start_s"] = median_time(chunk_start, repeats)
+        out.update(_agreement(policy, batch))
         i = policy.config.chunk_size // 2  # a refresh mid-chunk, reading earlier reactive tokens
+        state = runtime.state
         for refresh in ("naive", "incremental"):
             policy.config.refresh = refresh
             out[f"{refresh}_refresh_s"] = median_time(lambda: runtime._refresh(None, i), repeats)
@@ -78,10 +201,64 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
             runtime._refresh(None, i)
 
         out["incremental_first_refresh_s"] = median_time(first_refresh, repeats)
+
+        # Side by side, alternating: the force cross attention in float32 (as trained) against cast to
+        # the expert's dtype (the default), and one torch thread against the benchmark's setting.
+        threads = torch.get_num_threads()
+
+        def variant(cast: bool, n_threads: int) -> Callable[[], Any]:
+            def run() -> None:
+                runtime.cast_force_blocks = cast
+                torch.set_num_threads(n_threads)
+                runtime._refresh(None, i)
+
+            return run
+
+        variants = {"incremental_float32_force_refresh_s": variant(False, threads)}
+        if threads != 1:
+            variants["incremental_1_thread_refresh_s"] = variant(True, 1)
+        variants["incremental_refresh_interleaved_s"] = variant(True, threads)
+        out.update(interleaved_times(variants, repeats))
+        torch.set_num_threads(threads)
+        runtime.cast_force_blocks = True
+
+        # The floor: the parameter bytes one refresh reads, at the GEMV bandwidth measured now.
+        read = parameter_bytes_read(lambda: runtime._refresh(None, i))
+        frame = batch[OBS_WRENCH][:, :1]
+        gru = parameter_bytes_read(lambda: model.encode_force(frame, state.valid, state.hidden))
+        out["refresh_param_bytes"] = read
+        out["force_step_param_bytes"] = gru  # the GRU step of each control step, outside the refresh
+        out["gemv_bytes_per_s"] = gemv_bandwidth(device.type)
+        out["refresh_floor_s"] = sum(read.values()) / out["gemv_bytes_per_s"]
+        out["refresh_over_floor"] = out["incremental_refresh_s"] / out["refresh_floor_s"]
+        threads = torch.get_num_threads()
+        if threads != 1:  # the same at one thread, for the one-thread refresh below
+            torch.set_num_threads(1)
+            out["gemv_bytes_per_s_1_thread"] = gemv_bandwidth(device.type)
+            torch.set_num_threads(threads)
+
+        # Batched refresh: B envs in one pass, at one phase and at B different phases.
+        horizon = policy.config.chunk_size
+        for bsz in BATCHES:
+            runtime.state = _tiled_state(state, bsz)
+            memory = runtime.state.memory
+            for label, index in (
+                ("same", torch.full((bsz,), i, device=device)),
+                ("mixed", torch.arange(bsz, device=device) % horizon),
+            ):
+                if label == "mixed" and bsz == 1:
+                    continue
+                seconds = median_time(
+                    lambda index=index, memory=memory: runtime._refresh_incremental(index, memory), repeats
+                )
+                out[f"batch{bsz}_{label}_phase_refresh_s"] = seconds
+                out[f"batch{bsz}_{label}_phase_refreshes_per_s"] = bsz / seconds
+        runtime.state = state
+        out["batch8_over_batch1"] = out["batch8_same_phase_refresh_s"] / out["batch1_same_phase_refresh_s"]
     return out
 
 
-def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str, float]:
+def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str, Any]:
     """Seconds per: pi0.5 chunk, LIFT full chunk, LIFT chunk start (prefix + cached base), refreshes.
 
     One model at a time (the real shapes need ~8 GB each), same inputs for both.
@@ -107,26 +284,71 @@ def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str
     out["full_over_incremental"] = out["pi05_full_chunk_s"] / out["incremental_refresh_s"]
     out["naive_over_incremental"] = out["naive_refresh_s"] / out["incremental_refresh_s"]
     out["lift_full_over_pi05_full"] = out["lift_full_chunk_s"] / out["pi05_full_chunk_s"]
+    out["full_over_floor"] = out["pi05_full_chunk_s"] / out["refresh_floor_s"]
     return out
 
 
-def report(label: str, r: dict[str, float]) -> None:
+def report(label: str, r: dict[str, Any]) -> None:
     ms = lambda s: f"{s * 1e3:9.1f} ms"  # noqa: E731
-    print_table(
-        label,
-        [
-            ("pi0.5 predict_action_chunk (anchor)", ms(r["pi05_full_chunk_s"])),
-            ("LIFT full chunk (prefix + 2 streams)", ms(r["lift_full_chunk_s"])),
-            ("LIFT chunk start (prefix + cached base)", ms(r["lift_chunk_start_s"])),
-            ("naive refresh (2H tokens x N steps)", ms(r["naive_refresh_s"])),
-            ("incremental refresh (1 token x N steps)", ms(r["incremental_refresh_s"])),
-            ("  the chunk's first (+ adaRMS modulations)", ms(r["incremental_first_refresh_s"])),
-            ("ratio full / naive", f"{r['full_over_naive']:9.2f} x"),
-            ("ratio full / incremental", f"{r['full_over_incremental']:9.2f} x"),
-            ("ratio naive / incremental", f"{r['naive_over_incremental']:9.2f} x"),
-            ("LIFT full / pi0.5 full", f"{r['lift_full_over_pi05_full']:9.2f} x"),
-        ],
-    )
+    read = r["refresh_param_bytes"]
+    rows = [
+        ("pi0.5 predict_action_chunk (anchor)", ms(r["pi05_full_chunk_s"])),
+        ("LIFT full chunk (prefix + 2 streams)", ms(r["lift_full_chunk_s"])),
+        ("LIFT chunk start (prefix + cached base)", ms(r["lift_chunk_start_s"])),
+        ("naive refresh (2H tokens x N steps)", ms(r["naive_refresh_s"])),
+        ("incremental refresh (1 token x N steps)", ms(r["incremental_refresh_s"])),
+        ("  the chunk's first (+ adaRMS modulations)", ms(r["incremental_first_refresh_s"])),
+        (
+            "parameter bytes one refresh reads",
+            f"{sum(read.values()) / 1e9:9.3f} GB ("
+            + ", ".join(f"{k} {v / 1e9:.3f}" for k, v in sorted(read.items()))
+            + ")",
+        ),
+        (
+            "  + the GRU step of the control step",
+            f"{sum(r['force_step_param_bytes'].values()) / 1e6:9.2f} MB",
+        ),
+        ("bf16 GEMV bandwidth, batch 1, 512 MiB weight", f"{r['gemv_bytes_per_s'] / 1e9:9.2f} GB/s"),
+        ("refresh floor (bytes / bandwidth)", ms(r["refresh_floor_s"])),
+        ("ratio incremental refresh / floor", f"{r['refresh_over_floor']:9.2f} x   (goal <= 1.3x)"),
+        ("ratio pi0.5 full / incremental", f"{r['full_over_incremental']:9.2f} x   (goal >= 10x)"),
+        ("ratio pi0.5 full / floor", f"{r['full_over_floor']:9.2f} x"),
+        ("ratio pi0.5 full / naive", f"{r['full_over_naive']:9.2f} x"),
+        ("ratio naive / incremental", f"{r['naive_over_incremental']:9.2f} x"),
+        ("LIFT full / pi0.5 full", f"{r['lift_full_over_pi05_full']:9.2f} x"),
+    ]
+    for bsz in BATCHES:
+        for phase in ("same", "mixed"):
+            key = f"batch{bsz}_{phase}_phase"
+            if f"{key}_refresh_s" in r:
+                rows.append(
+                    (
+                        f"B = {bsz}, {phase} phase: one refresh call",
+                        f"{ms(r[key + '_refresh_s'])}  {r[key + '_refreshes_per_s']:8.2f} refreshes/s",
+                    )
+                )
+    rows += [
+        ("ratio B = 8 / B = 1 per call", f"{r['batch8_over_batch1']:9.2f} x   (goal <= 2x)"),
+        ("alternating: incremental refresh (default)", ms(r["incremental_refresh_interleaved_s"])),
+        ("  with the force cross attention in float32", ms(r["incremental_float32_force_refresh_s"])),
+    ]
+    if "incremental_1_thread_refresh_s" in r:
+        floor_1 = sum(read.values()) / r["gemv_bytes_per_s_1_thread"]
+        rows += [
+            ("  with 1 torch thread", ms(r["incremental_1_thread_refresh_s"])),
+            (
+                "  1 thread: GEMV bandwidth, floor",
+                f"{r['gemv_bytes_per_s_1_thread'] / 1e9:9.2f} GB/s, {ms(floor_1)}",
+            ),
+            ("  1 thread: refresh / its floor", f"{r['incremental_1_thread_refresh_s'] / floor_1:9.2f} x"),
+        ]
+    rows += [
+        ("max |incremental - naive| (actions, 1 chunk)", f"{r['incremental_vs_naive_max_abs']:9.2e}"),
+        ("  with the force cross attention in float32", f"{r['float32_force_vs_naive_max_abs']:9.2e}"),
+        ("max |incremental - full chunk|", f"{r['incremental_vs_full_chunk_max_abs']:9.2e}"),
+        ("  (max |action|)", f"{r['action_max_abs']:9.2e}"),
+    ]
+    print_table(label, rows)
 
 
 def main() -> None:
@@ -141,6 +363,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     args = parser.parse_args()
     setup_threads(args.threads)
+    print(f"torch threads {torch.get_num_threads()}; load average {os.getloadavg()}", flush=True)
     device = "cuda" if torch.cuda.is_available() else "cpu"
     results: dict[str, Any] = {"device": device_name()}
 
