@@ -29,6 +29,27 @@ from lerobot_lift.policy.tiny import random_batch
 COPIES = ("aten::copy_", "aten::cat", "aten::to", "aten::_to_copy", "aten::contiguous", "aten::clone")
 
 
+def _light_prefix(depth: int) -> dict:
+    from lerobot_lift.compat import variants
+
+    vlm = {"width": 256, "depth": depth, "mlp_dim": 512, "num_heads": 8, "num_kv_heads": 1, "head_dim": 256}
+    tower = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
+    spec = {**vlm, **{f"vision_{k}": v for k, v in tower.items()}, "vision_patch_size": 14}
+    expert = {
+        "width": 1024,
+        "depth": depth,
+        "mlp_dim": 4096,
+        "num_heads": 8,
+        "num_kv_heads": 1,
+        "head_dim": 256,
+    }
+    custom = {f"light_vlm_depth{depth}": {**spec, "vocab_size": 1024}, f"gemma_300m_depth{depth}": expert}
+    for name, entry in custom.items():
+        variants.register_variant(name, variants.VariantSpec.from_dict(entry))
+    names = list(custom)
+    return {"paligemma_variant": names[0], "action_expert_variant": names[1], "custom_variants": custom}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -37,10 +58,21 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--rows", type=int, default=25)
+    parser.add_argument(
+        "--light-prefix",
+        action="store_true",
+        help="a narrow vision-language model making the same prefix cache (456 tokens, 1 x 256 KV head); "
+        "the reactive expert stays gemma_300m: the refresh is unchanged, the model fits beside other jobs",
+    )
     args = parser.parse_args()
     setup_threads(args.threads)
-    print(f"torch threads {torch.get_num_threads()}, layers {args.layers or 18}, batch {args.batch}")
+    print(
+        f"torch threads {torch.get_num_threads()}, layers {args.layers or 18}, batch {args.batch}, "
+        f"light prefix {args.light_prefix}"
+    )
     kwargs = _real_config_kwargs(args.layers, "bfloat16", "cpu")
+    if args.light_prefix:
+        kwargs.update(_light_prefix(args.layers or 18))
     policy = build_low_memory(lambda: LIFTPolicy(LIFTConfig(**kwargs))).eval()
     batch = random_batch(
         policy.config, batch_size=args.batch, prompt_len=policy.config.tokenizer_max_length // 2
