@@ -215,8 +215,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
             return run
 
         variants = {"incremental_float32_force_refresh_s": variant(False, threads)}
-        if threads != 1:
-            variants["incremental_1_thread_refresh_s"] = variant(True, 1)
+        variants["incremental_other_threads_refresh_s"] = variant(True, 2 if threads == 1 else 1)
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
         out.update(interleaved_times(variants, repeats))
         torch.set_num_threads(threads)
@@ -232,10 +231,11 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         out["refresh_floor_s"] = sum(read.values()) / out["gemv_bytes_per_s"]
         out["refresh_over_floor"] = out["incremental_refresh_s"] / out["refresh_floor_s"]
         threads = torch.get_num_threads()
-        if threads != 1:  # the same at one thread, for the one-thread refresh below
-            torch.set_num_threads(1)
-            out["gemv_bytes_per_s_1_thread"] = gemv_bandwidth(device.type)
-            torch.set_num_threads(threads)
+        other = 2 if threads == 1 else 1  # the same at another thread count, for the refresh below
+        torch.set_num_threads(other)
+        out["other_threads"] = other
+        out["gemv_bytes_per_s_other_threads"] = gemv_bandwidth(device.type)
+        torch.set_num_threads(threads)
 
         # Batched refresh: B envs in one pass, at one phase and at B different phases.
         horizon = policy.config.chunk_size
@@ -332,16 +332,19 @@ def report(label: str, r: dict[str, Any]) -> None:
         ("alternating: incremental refresh (default)", ms(r["incremental_refresh_interleaved_s"])),
         ("  with the force cross attention in float32", ms(r["incremental_float32_force_refresh_s"])),
     ]
-    if "incremental_1_thread_refresh_s" in r:
-        floor_1 = sum(read.values()) / r["gemv_bytes_per_s_1_thread"]
-        rows += [
-            ("  with 1 torch thread", ms(r["incremental_1_thread_refresh_s"])),
-            (
-                "  1 thread: GEMV bandwidth, floor",
-                f"{r['gemv_bytes_per_s_1_thread'] / 1e9:9.2f} GB/s, {ms(floor_1)}",
-            ),
-            ("  1 thread: refresh / its floor", f"{r['incremental_1_thread_refresh_s'] / floor_1:9.2f} x"),
-        ]
+    other = r["other_threads"]
+    floor_other = sum(read.values()) / r["gemv_bytes_per_s_other_threads"]
+    rows += [
+        (f"  with {other} torch threads", ms(r["incremental_other_threads_refresh_s"])),
+        (
+            f"  {other} threads: GEMV bandwidth, floor",
+            f"{r['gemv_bytes_per_s_other_threads'] / 1e9:9.2f} GB/s, {ms(floor_other)}",
+        ),
+        (
+            f"  {other} threads: refresh / its floor",
+            f"{r['incremental_other_threads_refresh_s'] / floor_other:9.2f} x",
+        ),
+    ]
     rows += [
         ("max |incremental - naive| (actions, 1 chunk)", f"{r['incremental_vs_naive_max_abs']:9.2e}"),
         ("  with the force cross attention in float32", f"{r['float32_force_vs_naive_max_abs']:9.2e}"),
