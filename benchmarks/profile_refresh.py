@@ -1,0 +1,106 @@
+"""Profile one incremental refresh at real shapes (torch.profiler): per-op time, copies, dtype casts.
+
+    python benchmarks/profile_refresh.py                 # 18 layers, bf16, batch 1
+    python benchmarks/profile_refresh.py --layers 4      # real widths, 4 layers (stated as such)
+
+Random weights. Prints the refresh's wall time, the ops by self CPU time, and how much of the wall time
+the profiled ops do not account for (Python and dispatch between ops). A profile, not a benchmark.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torch.profiler import ProfilerActivity, profile
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import setup_threads
+from reactive_latency import _real_config_kwargs, _to_device, build_low_memory
+
+from lerobot_lift import LIFTConfig, LIFTPolicy
+from lerobot_lift.keys import OBS_WRENCH, WRENCH_DIM
+from lerobot_lift.policy.tiny import random_batch
+
+# Ops that only move or convert data: their share is what a refresh spends not reading weights.
+COPIES = ("aten::copy_", "aten::cat", "aten::to", "aten::_to_copy", "aten::contiguous", "aten::clone")
+
+
+def _light_prefix(depth: int) -> dict:
+    from lerobot_lift.compat import variants
+
+    vlm = {"width": 256, "depth": depth, "mlp_dim": 512, "num_heads": 8, "num_kv_heads": 1, "head_dim": 256}
+    tower = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
+    spec = {**vlm, **{f"vision_{k}": v for k, v in tower.items()}, "vision_patch_size": 14}
+    expert = {
+        "width": 1024,
+        "depth": depth,
+        "mlp_dim": 4096,
+        "num_heads": 8,
+        "num_kv_heads": 1,
+        "head_dim": 256,
+    }
+    custom = {f"light_vlm_depth{depth}": {**spec, "vocab_size": 1024}, f"gemma_300m_depth{depth}": expert}
+    for name, entry in custom.items():
+        variants.register_variant(name, variants.VariantSpec.from_dict(entry))
+    names = list(custom)
+    return {"paligemma_variant": names[0], "action_expert_variant": names[1], "custom_variants": custom}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--layers", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--batch", type=int, default=1)
+    parser.add_argument("--rows", type=int, default=25)
+    parser.add_argument(
+        "--light-prefix",
+        action="store_true",
+        help="a narrow vision-language model making the same prefix cache (456 tokens, 1 x 256 KV head); "
+        "the reactive expert stays gemma_300m: the refresh is unchanged, the model fits beside other jobs",
+    )
+    args = parser.parse_args()
+    setup_threads(args.threads)
+    print(
+        f"torch threads {torch.get_num_threads()}, layers {args.layers or 18}, batch {args.batch}, "
+        f"light prefix {args.light_prefix}"
+    )
+    kwargs = _real_config_kwargs(args.layers, "bfloat16", "cpu")
+    if args.light_prefix:
+        kwargs.update(_light_prefix(args.layers or 18))
+    policy = build_low_memory(lambda: LIFTPolicy(LIFTConfig(**kwargs))).eval()
+    batch = random_batch(
+        policy.config, batch_size=args.batch, prompt_len=policy.config.tokenizer_max_length // 2
+    )
+    batch = _to_device(batch, "cpu")
+    batch[OBS_WRENCH] = torch.randn(args.batch, WRENCH_DIM)
+    runtime = policy.runtime
+    i = policy.config.chunk_size // 2
+    with torch.no_grad():
+        runtime.step(batch)
+        for _ in range(2):
+            runtime._refresh(None, i)
+        start = time.perf_counter()
+        runtime._refresh(None, i)
+        wall = time.perf_counter() - start
+        with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+            runtime._refresh(None, i)
+    events = prof.key_averages()
+    total_self = sum(e.self_cpu_time_total for e in events) / 1e6
+    copies = sum(e.self_cpu_time_total for e in events if e.key in COPIES) / 1e6
+    calls = sum(e.count for e in events)
+    print(f"refresh wall {wall * 1e3:.1f} ms (unprofiled); profiled ops' self time {total_self * 1e3:.1f} ms")
+    print(f"copies/casts/cat self time {copies * 1e3:.1f} ms; {calls} op calls")
+    print(events.table(sort_by="self_cpu_time_total", row_limit=args.rows))
+    print(
+        prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=args.rows)
+    )
+
+
+if __name__ == "__main__":
+    main()
