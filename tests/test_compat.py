@@ -298,7 +298,7 @@ def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path):
             text=True,
             env=env,
             check=True,
-            timeout=300,
+            timeout=900,
         )
         runs[mode] = proc.stdout + proc.stderr
     assert "Svt[info]" in runs["plain"]  # the banner the commands silence is really there

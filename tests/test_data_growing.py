@@ -108,7 +108,7 @@ def test_episodes_appended_by_another_process_are_sampled_next_step(tmp_path, nu
                 f"episode {ep} not sampled in the first batch drawn after it"
             )
             seen += after
-        assert proc.wait(timeout=60) == 0
+        assert proc.wait(timeout=600) == 0
     finally:
         proc.kill()
 

@@ -59,7 +59,7 @@ def lift_train_args(tmp_path, *extra):
     ]
 
 
-def run_lift_train(args, timeout=400):
+def run_lift_train(args, timeout=1200):
     proc = subprocess.run(
         [sys.executable, "-m", "lerobot_lift.scripts.lift_train", *args],
         env=ENV,
@@ -180,14 +180,14 @@ def test_adaptive_w_on_and_episode_appended_mid_training(tmp_path):
     )
     try:
         # Append while the trainer runs: once it has done two steps.
-        deadline = time.time() + 300
+        deadline = time.time() + 1200  # a guard against hangs only
         while not (trace_path.exists() and len(trace_path.read_text().splitlines()) >= 2):
             assert trainer.poll() is None and time.time() < deadline, "trainer ended before step 2"
             time.sleep(0.2)
         appender.stdin.write("go\n")
         appender.stdin.flush()
         assert appender.stdout.readline().strip() == "COMMITTED"
-        log = trainer.communicate(timeout=300)[0]
+        log = trainer.communicate(timeout=1200)[0]
         assert trainer.returncode == 0, log[-4000:]
     finally:
         appender.kill()
@@ -266,7 +266,7 @@ def test_two_ranks_shard_the_global_sequence(datasets):
         env={**ENV, "OMP_NUM_THREADS": "1"},
         capture_output=True,
         text=True,
-        timeout=400,
+        timeout=1200,
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     # LeRobot 0.7 words it with its dp workers and gradient accumulation.

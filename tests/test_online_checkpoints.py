@@ -93,8 +93,8 @@ def test_publisher_killed_mid_copy_leaves_the_previous_checkpoint(tmp_path):
         """
     )
     proc = subprocess.Popen([sys.executable, "-c", script])
-    deadline = time.time() + 120
-    while not marker.exists() and time.time() < deadline:
+    # No deadline: on a busy machine the child's imports alone can take minutes.
+    while not marker.exists() and proc.poll() is None:
         time.sleep(0.05)
     proc.kill()
     proc.wait()

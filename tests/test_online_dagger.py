@@ -78,7 +78,7 @@ def _learner(config: Path) -> subprocess.CompletedProcess:
         env=ENV,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=1800,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return proc
@@ -123,7 +123,7 @@ def test_short_online_run_records_only_interventions_and_swaps_to_newer_checkpoi
     )  # figures are printed above
 
 
-def _wait_for(predicate, timeout: float = 300) -> None:
+def _wait_for(predicate, timeout: float = 1200) -> None:  # a guard against hangs, not a timing
     deadline = time.time() + timeout
     while not predicate():
         if time.time() > deadline:

@@ -24,7 +24,7 @@ pytestmark = pytest.mark.slow
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
 SEED = 12
 ROLLOUTS = 6
-TIMEOUT = 240  # per wait; generous, the machine may be busy
+TIMEOUT = 1200  # per wait: a guard against hangs; on a busy machine a process start can take minutes
 
 
 def _children(pid: int) -> dict[int, str]:

@@ -166,7 +166,7 @@ def _fake_commands(tmp_path: Path, learner_fails: int):
             stopped.write_text("1")
             sys.exit(0)
         signal.signal(signal.SIGINT, stop)
-        deadline = time.time() + 300
+        deadline = time.time() + 1800  # a guard against hangs only
         while time.time() < deadline:
             try:  # the learner may be writing the file (empty for an instant)
                 if int(starts.read_text()) > {learner_fails}:

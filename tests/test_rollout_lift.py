@@ -142,7 +142,7 @@ def test_lerobots_plugin_discovery_registers_the_strategy():
         "print(cls.__module__, cls.__name__, type(create_strategy(cls())).__name__)\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=900, check=True
     )
     assert out.stdout.split() == [
         "lerobot_lift.rollout.strategy",

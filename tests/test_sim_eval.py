@@ -135,7 +135,7 @@ def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):
         f"--output_dir={out}",
     ]
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
     assert result.returncode == 0, result.stderr[-3000:]
     info = json.loads((out / "eval_info.json").read_text())
     overall = info["overall"]
