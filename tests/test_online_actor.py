@@ -255,3 +255,28 @@ def test_an_unfit_checkpoint_in_a_read_only_channel_is_refused_by_this_actor(
         assert actor.bundle.step == 10
     finally:
         actor.recorder.finalize()
+
+
+@pytest.mark.parametrize("error", [OSError(28, "No space left on device"), MemoryError()])
+def test_a_machine_error_in_the_dry_run_is_raised_as_itself_not_as_an_unfit_checkpoint(error, monkeypatch):
+    """The actor quarantines only a CheckpointValidationError; a full disk or no memory is this machine's."""
+    from types import SimpleNamespace
+
+    from lerobot_lift.online.bundle import CheckpointValidationError
+
+    bundle = PolicyBundle(SimpleNamespace(reset=lambda: None), None, None, step=1, source="ckpt")
+
+    def act(observation, task):
+        raise error
+
+    monkeypatch.setattr(bundle, "act", act)
+    with pytest.raises(type(error)) as raised:
+        bundle.dry_run({}, "t")
+    assert not isinstance(raised.value, CheckpointValidationError)
+
+    def broken(observation, task):
+        raise RuntimeError("mat1 and mat2 shapes cannot be multiplied")
+
+    monkeypatch.setattr(bundle, "act", broken)
+    with pytest.raises(CheckpointValidationError, match="dry forward pass failed"):
+        bundle.dry_run({}, "t")

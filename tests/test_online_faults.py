@@ -144,7 +144,8 @@ def test_a_killed_rollouts_saved_segments_are_logged_on_restart_as_killed(tmp_pa
 
 def _fake_commands(tmp_path: Path, learner_fails: int):
     """A learner that exits 1 its first ``learner_fails`` starts, then runs until stopped; an actor that
-    ends once the learner has started ``learner_fails + 1`` times, or on SIGINT (writing a marker)."""
+    ends once the learner has started ``learner_fails + 1`` times, or on SIGTERM, lift-dagger's stop for the
+    actor (writing a marker)."""
     starts, stopped = tmp_path / "learner_starts", tmp_path / "actor_stopped"
     learner = textwrap.dedent(
         f"""
@@ -165,7 +166,7 @@ def _fake_commands(tmp_path: Path, learner_fails: int):
         def stop(*_):
             stopped.write_text("1")
             sys.exit(0)
-        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
         deadline = time.time() + 1800  # a guard against hangs only
         while time.time() < deadline:
             try:  # the learner may be writing the file (empty for an instant)
@@ -193,7 +194,7 @@ def test_a_failing_learner_is_restarted_and_the_actor_keeps_running(tmp_path, mo
     assert not stopped.exists()  # the actor ran to its end, never stopped
 
 
-def test_a_learner_failing_past_its_restarts_stops_the_actor_with_sigint(tmp_path, monkeypatch, capsys):
+def test_a_learner_failing_past_its_restarts_stops_the_actor_with_sigterm(tmp_path, monkeypatch, capsys):
     cfg = _cfg(tmp_path, max_restarts=2)
     cfg.root.mkdir(parents=True)
     fake, starts, stopped = _fake_commands(tmp_path, learner_fails=100)
@@ -202,7 +203,7 @@ def test_a_learner_failing_past_its_restarts_stops_the_actor_with_sigint(tmp_pat
     out = capsys.readouterr().out
     assert code == 1 and int(starts.read_text()) == 3  # the first start and two restarts
     assert "restarting it (2/2)" in out and "learner exited with 1" in out
-    assert stopped.exists()  # stopped by SIGINT, so it saved its open segment
+    assert stopped.exists()  # stopped by SIGTERM, so it saved its open segment
 
 
 @pytest.mark.parametrize("value", [-1, "x", True])
@@ -211,3 +212,49 @@ def test_learner_max_restarts_must_be_a_non_negative_int(value):
 
     with pytest.raises(DAggerConfigError, match=r"learner\.max_restarts"):
         LearnerConfig(max_restarts=value)
+
+
+def test_a_ctrl_c_seen_twice_as_sigint_then_sigterm_is_one_stop_and_a_repeated_signal_aborts():
+    """lift-dagger forwards its stop to the actor as SIGTERM, after the terminal's SIGINT."""
+    asked = []
+    fake = SimpleNamespace(stopping=False)
+
+    def request_stop() -> None:
+        asked.append(True)
+        fake.stopping = True
+
+    fake.request_stop = request_stop
+    with stop_on_signals(fake):
+        signal.raise_signal(signal.SIGINT)  # the terminal's Ctrl-C
+        signal.raise_signal(signal.SIGTERM)  # lift-dagger's forwarded stop: not an abort
+        assert asked == [True]
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)  # a second Ctrl-C: abort now
+
+
+def test_mean_rollout_time_leaves_out_a_killed_rollouts_unknown_duration():
+    from lerobot_lift.online.rollout_log import mean_rollout_s
+
+    records = [{"duration_s": 2.0}, {"duration_s": None, "reason": KILLED}, {"duration_s": 4.0}]
+    assert mean_rollout_s(records) == pytest.approx(3.0)
+    assert mean_rollout_s([{"duration_s": None}]) == 0.0
+
+
+def test_a_film_that_cannot_be_saved_does_not_lose_the_rollouts_log_line(tmp_path, monkeypatch):
+    from lerobot_lift.online import progress
+
+    def full_disk(self, path, title):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(progress.RolloutFilm, "save", full_disk)
+    cfg = _cfg(tmp_path)
+    env = make_env(cfg.task, **cfg.env)
+    actor = _actor(cfg, _Corrector(np.zeros(env.action_space.shape, np.float32), 0, -1), env)
+    actor.settings.max_rollouts, actor.settings.max_steps, actor.settings.film_every = 1, 3, 1
+    try:
+        actor.run()
+    finally:
+        actor.recorder.finalize()
+        env.close()
+    records = read_jsonl(cfg.actor_dir / "rollouts.jsonl")
+    assert [r["rollout"] for r in records] == [0] and records[0]["episodes"] == [0]

@@ -170,7 +170,9 @@ class ScoreCache:
         The same checkpoint, overrides, env and ``n`` under another key (the stage-one point of every
         variant that shares a force mode) is copied, not rolled out again: the episodes are the same.
         """
-        signature = json.dumps([str(checkpoint), dict(overrides), env, n], sort_keys=True)
+        signature = json.dumps(
+            [str(checkpoint), task, dict(overrides), env, n, self.max_steps], sort_keys=True
+        )
         if key not in self.results:
             same = [r for r in self.results.values() if r.get("signature") == signature]
             if same:

@@ -363,10 +363,13 @@ class Actor:
             "duration_s": time.perf_counter() - start,
             "time": time.time(),
         }
+        self.log.append(record)  # first: a film that cannot be saved must not lose the rollout's log line
         if film is not None:
             title = f"rollout {index}, checkpoint step {bundle.step}: {reason}, score {record['score']:.2f}"
-            film.save(self.workdir / "films" / f"rollout_{index:05d}.png", title)
-        self.log.append(record)
+            try:
+                film.save(self.workdir / "films" / f"rollout_{index:05d}.png", title)
+            except Exception as e:  # a picture, not data: the run goes on
+                logger.warning("actor: the film of rollout %d was not saved: %r", index, e)
         self.time_spent.rolling_s += record["duration_s"]
         self.next_rollout = index + 1
         if self.on_rollout is not None:
@@ -425,11 +428,19 @@ def build_actor(cfg: DAggerConfig) -> Actor:
 
 @contextlib.contextmanager
 def stop_on_signals(actor: Actor) -> Iterator[None]:
-    """SIGINT and SIGTERM ask ``actor`` to stop after saving what was corrected; a second one aborts."""
+    """SIGINT and SIGTERM ask ``actor`` to stop after saving what was corrected; the same signal again aborts.
+
+    Only a repeat of the same signal aborts: a Ctrl-C reaches the actor as SIGINT from the terminal and
+    then as SIGTERM from ``lift-dagger``, which is one request to stop, not two.
+    """
+    received: set[int] = set()
 
     def handler(signum: int, _frame) -> None:
-        if actor.stopping:
+        if signum in received:
             raise KeyboardInterrupt  # asked twice: do not wait for the rollout to end
+        received.add(signum)
+        if actor.stopping:
+            return
         logger.info(
             "actor: %s received; ending the rollout, saving its open segment", signal.Signals(signum).name
         )

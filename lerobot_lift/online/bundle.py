@@ -158,6 +158,8 @@ class PolicyBundle:
         :class:`CheckpointValidationError`."""
         try:
             action = self.act(observation, task)
+        except (OSError, MemoryError, torch.OutOfMemoryError):
+            raise  # this machine's trouble, not the checkpoint's: never a reason to quarantine it
         except Exception as e:
             raise CheckpointValidationError(f"{self.source}: the dry forward pass failed: {e!r}") from e
         finally:

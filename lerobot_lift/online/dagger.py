@@ -6,7 +6,8 @@ layout works across machines on a shared filesystem. Either can be killed and re
 (``--only actor`` / ``--only learner``); the run continues where it was. The run ends when the actor has
 spent its budget; the learner is then stopped, its last checkpoint kept. A learner that exits with an error
 is restarted (``learner.max_restarts`` times, each logged) while the actor keeps running; past that, or
-when the actor fails, the other process is stopped with SIGINT (the actor then saves its open segment).
+when the actor fails, the other process is stopped (the learner with SIGINT, the actor with SIGTERM; the actor
+then saves its open segment).
 The command is :mod:`lerobot_lift.scripts.lift_dagger`.
 """
 
@@ -200,9 +201,11 @@ def _run_locked(
     except KeyboardInterrupt:
         code = 130
     finally:
-        for p in procs.values():
+        for name, p in procs.items():
             if p.poll() is None:
-                p.send_signal(signal.SIGINT)
+                # The actor gets SIGTERM: after a Ctrl-C, which the terminal also sent it as SIGINT, a
+                # second SIGINT would abort it before it saves its open segment (see stop_on_signals).
+                p.send_signal(signal.SIGTERM if name == "actor" else signal.SIGINT)
         for p in procs.values():
             try:
                 p.wait(timeout=60)

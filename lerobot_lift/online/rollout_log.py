@@ -25,8 +25,10 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
 
 
 def mean_rollout_s(records: list[dict[str, Any]]) -> float:
-    """Mean wall time of the logged rollouts (all of them, across restarts); 0 for none."""
-    return sum(float(r["duration_s"]) for r in records) / len(records) if records else 0.0
+    """Mean wall time of the logged rollouts with a known duration (all of them, across restarts; a killed
+    rollout's is unknown: None); 0 for none."""
+    durations = [float(r["duration_s"]) for r in records if r.get("duration_s") is not None]
+    return sum(durations) / len(durations) if durations else 0.0
 
 
 class RolloutLog:
