@@ -22,6 +22,7 @@ import json
 import math
 import os
 import statistics
+import textwrap
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -293,7 +294,7 @@ def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], pa
                     label=f"expert ({name})",
                 )
             ax.legend(fontsize=7, loc="upper right")
-        ax.set_xticks(range(len(modes)), [LABELS[m] for m in modes], fontsize=7)
+        ax.set_xticks(range(len(modes)), [textwrap.fill(LABELS[m], 14) for m in modes], fontsize=7)
         ax.set_ylim(0, 1.05)
         ax.set_title(task, fontsize=9)
         ax.set_ylabel("success rate")
