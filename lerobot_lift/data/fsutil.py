@@ -90,6 +90,21 @@ def write_parquet(root: Path, dst: Path, table: pa.Table, durable: bool = True) 
     publish(tmp, dst, durable)
 
 
+def try_flock(path: Path) -> tuple[int, bool]:
+    """Open (creating) ``path`` and try an exclusive, non-blocking ``flock``: ``(fd, locked)``. When another
+    process holds it, ``locked`` is False and the caller still owns ``fd`` (to read who holds it, then close)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as e:
+        if e.errno in (errno.EAGAIN, errno.EACCES):
+            return fd, False
+        os.close(fd)
+        raise
+    return fd, True
+
+
 class WriterLock:
     """An exclusive, non-blocking lock that says "a recorder is writing this dataset".
 
@@ -103,18 +118,13 @@ class WriterLock:
         self._fd: int | None = None
 
     def acquire(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
+        fd, locked = try_flock(self.path)
+        if not locked:
             os.close(fd)
-            if e.errno in (errno.EAGAIN, errno.EACCES):
-                raise RuntimeError(
-                    f"Another process is already recording into this dataset (lock {self.path} is held). "
-                    "Only one ForceEpisodeRecorder may write a dataset at a time."
-                ) from e
-            raise
+            raise RuntimeError(
+                f"Another process is already recording into this dataset (lock {self.path} is held). "
+                "Only one ForceEpisodeRecorder may write a dataset at a time."
+            )
         os.ftruncate(fd, 0)
         os.write(fd, str(os.getpid()).encode())
         self._fd = fd

@@ -7,12 +7,13 @@ one's trace). Standard library only, so that any process can take or test the lo
 from __future__ import annotations
 
 import contextlib
-import errno
 import fcntl
 import logging
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+
+from lerobot_lift.data.fsutil import try_flock
 
 logger = logging.getLogger(__name__)
 
@@ -46,20 +47,15 @@ class WorkdirLock:
         self.fd: int | None = None
 
     def acquire(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as e:
+        fd, locked = try_flock(self.path)
+        if not locked:
             holder = _read_pid(fd)
             os.close(fd)
-            if e.errno in (errno.EAGAIN, errno.EACCES):
-                raise WorkdirLockedError(
-                    f"{self.path.parent} is in use: lift-dagger pid {holder if holder is not None else '?'} "
-                    f"(or the {self.role} it started) runs its {self.role} (lock {self.path}). Two runs on "
-                    "one workdir would overwrite each other's state; stop that run first or use another workdir."
-                ) from e
-            raise
+            raise WorkdirLockedError(
+                f"{self.path.parent} is in use: lift-dagger pid {holder if holder is not None else '?'} "
+                f"(or the {self.role} it started) runs its {self.role} (lock {self.path}). Two runs on "
+                "one workdir would overwrite each other's state; stop that run first or use another workdir."
+            )
         previous = _read_pid(fd)
         if previous is not None and previous != os.getpid():
             state = "not running" if not _pid_alive(previous) else "running, but no longer holding it"
