@@ -241,7 +241,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         horizon = policy.config.chunk_size
         for bsz in BATCHES:
             runtime.state = _tiled_state(state, bsz)
-            memory = runtime.state.memory
+            memory, valid = runtime.state.memory, runtime.state.valid
             for label, index in (
                 ("same", torch.full((bsz,), i, device=device)),
                 ("mixed", torch.arange(bsz, device=device) % horizon),
@@ -249,7 +249,10 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
                 if label == "mixed" and bsz == 1:
                     continue
                 seconds = median_time(
-                    lambda index=index, memory=memory: runtime._refresh_incremental(index, memory), repeats
+                    lambda index=index, memory=memory, valid=valid: runtime._refresh_incremental(
+                        index, memory, valid
+                    ),
+                    repeats,
                 )
                 out[f"batch{bsz}_{label}_phase_refresh_s"] = seconds
                 out[f"batch{bsz}_{label}_phase_refreshes_per_s"] = bsz / seconds

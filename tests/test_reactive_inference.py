@@ -131,16 +131,22 @@ def test_incremental_refresh_computes_time_modulation_once_per_chunk_and_force_k
         m.register_forward_hook(lambda *a, name=name: calls.__setitem__(name, calls[name] + 1))
         for name, m in modules.items()
     ]
+    frames = []  # frames whose keys are projected, per refresh
+    hooks.append(block.k_proj.register_forward_hook(lambda m, args, out: frames.append(args[0].shape[1])))
     n = policy.config.num_inference_steps
     try:
         policy.config.refresh = "incremental"
         for _chunk in range(2):
             calls.update({k: 0 for k in calls})
+            frames.clear()
             _rollout(policy, batch, batch["observation.wrench"])
             assert calls["input_norm"] == calls["post_norm"] == calls["final_norm"] == n
             # r_0..r_{L-1} read no force, so they skip the cross attention (its update is exactly zero).
             assert calls["force_k"] == H - L
             assert calls["force_q"] == (H - L) * n
+            # r_i projects the frames known so far (0..i); newest_frame only the one it reads, i - L.
+            newest = policy.config.force_mode == "newest_frame"
+            assert frames == [1 if newest else i + 1 for i in range(L, H)]
     finally:
         for h in hooks:
             h.remove()
@@ -318,3 +324,94 @@ def test_force_blocks_for_a_bf16_expert_are_bf16_copies_and_float32_ones_are_the
         )
         assert block.norm.weight.dtype == torch.float32  # norms stay float32, as pi0.5 keeps them
         assert torch.equal(block.o_proj.weight, original.o_proj.weight.to(torch.bfloat16))
+
+
+def test_bf16_force_block_copies_are_made_once_and_remade_when_the_weights_change(monkeypatch):
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config(dtype=torch.bfloat16)).eval()
+    model = policy.model
+    assert model.expert_dtype() == torch.bfloat16
+    batch = random_batch(policy.config, batch_size=2, generator=torch.Generator().manual_seed(1))
+    made = []
+    cast = model.force_blocks_in
+    monkeypatch.setattr(model, "force_blocks_in", lambda dtype: made.append(dtype) or cast(dtype))
+
+    def run(steps):
+        for i in range(steps):
+            policy.select_action(dict(batch, **{"observation.wrench": batch["observation.wrench"][:, i % H]}))
+
+    run(2 * H + 1)
+    policy.reset()  # a new episode, same weights
+    run(H + 1)
+    assert policy.runtime.chunks_started == 5 and made == [torch.bfloat16]
+
+    # A checkpoint swap writes the weights in place (load_state_dict): the next chunk casts them again.
+    state = {k: v.clone() for k, v in model.force_cross_attn.state_dict().items()}
+    key = next(k for k in state if k.endswith("o_proj.weight"))
+    state[key] = torch.randn_like(state[key])
+    model.force_cross_attn.load_state_dict(state)
+    policy.reset()
+    run(1)
+    assert made == [torch.bfloat16] * 2
+    layer = key.split(".")[0]
+    copy = policy.runtime._force_blocks()[layer]
+    assert torch.equal(copy.o_proj.weight, state[key].to(torch.bfloat16))
+
+
+class _Deferred:
+    """An executor whose tasks run when their result is asked for (eager=False) or at once (eager=True):
+    the two extremes of when a worker thread might run, without threads."""
+
+    def __init__(self, eager: bool):
+        self.eager = eager
+
+    def submit(self, fn, *args):
+        from concurrent.futures import Future
+
+        future = Future()
+        run = lambda: future.set_result(fn(*args))  # noqa: E731
+        if self.eager:
+            run()
+        else:
+            future.result = lambda timeout=None: (run(), Future.result(future))[1]
+        return future
+
+    def shutdown(self, wait=True):
+        pass
+
+
+def test_async_refresh_reads_the_force_known_when_it_was_launched_not_when_it_runs(monkeypatch):
+    """has_force switches off mid-chunk: a refresh launched before the switch still reads the force."""
+    g = torch.Generator().manual_seed(3)
+    policy = _policy(force_mode="reactive", execution="async")
+    batch = random_batch(policy.config, batch_size=2, generator=g)
+    noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
+    _fix_noise(monkeypatch, policy, noise, rnoise)
+    wrench = batch["observation.wrench"]
+    has_force = [torch.tensor([1.0, 1.0]) if i < 6 else torch.tensor([1.0, 0.0]) for i in range(H)]
+    runs = {}
+    for eager in (True, False):
+        policy.reset()
+        policy.runtime._executor = _Deferred(eager)
+        steps = [
+            policy.select_action(
+                dict(batch, **{"observation.wrench": wrench[:, i], "has_force": has_force[i]})
+            )
+            for i in range(H)
+        ]
+        runs[eager] = torch.stack(steps, 1)
+    assert (runs[True] - runs[False]).abs().max().item() == 0.0
+    # The switch does reach the actions launched after it: env 1 differs from a run with force throughout.
+    policy.reset()
+    policy.runtime._executor = _Deferred(True)
+    always = torch.stack(
+        [
+            policy.select_action(
+                dict(batch, **{"observation.wrench": wrench[:, i], "has_force": has_force[0]})
+            )
+            for i in range(H)
+        ],
+        1,
+    )
+    assert torch.equal(always[:, : 6 + L], runs[True][:, : 6 + L])
+    assert (always[1, 6 + L :] - runs[True][1, 6 + L :]).abs().max().item() > 1e-4

@@ -63,6 +63,17 @@ def test_aggregate_pools_seeds(tmp_path):
     assert "| LIFT | 4 | 25% | 25% | 50% | 25% |" in md
 
 
+def test_paired_differences_give_a_t_interval_from_three_seeds():
+    variants = {"lift": Variant("LIFT", online=True), "pi05_dagger": Variant("pi0.5", online=True)}
+    two = {"lift": {0: 0.5, 1: 0.6}, "pi05_dagger": {0: 0.3, 1: 0.5}}
+    (line,) = reports.paired_differences(two, variants, "lift", ["pi05_dagger"])
+    assert "(mean +0.15; LIFT ahead in 2 of 2)" in line  # two seeds: no interval
+    # Differences 0.2, 0.1, 0.3: mean 0.2, sd 0.1, half width 4.303 * 0.1 / sqrt(3) = 0.248.
+    three = {"lift": {0: 0.5, 1: 0.6, 2: 0.7}, "pi05_dagger": {0: 0.3, 1: 0.5, 2: 0.4}}
+    (line,) = reports.paired_differences(three, variants, "lift", ["pi05_dagger"])
+    assert "+0.20, +0.10, +0.30 (mean +0.20, 95% t interval [-0.05, +0.45]; LIFT ahead in 3 of 3)" in line
+
+
 def test_aggregate_without_results_names_what_is_missing(tmp_path):
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), "--aggregate", f"--results={tmp_path}"], capture_output=True, text=True

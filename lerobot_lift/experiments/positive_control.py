@@ -149,12 +149,6 @@ def _mean_sd(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else float("nan")
 
 
-def _t95(n: int) -> float:
-    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (n = 2..10; normal beyond)."""
-    table = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
-    return table.get(n, 1.96)
-
-
 def sign_test(wins: int, losses: int) -> float:
     """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
     n = wins + losses
@@ -194,7 +188,7 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
         if not diffs:
             continue
         mean, sd = _mean_sd(diffs)
-        half = _t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
+        half = reports.t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
         # Common random numbers: rollout k of a seed meets the same episode under both modes, so the
         # rollouts pair up; pairs where exactly one mode succeeds carry the evidence.
         pairs = [

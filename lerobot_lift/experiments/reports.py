@@ -9,6 +9,7 @@ task (:func:`score_figure`).
 from __future__ import annotations
 
 import json
+import math
 import statistics
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -261,13 +262,20 @@ def pooled_seeds(
     return rows, per_seed_mean
 
 
+def t95(n: int) -> float:
+    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (n = 2..10; normal beyond)."""
+    table = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
+    return table.get(n, 1.96)
+
+
 def paired_differences(
     per_seed_mean: Mapping[str, Mapping[int, float]],
     variants: Mapping[str, Variant],
     reference: str,
     others: Sequence[str],
 ) -> list[str]:
-    """Per seed, ``reference`` minus each of ``others`` (mean over online checkpoints), as markdown items."""
+    """Per seed, ``reference`` minus each of ``others`` (mean over online checkpoints), as markdown items,
+    with the 95% t interval of the mean difference from three seeds on (from two its quantile is 12.7)."""
     lines = []
     if reference not in per_seed_mean:
         return lines
@@ -276,11 +284,15 @@ def paired_differences(
         if common:
             diffs = [per_seed_mean[reference][s] - per_seed_mean[other][s] for s in common]
             ahead = sum(d > 0 for d in diffs)
+            mean = statistics.mean(diffs)
+            ci = ""
+            if len(diffs) >= 3:
+                half = t95(len(diffs)) * statistics.stdev(diffs) / math.sqrt(len(diffs))
+                ci = f", 95% t interval [{mean - half:+.2f}, {mean + half:+.2f}]"
             lines.append(
                 f"- {variants[reference].label} minus {variants[other].label}, mean over online checkpoints, "
                 "per seed: "
                 + ", ".join(f"{d:+.2f}" for d in diffs)
-                + f" (mean {statistics.mean(diffs):+.2f}; {variants[reference].label} ahead in {ahead} of "
-                f"{len(diffs)})"
+                + f" (mean {mean:+.2f}{ci}; {variants[reference].label} ahead in {ahead} of {len(diffs)})"
             )
     return lines

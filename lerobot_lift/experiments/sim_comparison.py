@@ -34,6 +34,8 @@ VARIANTS: dict[str, Variant] = {  # preset name -> how it is shown
     "pi05_offline": Variant("pi0.5 w/ offline handheld data", online=False),
     "lift": Variant("LIFT", online=True),
     "lift_sop": Variant("LIFT, adaptive (SOP) sampler", online=True),
+    # The other reading of the paper's single-frame ablation: refresh within the chunk, newest frame only.
+    "lift_newest_frame": Variant("LIFT, newest force frame only (no memory)", online=True),
 }
 # --quick runs these two by default: the online pipeline end to end with and without force, in minutes.
 QUICK_VARIANTS = ("pi05_dagger", "lift")
@@ -151,7 +153,7 @@ def aggregate(tag: str, results: Path) -> None:
     reports.save_figure(fig, results / f"{tag}_seeds_curves.png")
 
     paired = reports.paired_differences(
-        per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame", "lift_sop")
+        per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame", "lift_newest_frame", "lift_sop")
     )
     evals = sorted({r["budget"]["evals"] for r in runs.values()})
     md = (

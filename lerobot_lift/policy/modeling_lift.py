@@ -191,7 +191,7 @@ class LIFTPytorch(PI05Pytorch):
         The blocks themselves where they already are (float32 stays exact); otherwise copies whose
         Linear weights are cast (the norm stays float32, as pi0.5 keeps its norms). Under a bf16 expert
         this halves the bytes that each denoising step reads from the cross attention. Copies, so a
-        later weight update needs a new call (the reactive runtime makes one per chunk).
+        later weight update needs a new call (the reactive runtime makes one whenever the weights change).
         """
         if all(block.q_proj.weight.dtype == dtype for block in self.force_cross_attn.values()):
             return self.force_cross_attn

@@ -32,7 +32,7 @@ import torch
 from torch import Tensor, nn
 
 from lerobot_lift.policy.configuration_lift import LIFTConfig
-from lerobot_lift.policy.force import latency_mask, newest_frame_mask
+from lerobot_lift.policy.force import latency_mask
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs
 from lerobot_lift.policy.streams import ForceMemory, PrefixCache, TimeCondition, euler_times
 
@@ -123,7 +123,9 @@ class ReactiveRuntime:
         self._executor: ThreadPoolExecutor | None = None
         self._pending: dict[int, Future] = {}
         self._chunk_conditions: list[TimeCondition] | None = None
-        self._chunk_force_blocks: Mapping[str, nn.Module] | None = None
+        # (weights key, dtype) -> the force blocks in the expert's dtype: kept across chunks and episodes
+        # while the float32 weights are unchanged (a deepcopy and cast per chunk cost as much as refreshes).
+        self._force_block_cache: tuple[tuple, Mapping[str, nn.Module]] | None = None
         # The incremental refresh runs the force cross attention in the expert's dtype (bf16 under a
         # bf16 expert: half its bytes); False keeps the trained float32 blocks.
         self.cast_force_blocks = True
@@ -135,7 +137,6 @@ class ReactiveRuntime:
     def reset(self, env_indices: list[int] | None = None) -> None:
         self._drain()
         self._chunk_conditions = None
-        self._chunk_force_blocks = None
         if self.state is None:
             return
         if env_indices is None:
@@ -196,7 +197,7 @@ class ReactiveRuntime:
         chunk = self.state
         if self.config.refresh == "incremental":  # one pass for every env, whatever its phase
             self.refreshes += 1
-            return self._refresh_incremental(chunk.index, chunk.memory)
+            return self._refresh_incremental(chunk.index, chunk.memory, chunk.valid)
         out = torch.empty_like(chunk.noise[:, 0])
         for i in torch.unique(chunk.index).tolist():
             group = (chunk.index == i).nonzero()[:, 0]
@@ -221,14 +222,20 @@ class ReactiveRuntime:
             self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lift-refresh")
         if k == 0:  # r_0..r_{L-1} read no force: launch them as the chunk starts
             for i in range(min(self.config.latency_offset, self.config.n_action_steps)):
-                self._pending[i] = self._executor.submit(self._refresh, None, i, chunk.memory.clone())
+                self._pending[i] = self._submit(i)
         ahead = k + self.config.latency_offset
         if ahead != k and ahead < self.config.n_action_steps:
             # The refresh reading force up to frame k, for the action executed at step k + L.
-            self._pending[ahead] = self._executor.submit(self._refresh, None, ahead, chunk.memory.clone())
+            self._pending[ahead] = self._submit(ahead)
         if k not in self._pending:  # L = 0: nothing could run ahead
             return self._refresh(None, k)
         return self._pending.pop(k).result()
+
+    def _submit(self, i: int) -> Future:
+        """Refresh r_i in the worker from the force known now: the main thread moves on to later frames
+        (it writes the memory in place and replaces ``valid``) while the refresh runs."""
+        chunk = self.state
+        return self._executor.submit(self._refresh, None, i, chunk.memory.clone(), chunk.valid.clone())
 
     # ----- chunk start --------------------------------------------------------------------------------
     def _start_chunk(self, batch: dict, idx: Tensor | None, bsz: int) -> None:
@@ -236,7 +243,7 @@ class ReactiveRuntime:
         self._drain()
         # Recomputed lazily: the weights may have changed between chunks.
         self._chunk_conditions = None
-        self._chunk_force_blocks = None
+        self._check_force_blocks()
         sub = batch if idx is None else _batch_subset(batch, idx, bsz)
         prefix = self.model.encode_prefix(*self.policy.prefix_inputs(sub))
         n = prefix.pad.shape[0]
@@ -303,9 +310,9 @@ class ReactiveRuntime:
             memory, chunk.hidden = self.model.encode_force(frame[:, None], chunk.valid, chunk.hidden)
         chunk.memory[rows, chunk.index] = memory[:, 0]
 
-    def _memory_for_tokens(self, index: Tensor, memory: Tensor) -> ForceMemory | None:
+    def _memory_for_tokens(self, index: Tensor, memory: Tensor, valid: Tensor) -> ForceMemory | None:
         """What token index[b] of env b may read: m_0..m_index known so far, admissible where j <= index - L
-        (newest_frame: j = index - L only).
+        (newest_frame: the one frame index - L, gathered).
 
         None when no env has an admissible frame (index < L): the cross attention's update would be
         exactly zero. An env with none among others gets an all-false row, also an exact zero update.
@@ -314,9 +321,14 @@ class ReactiveRuntime:
         latency = self.config.latency_offset
         if latest < latency:
             return None
-        mask = newest_frame_mask if self.config.force_mode == "newest_frame" else latency_mask
-        admissible = mask(latest + 1, latest + 1, latency, memory.device)[index]  # row index[b] per env
-        allowed = (admissible & self.state.valid[:, None])[:, None, :]
+        if self.config.force_mode == "newest_frame":
+            # One admissible frame per env: gather it, so keys/values are projected for it alone.
+            rows = torch.arange(index.shape[0], device=index.device)
+            frame = (index - latency).clamp(min=0)
+            allowed = ((index >= latency) & valid)[:, None, None]
+            return ForceMemory(memory[rows, frame][:, None], allowed)
+        admissible = latency_mask(latest + 1, latest + 1, latency, memory.device)[index]  # row per env
+        allowed = (admissible & valid[:, None])[:, None, :]
         return ForceMemory(memory[:, : latest + 1], allowed)
 
     # ----- refresh ------------------------------------------------------------------------------------
@@ -326,19 +338,23 @@ class ReactiveRuntime:
         return PrefixCache(list(zip(k.unbind(0), v.unbind(0), strict=True)), _take(chunk.prefix_pad, idx))
 
     @torch.no_grad()
-    def _refresh(self, idx: Tensor | None, i: int, memory: Tensor | None = None) -> Tensor:
-        """Reactive action i (B_idx, D) for envs ``idx``, by the configured refresh."""
+    def _refresh(
+        self, idx: Tensor | None, i: int, memory: Tensor | None = None, valid: Tensor | None = None
+    ) -> Tensor:
+        """Reactive action i (B_idx, D) for envs ``idx``, by the configured refresh; ``memory`` and
+        ``valid`` (default: the chunk's now) are the force it may read."""
         self.refreshes += 1
         memory = self.state.memory if memory is None else memory
+        valid = self.state.valid if valid is None else valid
         if self.config.refresh == "naive":
-            return self._refresh_naive(idx, i, memory)
+            return self._refresh_naive(idx, i, valid)
         if idx is not None:
             raise ValueError("the incremental refresh runs every env in one pass; give idx=None")
-        return self._refresh_incremental(torch.full_like(self.state.index, i), memory)
+        return self._refresh_incremental(torch.full_like(self.state.index, i), memory, valid)
 
-    def _refresh_naive(self, idx: Tensor | None, i: int, memory: Tensor) -> Tensor:
+    def _refresh_naive(self, idx: Tensor | None, i: int, valid: Tensor) -> Tensor:
         chunk = self.state
-        mem = self.model.force_memory(_take(chunk.force, idx)[:, : i + 1], _take(chunk.valid, idx))
+        mem = self.model.force_memory(_take(chunk.force, idx)[:, : i + 1], _take(valid, idx))
         _, reactive = self.model.sample_joint(
             self._prefix(idx), _take(chunk.noise, idx), _take(chunk.reactive_noise, idx), mem
         )
@@ -346,13 +362,25 @@ class ReactiveRuntime:
         self._store_action(idx, i, action)
         return action
 
+    def _force_blocks_key(self) -> tuple:
+        """Changes whenever a force block's weights may have: a new tensor (its storage) or any in-place
+        write to it (its version counter: ``load_state_dict``, an optimiser step), or another dtype."""
+        params = self.model.force_cross_attn.parameters()
+        return (self.model.expert_dtype(), *((p.data_ptr(), p._version) for p in params))
+
+    def _check_force_blocks(self) -> None:
+        """Drop the cast copies if the weights changed since they were made (once per chunk start)."""
+        if self._force_block_cache is not None and self._force_block_cache[0] != self._force_blocks_key():
+            self._force_block_cache = None
+
     def _force_blocks(self) -> Mapping[str, nn.Module] | None:
-        """The force cross attention in the expert's dtype, memoised for the chunk (None: as they are)."""
+        """The force cross attention in the expert's dtype (None: as they are), cast once per weights."""
         if not self.cast_force_blocks:
             return None
-        if self._chunk_force_blocks is None:
-            self._chunk_force_blocks = self.model.force_blocks_in(self.model.expert_dtype())
-        return self._chunk_force_blocks
+        if self._force_block_cache is None:
+            key = self._force_blocks_key()
+            self._force_block_cache = (key, self.model.force_blocks_in(self.model.expert_dtype()))
+        return self._force_block_cache[1]
 
     def _conditions(self, device: torch.device) -> list[TimeCondition]:
         """The reactive stream's adaRMS conditions per denoising step, memoised for the chunk."""
@@ -361,7 +389,7 @@ class ReactiveRuntime:
             self._chunk_conditions = [self.model.reactive_condition(t, device) for t in times]
         return self._chunk_conditions
 
-    def _refresh_incremental(self, index: Tensor, memory: Tensor) -> Tensor:
+    def _refresh_incremental(self, index: Tensor, memory: Tensor, valid: Tensor) -> Tensor:
         """Reactive action index[b] (B, D) of every env b in one pass: the weights are read once for all.
 
         Per denoising step, the H - 1 suffix tokens each env's token sees are gathered into the
@@ -372,7 +400,7 @@ class ReactiveRuntime:
         horizon = chunk.horizon
         p = chunk.prefix_pad.shape[1]
         # Force keys/values once per refresh, shared by the N denoising steps.
-        memory_for_tokens = self._memory_for_tokens(index, memory)
+        memory_for_tokens = self._memory_for_tokens(index, memory, valid)
         crosses = self.model.reactive_crosses(memory_for_tokens, self._force_blocks())
         rows = torch.arange(index.shape[0], device=index.device)
         x_tok = chunk.reactive_noise[rows, index][:, None]
