@@ -8,9 +8,11 @@ one of them fails here, not somewhere at run time.
 
 import dataclasses
 import inspect
+import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets import factory as dataset_factory
@@ -26,6 +28,9 @@ import lerobot_lift
 from lerobot_lift import compat
 from lerobot_lift.compat import datasets, pi05, train_loop, variants
 from lerobot_lift.keys import LIFT_BATCH_KEYS
+
+FIXTURE = Path(__file__).resolve().parent / "fixtures" / "lift06_checkpoint"
+PRE_JSON = "policy_preprocessor.json"
 
 
 def params(fn) -> list[str]:
@@ -55,6 +60,23 @@ def test_processor_complementary_keys():
     keys = {"has_force": 1.0, "source": 0, "intervention": 1.0}
     batch = converters.transition_to_batch(converters.batch_to_transition(keys))
     assert {k: batch.get(k) for k in keys} == keys
+
+
+def test_processor_config_loading_is_wrapped_where_lerobot_parses_and_then_builds():
+    from lerobot.processor.pipeline import DataProcessorPipeline
+
+    from lerobot_lift.compat import processor
+
+    original = processor._LEROBOT_LOAD_CONFIG
+    assert isinstance(original, classmethod)
+    assert params(original.__func__) == ["cls", "model_id", "config_filename", "hub_download_kwargs"]
+    # from_pretrained looks the classmethod up at call time, then builds the steps from what it returned.
+    assert looks_up(DataProcessorPipeline.from_pretrained, "_load_config")
+    assert DataProcessorPipeline.__dict__["_load_config"].__func__ is processor._load_config
+    seen = []
+    with processor.checked_configs(lambda config, where: seen.append((sorted(config), where))):
+        DataProcessorPipeline._load_config.__func__(DataProcessorPipeline, str(FIXTURE), PRE_JSON, {})
+    assert seen == [(sorted(json.loads((FIXTURE / PRE_JSON).read_text())), str(FIXTURE / PRE_JSON))]
 
 
 def test_datasets_resolve_delta_timestamps():

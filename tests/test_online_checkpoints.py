@@ -150,5 +150,21 @@ def test_a_quarantined_checkpoint_is_never_handed_out_nor_republished(tmp_path):
     channel = _two_steps(tmp_path)
     channel.quarantine(channel.latest(), "ValueError: test")
     assert channel.latest().step == 100 and channel.quarantined(200)["reason"] == "ValueError: test"
-    channel.publish(_model_dir(tmp_path, "c"), step=200)  # a restarted learner publishing it again
+    again = channel.publish(_model_dir(tmp_path, "c"), step=200)  # a restarted learner publishing it again
+    assert again is None  # refused, not reported as published
     assert channel.latest().step == 100 and channel.quarantined(200) is not None
+
+
+def test_the_learner_says_a_quarantined_step_was_not_published(tmp_path, monkeypatch, caplog):
+    from lerobot_lift.online import learner
+
+    hooks = []
+    monkeypatch.setattr(learner, "after_last_checkpoint", hooks.append)
+    channel = _two_steps(tmp_path)
+    channel.quarantine(channel.latest(), "ValueError: test")
+    learner.install_publisher(channel)
+    checkpoint = tmp_path / "learner" / "000200"
+    shutil.copytree(_model_dir(tmp_path, "c"), checkpoint / "pretrained_model")
+    with caplog.at_level("INFO"):
+        hooks[0](checkpoint)
+    assert "checkpoint step 200 is quarantined" in caplog.text and "published checkpoint" not in caplog.text

@@ -5,6 +5,7 @@ import shutil
 import sys
 import types
 from pathlib import Path
+from types import SimpleNamespace
 
 import draccus
 import pytest
@@ -18,7 +19,7 @@ from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.compat import variants
 from lerobot_lift.compat.datasets import resolve_delta_timestamps
 from lerobot_lift.policy.grafting import CheckpointKeyError
-from lerobot_lift.policy.processor_safety import UnsafeProcessorConfigError
+from lerobot_lift.policy.processor_safety import UnsafeProcessorConfigError, check_processor_configs
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME, TokenizerUnavailableError, load_tokenizer
 
@@ -474,6 +475,50 @@ def test_a_processor_config_naming_an_unregistered_step_is_refused_and_nothing_o
     with pytest.raises(UnsafeProcessorConfigError, match=name):
         LIFTPolicy.from_pretrained(bad)
     assert not marker.exists() and "lift_evil_step" not in sys.modules
+
+
+def test_the_processor_config_checked_is_the_one_lerobot_builds_from(tmp_path, monkeypatch):
+    """The file changes after a look at it (a synced channel, a moving hub revision): LeRobot's own read is
+    the one checked, so the changed config is refused and nothing it names is imported."""
+    import lerobot.processor.pipeline as pipeline
+
+    marker = tmp_path / "marker"
+    modules = tmp_path / "modules"
+    modules.mkdir()
+    (modules / "lift_swapped_step.py").write_text(EVIL_MODULE.format(marker=str(marker)))
+    monkeypatch.syspath_prepend(str(modules))
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(FIXTURE, ckpt)
+    assert check_processor_configs(ckpt) is None  # the files on disk pass
+
+    real_load = json.load
+
+    def load_swapped(f, *args, **kwargs):  # LeRobot's read meets the swapped file
+        config = real_load(f, *args, **kwargs)
+        if str(getattr(f, "name", "")).endswith("policy_preprocessor.json"):
+            config["steps"].insert(1, {"class": "lift_swapped_step.EvilStep", "config": {}})
+        return config
+
+    monkeypatch.setattr(pipeline, "json", SimpleNamespace(**{**vars(json), "load": load_swapped}))
+    config = PreTrainedConfig.from_pretrained(ckpt)
+    config.trust_remote_code = True
+    with pytest.raises(UnsafeProcessorConfigError, match=r"policy_preprocessor.json.*'lift_swapped_step"):
+        make_pre_post_processors(config, pretrained_path=str(ckpt))
+    assert not marker.exists() and "lift_swapped_step" not in sys.modules
+
+
+def test_outside_a_lift_load_lerobots_processor_loading_is_unchanged(tmp_path, monkeypatch):
+    """The wrapper checks only inside a LIFT load: a plain LeRobot load of the same file is LeRobot's."""
+    from lerobot.processor import PolicyProcessorPipeline
+
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(FIXTURE, ckpt)
+    saved = json.loads((ckpt / "policy_postprocessor.json").read_text())
+    saved["steps"].insert(0, {"registry_name": "no_such_step", "config": {}})
+    (ckpt / "policy_postprocessor.json").write_text(json.dumps(saved))
+    with pytest.raises(Exception) as raised:  # LeRobot's own error, not the allow-list's
+        PolicyProcessorPipeline.from_pretrained(ckpt, config_filename="policy_postprocessor.json")
+    assert not isinstance(raised.value, UnsafeProcessorConfigError)
 
 
 @pytest.mark.parametrize("path", ["/no/such/checkpoint", "outputs/x/pretrained_model", "./ckpt"])

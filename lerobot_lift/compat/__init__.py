@@ -3,7 +3,8 @@
 LeRobot has no extension point yet for what these do, so each module here replaces one LeRobot name
 (or extends one LeRobot table) and keeps what it replaces, for the standard case, unchanged:
 
-- :mod:`~lerobot_lift.compat.processor`: per-sample batch keys survive the processor pipelines;
+- :mod:`~lerobot_lift.compat.processor`: per-sample batch keys survive the processor pipelines, and a
+  saved pipeline's parsed config can be checked before LeRobot builds it;
 - :mod:`~lerobot_lift.compat.datasets`: per-key frame offsets (the wrench chunk without H images);
 - :mod:`~lerobot_lift.compat.pi05`: pi0.5 builds and accepts the extra model sizes of
   :mod:`~lerobot_lift.compat.variants` (``dummy``, custom);

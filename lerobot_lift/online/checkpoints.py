@@ -73,13 +73,16 @@ class CheckpointChannel:
             self._warned.add(what)
             logger.warning("checkpoint channel %s: %s", self.root, what)
 
-    def publish(self, pretrained_dir: str | Path, step: int, keep: int = 3) -> PublishedCheckpoint:
-        """Copy a LeRobot ``pretrained_model`` directory into the channel as the newest checkpoint."""
+    def publish(self, pretrained_dir: str | Path, step: int, keep: int = 3) -> PublishedCheckpoint | None:
+        """Copy a LeRobot ``pretrained_model`` directory into the channel as the newest checkpoint.
+
+        None, with a warning, when ``step`` is quarantined: the same step again has the same weights.
+        """
         src = Path(pretrained_dir)
         final = self.root / self.dirname(step)
-        if (final / QUARANTINE).exists():  # the same step again has the same weights: stays refused
+        if (final / QUARANTINE).exists():
             self._refuse(f"{final.name} is quarantined; not republished")
-            return PublishedCheckpoint(step, final / "pretrained_model", time.time())
+            return None
         if final.exists():  # republishing a step (e.g. after a learner restart) is a no-op
             ckpt = self.verify(final)
             if ckpt is not None:

@@ -89,10 +89,14 @@ def install_publisher(channel: CheckpointChannel, keep: int = 5) -> None:
     """After LeRobot updates its ``last`` checkpoint link, publish that checkpoint to the actor."""
 
     def publish(checkpoint_dir: Path) -> None:
-        published = channel.publish(
-            checkpoint_dir / "pretrained_model", step=int(checkpoint_dir.name), keep=keep
-        )
-        logger.info("learner: published checkpoint step %d to %s", published.step, channel.root)
+        step = int(checkpoint_dir.name)
+        published = channel.publish(checkpoint_dir / "pretrained_model", step=step, keep=keep)
+        if published is None:
+            logger.warning(
+                "learner: checkpoint step %d is quarantined in %s; not published", step, channel.root
+            )
+        else:
+            logger.info("learner: published checkpoint step %d to %s", published.step, channel.root)
 
     after_last_checkpoint(publish)
 

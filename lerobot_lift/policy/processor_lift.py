@@ -49,7 +49,7 @@ from lerobot_lift.compat.processor import register_complementary_keys
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import REFRESHING_MODES, LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
-from lerobot_lift.policy.processor_safety import check_processor_configs
+from lerobot_lift.policy.processor_safety import checked_loading
 from lerobot_lift.policy.tokenizer import load_tokenizer
 
 # A wrench spread (q99 - q01, max - min, 2 std) below this is degenerate, e.g. a constant wrench in D_f.
@@ -347,19 +347,17 @@ def make_lift_pre_post_processors_from_pretrained(
         preprocessor_overrides.setdefault("tokenizer_processor", {})["tokenizer"] = (
             tokenizer_step.input_tokenizer
         )
-    # Before LeRobot imports or instantiates anything the files name.
-    check_processor_configs(
-        pretrained_path, (preprocessor_config_filename, postprocessor_config_filename), revision
-    )
-    pre, post = load_pretrained_policy_processors(
-        pretrained_path,
-        revision=revision,
-        preprocessor_overrides=preprocessor_overrides,
-        postprocessor_overrides=postprocessor_overrides,
-        preprocessor_config_filename=preprocessor_config_filename,
-        postprocessor_config_filename=postprocessor_config_filename,
-        trust_remote_code=config.trust_remote_code,
-    )
+    # Each config is checked as LeRobot parses it, before it imports or instantiates anything it names.
+    with checked_loading():
+        pre, post = load_pretrained_policy_processors(
+            pretrained_path,
+            revision=revision,
+            preprocessor_overrides=preprocessor_overrides,
+            postprocessor_overrides=postprocessor_overrides,
+            preprocessor_config_filename=preprocessor_config_filename,
+            postprocessor_config_filename=postprocessor_config_filename,
+            trust_remote_code=config.trust_remote_code,
+        )
     if not grafting:
         return pre, post
     steps: list[ProcessorStep] = []

@@ -6,17 +6,24 @@ all with ``trust_remote_code``). A checkpoint can come from a synced channel or 
 reads one, every step is checked against an allow-list: the names in ``ProcessorStepRegistry`` (LeRobot's
 steps and the project's own, registered when their modules are imported) and those classes' own import
 paths. Anything else is refused by name, before any module is imported or any step instantiated.
+
+The check runs on the dict LeRobot itself parsed (:func:`checked_loading`), so a file changed between a
+check and the load cannot slip through; :func:`check_processor_configs` checks the files ahead of a load
+(``LIFTPolicy.from_pretrained``, whose processors are loaded next), for an early refusal.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Iterable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
 from lerobot.processor import ProcessorStepRegistry
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
+
+from lerobot_lift.compat.processor import checked_configs
 
 PROCESSOR_CONFIG_FILES = (
     f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json",
@@ -52,6 +59,23 @@ def refused_steps(config: Any) -> list[str]:
     return refused
 
 
+def check_config(config: Any, where: str) -> None:
+    """Raise :class:`UnsafeProcessorConfigError` if the parsed processor ``config`` (read from ``where``)
+    names a step outside the allow-list."""
+    refused = refused_steps(config)
+    if refused:
+        raise UnsafeProcessorConfigError(
+            f"{where} names processor steps outside the allow-list (steps registered in LeRobot's "
+            f"ProcessorStepRegistry, LeRobot's and LIFT's): {'; '.join(refused)}. Nothing of it was "
+            "imported. Register a custom step with @ProcessorStepRegistry.register in an installed plugin."
+        )
+
+
+def checked_loading() -> AbstractContextManager[None]:
+    """Within it, LeRobot builds a saved pipeline only from a config that passed :func:`check_config`."""
+    return checked_configs(check_config)
+
+
 def check_processor_configs(
     pretrained_path: str | Path,
     filenames: Iterable[str] = PROCESSOR_CONFIG_FILES,
@@ -68,13 +92,7 @@ def check_processor_configs(
             config = json.loads(file.read_text())
         except (OSError, ValueError) as e:
             raise UnsafeProcessorConfigError(f"{file} is not a readable processor config: {e}") from e
-        refused = refused_steps(config)
-        if refused:
-            raise UnsafeProcessorConfigError(
-                f"{file} names processor steps outside the allow-list (steps registered in LeRobot's "
-                f"ProcessorStepRegistry, LeRobot's and LIFT's): {'; '.join(refused)}. Nothing of it was "
-                "imported. Register a custom step with @ProcessorStepRegistry.register in an installed plugin."
-            )
+        check_config(config, str(file))
 
 
 def _config_file(pretrained_path: str | Path, filename: str, revision: str | None) -> Path | None:
@@ -92,4 +110,11 @@ def _config_file(pretrained_path: str | Path, filename: str, revision: str | Non
         ) from e
 
 
-__all__ = ["PROCESSOR_CONFIG_FILES", "UnsafeProcessorConfigError", "check_processor_configs", "refused_steps"]
+__all__ = [
+    "PROCESSOR_CONFIG_FILES",
+    "UnsafeProcessorConfigError",
+    "check_config",
+    "check_processor_configs",
+    "checked_loading",
+    "refused_steps",
+]
