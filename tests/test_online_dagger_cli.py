@@ -198,12 +198,14 @@ def test_lock_is_released_on_exit_and_a_dead_holders_lock_is_taken_over(tmp_path
 
 @pytest.mark.slow
 def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path):
-    """One flag, nothing prepared: D_v collected, a fresh tiny policy, both processes, the budget spent."""
+    """One flag, nothing prepared: D_v collected, a fresh tiny policy, both processes, the budget spent;
+    the periodic evaluation (of the initial policy: its period is longer than the run) runs beside them."""
     workdir = tmp_path / "run"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "lerobot_lift.scripts.lift_dagger", "--config", str(PRESET), "--tiny"]
+    evaluation = ["evaluation.every=100000", "evaluation.rollouts=1", "evaluation.max_steps=5"]
     proc = subprocess.run(
-        [*cmd, "--interval=2", "--set", f"workdir={workdir}"],
+        [*cmd, "--interval=2", "--set", f"workdir={workdir}", *(a for e in evaluation for a in ("--set", e))],
         cwd=REPO_ROOT,
         env=env,
         capture_output=True,
@@ -218,3 +220,6 @@ def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path
     assert online["total_frames"] == 60
     assert list((workdir / "checkpoints").glob("step_*"))
     assert "60 online samples: the budget of 60 reached" in proc.stdout
+    (scored,) = [json.loads(line) for line in (workdir / "evaluation.jsonl").read_text().splitlines()]
+    assert scored["step"] == 0 and scored["rollouts"] == 1
+    assert "evaluation: step 0 (0 samples)" in proc.stdout

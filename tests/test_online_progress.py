@@ -17,7 +17,7 @@ from lift_test_utils import run_stand_in_actor
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig, DAggerConfigError
 from lerobot_lift.online.evaluate import EvalResult
-from lerobot_lift.online.progress import EVALUATION_LOG, ActorTracker, PeriodicEvaluator
+from lerobot_lift.online.progress import EVALUATION_LOG, ActorTracker, BackgroundEvaluation, PeriodicEvaluator
 
 
 def _cfg(workdir, **sections) -> DAggerConfig:
@@ -105,6 +105,45 @@ def test_periodic_evaluation_scores_the_initial_policy_then_every_n_steps_and_dr
     assert (cfg.root / "evaluation.png").stat().st_size > 1000
     assert PeriodicEvaluator(cfg).maybe_run() is None  # resumed: nothing scored twice
     assert len((cfg.root / EVALUATION_LOG).read_text().splitlines()) == 3
+
+
+def test_background_evaluation_never_holds_up_the_loop_and_hands_each_record_over_once():
+    import threading
+
+    release = threading.Event()
+    scored = []
+
+    class Evaluator:  # due until two checkpoints are scored; scoring waits for the test's release
+        def due(self):
+            return (len(scored) * 10, "ckpt") if len(scored) < 2 else None
+
+        def maybe_run(self):
+            release.wait()
+            scored.append(len(scored) * 10)
+            return {"step": scored[-1]}
+
+    bg = BackgroundEvaluation(Evaluator())
+    assert bg.poll() is None and bg.running  # started, and the poll returned while it scores
+    assert bg.poll() is None and bg.running  # still scoring: not waited for, no second one started
+    release.set()
+    assert bg.finish() == {"step": 0} and not bg.running
+    assert bg.poll() is None  # the next one due starts
+    assert bg.finish() == {"step": 10}
+    assert bg.poll() is None and not bg.running and bg.finish() is None  # nothing due: nothing runs
+    assert scored == [0, 10]
+
+
+def test_background_evaluation_survives_a_failing_evaluator(caplog):
+    class Broken:
+        def due(self):
+            return (0, "ckpt")
+
+        def maybe_run(self):
+            raise RuntimeError("plot backend gone")
+
+    bg = BackgroundEvaluation(Broken())
+    bg.poll()
+    assert bg.finish() is None and "evaluation: failed" in caplog.text
 
 
 def test_periodic_evaluation_is_off_by_default_and_refuses_a_negative_period(tmp_path):

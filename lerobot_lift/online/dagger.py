@@ -25,7 +25,7 @@ from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_PIXELS
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.learner import resume_config
-from lerobot_lift.online.progress import PeriodicEvaluator
+from lerobot_lift.online.progress import BackgroundEvaluation, PeriodicEvaluator
 from lerobot_lift.online.status import run_status, summary_lines
 from lerobot_lift.online.workdir_lock import WorkdirLock, WorkdirLockedError, workdir_locks
 from lerobot_lift.sim import make_env
@@ -161,17 +161,21 @@ def _run_locked(
     tty = sys.stdout.isatty()
     code = 0
     evaluator = PeriodicEvaluator(cfg) if cfg.mode == "online" and cfg.evaluation.every else None
+    evaluation = BackgroundEvaluation(evaluator) if evaluator is not None else None
+
+    def show(scored: dict | None) -> None:
+        if scored is not None:
+            print(
+                f"\nevaluation: step {scored['step']} ({scored['online_samples']} samples): score "
+                f"{scored['mean_score']:.2f}, success {scored['success_rate']:.0%} -> {evaluator.plot}",
+                flush=True,
+            )
+
     try:
         while True:
             line = run_status(cfg).line()
             print(("\r" + line) if tty else line, end="" if tty else "\n", flush=True)
-            scored = evaluator.maybe_run() if evaluator is not None else None
-            if scored is not None:
-                print(
-                    f"\nevaluation: step {scored['step']} ({scored['online_samples']} samples): score "
-                    f"{scored['mean_score']:.2f}, success {scored['success_rate']:.0%} -> {evaluator.plot}",
-                    flush=True,
-                )
+            show(evaluation.poll() if evaluation is not None else None)
             finished = {name: p.poll() for name, p in procs.items() if p.poll() is not None}
             failed = {name: rc for name, rc in finished.items() if rc != 0}
             actor_running = "actor" in procs and procs["actor"].poll() is None
@@ -211,8 +215,9 @@ def _run_locked(
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
-    if evaluator is not None and code == 0:
-        evaluator.maybe_run()  # the last checkpoint, if it is due
+    if evaluation is not None and code == 0:
+        show(evaluation.finish())
+        show(evaluator.maybe_run())  # the last checkpoint, if it is due
     print("\n" + run_status(cfg).line())
     for line in summary_lines(cfg):
         print(line)

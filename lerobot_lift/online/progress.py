@@ -7,7 +7,8 @@ actor's metrics in LeRobot's tracker (trackio), each off unless its config field
   one is published N or more learner steps after the last one scored (``evaluation.rollouts`` rollouts,
   no corrector, :func:`~lerobot_lift.online.evaluate.evaluate_checkpoint`), appends each result to
   ``<workdir>/evaluation.jsonl`` and redraws ``<workdir>/evaluation.png`` (score against the online samples
-  the checkpoint was trained on). It runs in ``lift-dagger``'s own process, between progress lines.
+  the checkpoint was trained on). It runs in a thread of ``lift-dagger``'s own process
+  (:class:`BackgroundEvaluation`), so the run keeps watching its processes while it scores.
 - ``actor.trackio = true``: each rollout's record is logged to trackio, in LeRobot's project (the
   learner's ``learner.trackio`` turns on LeRobot's own tracking of the training loop).
 
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -203,6 +205,48 @@ class PeriodicEvaluator:
     def _append(self, record: dict[str, Any]) -> None:
         with open(self.log, "a") as f:
             f.write(json.dumps(record) + "\n")
+
+
+class BackgroundEvaluation:
+    """A :class:`PeriodicEvaluator`'s scoring in a daemon thread, one checkpoint at a time: the caller's
+    loop goes on (it notices a process exit, a Ctrl-C) while rollouts run, and an unfinished evaluation
+    does not hold up an interrupted run's exit (nothing of it was written yet)."""
+
+    def __init__(self, evaluator: PeriodicEvaluator) -> None:
+        self.evaluator = evaluator
+        self._thread: threading.Thread | None = None
+        self._done: list[dict[str, Any] | None] = []
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def poll(self) -> dict[str, Any] | None:
+        """The record of an evaluation finished since the last poll (None if none); starts the next one
+        due when none is running. Never waits."""
+        record = self._collect()
+        if self._thread is None and self.evaluator.due() is not None:
+            self._thread = threading.Thread(target=self._score, name="lift-evaluation", daemon=True)
+            self._thread.start()
+        return record
+
+    def finish(self) -> dict[str, Any] | None:
+        """Wait for the evaluation in progress; its record (None if none ran or it scored nothing)."""
+        if self._thread is not None:
+            self._thread.join()
+        return self._collect()
+
+    def _collect(self) -> dict[str, Any] | None:
+        if self._thread is None or self._thread.is_alive():
+            return None
+        self._thread = None
+        return self._done.pop() if self._done else None
+
+    def _score(self) -> None:
+        try:
+            self._done.append(self.evaluator.maybe_run())
+        except Exception:  # maybe_run already survives an unscorable checkpoint; this is anything else
+            logger.exception("evaluation: failed; the run goes on without it")
 
 
 def save_score_curve(results: list[dict[str, Any]], path: Path, title: str) -> Path:
