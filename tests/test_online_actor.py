@@ -108,6 +108,35 @@ def test_weights_that_do_not_fit_raise_and_leave_the_running_policy_untouched(ch
     assert all(torch.equal(v, before[k]) for k, v in bundle.policy.state_dict().items())
 
 
+@pytest.mark.parametrize("running_file", ["kept", "gone_before_the_swap"])
+def test_a_failed_check_puts_the_running_weights_back(checkpoints, tmp_path, monkeypatch, running_file):
+    """From the running checkpoint's own file, held open, even if the channel prunes it during the check;
+    a copy of the weights in memory only where that file is already gone."""
+    from lerobot_lift.online import bundle as bundle_module
+
+    a, b = checkpoints
+    running = tmp_path / "running"
+    shutil.copytree(a, running)
+    bundle = PolicyBundle.load(running, 0)
+    before = _state(bundle.policy)
+    copies = []
+    real_copy = bundle_module._weights_in_memory
+    monkeypatch.setattr(bundle_module, "_weights_in_memory", lambda p: copies.append(1) or real_copy(p))
+    if running_file == "gone_before_the_swap":
+        (running / "model.safetensors").unlink()
+
+    def check(swapped):
+        assert any(not torch.equal(v, before[k]) for k, v in swapped.policy.state_dict().items())
+        shutil.rmtree(running, ignore_errors=True)  # the channel prunes the running checkpoint meanwhile
+        raise ValueError("dry run failed")
+
+    with pytest.raises(ValueError, match="dry run failed"):
+        bundle.swap_weights(b, 5, check=check)
+    after = bundle.policy.state_dict()
+    assert after.keys() == before.keys() and all(torch.equal(after[k], before[k]) for k in before)
+    assert copies == ([] if running_file == "kept" else [1])
+
+
 def test_evaluation_repeats_exactly_and_leaves_the_global_rng_alone(checkpoints):
     """Common random numbers: the same checkpoint acts and scores the same, rollout for rollout."""
     from lerobot_lift.online.evaluate import evaluate_policy

@@ -124,29 +124,50 @@ class PolicyBundle:
         rule as ``from_pretrained`` (``grafting.load_weights``), which checks every name and shape
         before copying, so a file that does not fit raises and leaves the running weights untouched.
         ``check`` (e.g. :meth:`dry_run`) is called on the swapped bundle; if it raises, the previous
-        weights are copied back (from a CPU copy taken before the swap) and the error is raised.
+        weights are loaded back and the error is raised. They come from the running checkpoint's own
+        weights file, opened (memory-mapped, so no copy in RAM, and kept even if the channel prunes it
+        meanwhile) before the swap; only where that file cannot be opened is a CPU copy taken.
         """
         new = Path(path)
         if self.saved_config is None or not _same_except_weights(new, Path(self.source)):
             return None
-        before = None
+        previous: Callable[[], None] | None = None
         if check is not None:
-            before = {k: v.detach().to("cpu", copy=True) for k, v in self.policy.state_dict().items()}
+            previous = self._restorer()
         with torch.no_grad():
             load_weights(self.policy, self.saved_config, load_file(str(new / SAFETENSORS_FILE)))
         self.policy.reset()
         swapped = PolicyBundle(
             self.policy, self.preprocessor, self.postprocessor, step, str(new), self.saved_config
         )
-        if check is not None:
+        if previous is not None:
             try:
                 check(swapped)
             except Exception:
-                with torch.no_grad():
-                    self.policy.load_state_dict(before)
+                previous()
                 self.policy.reset()
                 raise
         return swapped
+
+    def _restorer(self) -> Callable[[], None]:
+        """A function that puts the running weights back, made before they are overwritten."""
+        try:
+            running = safe_open(str(Path(self.source) / SAFETENSORS_FILE), framework="pt")
+        except Exception:  # pruned before we got here, a PEFT adapter's: a copy of the weights in memory
+            copied = _weights_in_memory(self.policy)
+
+            def from_copy() -> None:
+                with torch.no_grad():
+                    self.policy.load_state_dict(copied)
+
+            return from_copy
+
+        def from_file() -> None:  # by the same rule that loaded them
+            weights = {name: running.get_tensor(name) for name in running.keys()}  # noqa: SIM118
+            with torch.no_grad():
+                load_weights(self.policy, self.saved_config, weights)
+
+        return from_file
 
     def action_dim(self) -> int | None:
         feature = (self.policy.config.output_features or {}).get(ACTION)
@@ -209,6 +230,11 @@ def check_image_sizes(config: Any, observation_space: Any) -> None:
                 f"{rendered[0]}x{rendered[1]}: make the env at the policy's size (env image_size={trained[0]}; "
                 f"lerobot-eval --env.image_size={trained[0]})."
             )
+
+
+def _weights_in_memory(policy: Any) -> dict[str, torch.Tensor]:
+    """A CPU copy of ``policy``'s state (as big as the model: only where its file cannot be kept open)."""
+    return {k: v.detach().to("cpu", copy=True) for k, v in policy.state_dict().items()}
 
 
 def _same_except_weights(new: Path, old: Path) -> bool:
