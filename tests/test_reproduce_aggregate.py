@@ -74,6 +74,32 @@ def test_paired_differences_give_a_t_interval_from_three_seeds():
     assert "+0.20, +0.10, +0.30 (mean +0.20, 95% t interval [-0.05, +0.45]; LIFT ahead in 3 of 3)" in line
 
 
+def test_success_pairs_match_rollouts_by_seed_checkpoint_and_episode():
+    variants = {"lift": Variant("LIFT", online=True), "pi05_dagger": Variant("pi0.5", online=True)}
+    s, f = "success", "excessive_force"
+    runs = {
+        0: {
+            "scores": {
+                "lift@0": {"reasons": [s, s]},
+                "pi05_dagger@0": {"reasons": [f, f]},  # stage one
+                "lift@200": {"reasons": [s, f, s]},
+                "pi05_dagger@200": {"reasons": [f, f, s]},
+            }
+        },
+        1: {
+            "scores": {
+                "lift@200": {"reasons": [f, s, f]},
+                "pi05_dagger@200": {"reasons": [s, f, f]},
+                "lift@400": {"reasons": [s]},
+            }
+        },  # no pi0.5 twin: not paired
+    }
+    # Seed 0 @200: episode 0 won, episode 2 both; seed 1 @200: episode 0 lost, episode 1 won. 2 won / 1 lost,
+    # p = 2 * (1 + 3) / 8 = 1.
+    (line,) = reports.success_pairs(runs, variants, "lift", ["pi05_dagger"])
+    assert "over 2 checkpoints: 2 won / 1 lost (exact sign test p = 1)" in line
+
+
 def test_aggregate_without_results_names_what_is_missing(tmp_path):
     proc = subprocess.run(
         [sys.executable, str(SCRIPT), "--aggregate", f"--results={tmp_path}"], capture_output=True, text=True

@@ -149,15 +149,6 @@ def _mean_sd(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else float("nan")
 
 
-def sign_test(wins: int, losses: int) -> float:
-    """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
-    return min(1.0, 2 * tail)
-
-
 def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
     """Per mode: mean and sd over seeds of success and score, how rollouts ended; per pair of modes: the
     paired (same seed, same episodes) gap in success with its 95% t interval over seeds."""
@@ -205,7 +196,7 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
             "sd": sd,
             "ci95": [mean - half, mean + half],
             "discordant": [wins, losses],
-            "sign_test_p": sign_test(wins, losses),
+            "sign_test_p": reports.sign_test(wins, losses),
         }
     return {"task": task, "modes": modes, "gaps": gaps}
 

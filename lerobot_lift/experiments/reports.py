@@ -268,6 +268,49 @@ def t95(n: int) -> float:
     return table.get(n, 1.96)
 
 
+def sign_test(wins: int, losses: int) -> float:
+    """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
+def success_pairs(
+    runs: Mapping[int, Mapping[str, Any]],
+    variants: Mapping[str, Variant],
+    reference: str,
+    others: Sequence[str],
+) -> list[str]:
+    """Same-episode success pairs of ``reference`` against each of ``others``, over every seed and online
+    checkpoint both have (``<variant>@<step>``, step > 0): rollout k of a checkpoint meets evaluation
+    episode k whatever the variant (common random numbers), so the pairs where exactly one succeeds
+    carry the evidence. Markdown items, with the exact sign test (it treats rollouts as independent, so
+    it carries rollout noise only, not the seed-to-seed spread)."""
+    lines = []
+    for other in others:
+        wins = losses = checkpoints = 0
+        for run in runs.values():
+            scores = run["scores"]
+            for key, res in scores.items():
+                name, _, at = key.partition("@")
+                twin = scores.get(f"{other}@{at}")
+                if name != reference or not (at.isdigit() and int(at) > 0) or twin is None:
+                    continue
+                checkpoints += 1
+                for a, b in zip(res["reasons"], twin["reasons"], strict=True):
+                    wins += a == "success" and b != "success"
+                    losses += b == "success" and a != "success"
+        if checkpoints:
+            lines.append(
+                f"- {variants[reference].label} against {variants[other].label}, same-episode success pairs "
+                f"over {checkpoints} checkpoints: {wins} won / {losses} lost (exact sign test p = "
+                f"{sign_test(wins, losses):.2g})"
+            )
+    return lines
+
+
 def paired_differences(
     per_seed_mean: Mapping[str, Mapping[int, float]],
     variants: Mapping[str, Variant],

@@ -152,9 +152,9 @@ def aggregate(tag: str, results: Path) -> None:
     reports.style_score_axes(ax, title, "graded score", legend_size=7)
     reports.save_figure(fig, results / f"{tag}_seeds_curves.png")
 
-    paired = reports.paired_differences(
-        per_seed_mean, VARIANTS, "lift", ("pi05_dagger", "lift_single_frame", "lift_newest_frame", "lift_sop")
-    )
+    others = ("pi05_dagger", "lift_single_frame", "lift_newest_frame", "lift_sop")
+    paired = reports.paired_differences(per_seed_mean, VARIANTS, "lift", others)
+    paired += reports.success_pairs(runs, VARIANTS, "lift", others)
     evals = sorted({r["budget"]["evals"] for r in runs.values()})
     md = (
         f"# {tag}: the variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
