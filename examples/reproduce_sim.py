@@ -1,6 +1,6 @@
 """Reproduce the paper's comparison (performance curves, Q1/Q2/Q4; generalisation, Q3) in the sim.
 
-    .venv/bin/python examples/reproduce_sim.py                         # book_insertion, 6 presets, one seed
+    .venv/bin/python examples/reproduce_sim.py                         # book_insertion, 7 presets, one seed
     .venv/bin/python examples/reproduce_sim.py --task hanoi_ring
     .venv/bin/python examples/reproduce_sim.py --quick                 # smoke run: pi05_dagger and lift, minutes
     .venv/bin/python examples/reproduce_sim.py --seed 1                # another training seed
@@ -10,9 +10,11 @@ Pipeline, all with the tiny model, 64 px wrist images and latency offset 0:
 1. data: scripted-expert episodes -- D_v in the *handheld* embodiment (vision only, has_force = 0), extra
    handheld data and *robot* demos (with force), each of the online sample budget, for the offline baselines;
 2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
-3. stage two, the five variants and LIFT with the adaptive (SOP) sampler, same budget and seeds
+3. stage two, the five variants, LIFT with the adaptive (SOP) sampler and LIFT refreshed from the newest
+   force frame only (the other reading of the single-frame ablation), same budget and seeds
    (presets in configs/dagger/):
-   pi0.5 + online DAgger, LIFT single-frame + online DAgger, LIFT offline, pi0.5 offline, LIFT, LIFT-SOP;
+   pi0.5 + online DAgger, LIFT single-frame + online DAgger, LIFT offline, pi0.5 offline, LIFT, LIFT-SOP,
+   LIFT newest-frame;
 4. every published checkpoint scored with twenty rollouts (the paper: ten), against its online samples;
 5. the final LIFT checkpoint under the shifted conditions.
 

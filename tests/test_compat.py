@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets import factory as dataset_factory
 from lerobot.envs import configs as env_configs
@@ -77,6 +78,16 @@ def test_processor_config_loading_is_wrapped_where_lerobot_parses_and_then_build
     with processor.checked_configs(lambda config, where: seen.append((sorted(config), where))):
         DataProcessorPipeline._load_config.__func__(DataProcessorPipeline, str(FIXTURE), PRE_JSON, {})
     assert seen == [(sorted(json.loads((FIXTURE / PRE_JSON).read_text())), str(FIXTURE / PRE_JSON))]
+
+
+def test_processor_config_check_fails_closed_if_the_wrapper_was_replaced(monkeypatch):
+    from lerobot.processor.pipeline import DataProcessorPipeline
+
+    from lerobot_lift.compat import processor
+
+    monkeypatch.setattr(DataProcessorPipeline, "_load_config", processor._LEROBOT_LOAD_CONFIG)
+    with pytest.raises(RuntimeError, match="refusing to load a processor config unchecked"):
+        processor.checked_configs(lambda config, where: None).__enter__()
 
 
 def test_datasets_resolve_delta_timestamps():

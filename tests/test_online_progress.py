@@ -141,9 +141,14 @@ def test_background_evaluation_survives_a_failing_evaluator(caplog):
         def maybe_run(self):
             raise RuntimeError("plot backend gone")
 
-    bg = BackgroundEvaluation(Broken())
+    calls = []
+    broken = Broken()
+    broken.maybe_run = lambda: calls.append(1) or Broken.maybe_run(broken)
+    bg = BackgroundEvaluation(broken)
     bg.poll()
-    assert bg.finish() is None and "evaluation: failed" in caplog.text
+    assert bg.finish() is None and "evaluation: failed; turned off" in caplog.text
+    bg.poll()  # still due, but it would only fail again: not retried at every poll
+    assert bg.finish() is None and bg.failed and calls == [1]
 
 
 def test_periodic_evaluation_is_off_by_default_and_refuses_a_negative_period(tmp_path):

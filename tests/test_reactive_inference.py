@@ -326,7 +326,7 @@ def test_force_blocks_for_a_bf16_expert_are_bf16_copies_and_float32_ones_are_the
         assert torch.equal(block.o_proj.weight, original.o_proj.weight.to(torch.bfloat16))
 
 
-def test_bf16_force_block_copies_are_made_once_and_remade_when_the_weights_change(monkeypatch):
+def test_bf16_force_block_copies_are_made_once_per_episode_and_remade_when_the_weights_change(monkeypatch):
     torch.manual_seed(0)
     policy = LIFTPolicy(tiny_lift_config(dtype=torch.bfloat16)).eval()
     model = policy.model
@@ -341,18 +341,18 @@ def test_bf16_force_block_copies_are_made_once_and_remade_when_the_weights_chang
             policy.select_action(dict(batch, **{"observation.wrench": batch["observation.wrench"][:, i % H]}))
 
     run(2 * H + 1)
-    policy.reset()  # a new episode, same weights
+    assert policy.runtime.chunks_started == 3 and made == [torch.bfloat16]  # one cast for three chunks
+    policy.reset()  # a new episode (or a checkpoint swap): cast again, whatever changed
     run(H + 1)
-    assert policy.runtime.chunks_started == 5 and made == [torch.bfloat16]
+    assert policy.runtime.chunks_started == 5 and made == [torch.bfloat16] * 2
 
-    # A checkpoint swap writes the weights in place (load_state_dict): the next chunk casts them again.
+    # Weights written in place within an episode (load_state_dict): the next chunk start sees it.
     state = {k: v.clone() for k, v in model.force_cross_attn.state_dict().items()}
     key = next(k for k in state if k.endswith("o_proj.weight"))
     state[key] = torch.randn_like(state[key])
     model.force_cross_attn.load_state_dict(state)
-    policy.reset()
-    run(1)
-    assert made == [torch.bfloat16] * 2
+    run(H)
+    assert policy.runtime.chunks_started == 6 and made == [torch.bfloat16] * 3
     layer = key.split(".")[0]
     copy = policy.runtime._force_blocks()[layer]
     assert torch.equal(copy.o_proj.weight, state[key].to(torch.bfloat16))

@@ -98,6 +98,14 @@ def test_success_pairs_match_rollouts_by_seed_checkpoint_and_episode():
     # p = 2 * (1 + 3) / 8 = 1.
     (line,) = reports.success_pairs(runs, variants, "lift", ["pi05_dagger"])
     assert "over 2 checkpoints: 2 won / 1 lost (exact sign test p = 1)" in line
+    runs[1]["scores"]["pi05_dagger@400"] = {"reasons": [s, s]}  # another budget's rollout count: skipped
+    (line,) = reports.success_pairs(runs, variants, "lift", ["pi05_dagger"])
+    assert "over 2 checkpoints: 2 won / 1 lost" in line
+
+
+def test_t_quantiles_against_published_values():
+    # Student t, two-sided 95%: df 1 12.706, df 4 2.776, df 9 2.262, df 19 2.093, df 29 2.045; normal beyond.
+    assert [reports.t95(n) for n in (2, 5, 10, 20, 30, 31)] == [12.706, 2.776, 2.262, 2.093, 2.045, 1.96]
 
 
 def test_aggregate_without_results_names_what_is_missing(tmp_path):

@@ -42,6 +42,12 @@ def _load_config(cls, model_id: str, config_filename: str, hub_download_kwargs: 
 def checked_configs(check: ConfigCheck) -> Iterator[None]:
     """While active (in this thread or task), every processor config LeRobot parses must pass ``check``
     before any step of it is imported or built."""
+    installed = DataProcessorPipeline.__dict__.get("_load_config")
+    if getattr(installed, "__func__", None) is not _load_config:  # replaced since: it would check nothing
+        raise RuntimeError(
+            "DataProcessorPipeline._load_config is not lerobot_lift's checking wrapper (was it replaced "
+            "after `import lerobot_lift`?); refusing to load a processor config unchecked"
+        )
     token = _CHECKS.set((*_CHECKS.get(), check))
     try:
         yield

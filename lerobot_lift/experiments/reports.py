@@ -9,6 +9,7 @@ task (:func:`score_figure`).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import statistics
 from collections.abc import Mapping, Sequence
@@ -17,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 Curve = Sequence[tuple[int, float]]
 
@@ -263,9 +266,11 @@ def pooled_seeds(
 
 
 def t95(n: int) -> float:
-    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (n = 2..10; normal beyond)."""
-    table = {2: 12.706, 3: 4.303, 4: 3.182, 5: 2.776, 6: 2.571, 7: 2.447, 8: 2.365, 9: 2.306, 10: 2.262}
-    return table.get(n, 1.96)
+    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (n = 2..30; normal beyond)."""
+    table = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160)
+    table += (2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056)
+    table += (2.052, 2.048, 2.045)  # df = 1..29
+    return table[n - 2] if 2 <= n <= 30 else 1.96
 
 
 def sign_test(wins: int, losses: int) -> float:
@@ -298,8 +303,19 @@ def success_pairs(
                 twin = scores.get(f"{other}@{at}")
                 if name != reference or not (at.isdigit() and int(at) > 0) or twin is None:
                     continue
+                mine, theirs = res.get("reasons", []), twin.get("reasons", [])
+                if len(mine) != len(theirs):  # scored at another budget: its episodes do not pair up
+                    logger.warning(
+                        "success pairs: %s and %s@%s have %d and %d rollouts; not paired",
+                        key,
+                        other,
+                        at,
+                        len(mine),
+                        len(theirs),
+                    )
+                    continue
                 checkpoints += 1
-                for a, b in zip(res["reasons"], twin["reasons"], strict=True):
+                for a, b in zip(mine, theirs, strict=True):
                     wins += a == "success" and b != "success"
                     losses += b == "success" and a != "success"
         if checkpoints:

@@ -6,8 +6,8 @@ Pipeline (``examples/reproduce_sim.py`` runs it), all with the tiny model, 64 px
    handheld data and *robot* demos (with force), each of the online sample budget, for the offline
    baselines;
 2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
-3. stage two, the five variants and LIFT with the adaptive (SOP) sampler, with the same budget and
-   seeds (presets in ``configs/dagger/``);
+3. stage two, the five variants, LIFT with the adaptive (SOP) sampler and LIFT refreshed from the newest
+   force frame only, with the same budget and seeds (presets in ``configs/dagger/``);
 4. every published checkpoint scored (``budget["evals"]`` rollouts) against its online samples;
 5. the final LIFT checkpoint under the shifted conditions.
 

@@ -125,8 +125,9 @@ class PolicyBundle:
         before copying, so a file that does not fit raises and leaves the running weights untouched.
         ``check`` (e.g. :meth:`dry_run`) is called on the swapped bundle; if it raises, the previous
         weights are loaded back and the error is raised. They come from the running checkpoint's own
-        weights file, opened (memory-mapped, so no copy in RAM, and kept even if the channel prunes it
-        meanwhile) before the swap; only where that file cannot be opened is a CPU copy taken.
+        weights file, opened (memory-mapped: read only if a restore is needed, and kept even if the
+        channel prunes it meanwhile; channel checkpoints are published by rename, never rewritten) before
+        the swap; only where that file cannot be opened is a CPU copy taken.
         """
         new = Path(path)
         if self.saved_config is None or not _same_except_weights(new, Path(self.source)):
@@ -153,7 +154,7 @@ class PolicyBundle:
         """A function that puts the running weights back, made before they are overwritten."""
         try:
             running = safe_open(str(Path(self.source) / SAFETENSORS_FILE), framework="pt")
-        except Exception:  # pruned before we got here, a PEFT adapter's: a copy of the weights in memory
+        except Exception:  # its weights file gone before we got here: a copy of the weights in memory
             copied = _weights_in_memory(self.policy)
 
             def from_copy() -> None:

@@ -8,7 +8,8 @@ actor's metrics in LeRobot's tracker (trackio), each off unless its config field
   no corrector, :func:`~lerobot_lift.online.evaluate.evaluate_checkpoint`), appends each result to
   ``<workdir>/evaluation.jsonl`` and redraws ``<workdir>/evaluation.png`` (score against the online samples
   the checkpoint was trained on). It runs in a thread of ``lift-dagger``'s own process
-  (:class:`BackgroundEvaluation`), so the run keeps watching its processes while it scores.
+  (:class:`BackgroundEvaluation`), so the run keeps watching its processes while it scores (its
+  rollouts render off the main thread: fine with EGL or OSMesa, not with GLFW on macOS).
 - ``actor.trackio = true``: each rollout's record is logged to trackio, in LeRobot's project (the
   learner's ``learner.trackio`` turns on LeRobot's own tracking of the training loop).
 
@@ -216,6 +217,7 @@ class BackgroundEvaluation:
         self.evaluator = evaluator
         self._thread: threading.Thread | None = None
         self._done: list[dict[str, Any] | None] = []
+        self.failed = False  # an unexpected error turns the evaluation off: it would fail again each poll
 
     @property
     def running(self) -> bool:
@@ -225,7 +227,7 @@ class BackgroundEvaluation:
         """The record of an evaluation finished since the last poll (None if none); starts the next one
         due when none is running. Never waits."""
         record = self._collect()
-        if self._thread is None and self.evaluator.due() is not None:
+        if self._thread is None and not self.failed and self.evaluator.due() is not None:
             self._thread = threading.Thread(target=self._score, name="lift-evaluation", daemon=True)
             self._thread.start()
         return record
@@ -246,7 +248,8 @@ class BackgroundEvaluation:
         try:
             self._done.append(self.evaluator.maybe_run())
         except Exception:  # maybe_run already survives an unscorable checkpoint; this is anything else
-            logger.exception("evaluation: failed; the run goes on without it")
+            self.failed = True
+            logger.exception("evaluation: failed; turned off, the run goes on without it")
 
 
 def save_score_curve(results: list[dict[str, Any]], path: Path, title: str) -> Path:
@@ -277,6 +280,9 @@ def save_score_curve(results: list[dict[str, Any]], path: Path, title: str) -> P
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    # Beside, then renamed: a stop while it is drawn leaves the previous figure, not a torn one.
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    fig.savefig(tmp, dpi=120)
     plt.close(fig)
+    tmp.replace(path)
     return path

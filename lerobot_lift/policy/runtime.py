@@ -13,8 +13,10 @@ cached prefix (the reference). No vision-language forward happens inside a chunk
 Latency semantics: action i reads force frames <= i - L. On a robot whose refresh takes up to L control
 periods, a refresh started once frame k has been read yields the action to execute at step k + L. The
 ``async`` execution mode does exactly that: at step k it launches the refresh of r_{k+L} in a worker
-thread and executes r_k, launched L steps earlier. Both modes give the same actions (tested); ``sync``
-(the sim, ``lerobot-eval``) simply computes r_i when observation i arrives.
+thread and executes r_k, launched L steps earlier. Both modes give the same actions (tested) while
+``has_force`` is constant within the chunk; where it changes, each refresh reads it as it was when the
+refresh started (step i - L in ``async``, step i in ``sync``). ``sync`` (the sim, ``lerobot-eval``)
+simply computes r_i when observation i arrives.
 
 The policy uses this module one way, as LeRobot's pi0.5 uses its RTC processor: the runtime reads the
 policy through :class:`ReactivePolicy` and the types of :mod:`~lerobot_lift.policy.streams`, and never
@@ -123,8 +125,9 @@ class ReactiveRuntime:
         self._executor: ThreadPoolExecutor | None = None
         self._pending: dict[int, Future] = {}
         self._chunk_conditions: list[TimeCondition] | None = None
-        # (weights key, dtype) -> the force blocks in the expert's dtype: kept across chunks and episodes
-        # while the float32 weights are unchanged (a deepcopy and cast per chunk cost as much as refreshes).
+        # (weights key, blocks): the force blocks in the expert's dtype, kept across the chunks of an
+        # episode while the weights are unchanged (a deepcopy and cast per chunk cost as much as refreshes);
+        # dropped by reset(), which a checkpoint swap and every new episode call.
         self._force_block_cache: tuple[tuple, Mapping[str, nn.Module]] | None = None
         # The incremental refresh runs the force cross attention in the expert's dtype (bf16 under a
         # bf16 expert: half its bytes); False keeps the trained float32 blocks.
@@ -137,6 +140,7 @@ class ReactiveRuntime:
     def reset(self, env_indices: list[int] | None = None) -> None:
         self._drain()
         self._chunk_conditions = None
+        self._force_block_cache = None
         if self.state is None:
             return
         if env_indices is None:
@@ -363,8 +367,9 @@ class ReactiveRuntime:
         return action
 
     def _force_blocks_key(self) -> tuple:
-        """Changes whenever a force block's weights may have: a new tensor (its storage) or any in-place
-        write to it (its version counter: ``load_state_dict``, an optimiser step), or another dtype."""
+        """A safety net within an episode: changes with a force block's storage, its version counter
+        (``load_state_dict``, a non-fused optimiser step) or the expert's dtype. Writes through ``.data``
+        or a fused optimiser leave the version alone; ``reset()`` drops the copies whatever the key."""
         params = self.model.force_cross_attn.parameters()
         return (self.model.expert_dtype(), *((p.data_ptr(), p._version) for p in params))
 
