@@ -441,6 +441,19 @@ class EvilStep(ProcessorStep):
 """
 
 
+def _checkpoint_beside_an_evil_module(tmp_path: Path, monkeypatch, module: str) -> tuple[Path, Path]:
+    """(marker, checkpoint): an importable ``module`` that writes ``marker`` when imported, and a copy of
+    the fixture checkpoint to edit."""
+    marker = tmp_path / "marker"
+    modules = tmp_path / "modules"
+    modules.mkdir()
+    (modules / f"{module}.py").write_text(EVIL_MODULE.format(marker=str(marker)))
+    monkeypatch.syspath_prepend(str(modules))
+    ckpt = tmp_path / "ckpt"
+    shutil.copytree(FIXTURE, ckpt)
+    return marker, ckpt
+
+
 @pytest.mark.parametrize(
     "step",
     [
@@ -455,13 +468,7 @@ def test_a_processor_config_naming_an_unregistered_step_is_refused_and_nothing_o
     tmp_path, monkeypatch, step, file
 ):
     """Even with the caller's trust_remote_code, which would let LeRobot import any module."""
-    marker = tmp_path / "marker"
-    modules = tmp_path / "modules"
-    modules.mkdir()
-    (modules / "lift_evil_step.py").write_text(EVIL_MODULE.format(marker=str(marker)))
-    monkeypatch.syspath_prepend(str(modules))
-    bad = tmp_path / "ckpt"
-    shutil.copytree(FIXTURE, bad)
+    marker, bad = _checkpoint_beside_an_evil_module(tmp_path, monkeypatch, "lift_evil_step")
     saved = json.loads((bad / file).read_text())
     entry = json.loads(json.dumps(step).replace("{marker}", str(marker)))
     saved["steps"].insert(1, entry)
@@ -482,13 +489,7 @@ def test_the_processor_config_checked_is_the_one_lerobot_builds_from(tmp_path, m
     the one checked, so the changed config is refused and nothing it names is imported."""
     import lerobot.processor.pipeline as pipeline
 
-    marker = tmp_path / "marker"
-    modules = tmp_path / "modules"
-    modules.mkdir()
-    (modules / "lift_swapped_step.py").write_text(EVIL_MODULE.format(marker=str(marker)))
-    monkeypatch.syspath_prepend(str(modules))
-    ckpt = tmp_path / "ckpt"
-    shutil.copytree(FIXTURE, ckpt)
+    marker, ckpt = _checkpoint_beside_an_evil_module(tmp_path, monkeypatch, "lift_swapped_step")
     assert check_processor_configs(ckpt) is None  # the files on disk pass
 
     real_load = json.load
