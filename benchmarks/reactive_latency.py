@@ -37,6 +37,7 @@ from _common import (
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.keys import OBS_WRENCH, WRENCH_DIM
+from lerobot_lift.policy.packed import pack_linears
 from lerobot_lift.policy.runtime import ChunkState
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
 
@@ -182,13 +183,18 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
     step = dict(batch, **{OBS_WRENCH: batch[OBS_WRENCH][:, 0]})
     out: dict[str, Any] = {}
 
-    def chunk_start():
-        policy.reset()
+    def chunk_start():  # a new chunk; the weights' inference copies are kept, as between chunks
+        policy.drop_queued_actions()
         runtime.step(step)
+
+    def inference_copies_made():  # what a new episode's first chunk start adds (cast, deepcopy, repack)
+        runtime._layer_cache = runtime._force_block_cache = None
+        runtime._reactive_layers(), runtime._force_blocks()
 
     with torch.no_grad():
         out["lift_full_chunk_s"] = median_time(lambda: policy.predict_action_chunk(batch), repeats)
         out["lift_chunk_start_s"] = median_time(chunk_start, repeats)
+        out["inference_copies_s"] = median_time(inference_copies_made, repeats)
         out.update(_agreement(policy, batch))
         i = policy.config.chunk_size // 2  # a refresh mid-chunk, reading earlier reactive tokens
         state = runtime.state
@@ -204,25 +210,47 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
 
         # Side by side, alternating: the force cross attention in float32 (as trained) against cast to
         # the expert's dtype (the default), and one torch thread against the benchmark's setting.
+        # Also the bf16 Linear layers on oneDNN-packed copies (the default) against plain F.linear.
         threads = torch.get_num_threads()
 
-        def variant(cast: bool, n_threads: int) -> Callable[[], Any]:
+        def inference_copies(pack: bool) -> tuple[Any, Any]:  # made once each, swapped in per call
+            runtime.pack_linears = pack
+            runtime._layer_cache = runtime._force_block_cache = None
+            runtime._reactive_layers(), runtime._force_blocks()
+            return runtime._layer_cache, runtime._force_block_cache
+
+        copies: dict[Any, tuple[Any, Any]] = {pack: inference_copies(pack) for pack in (False, True)}
+        layers_key, _ = copies[True][0]
+        unfused = pack_linears(model.reactive_layers(), fuse=False)[0]  # packed, one GEMV per Linear
+        copies["unfused"] = ((layers_key, unfused), copies[True][1])
+
+        def variant(cast: bool, n_threads: int, pack: bool | str = True) -> Callable[[], Any]:
             def run() -> None:
                 runtime.cast_force_blocks = cast
+                runtime.pack_linears = bool(pack)
+                runtime._layer_cache, runtime._force_block_cache = copies[pack]
                 torch.set_num_threads(n_threads)
                 runtime._refresh(None, i)
 
             return run
 
         variants = {"incremental_float32_force_refresh_s": variant(False, threads)}
+        variants["incremental_unpacked_refresh_s"] = variant(True, threads, pack=False)
+        variants["incremental_packed_unfused_refresh_s"] = variant(True, threads, pack="unfused")
         variants["incremental_other_threads_refresh_s"] = variant(True, 2 if threads == 1 else 1)
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
         out.update(interleaved_times(variants, repeats))
         torch.set_num_threads(threads)
-        runtime.cast_force_blocks = True
+        runtime.cast_force_blocks = runtime.pack_linears = True
+        runtime._layer_cache, runtime._force_block_cache = copies[True]
 
-        # The floor: the parameter bytes one refresh reads, at the GEMV bandwidth measured now.
+        # The floor: the parameter bytes one refresh reads, at the GEMV bandwidth measured now. Counted on
+        # the unpacked layers (the hooks see a module's parameters; packed copies hide theirs).
+        runtime._layer_cache, runtime._force_block_cache = copies[False]
+        runtime.pack_linears = False
         read = parameter_bytes_read(lambda: runtime._refresh(None, i))
+        runtime.pack_linears = True
+        runtime._layer_cache, runtime._force_block_cache = copies[True]
         frame = batch[OBS_WRENCH][:, :1]
         gru = parameter_bytes_read(lambda: model.encode_force(frame, state.valid, state.hidden))
         out["refresh_param_bytes"] = read
@@ -298,6 +326,10 @@ def report(label: str, r: dict[str, Any]) -> None:
         ("pi0.5 predict_action_chunk (anchor)", ms(r["pi05_full_chunk_s"])),
         ("LIFT full chunk (prefix + 2 streams)", ms(r["lift_full_chunk_s"])),
         ("LIFT chunk start (prefix + cached base)", ms(r["lift_chunk_start_s"])),
+        (
+            "  + an episode's first: the weights' inference copies",
+            ms(r.get("inference_copies_s", float("nan"))),
+        ),
         ("naive refresh (2H tokens x N steps)", ms(r["naive_refresh_s"])),
         ("incremental refresh (1 token x N steps)", ms(r["incremental_refresh_s"])),
         ("  the chunk's first (+ adaRMS modulations)", ms(r["incremental_first_refresh_s"])),
@@ -335,6 +367,13 @@ def report(label: str, r: dict[str, Any]) -> None:
         ("alternating: incremental refresh (default)", ms(r["incremental_refresh_interleaved_s"])),
         ("  with the force cross attention in float32", ms(r["incremental_float32_force_refresh_s"])),
     ]
+    if "incremental_unpacked_refresh_s" in r:
+        unpacked = r["incremental_unpacked_refresh_s"]
+        rows += [
+            ("  with plain bf16 weights (F.linear, unpacked)", ms(unpacked)),
+            ("  ratio unpacked / packed", f"{unpacked / r['incremental_refresh_interleaved_s']:9.2f} x"),
+            ("  packed, q/k/v and gate/up not fused", ms(r["incremental_packed_unfused_refresh_s"])),
+        ]
     other = r["other_threads"]
     floor_other = sum(read.values()) / r["gemv_bytes_per_s_other_threads"]
     rows += [

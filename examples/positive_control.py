@@ -4,6 +4,7 @@
     .venv/bin/python examples/positive_control.py --task hanoi_ring --seeds 0 1 2 --jobs 2
     .venv/bin/python examples/positive_control.py --quick                           # smoke run, minutes
     .venv/bin/python examples/positive_control.py --aggregate                       # the report only
+    .venv/bin/python examples/positive_control.py --task hanoi_ring --episodes 300 --name hanoi_e300
 
 Per task: 100 robot demonstrations (with force) from the scripted expert, then per mode (reactive,
 newest_frame, single_frame, none) and seed one tiny LIFT trained 2500 steps on them and scored on 20 evaluation episodes
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -45,9 +47,17 @@ def main() -> None:
         help="jobs at once (each gets $OMP_NUM_THREADS or cores / jobs threads)",
     )
     parser.add_argument("--latency_offset", type=int, default=0)
+    parser.add_argument("--episodes", type=int, default=None, help="robot demonstrations (default 100)")
+    parser.add_argument("--steps", type=int, default=None, help="training steps per job (default 2500)")
+    parser.add_argument(
+        "--name",
+        default=None,
+        help="a study with other settings: work directory outputs/positive_control_NAME and reports "
+        "results/positive_control_NAME.* (a work directory refuses settings it was not run with)",
+    )
     parser.add_argument("--quick", action="store_true", help="smoke-test budget (minutes, not meaningful)")
     parser.add_argument(
-        "--out", default=None, help="work directory (default outputs/positive_control[_quick])"
+        "--out", default=None, help="work directory (default outputs/positive_control[_NAME][_quick])"
     )
     parser.add_argument("--results", default=str(REPO / "results"))
     parser.add_argument("--aggregate", action="store_true", help="write the report from finished jobs only")
@@ -56,9 +66,27 @@ def main() -> None:
         parser.error(f"--seeds must be >= 0, got {args.seeds}")
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
-    base = Path(args.out or REPO / "outputs" / ("positive_control" + ("_quick" if args.quick else "")))
+    if args.name is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
+        parser.error(f"--name must be letters, digits, '_' or '-', got {args.name!r}")
+    if args.latency_offset < 0:
+        parser.error(f"--latency_offset must be >= 0, got {args.latency_offset}")
+    tag = "positive_control" + (f"_{args.name}" if args.name else "") + ("_quick" if args.quick else "")
+    base = Path(args.out or REPO / "outputs" / tag)
+    given = {"--episodes": args.episodes, "--steps": args.steps}
+    if args.latency_offset:
+        given["--latency_offset"] = args.latency_offset
+    given = {k: v for k, v in given.items() if v is not None}
+    if args.aggregate and given:
+        parser.error(f"--aggregate reports the settings the study was run with; drop {', '.join(given)}")
+    if given and not args.name:
+        # The default report (results/positive_control.*) is the default study's.
+        parser.error(f"{', '.join(given)} make another study: give it a --name")
     if not args.aggregate:
-        b = pc.budget(args.quick)
+        try:
+            b = pc.budget(args.quick, args.episodes, args.steps)
+            pc.claim_settings(base, b, args.latency_offset, args.quick)
+        except ValueError as err:
+            parser.error(str(err))
         for task in args.task:  # data and expert references first: every job of a task shares them
             pc.collect_data(task, base, b)
             pc.expert_reference(task, base, args.quick)
@@ -69,12 +97,12 @@ def main() -> None:
         os.environ["OMP_NUM_THREADS"] = str(threads)  # the lift-train subprocesses inherit it
         with ProcessPoolExecutor(args.jobs, initializer=_limit_threads, initargs=(threads,)) as pool:
             futures = [
-                pool.submit(pc.run_job, t, m, s, base, args.quick, REPO / "configs", args.latency_offset)
+                pool.submit(pc.run_job, t, m, s, base, args.quick, REPO / "configs", args.latency_offset, b)
                 for t, m, s in jobs
             ]
             for f in futures:
                 f.result()
-    pc.aggregate(base, Path(args.results), args.quick)
+    pc.aggregate(base, Path(args.results), args.quick, name=args.name)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ rerun skips finished jobs and several jobs may run at once. :func:`aggregate` wr
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -63,10 +64,72 @@ GAPS = (
 )
 
 
-def budget(quick: bool) -> Budget:
-    if quick:
-        return Budget(episodes=4, steps=30, batch_size=4, evals=2, max_steps=40)
-    return Budget(episodes=100, steps=2500, batch_size=16, evals=20, max_steps=200)
+DEFAULT_BUDGET = Budget(episodes=100, steps=2500, batch_size=16, evals=20, max_steps=200)
+
+
+def budget(quick: bool, episodes: int | None = None, steps: int | None = None) -> Budget:
+    """The default budget (``quick``: a smoke run), with the demonstrations or training steps replaced."""
+    b = Budget(episodes=4, steps=30, batch_size=4, evals=2, max_steps=40) if quick else DEFAULT_BUDGET
+    for name, value in (("episodes", episodes), ("steps", steps)):
+        if value is not None and value < 1:
+            raise ValueError(f"{name} must be >= 1, got {value}")
+    return dataclasses.replace(b, episodes=episodes or b.episodes, steps=steps or b.steps)
+
+
+SETTINGS = "settings.json"
+
+
+def settings(b: Budget, latency_offset: int) -> dict[str, Any]:
+    """What a study's jobs are run with, as recorded in its work directory."""
+    return {**dataclasses.asdict(b), "latency_offset": latency_offset}
+
+
+def _has_work(base: Path) -> bool:
+    return any(base.glob("*/data_robot")) or any(base.glob("*/*_s*/eval.json"))
+
+
+def claim_settings(base: Path, b: Budget, latency_offset: int, quick: bool = False) -> dict[str, Any]:
+    """Record what every job under ``base`` runs with; refuse a run that asks for something else.
+
+    A work directory holds one study: its data, checkpoints and results were made with these settings,
+    and a finished job is skipped on a rerun, so another budget or latency there would be reported
+    under the wrong numbers. A directory with work in it but no record (from before the record) holds
+    the defaults.
+    """
+    want = settings(b, latency_offset)
+    path = base / SETTINGS
+    if path.exists():
+        have = json.loads(path.read_text())
+    elif _has_work(base):
+        have = settings(budget(quick), 0)
+    else:
+        have = None
+    if have is not None:
+        for key, value in want.items():
+            if have.get(key) != value:
+                raise ValueError(
+                    f"{base} holds a study run with {key}={have.get(key)}, this run asks for {key}={value}: "
+                    "give another --name (or --out) for another setting"
+                )
+        if path.exists():
+            return have
+    base.mkdir(parents=True, exist_ok=True)
+    try:  # exclusive: of two runs started at once on one directory, the second reads the first's record
+        with open(path, "x") as f:
+            json.dump(want, f, indent=1)
+    except FileExistsError:
+        return claim_settings(base, b, latency_offset, quick)
+    return want
+
+
+def recorded(base: Path, quick: bool) -> tuple[Budget, int]:
+    """The budget and latency offset a work directory was run with (the defaults where unrecorded)."""
+    path = base / SETTINGS
+    if not path.exists():
+        return budget(quick), 0
+    have = json.loads(path.read_text())
+    offset = int(have.pop("latency_offset", 0))
+    return Budget(**{f.name: int(have[f.name]) for f in dataclasses.fields(Budget)}), offset
 
 
 def data_root(base: Path, task: str) -> Path:
@@ -87,16 +150,24 @@ def job_dir(base: Path, task: str, mode: str, seed: int) -> Path:
 
 
 def run_job(
-    task: str, mode: str, seed: int, base: Path, quick: bool, configs: Path, latency_offset: int = 0
+    task: str,
+    mode: str,
+    seed: int,
+    base: Path,
+    quick: bool,
+    configs: Path,
+    latency_offset: int = 0,
+    b: Budget | None = None,
 ) -> dict[str, Any]:
-    """Train one policy on the task's robot data and score it; skipped when its result exists."""
+    """Train one policy on the task's robot data and score it; skipped when its result exists.
+    ``b``: the budget (default ``budget(quick)``); the caller claims it for ``base`` first."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     out = job_dir(base, task, mode, seed)
     result_path = out / "eval.json"
     if result_path.exists():
         return json.loads(result_path.read_text())
-    b = budget(quick)
+    b = b or budget(quick)
     root = collect_data(task, base, b)
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt = steps.train_policy(
@@ -206,13 +277,16 @@ def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:
     return f"{mean:.2f} ± {sd:.2f}" if not math.isnan(sd) else f"{mean:.2f}"
 
 
-def markdown(summary: dict[str, Any], experts: dict[str, Any] | None, b: Budget) -> str:
+def markdown(
+    summary: dict[str, Any], experts: dict[str, Any] | None, b: Budget, latency_offset: int = 0
+) -> str:
     task = summary["task"]
     lines = [
         f"### {task}",
         "",
         f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
-        f"{IMAGE_SIZE} px, latency offset 0; {b.evals} evaluation rollouts per seed, common random numbers.",
+        f"{IMAGE_SIZE} px, latency offset {latency_offset}; {b.evals} evaluation rollouts per seed, "
+        "common random numbers.",
         "",
         "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
         "|---|---|---|---|---|---|",
@@ -288,11 +362,16 @@ def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], pa
 
 
 def aggregate(
-    base: Path, results_dir: Path, quick: bool, tasks: tuple[str, ...] = TASKS
+    base: Path,
+    results_dir: Path,
+    quick: bool,
+    tasks: tuple[str, ...] = TASKS,
+    name: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Pool every finished job under ``base`` into results/positive_control{_quick}.{json,md,png}."""
-    b = budget(quick)
-    tag = "positive_control" + ("_quick" if quick else "")
+    """Pool every finished job under ``base`` into results/positive_control[_name][_quick].{json,md,png},
+    under the settings ``base`` was run with."""
+    b, latency_offset = recorded(base, quick)
+    tag = "positive_control" + (f"_{name}" if name else "") + ("_quick" if quick else "")
     summaries, experts, runs = [], {}, {}
     for task in tasks:
         found = [json.loads(p.read_text()) for p in sorted((base / task).glob("*_s*/eval.json"))]
@@ -308,6 +387,7 @@ def aggregate(
     results_dir.mkdir(parents=True, exist_ok=True)
     payload = {
         "budget": b.__dict__,
+        "latency_offset": latency_offset,
         "image_size": IMAGE_SIZE,
         "summaries": summaries,
         "experts": experts,
@@ -315,7 +395,7 @@ def aggregate(
     }
     (results_dir / f"{tag}.json").write_text(json.dumps(payload, indent=1))
     md = ["## Positive control: offline behaviour cloning with and without force", ""]
-    md += [markdown(s, experts.get(s["task"]), b) for s in summaries]
+    md += [markdown(s, experts.get(s["task"]), b, latency_offset) for s in summaries]
     (results_dir / f"{tag}.md").write_text("\n".join(md))
     if summaries:
         plot(summaries, experts, results_dir / f"{tag}.png")

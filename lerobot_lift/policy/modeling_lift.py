@@ -12,7 +12,7 @@ pi0.5's parameter names are kept, so its checkpoints load; the new modules live 
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
 from typing import Any, cast
@@ -203,6 +203,10 @@ class LIFTPytorch(PI05Pytorch):
             blocks[key] = block
         return blocks
 
+    def reactive_layers(self) -> nn.ModuleList:
+        """The reactive expert's decoder layers."""
+        return self.paligemma_with_expert.reactive_expert.model.layers
+
     def expert_dtype(self) -> torch.dtype:
         """The dtype of the action experts' projections (bf16 or float32)."""
         return self._expert_dtype()
@@ -353,6 +357,7 @@ class LIFTPytorch(PI05Pytorch):
         x_tok: Tensor,
         condition: TimeCondition,
         crosses: list[Callable[[Tensor], Tensor] | None],
+        layers: Sequence[nn.Module] | None = None,
     ) -> tuple[Tensor, list[KV]]:
         """Velocity of one reactive token per env (its own index each), reading cached keys/values.
 
@@ -361,13 +366,14 @@ class LIFTPytorch(PI05Pytorch):
         is already in the keys), then one slot that receives r_index's own key/value in place.
         inputs: ``reactive_token_inputs``; condition: ``reactive_condition`` at this step's time;
         crosses: ``reactive_crosses`` of the tokens' force memory (all reused across calls).
+        layers: the reactive decoder layers to run (default ``reactive_layers()``; e.g. packed copies).
         Returns the velocity (B, 1, D) and, per layer, views of the filled slot.
         """
         cos, sin, mask = inputs
         backbone = self.paligemma_with_expert
         embs = self.reactive_action_in_proj(x_tok).to(self._expert_dtype())
         outs, kvs = joint_forward(
-            [backbone.reactive_expert.model.layers],
+            [self.reactive_layers() if layers is None else layers],
             [backbone.reactive_expert.model.norm],
             [embs],
             [condition],
@@ -450,7 +456,7 @@ class LIFTPolicy(PI05Policy):
         """Start a fresh chunk at the next ``select_action`` (pi0.5's queue, or the reactive chunk)."""
         super().drop_queued_actions()
         if self._runtime is not None:
-            self._runtime.reset()
+            self._runtime.drop_chunk()
 
     def count_queued_actions(self) -> int:
         """Actions still to be served from the current chunk; 0 when the next step starts a new one.

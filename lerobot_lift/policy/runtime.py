@@ -25,7 +25,7 @@ imports the model's module.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import latency_mask
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs
+from lerobot_lift.policy.packed import pack_linears
 from lerobot_lift.policy.streams import ForceMemory, PrefixCache, TimeCondition, euler_times
 
 
@@ -125,28 +126,52 @@ class ReactiveRuntime:
         self._executor: ThreadPoolExecutor | None = None
         self._pending: dict[int, Future] = {}
         self._chunk_conditions: list[TimeCondition] | None = None
-        # (weights key, blocks): the force blocks in the expert's dtype, kept across the chunks of an
-        # episode while the weights are unchanged (a deepcopy and cast per chunk cost as much as refreshes);
-        # dropped by reset(), which a checkpoint swap and every new episode call.
+        # (weights key, modules): the inference copies the incremental refresh runs (the force blocks in
+        # the expert's dtype, the packed reactive layers). They are copies of the weights: made at a chunk
+        # start (its cost hides in the prefix's), kept across chunks while the key holds (a deepcopy and
+        # repack per chunk cost more than refreshes), dropped by a full reset(), which a checkpoint swap and
+        # every new episode call. Packed, they hold one more copy of the reactive expert's bf16 Linear
+        # weights (about 0.6 GB at gemma_300m).
         self._force_block_cache: tuple[tuple, Mapping[str, nn.Module]] | None = None
+        self._layer_cache: tuple[tuple, Sequence[nn.Module]] | None = None
         # The incremental refresh runs the force cross attention in the expert's dtype (bf16 under a
         # bf16 expert: half its bytes); False keeps the trained float32 blocks.
         self.cast_force_blocks = True
+        # bf16 Linear layers of the refresh run on oneDNN-packed weight copies (CPU; same outputs,
+        # faster matrix-vector products); False runs them as they are.
+        self.pack_linears = True
         # Counters for tests and benchmarks.
         self.chunks_started = 0
         self.refreshes = 0
 
     # ----- lifecycle ----------------------------------------------------------------------------------
     def reset(self, env_indices: list[int] | None = None) -> None:
+        """A new episode for every env (None: also drops the weight copies, whatever their key) or for
+        ``env_indices`` only (their next step starts a chunk; the copies stay for the others)."""
+        if env_indices is None:
+            self._force_block_cache = None
+            self._layer_cache = None
+        self.drop_chunk(env_indices)
+
+    def drop_chunk(self, env_indices: list[int] | None = None) -> None:
+        """Start a fresh chunk at the next step (of ``env_indices`` only, if given); the weights' inference
+        copies are kept (their key is checked at the chunk start)."""
         self._drain()
         self._chunk_conditions = None
-        self._force_block_cache = None
         if self.state is None:
             return
         if env_indices is None:
             self.state = None
             return
         self.state.index[torch.as_tensor(env_indices, dtype=torch.long)] = -1
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Packed weights are opaque oneDNN tensors (no storage to copy or pickle), and an executor holds
+        # threads: a copied runtime remakes both on first use.
+        self._drain()
+        state = dict(self.__dict__)
+        state.update(_force_block_cache=None, _layer_cache=None, _executor=None, _pending={})
+        return state
 
     def queued_actions(self) -> int:
         """Control steps left in the current chunk (fewest over the envs); 0 when the next starts a new one."""
@@ -248,6 +273,9 @@ class ReactiveRuntime:
         # Recomputed lazily: the weights may have changed between chunks.
         self._chunk_conditions = None
         self._check_force_blocks()
+        if self.config.refresh == "incremental":  # made here, not inside the chunk's first refresh
+            self._reactive_layers()
+            self._force_blocks()
         sub = batch if idx is None else _batch_subset(batch, idx, bsz)
         prefix = self.model.encode_prefix(*self.policy.prefix_inputs(sub))
         n = prefix.pad.shape[0]
@@ -366,26 +394,47 @@ class ReactiveRuntime:
         self._store_action(idx, i, action)
         return action
 
-    def _force_blocks_key(self) -> tuple:
-        """A safety net within an episode: changes with a force block's storage, its version counter
+    def _weights_key(self, module: nn.Module) -> tuple:
+        """A safety net within an episode: changes with a parameter's storage, its version counter
         (``load_state_dict``, a non-fused optimiser step) or the expert's dtype. Writes through ``.data``
         or a fused optimiser leave the version alone; ``reset()`` drops the copies whatever the key."""
-        params = self.model.force_cross_attn.parameters()
-        return (self.model.expert_dtype(), *((p.data_ptr(), p._version) for p in params))
+        return (self.model.expert_dtype(), *((p.data_ptr(), p._version) for p in module.parameters()))
+
+    def _force_blocks_key(self) -> tuple:
+        return (self.pack_linears, *self._weights_key(self.model.force_cross_attn))
+
+    def _layers_key(self) -> tuple:
+        return (self.pack_linears, *self._weights_key(self.model.reactive_layers()))
 
     def _check_force_blocks(self) -> None:
-        """Drop the cast copies if the weights changed since they were made (once per chunk start)."""
+        """Drop the inference copies if the weights changed since they were made (once per chunk start)."""
         if self._force_block_cache is not None and self._force_block_cache[0] != self._force_blocks_key():
             self._force_block_cache = None
+        if self._layer_cache is not None and self._layer_cache[0] != self._layers_key():
+            self._layer_cache = None
 
     def _force_blocks(self) -> Mapping[str, nn.Module] | None:
-        """The force cross attention in the expert's dtype (None: as they are), cast once per weights."""
+        """The force cross attention in the expert's dtype (None: as they are), cast once per weights,
+        its bf16 projections packed (``pack_linears``)."""
         if not self.cast_force_blocks:
             return None
         if self._force_block_cache is None:
             key = self._force_blocks_key()
-            self._force_block_cache = (key, self.model.force_blocks_in(self.model.expert_dtype()))
+            blocks = self.model.force_blocks_in(self.model.expert_dtype())
+            if self.pack_linears:
+                blocks = {name: pack_linears(block)[0] for name, block in blocks.items()}
+            self._force_block_cache = (key, blocks)
         return self._force_block_cache[1]
+
+    def _reactive_layers(self) -> Sequence[nn.Module]:
+        """The reactive decoder layers the refresh runs: packed copies sharing the weights
+        (``pack_linears``, bf16 on CPU), else the layers themselves."""
+        if self._layer_cache is None:
+            layers: Sequence[nn.Module] = self.model.reactive_layers()
+            if self.pack_linears:
+                layers = pack_linears(layers)[0]
+            self._layer_cache = (self._layers_key(), layers)
+        return self._layer_cache[1]
 
     def _conditions(self, device: torch.device) -> list[TimeCondition]:
         """The reactive stream's adaRMS conditions per denoising step, memoised for the chunk."""
@@ -415,12 +464,13 @@ class ReactiveRuntime:
         own = (index + horizon)[None, :, None, None, None].expand(depth, bsz, kv, 1, hd)
         past = list(zip(chunk.past_k.unbind(0), chunk.past_v.unbind(0), strict=True))
         inputs = self.model.reactive_token_inputs(chunk.prefix_pad, index, horizon)
+        layers = self._reactive_layers()
         dt = -1.0 / self.config.num_inference_steps
         for step, condition in enumerate(self._conditions(x_tok.device)):
             suffix_k, suffix_v = chunk.suffix_k[step], chunk.suffix_v[step]
             chunk.past_k[:, :, :, p : p + horizon - 1] = torch.gather(suffix_k, 3, seen)
             chunk.past_v[:, :, :, p : p + horizon - 1] = torch.gather(suffix_v, 3, seen)
-            v_t, _ = self.model.velocity_reactive_token(past, inputs, x_tok, condition, crosses)
+            v_t, _ = self.model.velocity_reactive_token(past, inputs, x_tok, condition, crosses, layers)
             suffix_k.scatter_(3, own, chunk.past_k[:, :, :, -1:])
             suffix_v.scatter_(3, own, chunk.past_v[:, :, :, -1:])
             x_tok = x_tok + dt * v_t

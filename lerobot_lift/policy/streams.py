@@ -138,9 +138,14 @@ def joint_layer(
         gates.append(gate)
         attn = s.layer.self_attn
         shape = (*hidden.shape[:-1], -1, attn.head_dim)
-        queries.append(attn.q_proj(hidden).view(shape).transpose(1, 2))
-        keys.append(attn.k_proj(hidden).view(shape).transpose(1, 2))
-        values.append(attn.v_proj(hidden).view(shape).transpose(1, 2))
+        fused = getattr(attn, "qkv_proj", None)  # inference copies: q/k/v as one GEMV (policy/packed.py)
+        if fused is not None:
+            q_s, k_s, v_s = fused(hidden).split(fused.sizes, dim=-1)
+        else:
+            q_s, k_s, v_s = attn.q_proj(hidden), attn.k_proj(hidden), attn.v_proj(hidden)
+        queries.append(q_s.view(shape).transpose(1, 2))
+        keys.append(k_s.view(shape).transpose(1, 2))
+        values.append(v_s.view(shape).transpose(1, 2))
     # One stream (a cached decode) needs no concatenation: cat would copy each tensor once more.
     q = queries[0] if len(queries) == 1 else torch.cat(queries, dim=2)
     k = keys[0] if len(keys) == 1 else torch.cat(keys, dim=2)
