@@ -208,15 +208,16 @@ def test_joint_layer_matches_lerobots_two_expert_layer():
 
 
 @pytest.mark.parametrize("kv_heads", [1, 2, 8])
-def test_grouped_attention_matches_gemmas_eager_attention(kv_heads):
+@pytest.mark.parametrize("queries, keys", [(5, 13), (1, 40)])  # a block (q k^T), a refresh ((k q^T)^T)
+def test_grouped_attention_matches_gemmas_eager_attention(kv_heads, queries, keys):
     from transformers.models.gemma import modeling_gemma
 
     from lerobot_lift.policy.streams import grouped_attention
 
     g = torch.Generator().manual_seed(kv_heads)
-    q = torch.randn(2, 8, 5, 16, generator=g)
-    k, v = torch.randn(2, 2, kv_heads, 13, 16, generator=g).unbind(0)
-    mask = torch.where(torch.rand(2, 1, 5, 13, generator=g) < 0.3, -2.3819763e38, 0.0)
+    q = torch.randn(2, 8, queries, 16, generator=g)
+    k, v = torch.randn(2, 2, kv_heads, keys, 16, generator=g).unbind(0)
+    mask = torch.where(torch.rand(2, 1, queries, keys, generator=g) < 0.3, -2.3819763e38, 0.0)
     mask[..., 0] = 0.0  # every query sees at least one key
     module = types.SimpleNamespace(num_key_value_groups=8 // kv_heads, training=False)
     expected, _ = modeling_gemma.eager_attention_forward(module, q, k, v, mask, 0.25)

@@ -110,7 +110,13 @@ def grouped_attention(q: Tensor, k: Tensor, v: Tensor, attention_mask: Tensor, s
     bsz, heads, t, hd = q.shape
     kv_heads = k.shape[1]
     rep = heads // kv_heads
-    scores = torch.matmul(q.reshape(bsz, kv_heads, rep * t, hd), k.transpose(2, 3)) * scaling
+    grouped = q.reshape(bsz, kv_heads, rep * t, hd)
+    if rep * t < k.shape[2]:
+        # Few queries against a long cache (a refresh): (k q^T)^T leaves the keys in place, where q k^T
+        # makes the matmul copy the transposed keys (the whole cache) at every layer and step.
+        scores = torch.matmul(k, grouped.transpose(2, 3)).transpose(2, 3) * scaling
+    else:
+        scores = torch.matmul(grouped, k.transpose(2, 3)) * scaling
     scores = scores.view(bsz, kv_heads, rep, t, -1) + attention_mask[:, :, None]
     probs = torch.softmax(scores, dim=-1, dtype=torch.float32).to(q.dtype)
     out = torch.matmul(probs.view(bsz, kv_heads, rep * t, -1), v)
