@@ -188,7 +188,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         runtime.step(step)
 
     def inference_copies_made():  # what a new episode's first chunk start adds (cast, deepcopy, repack)
-        runtime._layer_cache = runtime._force_block_cache = None
+        runtime.drop_weight_copies()
         runtime._reactive_layers(), runtime._force_blocks()
 
     with torch.no_grad():
@@ -215,8 +215,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
 
         def inference_copies(pack: bool) -> tuple[Any, Any]:  # made once each, swapped in per call
             runtime.pack_linears = pack
-            runtime._layer_cache = runtime._force_block_cache = None
-            runtime._reactive_layers(), runtime._force_blocks()
+            inference_copies_made()
             return runtime._layer_cache, runtime._force_block_cache
 
         copies: dict[Any, tuple[Any, Any]] = {pack: inference_copies(pack) for pack in (False, True)}

@@ -70,8 +70,7 @@ def main() -> None:
         parser.error(f"--name must be letters, digits, '_' or '-', got {args.name!r}")
     if args.latency_offset < 0:
         parser.error(f"--latency_offset must be >= 0, got {args.latency_offset}")
-    tag = "positive_control" + (f"_{args.name}" if args.name else "") + ("_quick" if args.quick else "")
-    base = Path(args.out or REPO / "outputs" / tag)
+    base = Path(args.out or REPO / "outputs" / pc.report_tag(args.name, args.quick))
     given = {"--episodes": args.episodes, "--steps": args.steps}
     if args.latency_offset:
         given["--latency_offset"] = args.latency_offset

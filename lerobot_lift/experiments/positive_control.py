@@ -88,31 +88,33 @@ def _has_work(base: Path) -> bool:
     return any(base.glob("*/data_robot")) or any(base.glob("*/*_s*/eval.json"))
 
 
+def _recorded_settings(base: Path, quick: bool) -> dict[str, Any] | None:
+    """``base``'s recorded settings; a directory with work in it but no record (from before the record)
+    holds the defaults; None: a new directory."""
+    path = base / SETTINGS
+    if path.exists():
+        return json.loads(path.read_text())
+    return settings(budget(quick), 0) if _has_work(base) else None
+
+
 def claim_settings(base: Path, b: Budget, latency_offset: int, quick: bool = False) -> dict[str, Any]:
     """Record what every job under ``base`` runs with; refuse a run that asks for something else.
 
     A work directory holds one study: its data, checkpoints and results were made with these settings,
     and a finished job is skipped on a rerun, so another budget or latency there would be reported
-    under the wrong numbers. A directory with work in it but no record (from before the record) holds
-    the defaults.
+    under the wrong numbers.
     """
     want = settings(b, latency_offset)
+    have = _recorded_settings(base, quick)
+    for key, value in want.items():
+        if have is not None and have.get(key) != value:
+            raise ValueError(
+                f"{base} holds a study run with {key}={have.get(key)}, this run asks for {key}={value}: "
+                "give another --name (or --out) for another setting"
+            )
     path = base / SETTINGS
     if path.exists():
-        have = json.loads(path.read_text())
-    elif _has_work(base):
-        have = settings(budget(quick), 0)
-    else:
-        have = None
-    if have is not None:
-        for key, value in want.items():
-            if have.get(key) != value:
-                raise ValueError(
-                    f"{base} holds a study run with {key}={have.get(key)}, this run asks for {key}={value}: "
-                    "give another --name (or --out) for another setting"
-                )
-        if path.exists():
-            return have
+        return have
     base.mkdir(parents=True, exist_ok=True)
     try:  # exclusive: of two runs started at once on one directory, the second reads the first's record
         with open(path, "x") as f:
@@ -124,12 +126,14 @@ def claim_settings(base: Path, b: Budget, latency_offset: int, quick: bool = Fal
 
 def recorded(base: Path, quick: bool) -> tuple[Budget, int]:
     """The budget and latency offset a work directory was run with (the defaults where unrecorded)."""
-    path = base / SETTINGS
-    if not path.exists():
-        return budget(quick), 0
-    have = json.loads(path.read_text())
+    have = dict(_recorded_settings(base, quick) or settings(budget(quick), 0))
     offset = int(have.pop("latency_offset", 0))
     return Budget(**{f.name: int(have[f.name]) for f in dataclasses.fields(Budget)}), offset
+
+
+def report_tag(name: str | None, quick: bool) -> str:
+    """The stem of a study's work directory and reports: positive_control[_name][_quick]."""
+    return "positive_control" + (f"_{name}" if name else "") + ("_quick" if quick else "")
 
 
 def data_root(base: Path, task: str) -> Path:
@@ -371,7 +375,7 @@ def aggregate(
     """Pool every finished job under ``base`` into results/positive_control[_name][_quick].{json,md,png},
     under the settings ``base`` was run with."""
     b, latency_offset = recorded(base, quick)
-    tag = "positive_control" + (f"_{name}" if name else "") + ("_quick" if quick else "")
+    tag = report_tag(name, quick)
     summaries, experts, runs = [], {}, {}
     for task in tasks:
         found = [json.loads(p.read_text()) for p in sorted((base / task).glob("*_s*/eval.json"))]

@@ -104,23 +104,22 @@ class FusedGatedMLP(nn.Module):
         return self.down_proj(self.act_fn(gate) * up)
 
 
+def _bias_free_eligible(module: nn.Module, parts: tuple[str, ...]) -> bool:
+    return all(eligible(getattr(module, p)) and getattr(module, p).bias is None for p in parts)
+
+
 def _gated_mlp(module: nn.Module) -> bool:
     """Gemma's MLP exactly (its forward is what :class:`FusedGatedMLP` reproduces), in bf16."""
     from transformers.models.gemma.modeling_gemma import GemmaMLP
 
-    parts = ("gate_proj", "up_proj", "down_proj")
-    return type(module) is GemmaMLP and all(
-        eligible(getattr(module, p)) and getattr(module, p).bias is None for p in parts
-    )
+    return type(module) is GemmaMLP and _bias_free_eligible(module, ("gate_proj", "up_proj", "down_proj"))
 
 
 def _fusable_attention(module: nn.Module) -> bool:
     """Gemma's self-attention (q, k and v read the same input), its projections bf16 and bias-free."""
     from transformers.models.gemma.modeling_gemma import GemmaAttention
 
-    return type(module) is GemmaAttention and all(
-        eligible(getattr(module, p)) and getattr(module, p).bias is None for p in _QKV
-    )
+    return type(module) is GemmaAttention and _bias_free_eligible(module, _QKV)
 
 
 _QKV = ("q_proj", "k_proj", "v_proj")

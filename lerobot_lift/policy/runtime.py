@@ -149,9 +149,14 @@ class ReactiveRuntime:
         """A new episode for every env (None: also drops the weight copies, whatever their key) or for
         ``env_indices`` only (their next step starts a chunk; the copies stay for the others)."""
         if env_indices is None:
-            self._force_block_cache = None
-            self._layer_cache = None
+            self.drop_weight_copies()
         self.drop_chunk(env_indices)
+
+    def drop_weight_copies(self) -> None:
+        """Drop the weights' inference copies (cast force blocks, packed layers); the next chunk start
+        remakes them. For weights written where the key cannot see it (``.data``, a fused optimiser)."""
+        self._force_block_cache = None
+        self._layer_cache = None
 
     def drop_chunk(self, env_indices: list[int] | None = None) -> None:
         """Start a fresh chunk at the next step (of ``env_indices`` only, if given); the weights' inference
@@ -272,7 +277,7 @@ class ReactiveRuntime:
         self._drain()
         # Recomputed lazily: the weights may have changed between chunks.
         self._chunk_conditions = None
-        self._check_force_blocks()
+        self._check_weight_copies()
         if self.config.refresh == "incremental":  # made here, not inside the chunk's first refresh
             self._reactive_layers()
             self._force_blocks()
@@ -406,7 +411,7 @@ class ReactiveRuntime:
     def _layers_key(self) -> tuple:
         return (self.pack_linears, *self._weights_key(self.model.reactive_layers()))
 
-    def _check_force_blocks(self) -> None:
+    def _check_weight_copies(self) -> None:
         """Drop the inference copies if the weights changed since they were made (once per chunk start)."""
         if self._force_block_cache is not None and self._force_block_cache[0] != self._force_blocks_key():
             self._force_block_cache = None
