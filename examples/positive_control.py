@@ -47,6 +47,12 @@ def main() -> None:
         help="jobs at once (each gets $OMP_NUM_THREADS or cores / jobs threads)",
     )
     parser.add_argument("--latency_offset", type=int, default=0)
+    parser.add_argument(
+        "--force_lr_scale",
+        type=float,
+        default=1.0,
+        help="learning rate of the force path (GRU, cross attention) as a multiple of the rest's",
+    )
     parser.add_argument("--episodes", type=int, default=None, help="robot demonstrations (default 100)")
     parser.add_argument("--steps", type=int, default=None, help="training steps per job (default 2500)")
     parser.add_argument(
@@ -68,12 +74,16 @@ def main() -> None:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.name is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
         parser.error(f"--name must be letters, digits, '_' or '-', got {args.name!r}")
-    if args.latency_offset < 0:
-        parser.error(f"--latency_offset must be >= 0, got {args.latency_offset}")
+    try:
+        policy = pc.PolicySettings(args.latency_offset, args.force_lr_scale)
+    except ValueError as err:
+        parser.error(f"--{err}")
     base = Path(args.out or REPO / "outputs" / pc.report_tag(args.name, args.quick))
     given = {"--episodes": args.episodes, "--steps": args.steps}
     if args.latency_offset:
         given["--latency_offset"] = args.latency_offset
+    if args.force_lr_scale != 1:
+        given["--force_lr_scale"] = args.force_lr_scale
     given = {k: v for k, v in given.items() if v is not None}
     if args.aggregate and given:
         parser.error(f"--aggregate reports the settings the study was run with; drop {', '.join(given)}")
@@ -83,7 +93,7 @@ def main() -> None:
     if not args.aggregate:
         try:
             b = pc.budget(args.quick, args.episodes, args.steps)
-            pc.claim_settings(base, b, args.latency_offset, args.quick)
+            pc.claim_settings(base, b, policy, args.quick)
         except ValueError as err:
             parser.error(str(err))
         for task in args.task:  # data and expert references first: every job of a task shares them
@@ -96,7 +106,7 @@ def main() -> None:
         os.environ["OMP_NUM_THREADS"] = str(threads)  # the lift-train subprocesses inherit it
         with ProcessPoolExecutor(args.jobs, initializer=_limit_threads, initargs=(threads,)) as pool:
             futures = [
-                pool.submit(pc.run_job, t, m, s, base, args.quick, REPO / "configs", args.latency_offset, b)
+                pool.submit(pc.run_job, t, m, s, base, args.quick, REPO / "configs", policy, b)
                 for t, m, s in jobs
             ]
             for f in futures:

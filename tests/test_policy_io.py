@@ -388,6 +388,7 @@ def test_grafting_a_pi05_checkpoint_builds_lifts_processors(tmp_path):
         ({"num_inference_steps": 0}, "num_inference_steps must be positive"),
         ({"force_scale": float("inf")}, "force_scale must be positive and finite"),
         ({"force_scale": float("nan")}, "force_scale must be positive and finite"),
+        ({"force_lr_scale": 0.0}, "force_lr_scale must be positive and finite"),
         ({"force_cross_attn_layers": []}, "force_cross_attn_layers is empty: .* dead force path"),
     ],
 )

@@ -106,3 +106,55 @@ def test_force_path_learns_the_direction_force_reveals():
     # The base stream cannot see force: its chunk is the same whichever way the push went.
     assert (base - base[:1]).abs().max() < 1e-5
     assert (reactive[0] - reactive[1]).abs().max() > 1.0
+
+
+def test_force_lr_scale_gives_the_force_path_its_own_learning_rate():
+    # AdamW's first step moves every weight whose gradient is well above eps by lr (m / sqrt(v) = sign(g)),
+    # so the largest first-step change of a parameter is its group's learning rate, a value read off here
+    # independently of how the groups were built.
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config(force_lr_scale=10.0)).train()
+    _nonzero_cross_attn(policy)
+    lr = policy.config.optimizer_lr
+    groups = policy.get_optim_params()
+    optimizer = policy.config.get_optimizer_preset().build(groups)  # LeRobot's factory does the same
+    assert [g["lr"] for g in optimizer.param_groups] == [lr, 10 * lr]
+    trainable = {id(p) for p in policy.parameters() if p.requires_grad}
+    grouped = [id(p) for g in optimizer.param_groups for p in g["params"]]
+    assert sorted(grouped) == sorted(trainable)  # every trainable parameter once
+    assert {id(p) for p in optimizer.param_groups[1]["params"]} == {
+        id(p) for p in _force_params(policy).values()
+    }
+
+    before = {n: p.detach().clone() for n, p in policy.named_parameters()}
+    loss, _ = policy.forward(random_batch(policy.config, batch_size=2))
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    step_lr = [lr, 10 * lr]
+    moved = {n: (p.detach() - before[n]).abs().max().item() for n, p in policy.named_parameters()}
+    force = _force_params(policy)
+    for name in force:
+        assert abs(moved[name] - step_lr[1]) < 0.01 * step_lr[1], (name, moved[name], step_lr)
+    others = [n for n, p in policy.named_parameters() if p.requires_grad and n not in force and moved[n] > 0]
+    assert others
+    for name in others:
+        assert moved[name] < step_lr[0] * 1.01, (name, moved[name], step_lr)
+
+
+def test_force_lr_scale_survives_pi05s_cosine_schedule():
+    policy = LIFTPolicy(tiny_lift_config(force_lr_scale=4.0, lr_schedule="cosine"))
+    optimizer = policy.config.get_optimizer_preset().build(policy.get_optim_params())
+    scheduler = policy.config.get_scheduler_preset().build(optimizer, num_training_steps=100)
+    for _ in range(30):  # through the warm-up into the decay
+        optimizer.step()
+        scheduler.step()
+    rest, force = (g["lr"] for g in optimizer.param_groups)
+    assert 0 < rest < policy.config.optimizer_lr and abs(force / rest - 4) < 1e-9
+
+
+def test_force_lr_scale_one_keeps_a_single_parameter_group():
+    policy = LIFTPolicy(tiny_lift_config())
+    params = policy.get_optim_params()
+    assert all(isinstance(p, torch.nn.Parameter) for p in params)
+    assert len(params) == sum(p.requires_grad for p in policy.parameters())

@@ -1,6 +1,7 @@
 """examples/positive_control.py (lerobot_lift.experiments.positive_control): the report against numbers worked
 by hand, resuming, and the --quick smoke run end to end."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -104,30 +105,44 @@ def test_quick_run_trains_scores_and_reports(tmp_path):
 def test_a_work_directory_refuses_settings_it_was_not_run_with(tmp_path):
     b = pc.budget(False, episodes=300)
     assert (b.episodes, b.steps) == (300, pc.DEFAULT_BUDGET.steps)
-    pc.claim_settings(tmp_path, b, 0)
-    pc.claim_settings(tmp_path, b, 0)  # the same study resumes
+    pc.claim_settings(tmp_path, b, pc.PolicySettings())
+    pc.claim_settings(tmp_path, b, pc.PolicySettings())  # the same study resumes
     with pytest.raises(ValueError, match="episodes=300, this run asks for episodes=100"):
-        pc.claim_settings(tmp_path, pc.budget(False), 0)
+        pc.claim_settings(tmp_path, pc.budget(False), pc.PolicySettings())
     with pytest.raises(ValueError, match="latency_offset=0, this run asks for latency_offset=3"):
-        pc.claim_settings(tmp_path, b, 3)
+        pc.claim_settings(tmp_path, b, pc.PolicySettings(latency_offset=3))
+    with pytest.raises(ValueError, match=r"force_lr_scale=1\.0, this run asks for force_lr_scale=10\.0"):
+        pc.claim_settings(tmp_path, b, pc.PolicySettings(force_lr_scale=10.0))
     with pytest.raises(ValueError, match="steps must be >= 1, got 0"):
         pc.budget(False, steps=0)
+    with pytest.raises(ValueError, match="force_lr_scale must be positive and finite, got -1"):
+        pc.PolicySettings(force_lr_scale=-1)
+
+
+def test_a_record_from_before_a_setting_existed_holds_its_default(tmp_path):
+    old = {**dataclasses.asdict(pc.DEFAULT_BUDGET), "latency_offset": 0}  # no force_lr_scale
+    (tmp_path / pc.SETTINGS).write_text(json.dumps(old))
+    assert pc.recorded(tmp_path, quick=False) == (pc.DEFAULT_BUDGET, pc.PolicySettings())
+    pc.claim_settings(tmp_path, pc.DEFAULT_BUDGET, pc.PolicySettings())  # the same study resumes
+    with pytest.raises(ValueError, match=r"force_lr_scale=1\.0, this run asks for force_lr_scale=5\.0"):
+        pc.claim_settings(tmp_path, pc.DEFAULT_BUDGET, pc.PolicySettings(force_lr_scale=5.0))
 
 
 def test_a_named_study_reports_under_its_own_name_with_its_recorded_settings(tmp_path):
-    pc.claim_settings(tmp_path, pc.budget(False, episodes=300, steps=4000), 2)
+    pc.claim_settings(tmp_path, pc.budget(False, episodes=300, steps=4000), pc.PolicySettings(2, 3.0))
     _job(tmp_path, "hanoi_ring", "reactive", 0, ["success", "ring_dropped"])
     pc.aggregate(tmp_path, tmp_path / "results", quick=False, tasks=("hanoi_ring",), name="e300")
     md = (tmp_path / "results" / "positive_control_e300.md").read_text()
     assert "Behaviour cloning on 300 robot demonstrations, 4000 steps (batch 16)" in md
-    assert "latency offset 2;" in md
+    assert "latency offset 2, force-path learning rate x3;" in md
     saved = json.loads((tmp_path / "results" / "positive_control_e300.json").read_text())
     assert saved["budget"]["episodes"] == 300 and saved["latency_offset"] == 2
+    assert saved["force_lr_scale"] == 3.0
     assert not (tmp_path / "results" / "positive_control.md").exists()  # the main report is untouched
 
 
 def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_path):
-    pc.claim_settings(tmp_path, pc.budget(True), 0)
+    pc.claim_settings(tmp_path, pc.budget(True), pc.PolicySettings())
     cmd = [sys.executable, str(SCRIPT), "--quick", "--out", str(tmp_path), "--results", str(tmp_path / "r")]
     bad = subprocess.run([*cmd, "--name", "../x"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--name must be letters" in bad.stderr
@@ -137,6 +152,12 @@ def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_pat
     assert other.returncode == 2 and "steps=30, this run asks for steps=7" in other.stderr
     unnamed = subprocess.run([*cmd, "--episodes", "9"], capture_output=True, text=True, timeout=300)
     assert unnamed.returncode == 2 and "--episodes make another study: give it a --name" in unnamed.stderr
+    lr = subprocess.run([*cmd, "--force_lr_scale", "5"], capture_output=True, text=True, timeout=300)
+    assert lr.returncode == 2 and "--force_lr_scale make another study" in lr.stderr
+    zero = subprocess.run(
+        [*cmd, "--force_lr_scale", "0", "--name", "z"], capture_output=True, text=True, timeout=300
+    )
+    assert zero.returncode == 2 and "--force_lr_scale must be positive and finite, got 0.0" in zero.stderr
     report = subprocess.run(
         [*cmd, "--aggregate", "--steps", "7"], capture_output=True, text=True, timeout=300
     )
@@ -146,7 +167,9 @@ def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_pat
 def test_a_directory_with_work_but_no_record_holds_the_defaults(tmp_path):
     _job(tmp_path, "hanoi_ring", "reactive", 0, ["success"])  # finished before settings were recorded
     with pytest.raises(ValueError, match="episodes=100, this run asks for episodes=300"):
-        pc.claim_settings(tmp_path, pc.budget(False, episodes=300), 0)
+        pc.claim_settings(tmp_path, pc.budget(False, episodes=300), pc.PolicySettings())
     assert not (tmp_path / pc.SETTINGS).exists()
-    assert pc.claim_settings(tmp_path, pc.budget(False), 0)["episodes"] == 100  # the defaults: recorded
+    assert (
+        pc.claim_settings(tmp_path, pc.budget(False), pc.PolicySettings())["episodes"] == 100
+    )  # the defaults: recorded
     assert json.loads((tmp_path / pc.SETTINGS).read_text())["steps"] == pc.DEFAULT_BUDGET.steps

@@ -76,12 +76,26 @@ def budget(quick: bool, episodes: int | None = None, steps: int | None = None) -
     return dataclasses.replace(b, episodes=episodes or b.episodes, steps=steps or b.steps)
 
 
+@dataclass(frozen=True)
+class PolicySettings:
+    """The LIFT options a study varies (every mode of the study is trained with them)."""
+
+    latency_offset: int = 0
+    force_lr_scale: float = 1.0  # the force path's learning rate over the rest's
+
+    def __post_init__(self):
+        if self.latency_offset < 0:
+            raise ValueError(f"latency_offset must be >= 0, got {self.latency_offset}")
+        if not (math.isfinite(self.force_lr_scale) and self.force_lr_scale > 0):
+            raise ValueError(f"force_lr_scale must be positive and finite, got {self.force_lr_scale}")
+
+
 SETTINGS = "settings.json"
 
 
-def settings(b: Budget, latency_offset: int) -> dict[str, Any]:
+def settings(b: Budget, policy: PolicySettings) -> dict[str, Any]:
     """What a study's jobs are run with, as recorded in its work directory."""
-    return {**dataclasses.asdict(b), "latency_offset": latency_offset}
+    return {**dataclasses.asdict(b), **dataclasses.asdict(policy)}
 
 
 def _has_work(base: Path) -> bool:
@@ -93,18 +107,19 @@ def _recorded_settings(base: Path, quick: bool) -> dict[str, Any] | None:
     holds the defaults; None: a new directory."""
     path = base / SETTINGS
     if path.exists():
-        return json.loads(path.read_text())
-    return settings(budget(quick), 0) if _has_work(base) else None
+        # A setting added since the record was written held its default there.
+        return {**dataclasses.asdict(PolicySettings()), **json.loads(path.read_text())}
+    return settings(budget(quick), PolicySettings()) if _has_work(base) else None
 
 
-def claim_settings(base: Path, b: Budget, latency_offset: int, quick: bool = False) -> dict[str, Any]:
+def claim_settings(base: Path, b: Budget, policy: PolicySettings, quick: bool = False) -> dict[str, Any]:
     """Record what every job under ``base`` runs with; refuse a run that asks for something else.
 
     A work directory holds one study: its data, checkpoints and results were made with these settings,
-    and a finished job is skipped on a rerun, so another budget or latency there would be reported
-    under the wrong numbers.
+    and a finished job is skipped on a rerun, so another budget or policy setting there would be
+    reported under the wrong numbers.
     """
-    want = settings(b, latency_offset)
+    want = settings(b, policy)
     have = _recorded_settings(base, quick)
     for key, value in want.items():
         if have is not None and have.get(key) != value:
@@ -120,15 +135,15 @@ def claim_settings(base: Path, b: Budget, latency_offset: int, quick: bool = Fal
         with open(path, "x") as f:
             json.dump(want, f, indent=1)
     except FileExistsError:
-        return claim_settings(base, b, latency_offset, quick)
+        return claim_settings(base, b, policy, quick)
     return want
 
 
-def recorded(base: Path, quick: bool) -> tuple[Budget, int]:
-    """The budget and latency offset a work directory was run with (the defaults where unrecorded)."""
-    have = dict(_recorded_settings(base, quick) or settings(budget(quick), 0))
-    offset = int(have.pop("latency_offset", 0))
-    return Budget(**{f.name: int(have[f.name]) for f in dataclasses.fields(Budget)}), offset
+def recorded(base: Path, quick: bool) -> tuple[Budget, PolicySettings]:
+    """The budget and policy settings a work directory was run with (the defaults where unrecorded)."""
+    have = _recorded_settings(base, quick) or settings(budget(quick), PolicySettings())
+    b = Budget(**{f.name: int(have[f.name]) for f in dataclasses.fields(Budget)})
+    return b, PolicySettings(int(have["latency_offset"]), float(have["force_lr_scale"]))
 
 
 def report_tag(name: str | None, quick: bool) -> str:
@@ -160,11 +175,12 @@ def run_job(
     base: Path,
     quick: bool,
     configs: Path,
-    latency_offset: int = 0,
+    policy: PolicySettings | None = None,
     b: Budget | None = None,
 ) -> dict[str, Any]:
     """Train one policy on the task's robot data and score it; skipped when its result exists.
-    ``b``: the budget (default ``budget(quick)``); the caller claims it for ``base`` first."""
+    ``policy``, ``b``: the settings and budget (defaults: ``PolicySettings()``, ``budget(quick)``); the
+    caller claims them for ``base`` first."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
     out = job_dir(base, task, mode, seed)
@@ -172,6 +188,7 @@ def run_job(
     if result_path.exists():
         return json.loads(result_path.read_text())
     b = b or budget(quick)
+    policy = policy or PolicySettings()
     root = collect_data(task, base, b)
     out.parent.mkdir(parents=True, exist_ok=True)
     ckpt = steps.train_policy(
@@ -185,7 +202,8 @@ def run_job(
         batch_size=b.batch_size,
         policy={
             "force_mode": mode,
-            "latency_offset": latency_offset,
+            "latency_offset": policy.latency_offset,
+            "force_lr_scale": policy.force_lr_scale,
             "image_resolution": f"[{IMAGE_SIZE},{IMAGE_SIZE}]",
         },
     )
@@ -193,7 +211,7 @@ def run_job(
     res = steps.evaluate_checkpoint(
         ckpt, task, {"image_size": IMAGE_SIZE}, n_rollouts=b.evals, max_steps=b.max_steps
     )
-    result = {"task": task, "mode": mode, "seed": seed, "latency_offset": latency_offset, **res.to_dict()}
+    result = {"task": task, "mode": mode, "seed": seed, **dataclasses.asdict(policy), **res.to_dict()}
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, result_path)  # a kill mid-write leaves no half result to be mistaken for a finished job
@@ -282,15 +300,20 @@ def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:
 
 
 def markdown(
-    summary: dict[str, Any], experts: dict[str, Any] | None, b: Budget, latency_offset: int = 0
+    summary: dict[str, Any],
+    experts: dict[str, Any] | None,
+    b: Budget,
+    policy: PolicySettings | None = None,
 ) -> str:
     task = summary["task"]
+    policy = policy or PolicySettings()
+    lr = "" if policy.force_lr_scale == 1 else f", force-path learning rate x{policy.force_lr_scale:g}"
     lines = [
         f"### {task}",
         "",
         f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
-        f"{IMAGE_SIZE} px, latency offset {latency_offset}; {b.evals} evaluation rollouts per seed, "
-        "common random numbers.",
+        f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{lr}; {b.evals} evaluation rollouts per "
+        "seed, common random numbers.",
         "",
         "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
         "|---|---|---|---|---|---|",
@@ -374,7 +397,7 @@ def aggregate(
 ) -> list[dict[str, Any]]:
     """Pool every finished job under ``base`` into results/positive_control[_name][_quick].{json,md,png},
     under the settings ``base`` was run with."""
-    b, latency_offset = recorded(base, quick)
+    b, policy = recorded(base, quick)
     tag = report_tag(name, quick)
     summaries, experts, runs = [], {}, {}
     for task in tasks:
@@ -391,7 +414,7 @@ def aggregate(
     results_dir.mkdir(parents=True, exist_ok=True)
     payload = {
         "budget": b.__dict__,
-        "latency_offset": latency_offset,
+        **dataclasses.asdict(policy),
         "image_size": IMAGE_SIZE,
         "summaries": summaries,
         "experts": experts,
@@ -399,7 +422,7 @@ def aggregate(
     }
     (results_dir / f"{tag}.json").write_text(json.dumps(payload, indent=1))
     md = ["## Positive control: offline behaviour cloning with and without force", ""]
-    md += [markdown(s, experts.get(s["task"]), b, latency_offset) for s in summaries]
+    md += [markdown(s, experts.get(s["task"]), b, policy) for s in summaries]
     (results_dir / f"{tag}.md").write_text("\n".join(md))
     if summaries:
         plot(summaries, experts, results_dir / f"{tag}.png")

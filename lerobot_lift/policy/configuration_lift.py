@@ -111,6 +111,10 @@ class LIFTConfig(PI05Config):
     optimizer_lr: float = 5e-5
     optimizer_weight_decay: float = 1e-10
     lr_schedule: str = "constant"  # or "cosine" (pi0.5's warmup + cosine decay)
+    # Learning rate of the force path (GRU encoder and cross attention), as a multiple of optimizer_lr.
+    # These modules start from scratch (the cross attention's output at zero) while everything else is
+    # pretrained; 1 is the paper's single learning rate.
+    force_lr_scale: float = 1.0
 
     def __post_init__(self):
         for name, spec in self.custom_variants.items():
@@ -130,6 +134,8 @@ class LIFTConfig(PI05Config):
                 raise ValueError(f"Invalid {name}: {value!r}; expected one of {list(allowed)}")
         if not (math.isfinite(self.force_scale) and self.force_scale > 0):
             raise ValueError(f"force_scale must be positive and finite, got {self.force_scale}")
+        if not (math.isfinite(self.force_lr_scale) and self.force_lr_scale > 0):
+            raise ValueError(f"force_lr_scale must be positive and finite, got {self.force_lr_scale}")
         if self.force_dim <= 0:
             raise ValueError(f"force_dim must be positive, got {self.force_dim}")
         if self.force_hidden_dim is not None and self.force_hidden_dim <= 0:

@@ -34,6 +34,8 @@ LIFT_ONLY_PREFIXES: tuple[str, ...] = (
     "model.reactive_",
     "model.force_",
 )
+# Of those, the ones trained from scratch (``force_lr_scale``); the reactive expert is pi0.5's copy.
+FORCE_PATH_PREFIXES: tuple[str, ...] = ("model.force_encoder.", "model.force_cross_attn.")
 # LIFT's paper defaults, kept when grafting unless passed as overrides (pi0.5's own defaults differ).
 LIFT_OWNED_FIELDS = ("chunk_size", "n_action_steps", "optimizer_lr", "optimizer_weight_decay")
 

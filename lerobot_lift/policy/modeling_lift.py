@@ -33,7 +33,7 @@ from torch.nn.functional import mse_loss, silu
 from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask, newest_frame_mask
-from lerobot_lift.policy.grafting import LIFT_ONLY_PREFIXES, graft, load_pretrained
+from lerobot_lift.policy.grafting import FORCE_PATH_PREFIXES, LIFT_ONLY_PREFIXES, graft, load_pretrained
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs, source_ids
 from lerobot_lift.policy.masks import suffix_mask, suffix_positions, training_mask
 from lerobot_lift.policy.runtime import ReactiveRuntime
@@ -679,9 +679,17 @@ class LIFTPolicy(PI05Policy):
             *(f"model.force_cross_attn.{key}" for key in self.model.force_cross_attn),
         ]
 
-    def get_optim_params(self) -> list[nn.Parameter]:
-        """The trainable parameters (the reactive expert's unused LM head is frozen)."""
-        return [p for p in self.parameters() if p.requires_grad]
+    def get_optim_params(self) -> list[nn.Parameter] | list[dict[str, Any]]:
+        """The trainable parameters (the reactive expert's unused LM head is frozen); with
+        ``force_lr_scale`` != 1, two groups: the rest at the optimiser's lr, the force path at lr x scale
+        (LeRobot's scheduler multiplies each group's own lr)."""
+        trainable = [(name, p) for name, p in self.named_parameters() if p.requires_grad]
+        scale = self.config.force_lr_scale
+        if scale == 1:
+            return [p for _, p in trainable]
+        force = [p for name, p in trainable if name.startswith(FORCE_PATH_PREFIXES)]
+        rest = [p for name, p in trainable if not name.startswith(FORCE_PATH_PREFIXES)]
+        return [{"params": rest}, {"params": force, "lr": self.config.optimizer_lr * scale}]
 
     def num_lift_parameters(self) -> int:
         """Parameters LIFT adds over pi0.5 (reactive expert, its projections, GRU, cross attention)."""
