@@ -235,8 +235,15 @@ def test_lift_policy_end_to_end(tmp_path):
         for a in lift_train_args(tmp_path, "--sampler.kind=adaptive", "--steps=3", "--batch_size=4")
         if a not in ACT
     ]
+    out = tmp_path / "out"
     log = run_lift_train(
-        ["--policy.type=lift", f"--config_path={config}", *args, f"--output_dir={tmp_path / 'out'}"]
+        [
+            "--policy.type=lift",
+            f"--config_path={config}",
+            *args,
+            f"--output_dir={out}",
+            "--policy.force_lr_scale=3",
+        ]
     )
     trace = read_trace(tmp_path / "trace.jsonl")
     assert [t["step"] for t in trace] == [1, 2, 3]
@@ -247,6 +254,22 @@ def test_lift_policy_end_to_end(tmp_path):
     expected = min(max(math.exp(1.5 * l_on) / (math.exp(1.5 * l_on) + math.exp(l_off)), 0.2), 0.8)
     assert trace[2]["w_on"] == pytest.approx(expected, abs=1e-9)
     assert all(t["frac_online"] == sum(t["source"]) / 4 for t in trace)
+
+    # The optimiser saved two groups, the force path's at 3x; a resume may not change the ratio (its
+    # groups and rates come from the checkpoint, so the new value would be recorded and not used).
+    saved = out / "checkpoints/000003"
+    groups = json.loads((saved / "training_state/optimizer_param_groups.json").read_text())
+    assert [g["lr"] for g in groups] == pytest.approx([1e-3, 3e-3])  # lift_tiny.json's optimizer_lr
+    resume = [f"--config_path={saved / 'pretrained_model/train_config.json'}", "--resume=true"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "lerobot_lift.scripts.lift_train", *resume, "--policy.force_lr_scale=5"],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode != 0
+    assert "force_lr_scale cannot change on resume" in proc.stderr and "asks for 5.0" in proc.stderr
 
 
 def test_two_ranks_shard_the_global_sequence(datasets):

@@ -60,6 +60,15 @@ def test_a_learner_checkpoints_naming_fields_do_not_count_as_differences(checkpo
     assert config_differences(a, b) == ["latency_offset: 3 -> 2"]
 
 
+def test_a_learner_trained_at_another_rate_still_swaps_in(checkpoints):
+    # The shipped DAgger learners train at 3e-4 from a stage one trained at 1e-3: same inference.
+    stage, _ = checkpoints
+    a = PreTrainedConfig.from_pretrained(stage)
+    b = PreTrainedConfig.from_pretrained(stage)
+    b.optimizer_lr, b.force_lr_scale, b.lr_schedule, b.scheduler_warmup_steps = 3e-4, 10.0, "cosine", 7
+    assert config_differences(a, b) == []
+
+
 def test_a_checkpoint_with_other_settings_is_refused_and_nothing_changes(checkpoints, tmp_path):
     stage, learner = checkpoints
     other = tmp_path / "other"

@@ -1,8 +1,13 @@
 """Issue 2, tests 3 and 4: force masking of vision-only samples, and the force path learning."""
 
+import json
+from types import SimpleNamespace
+
+import pytest
 import torch
 
 from lerobot_lift import LIFTPolicy
+from lerobot_lift.online.training import LiftTrainPipelineConfig
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
 
 H, L = 10, 3
@@ -158,3 +163,23 @@ def test_force_lr_scale_one_keeps_a_single_parameter_group():
     params = policy.get_optim_params()
     assert all(isinstance(p, torch.nn.Parameter) for p in params)
     assert len(params) == sum(p.requires_grad for p in policy.parameters())
+
+
+def test_lift_train_refuses_a_force_lr_scale_it_would_ignore(tmp_path):
+    check = LiftTrainPipelineConfig._check_force_lr_scale
+    run = SimpleNamespace(
+        policy=tiny_lift_config(force_lr_scale=2.0), use_policy_training_preset=False, resume=False
+    )
+    with pytest.raises(ValueError, match="use_policy_training_preset=false trains every parameter at one"):
+        check(run)
+    run.use_policy_training_preset = True
+    check(run)  # a new run: any scale
+    (tmp_path / "pretrained_model").mkdir()
+    (tmp_path / "pretrained_model" / "config.json").write_text(
+        json.dumps({"type": "lift"})
+    )  # before the field
+    run.resume, run.checkpoint_path = True, tmp_path
+    with pytest.raises(ValueError, match=r"cannot change on resume: .* has 1.0, this run asks for 2.0"):
+        check(run)
+    run.policy.force_lr_scale = 1.0
+    check(run)  # resumed as saved

@@ -25,10 +25,12 @@ from lerobot.processor import PolicyProcessorPipeline, ProcessorStep
 from safetensors.torch import load_file
 
 from lerobot_lift.online.bundle import nonfinite_tensors
+from lerobot_lift.policy.configuration_lift import TRAINING_ONLY_FIELDS
 from lerobot_lift.policy.grafting import CheckpointKeyError, load_weights, resolve_weights_file
 
 ADAPTER_WEIGHTS = "adapter_model.safetensors"
-# Where a checkpoint came from or goes to, and what the runtime sets itself: not how the policy computes.
+# Where a checkpoint came from or goes to, what the runtime sets itself and how it was trained: not how
+# the policy computes (a learner may train at another rate than the stage one it starts from).
 IGNORED_CONFIG_FIELDS = frozenset(
     {
         "pretrained_path",
@@ -40,6 +42,7 @@ IGNORED_CONFIG_FIELDS = frozenset(
         "device",
         "action_feature_names",
     }
+    | TRAINING_ONLY_FIELDS
 )
 
 

@@ -77,6 +77,7 @@ class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
 
     def validate(self) -> None:
         super().validate()
+        self._check_force_lr_scale()
         if self.online is None:
             return
         if self.online.root is None:
@@ -87,6 +88,28 @@ class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
             )
         if self.job.is_remote:
             raise ValueError("lift-train runs locally; remote HF jobs would run plain lerobot-train")
+
+    def _check_force_lr_scale(self) -> None:
+        """``force_lr_scale`` lives in the optimiser's parameter groups: refuse where it would be ignored."""
+        scale = getattr(self.policy, "force_lr_scale", 1.0)
+        if scale != 1 and not self.use_policy_training_preset:
+            raise ValueError(
+                f"--policy.force_lr_scale={scale} needs the policy's optimiser groups; "
+                "--use_policy_training_preset=false trains every parameter at one rate"
+            )
+        if not self.resume or self.checkpoint_path is None:
+            return
+        saved = Path(self.checkpoint_path) / "pretrained_model" / "config.json"
+        if not saved.is_file():
+            return  # LeRobot reports the missing checkpoint itself
+        before = json.loads(saved.read_text()).get("force_lr_scale", 1.0)
+        if hasattr(self.policy, "force_lr_scale") and before != scale:
+            # The resumed optimiser keeps the checkpoint's groups and rates: a new value would be
+            # recorded but not used (or, from or to 1, fail on the group count).
+            raise ValueError(
+                f"force_lr_scale cannot change on resume: {saved} has {before}, this run asks for {scale}. "
+                "Resume without it, or start a new run from the checkpoint with --policy.path"
+            )
 
 
 class _OfflineView(torch.utils.data.Dataset):

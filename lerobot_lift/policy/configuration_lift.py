@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -239,3 +239,17 @@ class LIFTConfig(PI05Config):
         if self.lr_schedule == "constant":
             return None
         return super().get_scheduler_preset()
+
+
+# Fields that change how a policy is trained, not what it computes: a checkpoint differing only in them
+# runs the same (the rollout's in-place swap ignores them).
+TRAINING_ONLY_FIELDS: frozenset[str] = frozenset(
+    {f.name for f in fields(LIFTConfig) if f.name.startswith(("optimizer_", "scheduler_"))}
+    | {
+        "lr_schedule",
+        "force_lr_scale",
+        "gradient_checkpointing",
+        "freeze_vision_encoder",
+        "train_expert_only",
+    }
+)

@@ -680,16 +680,19 @@ class LIFTPolicy(PI05Policy):
         ]
 
     def get_optim_params(self) -> list[nn.Parameter] | list[dict[str, Any]]:
-        """The trainable parameters (the reactive expert's unused LM head is frozen); with
-        ``force_lr_scale`` != 1, two groups: the rest at the optimiser's lr, the force path at lr x scale
-        (LeRobot's scheduler multiplies each group's own lr)."""
+        """The trainable parameters (the reactive expert's unused LM head is frozen).
+
+        With ``force_lr_scale`` != 1 and a force path, two groups: the rest at the optimiser's lr, the
+        force path at ``optimizer_lr * force_lr_scale`` (an absolute rate, as LeRobot builds the optimiser
+        from ``optimizer_lr``; its warm-up and cosine schedulers scale each group's own rate).
+        """
         trainable = [(name, p) for name, p in self.named_parameters() if p.requires_grad]
-        scale = self.config.force_lr_scale
-        if scale == 1:
-            return [p for _, p in trainable]
         force = [p for name, p in trainable if name.startswith(FORCE_PATH_PREFIXES)]
+        if self.config.force_lr_scale == 1 or not force:
+            return [p for _, p in trainable]
         rest = [p for name, p in trainable if not name.startswith(FORCE_PATH_PREFIXES)]
-        return [{"params": rest}, {"params": force, "lr": self.config.optimizer_lr * scale}]
+        lr = self.config.optimizer_lr * self.config.force_lr_scale
+        return [{"params": rest}, {"params": force, "lr": lr}]
 
     def num_lift_parameters(self) -> int:
         """Parameters LIFT adds over pi0.5 (reactive expert, its projections, GRU, cross attention)."""
