@@ -82,6 +82,34 @@ def test_a_finished_job_is_not_rerun(tmp_path):
     assert result["success_rate"] == 1.0
 
 
+def test_a_job_trains_with_the_studys_policy_settings(tmp_path, monkeypatch):
+    seen = {}
+
+    def train_policy(out, config, repo_id, root, **kwargs):
+        seen.update(kwargs["policy"], steps=kwargs["steps"])
+        raise RuntimeError("stop after the call")
+
+    monkeypatch.setattr(pc, "collect_data", lambda task, base, b: tmp_path / "data")
+    monkeypatch.setattr(pc.steps, "train_policy", train_policy)
+    with pytest.raises(RuntimeError, match="stop after the call"):
+        pc.run_job(
+            "hanoi_ring",
+            "reactive",
+            0,
+            tmp_path,
+            False,
+            tmp_path,
+            pc.PolicySettings(2, 5.0),
+            pc.budget(False, steps=77),
+        )
+    assert (seen["force_mode"], seen["latency_offset"], seen["force_lr_scale"], seen["steps"]) == (
+        "reactive",
+        2,
+        5.0,
+        77,
+    )
+
+
 def test_an_unknown_mode_is_refused_by_name(tmp_path):
     with pytest.raises(ValueError, match="mode must be one of"):
         pc.run_job("hanoi_ring", "sometimes", 0, tmp_path, quick=True, configs=tmp_path)
