@@ -227,3 +227,42 @@ def test_an_online_variant_whose_run_ended_early_finishes_its_learner_alone(tmp_
     (workdir / "learner" / "checkpoints" / "last").symlink_to(f"{b['steps']:06d}")
     sim_comparison.run_variant("lift", "book_insertion", tmp_path, b, tmp_path / "s1", tmp_path, 0, configs)
     assert calls == ["learner"]  # at its steps: nothing more to run
+
+
+def _finished_online_run(base: Path, name: str, b: dict, cache: dict, score: float) -> None:
+    """A finished online variant's files as lift-dagger leaves them, and its points in the score cache."""
+    workdir = base / "runs" / name
+    (workdir / "checkpoints" / "step_000020" / "pretrained_model").mkdir(parents=True)
+    (workdir / "learner_trace.jsonl").write_text(json.dumps({"step": 20, "online_frames": b["online"]}) + "\n")
+    (workdir / "actor").mkdir()
+    (workdir / "actor" / "actor_summary.json").write_text(json.dumps({"online_samples": b["online"]}))
+    (workdir / "learner" / "checkpoints" / str(b["steps"])).mkdir(parents=True)
+    (workdir / "learner" / "checkpoints" / "last").symlink_to(str(b["steps"]))
+    for key, value in ((f"{name}@0", 0.1), (f"{name}@20", score)):
+        cache[key] = {"mean_score": value, "scores": [value, value], "reasons": ["success", "time_limit"]}
+
+
+def test_a_run_of_some_presets_keeps_the_seeds_other_finished_variants_in_its_report(tmp_path, monkeypatch):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    base, results = tmp_path / "work", tmp_path / "results"
+    cache: dict = {}
+    _finished_online_run(base, "pi05_dagger", b, cache, 0.3)  # run by an earlier invocation
+    _finished_online_run(base, "lift", b, cache, 0.6)
+    (base / "runs" / "lift_sop").mkdir(parents=True)  # started, never finished: not reported
+    for key in ("lift@final_id", *(f"lift@final_{f}" for f in sc.SHIFTS["book_insertion"])):
+        cache[key] = {"mean_score": 0.5, "scores": [0.5, 0.5], "reasons": ["success", "success"]}
+    (base / "scores.json").write_text(json.dumps(cache))
+    ran = []
+    monkeypatch.setattr(sc.steps, "collect", lambda *a, **k: None)
+    monkeypatch.setattr(sc.steps, "frames_of", lambda root: 40)
+    monkeypatch.setattr(sc, "stage_one", lambda *a, **k: base / "stage1")
+    monkeypatch.setattr(sc, "run_variant", lambda name, *a, **k: ran.append(name))
+    monkeypatch.setattr(sc.steps, "evaluate_checkpoint", lambda *a, **k: pytest.fail("nothing is rolled out"))
+
+    sc.reproduce("book_insertion", True, 4, ["lift"], base, results, Path("configs"))
+    assert ran == ["lift"]
+    saved = json.loads((results / "book_insertion_quick_seed4.json").read_text())
+    assert saved["curves"] == {"pi05_dagger": [[0, 0.1], [60, 0.3]], "lift": [[0, 0.1], [60, 0.6]]}
+    assert saved["generalisation"]["in-distribution"] == 0.5

@@ -174,6 +174,54 @@ def aggregate(tag: str, results: Path) -> None:
     print(md)
 
 
+def _score_keys(name: str, workdir: Path) -> list[str]:
+    """The score-cache keys of a variant's report: stage one and each checkpoint (offline: the final)."""
+    if not VARIANTS[name].online:
+        return [f"{name}@0", f"{name}@final"]
+    return [f"{name}@0", *(f"{name}@{step}" for step, _, _ in steps.checkpoints_with_samples(workdir))]
+
+
+def _scored(name: str, base: Path, b: dict[str, int], cache: steps.ScoreCache) -> bool:
+    """Whether a variant's run under ``base`` is finished and every point of its report is scored."""
+    workdir = base / "runs" / name
+    return (
+        workdir.is_dir()
+        and steps.dagger_finished(workdir, VARIANTS[name].online, b["online"], b["steps"])
+        and (not VARIANTS[name].online or steps.learner_step(workdir) >= b["steps"])
+        and all(k in cache.results for k in _score_keys(name, workdir))
+    )
+
+
+def _score_variant(
+    name: str,
+    task: str,
+    base: Path,
+    b: dict[str, int],
+    stage1: Path,
+    configs: Path,
+    cache: steps.ScoreCache,
+    curves: dict[str, list[tuple[int, float]]],
+    markers: dict[str, tuple[int, float]],
+) -> None:
+    """A finished variant's curve (online) or final point (offline), scored through ``cache``."""
+    workdir = base / "runs" / name
+    overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
+    s0 = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
+    if VARIANTS[name].online:
+        pts = [(0, s0["mean_score"])]
+        for step, samples, path in steps.checkpoints_with_samples(workdir):
+            pts.append(
+                (samples, cache.score(f"{name}@{step}", path, task, overrides, b["evals"])["mean_score"])
+            )
+        curves[name] = pts
+    else:
+        final = steps.checkpoints_with_samples(workdir)[-1]
+        markers[name] = (
+            b["online"],
+            cache.score(f"{name}@final", final[2], task, overrides, b["evals"])["mean_score"],
+        )
+
+
 def reproduce(
     task: str, quick: bool, seed: int, variants: list[str], base: Path, results: Path, configs: Path
 ) -> None:
@@ -203,29 +251,22 @@ def reproduce(
     curves: dict[str, list[tuple[int, float]]] = {}
     markers: dict[str, tuple[int, float]] = {}
     for name in variants:
-        variant = VARIANTS[name]
-        log(f"3/5 {variant.label}")
-        workdir = run_variant(name, task, base, b, stage1, logs, seed, configs)
-        overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
-        log(f"4/5 scoring {variant.label}")
-        s0 = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
-        if variant.online:
-            pts = [(0, s0["mean_score"])]
-            for step, samples, path in steps.checkpoints_with_samples(workdir):
-                pts.append(
-                    (samples, cache.score(f"{name}@{step}", path, task, overrides, b["evals"])["mean_score"])
-                )
-            curves[name] = pts
-        else:
-            final = steps.checkpoints_with_samples(workdir)[-1]
-            markers[name] = (
-                b["online"],
-                cache.score(f"{name}@final", final[2], task, overrides, b["evals"])["mean_score"],
-            )
+        log(f"3/5 {VARIANTS[name].label}")
+        run_variant(name, task, base, b, stage1, logs, seed, configs)
+        log(f"4/5 scoring {VARIANTS[name].label}")
+        _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
         cache.save()
+    # The seed's report also keeps the variants an earlier invocation finished and scored (a run of
+    # some presets must not drop the others from results/); nothing is trained or rolled out for them.
+    for name in VARIANTS:
+        if name not in variants and _scored(name, base, b, cache):
+            _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
+    curves = {n: curves[n] for n in VARIANTS if n in curves}
+    markers = {n: markers[n] for n in VARIANTS if n in markers}
 
     generalisation = {}
-    if "lift" in variants:
+    shift_keys = ["lift@final_id", *(f"lift@final_{flag}" for flag in SHIFTS[task])]
+    if "lift" in variants or all(k in cache.results for k in shift_keys):
         log("5/5 generalisation of the final LIFT checkpoint")
         final = steps.checkpoints_with_samples(base / "runs" / "lift")[-1][2]
         generalisation["in-distribution"] = cache.score("lift@final_id", final, task, {}, b["evals"])[
