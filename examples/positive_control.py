@@ -11,7 +11,8 @@ newest_frame, single_frame, none) and seed one tiny LIFT trained 2500 steps on t
 (common random numbers: every run meets the same episodes and noise). One job takes about 10 minutes on a
 2-core machine. A job's result is kept beside its checkpoint, so a rerun resumes; `--aggregate` writes
 results/positive_control.{md,json,png}, with the scripted experts (force-using and force-blind) on the same
-episodes for reference.
+episodes for reference. The report keeps every run it pooled, so a study goes on from its committed report
+on a machine without its work directory: new seeds are added to the report's runs.
 """
 
 from __future__ import annotations
@@ -94,6 +95,8 @@ def main() -> None:
         try:
             b = pc.budget(args.quick, args.episodes, args.steps)
             pc.claim_settings(base, b, policy, args.quick)
+            # Refused now, not hours later at the report: new seeds extend the report's runs.
+            pc.published(Path(args.results), pc.report_tag(args.name, args.quick), b, policy)
         except ValueError as err:
             parser.error(str(err))
         for task in args.task:  # data and expert references first: every job of a task shares them

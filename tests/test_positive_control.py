@@ -201,3 +201,94 @@ def test_a_directory_with_work_but_no_record_holds_the_defaults(tmp_path):
         pc.claim_settings(tmp_path, pc.budget(False), pc.PolicySettings())["episodes"] == 100
     )  # the defaults: recorded
     assert json.loads((tmp_path / pc.SETTINGS).read_text())["steps"] == pc.DEFAULT_BUDGET.steps
+
+
+def _report(results: Path, runs: dict, tag: str = "positive_control", **extra) -> Path:
+    path = results / f"{tag}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"budget": dataclasses.asdict(pc.DEFAULT_BUDGET), "latency_offset": 0, "image_size": 64}
+    path.write_text(json.dumps({**payload, "runs": runs, "experts": {}, **extra}))
+    return path
+
+
+def _run(mode: str, seed: int, reasons: list[str]) -> dict:
+    success = sum(r == "success" for r in reasons) / len(reasons)
+    return {"mode": mode, "seed": seed, "mean_score": success, "success_rate": success, "reasons": reasons}
+
+
+def test_a_report_keeps_its_runs_when_the_work_directory_is_gone(tmp_path):
+    # Seeds 0-1 exist only in the committed report (their work directory was lost); seed 2 is new here,
+    # and this directory's seed 1 of `none` replaces the report's.
+    s, f = "success", "ring_dropped"
+    results = tmp_path / "results"
+    _report(
+        results,
+        {
+            "hanoi_ring": [_run("reactive", 0, [s, f]), _run("reactive", 1, [s, s]), _run("none", 1, [f, f])],
+            "book_insertion": [_run("none", 0, [s])],
+        },
+    )
+    work = tmp_path / "work"
+    pc.claim_settings(work, pc.DEFAULT_BUDGET, pc.PolicySettings())
+    pc.published(results, "positive_control", pc.DEFAULT_BUDGET, pc.PolicySettings())  # the run's check
+    _job(work, "hanoi_ring", "reactive", 2, [f, f])
+    _job(work, "hanoi_ring", "none", 1, [s, f])
+    summaries = pc.aggregate(work, results, quick=False, tasks=("hanoi_ring",))
+    hanoi = next(x for x in summaries if x["task"] == "hanoi_ring")
+    assert hanoi["modes"]["reactive"]["seeds"] == [0, 1, 2]
+    assert hanoi["modes"]["reactive"]["success"] == [0.5, 1.0, 0.0]
+    assert hanoi["modes"]["none"]["success"] == [0.5]  # the work directory's run, not the report's 0.0
+    saved = json.loads((results / "positive_control.json").read_text())
+    assert [(r["mode"], r["seed"]) for r in saved["runs"]["hanoi_ring"]] == [
+        ("reactive", 0),
+        ("reactive", 1),
+        ("reactive", 2),
+        ("none", 1),
+    ]
+    assert saved["runs"]["book_insertion"] == [_run("none", 0, [s])]  # a task not rerun stays
+    # Aggregated again from no work directory at all: the report reproduces itself.
+    again = pc.aggregate(tmp_path / "gone", results, quick=False)
+    assert json.dumps(again) == json.dumps(summaries)  # via JSON: a one-seed sd is NaN
+
+
+def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
+    results = tmp_path / "results"
+    _report(results, {}, tag="positive_control_s5000", force_lr_scale=1.0)
+    b = pc.budget(False, steps=5000)
+    with pytest.raises(ValueError, match=r"steps=2500, this one has steps=5000: give another --name"):
+        pc.published(results, "positive_control_s5000", b, pc.PolicySettings())
+    pc.claim_settings(tmp_path / "work", b, pc.PolicySettings())
+    with pytest.raises(ValueError, match="steps=2500, this one has steps=5000"):
+        pc.aggregate(tmp_path / "work", results, quick=False, name="s5000")
+    cmd = [sys.executable, str(SCRIPT), "--name", "s5000", "--steps", "5000", "--task", "hanoi_ring"]
+    cmd += ["--out", str(tmp_path / "w2"), "--results", str(results)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "steps=2500, this one has steps=5000" in proc.stderr
+    assert not (tmp_path / "w2" / "hanoi_ring").exists()  # refused before any data was collected
+
+
+@pytest.mark.parametrize(
+    ("runs", "message"),
+    [
+        ({"hanoi_ring": [{"mode": "reactive"}]}, r"runs\.hanoi_ring\[0\]: missing seed, mean_score"),
+        ({"hanoi_ring": [{**_run("reactive", 0, ["success"]), "mode": "x"}]}, r"\[0\]\.mode: expected one"),
+        ({"hanoi_ring": [{**_run("none", -1, ["success"])}]}, r"\.seed: expected an integer >= 0, got -1"),
+        ({"hanoi_ring": [{**_run("none", 0, ["success"]), "success_rate": 2}]}, r"success_rate: expected"),
+        ({"hanoi_ring": [{**_run("none", 0, ["success"]), "success_rate": 0.0}]}, "disagrees with its"),
+        ({"hanoi_ring": [{**_run("none", 0, ["success"]), "reasons": []}]}, r"\.reasons: expected a non"),
+        ({"mars": []}, r"runs\.mars: expected a list of runs"),
+    ],
+)
+def test_a_malformed_report_is_refused_by_field(tmp_path, runs, message):
+    _report(tmp_path, runs)
+    with pytest.raises(ValueError, match=message):
+        pc.aggregate(tmp_path / "work", tmp_path, quick=False)
+
+
+def test_an_unreadable_report_or_bad_expert_record_is_refused(tmp_path):
+    (tmp_path / "positive_control.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"not a readable report .*move it aside"):
+        pc.published(tmp_path, "positive_control")
+    _report(tmp_path, {}, experts={"hanoi_ring": {"force": {"successes": 5, "n": 4, "mean_score": 1}}})
+    with pytest.raises(ValueError, match=r"experts\.hanoi_ring\.force: expected successes, n, mean_score"):
+        pc.published(tmp_path, "positive_control")

@@ -233,7 +233,9 @@ def _finished_online_run(base: Path, name: str, b: dict, cache: dict, score: flo
     """A finished online variant's files as lift-dagger leaves them, and its points in the score cache."""
     workdir = base / "runs" / name
     (workdir / "checkpoints" / "step_000020" / "pretrained_model").mkdir(parents=True)
-    (workdir / "learner_trace.jsonl").write_text(json.dumps({"step": 20, "online_frames": b["online"]}) + "\n")
+    (workdir / "learner_trace.jsonl").write_text(
+        json.dumps({"step": 20, "online_frames": b["online"]}) + "\n"
+    )
     (workdir / "actor").mkdir()
     (workdir / "actor" / "actor_summary.json").write_text(json.dumps({"online_samples": b["online"]}))
     (workdir / "learner" / "checkpoints" / str(b["steps"])).mkdir(parents=True)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from lerobot_lift.data.fsutil import write_text_beside
 from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.steps import log
 from lerobot_lift.sim.necessity import wilson_interval
@@ -233,7 +234,7 @@ def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
     for controller in ("force", "blind"):
         r = evaluate(task, controller, seeds, max_steps=b.max_steps)
         ref[controller] = {"successes": r.successes, "n": r.n, "mean_score": r.mean_score}
-    path.write_text(json.dumps(ref, indent=1))
+    write_text_beside(path, json.dumps(ref, indent=1))
     return ref
 
 
@@ -388,6 +389,94 @@ def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], pa
     reports.save_figure(fig, path)
 
 
+RUN_FIELDS = ("mode", "seed", "mean_score", "success_rate", "reasons")  # a run as a report keeps it
+EXPERT_FIELDS = ("successes", "n", "mean_score")
+
+
+def _check_run(run: Any, where: str) -> dict[str, Any]:
+    """One run of a published report, checked field by field (the file may come from anywhere)."""
+    if not isinstance(run, dict):
+        raise ValueError(f"{where}: expected an object with {', '.join(RUN_FIELDS)}, got {run!r:.60}")
+    missing = [k for k in RUN_FIELDS if k not in run]
+    if missing:
+        raise ValueError(f"{where}: missing {', '.join(missing)}")
+    if run["mode"] not in MODES:
+        raise ValueError(f"{where}.mode: expected one of {MODES}, got {run['mode']!r}")
+    if not isinstance(run["seed"], int) or isinstance(run["seed"], bool) or run["seed"] < 0:
+        raise ValueError(f"{where}.seed: expected an integer >= 0, got {run['seed']!r}")
+    for key in ("mean_score", "success_rate"):
+        v = run[key]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= 1:
+            raise ValueError(f"{where}.{key}: expected a number in [0, 1], got {v!r}")
+    reasons = run["reasons"]
+    if not reasons or not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
+        raise ValueError(f"{where}.reasons: expected a non-empty list of strings, got {reasons!r:.60}")
+    if abs(sum(r == "success" for r in reasons) / len(reasons) - run["success_rate"]) > 1e-9:
+        raise ValueError(f"{where}.success_rate: {run['success_rate']} disagrees with its reasons")
+    return {k: run[k] for k in RUN_FIELDS}
+
+
+def published(
+    results_dir: Path, tag: str, b: Budget | None = None, policy: PolicySettings | None = None
+) -> dict[str, Any] | None:
+    """The study's report in ``results_dir`` as committed (None: there is none), checked against the
+    settings ``b``/``policy`` where given.
+
+    A report keeps every run it pooled, so the runs survive the loss of the work directory (another
+    machine, a wiped ``outputs/``): :func:`aggregate` pools them with the work directory's own, and new
+    seeds extend a study instead of replacing it. A report run with other settings is refused by field.
+    """
+    path = results_dir / f"{tag}.json"
+    if not path.exists():
+        return None
+    try:
+        payload = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(
+            f"{path}: not a readable report ({err}); move it aside to start the study anew"
+        ) from err
+    if not isinstance(payload, dict) or not isinstance(payload.get("budget"), dict):
+        raise ValueError(f"{path}: expected an object with a budget, got {str(payload)[:60]}")
+    try:
+        have_b = Budget(**payload["budget"])
+        have_p = PolicySettings(  # a setting added since the report was written held its default
+            int(payload.get("latency_offset", 0)), float(payload.get("force_lr_scale", 1.0))
+        )
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{path}: budget or policy settings: {err}") from err
+    if payload.get("image_size", IMAGE_SIZE) != IMAGE_SIZE:
+        raise ValueError(f"{path}: image_size {payload.get('image_size')}, this code runs {IMAGE_SIZE}")
+    want = {**(dataclasses.asdict(b) if b else {}), **(dataclasses.asdict(policy) if policy else {})}
+    have = settings(have_b, have_p)
+    for key, value in want.items():
+        if have[key] != value:
+            raise ValueError(
+                f"{path} reports a study run with {key}={have[key]}, this one has {key}={value}: give "
+                "another --name, or move the report aside to start the study anew"
+            )
+    runs = payload.get("runs", {})
+    if not isinstance(runs, dict):
+        raise ValueError(f"{path}: runs: expected an object by task, got {type(runs).__name__}")
+    checked: dict[str, list[dict[str, Any]]] = {}
+    for task, task_runs in runs.items():
+        if task not in TASKS or not isinstance(task_runs, list):
+            raise ValueError(f"{path}: runs.{task}: expected a list of runs under one of {TASKS}")
+        checked[task] = [_check_run(r, f"{path}: runs.{task}[{i}]") for i, r in enumerate(task_runs)]
+    experts = payload.get("experts", {})
+    if not isinstance(experts, dict):
+        raise ValueError(f"{path}: experts: expected an object by task")
+    for task, ref in experts.items():
+        for who in ("force", "blind"):
+            e = ref.get(who) if isinstance(ref, dict) else None
+            ok = isinstance(e, dict) and all(isinstance(e.get(k), int | float) for k in EXPERT_FIELDS)
+            if not ok or not 0 <= e["successes"] <= e["n"] or e["n"] < 1:
+                raise ValueError(
+                    f"{path}: experts.{task}.{who}: expected {', '.join(EXPERT_FIELDS)} with "
+                    f"0 <= successes <= n, n >= 1, got {e!r:.80}"
+                )
+    return {"budget": have_b, "policy": have_p, "runs": checked, "experts": experts}
+
+
 def aggregate(
     base: Path,
     results_dir: Path,
@@ -395,22 +484,33 @@ def aggregate(
     tasks: tuple[str, ...] = TASKS,
     name: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Pool every finished job under ``base`` into results/positive_control[_name][_quick].{json,md,png},
-    under the settings ``base`` was run with."""
-    b, policy = recorded(base, quick)
+    """Pool every finished job under ``base`` with the runs the study's report already holds into
+    results/positive_control[_name][_quick].{json,md,png}, under the settings ``base`` was run with (a
+    job's own result replaces the report's run of the same mode and seed)."""
     tag = report_tag(name, quick)
+    if _recorded_settings(base, quick) is None and (old := published(results_dir, tag)) is not None:
+        b, policy = old["budget"], old["policy"]  # no work directory here: the report's own settings
+    else:
+        b, policy = recorded(base, quick)
+        old = published(results_dir, tag, b, policy)
     summaries, experts, runs = [], {}, {}
-    for task in tasks:
-        found = [json.loads(p.read_text()) for p in sorted((base / task).glob("*_s*/eval.json"))]
-        if not found:
+    for task in TASKS:
+        if task not in tasks and not (old and old["runs"].get(task)):
+            continue  # a task left out here keeps the runs its report holds
+        merged = {(r["mode"], r["seed"]): r for r in (old["runs"].get(task, []) if old else [])}
+        for p in sorted((base / task).glob("*_s*/eval.json")):
+            r = json.loads(p.read_text())
+            merged[(r["mode"], r["seed"])] = {k: r[k] for k in RUN_FIELDS}
+        if not merged:
             continue
+        found = [merged[k] for k in sorted(merged, key=lambda k: (MODES.index(k[0]), k[1]))]
         summaries.append(summarise(task, found))
-        runs[task] = [
-            {k: r[k] for k in ("mode", "seed", "mean_score", "success_rate", "reasons")} for r in found
-        ]
+        runs[task] = found
         ref = base / task / "experts.json"
         if ref.exists():
             experts[task] = json.loads(ref.read_text())
+        elif old and task in old["experts"]:
+            experts[task] = old["experts"][task]
     results_dir.mkdir(parents=True, exist_ok=True)
     payload = {
         "budget": b.__dict__,
@@ -420,10 +520,11 @@ def aggregate(
         "experts": experts,
         "runs": runs,
     }
-    (results_dir / f"{tag}.json").write_text(json.dumps(payload, indent=1))
+    # Atomic: the report now holds runs that may exist nowhere else.
+    write_text_beside(results_dir / f"{tag}.json", json.dumps(payload, indent=1), durable=True)
     md = ["## Positive control: offline behaviour cloning with and without force", ""]
     md += [markdown(s, experts.get(s["task"]), b, policy) for s in summaries]
-    (results_dir / f"{tag}.md").write_text("\n".join(md))
+    write_text_beside(results_dir / f"{tag}.md", "\n".join(md))
     if summaries:
         plot(summaries, experts, results_dir / f"{tag}.png")
     log(f"wrote {results_dir / tag}.{{json,md,png}} ({sum(len(r) for r in runs.values())} runs)")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -48,6 +49,11 @@ def frames_of(root: Path) -> int:
     return int(json.loads((root / "meta" / "info.json").read_text())["total_frames"])
 
 
+def collected_marker(root: Path) -> Path:
+    """Written beside a dataset once ``lift-collect`` has returned: the dataset is whole."""
+    return root.parent / f"{root.name}.collected.json"
+
+
 def collect(
     task: str,
     embodiment: str,
@@ -58,9 +64,26 @@ def collect(
     logs: Path,
     image_size: int = IMAGE_SIZE,
 ) -> None:
-    """``lift-collect`` scripted-expert episodes (png frames) into ``root``, unless a dataset is there."""
-    if (root / "meta" / "info.json").exists():
+    """``lift-collect`` scripted-expert episodes (png frames) into ``root``, unless it finished there.
+
+    A dataset is created before its first episode, so one left by a killed collection looks like a
+    finished one with fewer episodes; it is moved aside (its frames kept, the path logged) and the
+    collection rerun, which, being seeded, gives the dataset an uninterrupted run would have.
+    """
+    marker = collected_marker(root)
+    if marker.exists():
         return
+    info = root / "meta" / "info.json"
+    if info.exists() and json.loads(info.read_text()).get("total_episodes") == episodes:
+        # Finished before the marker existed (every expert episode kept): mark it, do not redo it.
+        marker.write_text(json.dumps({"episodes": episodes}))
+        return
+    if root.exists():
+        k = 0
+        while (aside := root.parent / f"{root.name}.interrupted.{k}").exists():
+            k += 1
+        os.replace(root, aside)
+        log(f"{root} was left by an interrupted collection: moved to {aside}, collecting again")
     run_logged(
         [
             console_script("lift-collect"),
@@ -75,6 +98,16 @@ def collect(
         ],
         logs / f"collect_{root.name}.log",
     )
+    marker.write_text(json.dumps({"episodes": episodes, "frames": frames_of(root)}))
+
+
+CHECKPOINTS_PER_RUN = 4  # a killed training run resumes from its last quarter, not from step 0
+
+
+def trained_step(out: Path) -> int:
+    """The step of the last checkpoint a ``lift-train`` run in ``out`` saved (0: none)."""
+    last = out / "checkpoints" / "last"
+    return int(last.resolve().name) if (last / "pretrained_model").exists() else 0
 
 
 def train_policy(
@@ -90,32 +123,66 @@ def train_policy(
     batch_size: int = 16,
 ) -> Path:
     """``lift-train`` of a new ``lift`` policy (``config``, e.g. ``configs/policy/lift_tiny.json``) on one
-    dataset for ``steps``; ``policy`` overrides its fields. Returns the last checkpoint, not retrained if
-    it exists."""
+    dataset for ``steps``; ``policy`` overrides its fields. Returns the last checkpoint.
+
+    A run that reached ``steps`` is not retrained. One killed part way resumes from its last checkpoint
+    (LeRobot's ``--resume``, exact: the sampler and RNG states are saved with it); one killed before its
+    first checkpoint is moved aside (its log kept) and started again.
+    """
     ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    if ckpt.exists():
+    done = trained_step(out)
+    if done >= steps:
         return ckpt
-    run_logged(
-        [
-            console_script("lift-train"),
-            "--policy.type=lift",
-            f"--config_path={config}",
-            f"--dataset.repo_id={repo_id}",
-            f"--dataset.root={root}",
-            "--dataset.video_backend=pyav",
-            f"--steps={steps}",
-            f"--seed={seed}",
-            f"--save_freq={steps}",
-            f"--batch_size={batch_size}",
-            *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
-            f"--output_dir={out}",
-            f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
-            "--trackio.enable=false",
-            "--num_workers=0",
-        ],
-        logfile,
-    )
+    if done:
+        log(f"resuming {out} from step {done} of {steps}")
+        run_logged(
+            [
+                console_script("lift-train"),
+                f"--config_path={ckpt / 'train_config.json'}",
+                "--resume=true",
+                "--trackio.enable=false",
+            ],
+            logfile,
+        )
+    else:
+        if out.exists():
+            k = 0
+            while (aside := out.parent / f"{out.name}.interrupted.{k}").exists():
+                k += 1
+            os.replace(out, aside)
+            log(f"{out} holds no checkpoint (killed before its first): moved to {aside}, training again")
+        run_logged(
+            [
+                console_script("lift-train"),
+                "--policy.type=lift",
+                f"--config_path={config}",
+                f"--dataset.repo_id={repo_id}",
+                f"--dataset.root={root}",
+                "--dataset.video_backend=pyav",
+                f"--steps={steps}",
+                f"--seed={seed}",
+                f"--save_freq={max(1, steps // CHECKPOINTS_PER_RUN)}",
+                f"--batch_size={batch_size}",
+                *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
+                f"--output_dir={out}",
+                f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
+                "--trackio.enable=false",
+                "--num_workers=0",
+            ],
+            logfile,
+        )
+    if trained_step(out) != steps:
+        raise SystemExit(f"lift-train in {out} ended at step {trained_step(out)}, not {steps}: see {logfile}")
+    drop_resume_points(out)
     return ckpt
+
+
+def drop_resume_points(out: Path) -> None:
+    """Delete a finished run's checkpoints before its last: they were kept only to resume from."""
+    final = (out / "checkpoints" / "last").resolve()
+    for step_dir in (out / "checkpoints").iterdir():
+        if step_dir.is_dir() and not step_dir.is_symlink() and step_dir.resolve() != final:
+            shutil.rmtree(step_dir)
 
 
 def dagger_finished(workdir: Path, online: bool, online_samples: int, steps: int) -> bool:

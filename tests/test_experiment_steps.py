@@ -1,0 +1,107 @@
+"""lerobot_lift.experiments.steps: a resumed experiment never trains on a dataset a kill left half made."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from lerobot_lift.data.synthetic import make_force_dataset
+from lerobot_lift.experiments import steps
+
+CONFIG = Path(__file__).resolve().parents[1] / "configs" / "policy" / "lift_tiny.json"
+
+
+def _collect(root, episodes, logs):
+    steps.collect("hanoi_ring", "robot", root, "local/h", episodes, 0, logs, image_size=32)
+
+
+def _episodes(root) -> int:
+    return json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
+
+
+def test_a_collection_cut_short_is_moved_aside_and_redone_and_a_whole_one_kept(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    # A collection killed after its second of three episodes leaves what a finished 2-episode one does,
+    # without the marker: made here by running the 2-episode collection and dropping its marker.
+    root = tmp_path / "data"
+    _collect(root, 2, logs)
+    steps.collected_marker(root).unlink()
+    partial_frames = steps.frames_of(root)
+
+    _collect(root, 3, logs)
+    assert _episodes(root) == 3
+    aside = tmp_path / "data.interrupted.0"
+    assert steps.frames_of(aside) == partial_frames  # its frames are kept, not deleted
+    # Seeded: the redone dataset is the one an uninterrupted run makes.
+    whole = tmp_path / "whole"
+    _collect(whole, 3, logs)
+    assert steps.frames_of(root) == steps.frames_of(whole)
+    assert json.loads(steps.collected_marker(root).read_text())["episodes"] == 3
+
+    before = (root / "meta" / "info.json").stat().st_mtime_ns
+    _collect(root, 3, logs)  # finished: skipped
+    assert (root / "meta" / "info.json").stat().st_mtime_ns == before
+    assert not (tmp_path / "data.interrupted.1").exists()
+
+    # A whole dataset from before the marker existed (every episode kept) is marked, not redone.
+    steps.collected_marker(whole).unlink()
+    before = (whole / "meta" / "info.json").stat().st_mtime_ns
+    _collect(whole, 3, logs)
+    assert (whole / "meta" / "info.json").stat().st_mtime_ns == before
+    assert steps.collected_marker(whole).exists()
+    assert not (tmp_path / "whole.interrupted.0").exists()
+
+
+@pytest.mark.slow
+def test_a_killed_training_run_resumes_exactly_and_one_without_a_checkpoint_restarts(
+    tmp_path, monkeypatch, capsys
+):
+    make_force_dataset(tmp_path / "df", (10, 9), cameras={"wrist": (16, 16, 3)}, state_dim=8, action_dim=7)
+    logs = tmp_path / "train.log"
+
+    def train(out, n):
+        return steps.train_policy(
+            out, CONFIG, "synthetic/d_f", tmp_path / "df", steps=n, seed=7, logfile=logs, batch_size=4
+        )
+
+    # The reference: 4 steps uninterrupted, every resume point kept (a checkpoint per step).
+    out = tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(steps, "drop_resume_points", lambda out: None)
+        train(out, 4)
+    ckpts = out / "checkpoints"
+    assert sorted(p.name for p in ckpts.iterdir()) == ["000001", "000002", "000003", "000004", "last"]
+    reference = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
+
+    # Killed after its second checkpoint: steps 3 and 4 never saved, `last` at step 2.
+    for step in ("000003", "000004"):
+        shutil.rmtree(ckpts / step)
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000002")
+    assert steps.trained_step(out) == 2
+    capsys.readouterr()
+    train(out, 4)
+    assert f"resuming {out} from step 2 of 4" in capsys.readouterr().out
+    assert sorted(p.name for p in ckpts.iterdir()) == ["000004", "last"]  # resume points dropped
+    resumed = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
+    assert resumed.keys() == reference.keys()
+    for key in reference:  # the same weights as the uninterrupted run: the resume is exact
+        torch.testing.assert_close(resumed[key], reference[key], rtol=0, atol=1e-6, msg=key)
+
+    # Finished: not run again.
+    monkeypatch.setattr(steps, "run_logged", lambda *a: pytest.fail("a finished run was retrained"))
+    assert train(out, 4) == ckpts / "last" / "pretrained_model"
+    monkeypatch.undo()
+
+    # Killed before its first checkpoint: moved aside whole, then trained from step 0.
+    early = tmp_path / "early"
+    early.mkdir()
+    (early / "partial.txt").write_text("left by a killed run")
+    train(early, 1)
+    assert "holds no checkpoint (killed before its first)" in capsys.readouterr().out
+    assert (tmp_path / "early.interrupted.0" / "partial.txt").read_text() == "left by a killed run"
+    assert steps.trained_step(early) == 1
