@@ -94,9 +94,10 @@ def main() -> None:
     if not args.aggregate:
         try:
             b = pc.budget(args.quick, args.episodes, args.steps)
-            pc.claim_settings(base, b, policy, args.quick)
-            # Refused now, not hours later at the report: new seeds extend the report's runs.
+            # Refused now, not hours later at the report (and before the work directory is claimed):
+            # new seeds extend the report's runs.
             pc.published(Path(args.results), pc.report_tag(args.name, args.quick), b, policy)
+            pc.claim_settings(base, b, policy, args.quick)
         except ValueError as err:
             parser.error(str(err))
         for task in args.task:  # data and expert references first: every job of a task shares them
@@ -114,7 +115,10 @@ def main() -> None:
             ]
             for f in futures:
                 f.result()
-    pc.aggregate(base, Path(args.results), args.quick, name=args.name)
+    try:
+        pc.aggregate(base, Path(args.results), args.quick, name=args.name)
+    except ValueError as err:
+        parser.error(str(err))
 
 
 if __name__ == "__main__":

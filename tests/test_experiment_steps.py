@@ -1,6 +1,7 @@
 """lerobot_lift.experiments.steps: a resumed experiment never trains on a dataset a kill left half made."""
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -8,6 +9,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from lerobot_lift.data import fsutil
 from lerobot_lift.data.synthetic import make_force_dataset
 from lerobot_lift.experiments import steps
 
@@ -77,11 +79,11 @@ def test_a_killed_training_run_resumes_exactly_and_one_without_a_checkpoint_rest
     assert sorted(p.name for p in ckpts.iterdir()) == ["000001", "000002", "000003", "000004", "last"]
     reference = load_file(ckpts / "000004" / "pretrained_model" / "model.safetensors")
 
-    # Killed after its second checkpoint: steps 3 and 4 never saved, `last` at step 2.
+    # Killed while saving step 2's checkpoint, after it was whole, between LeRobot's unlink of `last` and
+    # its relink: steps 3 and 4 never saved, no `last`; the newest step directory is taken.
     for step in ("000003", "000004"):
         shutil.rmtree(ckpts / step)
     (ckpts / "last").unlink()
-    (ckpts / "last").symlink_to("000002")
     assert steps.trained_step(out) == 2
     capsys.readouterr()
     train(out, 4)
@@ -102,6 +104,23 @@ def test_a_killed_training_run_resumes_exactly_and_one_without_a_checkpoint_rest
     early.mkdir()
     (early / "partial.txt").write_text("left by a killed run")
     train(early, 1)
-    assert "holds no checkpoint (killed before its first)" in capsys.readouterr().out
+    assert "holds no whole checkpoint (killed before its first)" in capsys.readouterr().out
     assert (tmp_path / "early.interrupted.0" / "partial.txt").read_text() == "left by a killed run"
     assert steps.trained_step(early) == 1
+
+
+def test_a_lone_partial_checkpoint_is_not_resumed_from(tmp_path):
+    # A kill during the first save leaves one step directory and no `last`: nothing to resume.
+    (tmp_path / "run" / "checkpoints" / "000001" / "pretrained_model").mkdir(parents=True)
+    assert steps.last_checkpoint(tmp_path / "run") is None and steps.trained_step(tmp_path / "run") == 0
+
+
+def test_exclusive_admits_one_holder_at_a_time(tmp_path):
+    lock = tmp_path / ".x.lock"
+    with fsutil.exclusive(lock):
+        fd, locked = fsutil.try_flock(lock)  # a second open file description: another process's view
+        os.close(fd)
+        assert not locked
+    fd, locked = fsutil.try_flock(lock)
+    os.close(fd)
+    assert locked

@@ -15,7 +15,7 @@ from lerobot_lift.experiments import positive_control as pc
 SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "positive_control.py"
 
 
-def _job(base: Path, task: str, mode: str, seed: int, reasons: list[str]) -> None:
+def _job(base: Path, task: str, mode: str, seed: int, reasons: list[str], **settings) -> None:
     out = pc.job_dir(base, task, mode, seed)
     out.mkdir(parents=True)
     success = sum(r == "success" for r in reasons) / len(reasons)
@@ -30,6 +30,7 @@ def _job(base: Path, task: str, mode: str, seed: int, reasons: list[str]) -> Non
                 "success_rate": success,
                 "reasons": reasons,
                 "scores": scores,
+                **settings,
             }
         )
     )
@@ -39,6 +40,7 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     # reactive: 0.75, 0.50, 1.00; none: 0.25, 0.25, 0.50 -> paired gaps 0.50, 0.25, 0.50:
     # mean 5/12, sd = sqrt(((1/12)^2 * 2 + (2/12)^2) / 2) = sqrt(1/48), half width 4.303 * sd / sqrt(3).
     s, f, c = "success", "excessive_force", "side_collision"
+    pc.claim_settings(tmp_path, dataclasses.replace(pc.DEFAULT_BUDGET, evals=4), pc.PolicySettings())
     for seed, (r, n) in enumerate(
         [([s, s, s, f], [s, f, f, c]), ([s, s, f, f], [s, f, f, f]), ([s, s, s, s], [s, s, f, c])]
     ):
@@ -157,8 +159,17 @@ def test_a_record_from_before_a_setting_existed_holds_its_default(tmp_path):
 
 
 def test_a_named_study_reports_under_its_own_name_with_its_recorded_settings(tmp_path):
-    pc.claim_settings(tmp_path, pc.budget(False, episodes=300, steps=4000), pc.PolicySettings(2, 3.0))
-    _job(tmp_path, "hanoi_ring", "reactive", 0, ["success", "ring_dropped"])
+    b = dataclasses.replace(pc.budget(False, episodes=300, steps=4000), evals=2)
+    pc.claim_settings(tmp_path, b, pc.PolicySettings(2, 3.0))
+    _job(
+        tmp_path,
+        "hanoi_ring",
+        "reactive",
+        0,
+        ["success", "ring_dropped"],
+        latency_offset=2,
+        force_lr_scale=3.0,
+    )
     pc.aggregate(tmp_path, tmp_path / "results", quick=False, tasks=("hanoi_ring",), name="e300")
     md = (tmp_path / "results" / "positive_control_e300.md").read_text()
     assert "Behaviour cloning on 300 robot demonstrations, 4000 steps (batch 16)" in md
@@ -203,10 +214,13 @@ def test_a_directory_with_work_but_no_record_holds_the_defaults(tmp_path):
     assert json.loads((tmp_path / pc.SETTINGS).read_text())["steps"] == pc.DEFAULT_BUDGET.steps
 
 
-def _report(results: Path, runs: dict, tag: str = "positive_control", **extra) -> Path:
+EVALS2 = dataclasses.replace(pc.DEFAULT_BUDGET, evals=2)
+
+
+def _report(results: Path, runs: dict, tag: str = "positive_control", b=EVALS2, **extra) -> Path:
     path = results / f"{tag}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"budget": dataclasses.asdict(pc.DEFAULT_BUDGET), "latency_offset": 0, "image_size": 64}
+    payload = {"budget": dataclasses.asdict(b), "latency_offset": 0, "image_size": 64}
     path.write_text(json.dumps({**payload, "runs": runs, "experts": {}, **extra}))
     return path
 
@@ -225,14 +239,15 @@ def test_a_report_keeps_its_runs_when_the_work_directory_is_gone(tmp_path):
         results,
         {
             "hanoi_ring": [_run("reactive", 0, [s, f]), _run("reactive", 1, [s, s]), _run("none", 1, [f, f])],
-            "book_insertion": [_run("none", 0, [s])],
+            "book_insertion": [_run("none", 0, [s, f])],
         },
     )
     work = tmp_path / "work"
-    pc.claim_settings(work, pc.DEFAULT_BUDGET, pc.PolicySettings())
-    pc.published(results, "positive_control", pc.DEFAULT_BUDGET, pc.PolicySettings())  # the run's check
+    pc.published(results, "positive_control", EVALS2, pc.PolicySettings())  # the run's check
+    pc.claim_settings(work, EVALS2, pc.PolicySettings())
     _job(work, "hanoi_ring", "reactive", 2, [f, f])
     _job(work, "hanoi_ring", "none", 1, [s, f])
+    _job(work, "book_insertion", "reactive", 0, [s, s])  # a task not reported this time: not pooled
     summaries = pc.aggregate(work, results, quick=False, tasks=("hanoi_ring",))
     hanoi = next(x for x in summaries if x["task"] == "hanoi_ring")
     assert hanoi["modes"]["reactive"]["seeds"] == [0, 1, 2]
@@ -245,15 +260,24 @@ def test_a_report_keeps_its_runs_when_the_work_directory_is_gone(tmp_path):
         ("reactive", 2),
         ("none", 1),
     ]
-    assert saved["runs"]["book_insertion"] == [_run("none", 0, [s])]  # a task not rerun stays
+    assert saved["runs"]["book_insertion"] == [_run("none", 0, [s, f])]  # the report's other task stays
     # Aggregated again from no work directory at all: the report reproduces itself.
     again = pc.aggregate(tmp_path / "gone", results, quick=False)
     assert json.dumps(again) == json.dumps(summaries)  # via JSON: a one-seed sd is NaN
 
 
+def test_a_report_alone_is_reported_under_its_own_settings(tmp_path):
+    b = dataclasses.replace(pc.budget(False, steps=5000), evals=2)
+    _report(tmp_path, {"hanoi_ring": [_run("reactive", 0, ["success", "x"])]}, "positive_control_s5000", b)
+    pc.aggregate(tmp_path / "no_work_dir", tmp_path, quick=False, name="s5000")
+    md = (tmp_path / "positive_control_s5000.md").read_text()
+    assert "100 robot demonstrations, 5000 steps (batch 16)" in md
+    assert json.loads((tmp_path / "positive_control_s5000.json").read_text())["budget"]["steps"] == 5000
+
+
 def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
     results = tmp_path / "results"
-    _report(results, {}, tag="positive_control_s5000", force_lr_scale=1.0)
+    _report(results, {}, "positive_control_s5000", pc.DEFAULT_BUDGET, force_lr_scale=1.0)
     b = pc.budget(False, steps=5000)
     with pytest.raises(ValueError, match=r"steps=2500, this one has steps=5000: give another --name"):
         pc.published(results, "positive_control_s5000", b, pc.PolicySettings())
@@ -264,18 +288,34 @@ def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
     cmd += ["--out", str(tmp_path / "w2"), "--results", str(results)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "steps=2500, this one has steps=5000" in proc.stderr
-    assert not (tmp_path / "w2" / "hanoi_ring").exists()  # refused before any data was collected
+    assert not (tmp_path / "w2").exists()  # refused before the directory was claimed or data collected
+
+
+def test_a_job_run_with_other_settings_is_refused_by_file(tmp_path):
+    pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
+    _job(tmp_path, "hanoi_ring", "reactive", 0, ["success", "x"], force_lr_scale=5.0)
+    with pytest.raises(ValueError, match=r"reactive_s0/eval.json: run with force_lr_scale=5.0, the study"):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    _job(tmp_path, "hanoi_ring", "none", 0, ["success"])  # 1 rollout in a study of 2
+    (pc.job_dir(tmp_path, "hanoi_ring", "reactive", 0) / "eval.json").unlink()
+    with pytest.raises(ValueError, match=r"none_s0/eval.json.reasons: expected a list of 2 strings"):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+
+
+OK2 = ["success", "x"]
 
 
 @pytest.mark.parametrize(
     ("runs", "message"),
     [
         ({"hanoi_ring": [{"mode": "reactive"}]}, r"runs\.hanoi_ring\[0\]: missing seed, mean_score"),
-        ({"hanoi_ring": [{**_run("reactive", 0, ["success"]), "mode": "x"}]}, r"\[0\]\.mode: expected one"),
-        ({"hanoi_ring": [{**_run("none", -1, ["success"])}]}, r"\.seed: expected an integer >= 0, got -1"),
-        ({"hanoi_ring": [{**_run("none", 0, ["success"]), "success_rate": 2}]}, r"success_rate: expected"),
-        ({"hanoi_ring": [{**_run("none", 0, ["success"]), "success_rate": 0.0}]}, "disagrees with its"),
-        ({"hanoi_ring": [{**_run("none", 0, ["success"]), "reasons": []}]}, r"\.reasons: expected a non"),
+        ({"hanoi_ring": [{**_run("reactive", 0, OK2), "mode": "x"}]}, r"\[0\]\.mode: expected one"),
+        ({"hanoi_ring": [_run("none", -1, OK2)]}, r"\.seed: expected an integer >= 0, got -1"),
+        ({"hanoi_ring": [{**_run("none", 0, OK2), "seed": True}]}, r"\.seed: expected an integer"),
+        ({"hanoi_ring": [{**_run("none", 0, OK2), "success_rate": 2}]}, r"success_rate: expected"),
+        ({"hanoi_ring": [{**_run("none", 0, OK2), "success_rate": 0.0}]}, "disagrees with its"),
+        ({"hanoi_ring": [_run("none", 0, ["success"] * 3)]}, r"\.reasons: expected a list of 2 strings"),
+        ({"hanoi_ring": [_run("none", 0, OK2), _run("none", 0, OK2)]}, r"\[1\]: a second none run of seed 0"),
         ({"mars": []}, r"runs\.mars: expected a list of runs"),
     ],
 )
@@ -285,10 +325,33 @@ def test_a_malformed_report_is_refused_by_field(tmp_path, runs, message):
         pc.aggregate(tmp_path / "work", tmp_path, quick=False)
 
 
-def test_an_unreadable_report_or_bad_expert_record_is_refused(tmp_path):
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (
+            {"budget": {**dataclasses.asdict(EVALS2), "steps": "2500"}},
+            r"budget\.steps: expected an integer >= 1",
+        ),
+        ({"budget": {"steps": 5}}, "budget: expected the fields episodes, steps"),
+        ({"latency_offset": 1.7}, r"latency_offset: expected an integer >= 0, got 1.7"),
+        ({"force_lr_scale": 0}, "force_lr_scale must be positive and finite"),
+        (
+            {"experts": {"hanoi_ring": {"force": {"successes": 5, "n": 4, "mean_score": 1}}}},
+            r"experts\.hanoi_ring\.force",
+        ),
+        (
+            {"experts": {"hanoi_ring": {"force": {"successes": True, "n": 4, "mean_score": 1}}}},
+            r"integers successes",
+        ),
+    ],
+)
+def test_a_report_with_bad_settings_is_refused_by_field(tmp_path, change, message):
+    _report(tmp_path, {}, **change)
+    with pytest.raises(ValueError, match=message):
+        pc.published(tmp_path, "positive_control")
+
+
+def test_an_unreadable_report_is_refused(tmp_path):
     (tmp_path / "positive_control.json").write_text("{not json")
     with pytest.raises(ValueError, match=r"not a readable report .*move it aside"):
-        pc.published(tmp_path, "positive_control")
-    _report(tmp_path, {}, experts={"hanoi_ring": {"force": {"successes": 5, "n": 4, "mean_score": 1}}})
-    with pytest.raises(ValueError, match=r"experts\.hanoi_ring\.force: expected successes, n, mean_score"):
         pc.published(tmp_path, "positive_control")

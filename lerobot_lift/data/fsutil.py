@@ -13,6 +13,7 @@ import fcntl
 import json
 import os
 import uuid
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -103,6 +104,23 @@ def try_flock(path: Path) -> tuple[int, bool]:
         os.close(fd)
         raise
     return fd, True
+
+
+@contextlib.contextmanager
+def exclusive(path: Path, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
+    """Hold a blocking ``flock`` on ``path`` (created) for the block: one process at a time does what it
+    guards, the others wait (``on_wait`` is told once). The kernel drops it when its holder dies."""
+    fd, locked = try_flock(path)
+    try:
+        if not locked:
+            if on_wait is not None:
+                on_wait(f"waiting for another process holding {path}")
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
 
 class WriterLock:

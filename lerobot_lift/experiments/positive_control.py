@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lerobot_lift.data.fsutil import write_text_beside
+from lerobot_lift.data.fsutil import exclusive, write_text_beside
 from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.steps import log
 from lerobot_lift.sim.necessity import wilson_interval
@@ -390,11 +390,17 @@ def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], pa
 
 
 RUN_FIELDS = ("mode", "seed", "mean_score", "success_rate", "reasons")  # a run as a report keeps it
-EXPERT_FIELDS = ("successes", "n", "mean_score")
 
 
-def _check_run(run: Any, where: str) -> dict[str, Any]:
-    """One run of a published report, checked field by field (the file may come from anywhere)."""
+def _check_int(value: Any, where: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{where}: expected an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _check_run(run: Any, where: str, evals: int) -> dict[str, Any]:
+    """One run of a report or a work directory, checked field by field (the file may come from
+    anywhere): a run of another rollout count would be pooled unnoticed and break the episode pairs."""
     if not isinstance(run, dict):
         raise ValueError(f"{where}: expected an object with {', '.join(RUN_FIELDS)}, got {run!r:.60}")
     missing = [k for k in RUN_FIELDS if k not in run]
@@ -402,18 +408,38 @@ def _check_run(run: Any, where: str) -> dict[str, Any]:
         raise ValueError(f"{where}: missing {', '.join(missing)}")
     if run["mode"] not in MODES:
         raise ValueError(f"{where}.mode: expected one of {MODES}, got {run['mode']!r}")
-    if not isinstance(run["seed"], int) or isinstance(run["seed"], bool) or run["seed"] < 0:
-        raise ValueError(f"{where}.seed: expected an integer >= 0, got {run['seed']!r}")
+    _check_int(run["seed"], f"{where}.seed", 0)
     for key in ("mean_score", "success_rate"):
         v = run[key]
         if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= 1:
             raise ValueError(f"{where}.{key}: expected a number in [0, 1], got {v!r}")
     reasons = run["reasons"]
-    if not reasons or not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
-        raise ValueError(f"{where}.reasons: expected a non-empty list of strings, got {reasons!r:.60}")
+    if not isinstance(reasons, list) or len(reasons) != evals or not all(isinstance(r, str) for r in reasons):
+        raise ValueError(
+            f"{where}.reasons: expected a list of {evals} strings (the study's rollouts), got {reasons!r:.60}"
+        )
     if abs(sum(r == "success" for r in reasons) / len(reasons) - run["success_rate"]) > 1e-9:
         raise ValueError(f"{where}.success_rate: {run['success_rate']} disagrees with its reasons")
     return {k: run[k] for k in RUN_FIELDS}
+
+
+def _check_experts(experts: Any, where: str) -> dict[str, Any]:
+    if not isinstance(experts, dict):
+        raise ValueError(f"{where}: expected an object by task")
+    for task, ref in experts.items():
+        for who in ("force", "blind"):
+            e = ref.get(who) if isinstance(ref, dict) else None
+            ok = isinstance(e, dict) and all(
+                isinstance(e.get(k), int) and not isinstance(e.get(k), bool) for k in ("successes", "n")
+            )
+            score = e.get("mean_score") if ok else None
+            ok = ok and isinstance(score, int | float) and not isinstance(score, bool) and 0 <= score <= 1
+            if not ok or not 0 <= e["successes"] <= e["n"] or e["n"] < 1:
+                raise ValueError(
+                    f"{where}.{task}.{who}: expected integers successes, n with 0 <= successes <= n, "
+                    f"n >= 1 and mean_score in [0, 1], got {e!r:.80}"
+                )
+    return experts
 
 
 def published(
@@ -437,13 +463,20 @@ def published(
         ) from err
     if not isinstance(payload, dict) or not isinstance(payload.get("budget"), dict):
         raise ValueError(f"{path}: expected an object with a budget, got {str(payload)[:60]}")
+    fields = [f.name for f in dataclasses.fields(Budget)]
+    if sorted(payload["budget"]) != sorted(fields):
+        raise ValueError(f"{path}: budget: expected the fields {', '.join(fields)}, got {payload['budget']}")
+    have_b = Budget(**{k: _check_int(payload["budget"][k], f"{path}: budget.{k}", 1) for k in fields})
+    # A setting added since the report was written held its default there.
+    scale = payload.get("force_lr_scale", 1.0)
+    if isinstance(scale, bool) or not isinstance(scale, int | float):
+        raise ValueError(f"{path}: force_lr_scale: expected a number, got {scale!r}")
     try:
-        have_b = Budget(**payload["budget"])
-        have_p = PolicySettings(  # a setting added since the report was written held its default
-            int(payload.get("latency_offset", 0)), float(payload.get("force_lr_scale", 1.0))
+        have_p = PolicySettings(
+            _check_int(payload.get("latency_offset", 0), f"{path}: latency_offset", 0), float(scale)
         )
-    except (TypeError, ValueError) as err:
-        raise ValueError(f"{path}: budget or policy settings: {err}") from err
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
     if payload.get("image_size", IMAGE_SIZE) != IMAGE_SIZE:
         raise ValueError(f"{path}: image_size {payload.get('image_size')}, this code runs {IMAGE_SIZE}")
     want = {**(dataclasses.asdict(b) if b else {}), **(dataclasses.asdict(policy) if policy else {})}
@@ -461,20 +494,26 @@ def published(
     for task, task_runs in runs.items():
         if task not in TASKS or not isinstance(task_runs, list):
             raise ValueError(f"{path}: runs.{task}: expected a list of runs under one of {TASKS}")
-        checked[task] = [_check_run(r, f"{path}: runs.{task}[{i}]") for i, r in enumerate(task_runs)]
-    experts = payload.get("experts", {})
-    if not isinstance(experts, dict):
-        raise ValueError(f"{path}: experts: expected an object by task")
-    for task, ref in experts.items():
-        for who in ("force", "blind"):
-            e = ref.get(who) if isinstance(ref, dict) else None
-            ok = isinstance(e, dict) and all(isinstance(e.get(k), int | float) for k in EXPERT_FIELDS)
-            if not ok or not 0 <= e["successes"] <= e["n"] or e["n"] < 1:
+        checked[task], seen = [], set()
+        for i, r in enumerate(task_runs):
+            run = _check_run(r, f"{path}: runs.{task}[{i}]", have_b.evals)
+            if (run["mode"], run["seed"]) in seen:
                 raise ValueError(
-                    f"{path}: experts.{task}.{who}: expected {', '.join(EXPERT_FIELDS)} with "
-                    f"0 <= successes <= n, n >= 1, got {e!r:.80}"
+                    f"{path}: runs.{task}[{i}]: a second {run['mode']} run of seed {run['seed']}"
                 )
+            seen.add((run["mode"], run["seed"]))
+            checked[task].append(run)
+    experts = _check_experts(payload.get("experts", {}), f"{path}: experts")
     return {"budget": have_b, "policy": have_p, "runs": checked, "experts": experts}
+
+
+def _job_result(path: Path, b: Budget, policy: PolicySettings) -> dict[str, Any]:
+    """A work directory's finished job, checked like a report's run and against the study's settings."""
+    r = json.loads(path.read_text())
+    for key, value in dataclasses.asdict(policy).items():
+        if r.get(key, getattr(PolicySettings(), key)) != value:
+            raise ValueError(f"{path}: run with {key}={r.get(key)}, the study with {key}={value}")
+    return _check_run(r, str(path), b.evals)
 
 
 def aggregate(
@@ -484,10 +523,19 @@ def aggregate(
     tasks: tuple[str, ...] = TASKS,
     name: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Pool every finished job under ``base`` with the runs the study's report already holds into
-    results/positive_control[_name][_quick].{json,md,png}, under the settings ``base`` was run with (a
-    job's own result replaces the report's run of the same mode and seed)."""
+    """Pool the finished jobs of ``tasks`` under ``base`` with the runs the study's report already holds
+    into results/positive_control[_name][_quick].{json,md,png}, under the settings ``base`` was run with
+    (a job's own result replaces the report's run of the same mode and seed; the report's other tasks are
+    kept). Processes reporting one study take turns, so none drops another's new runs."""
     tag = report_tag(name, quick)
+    results_dir.mkdir(parents=True, exist_ok=True)
+    with exclusive(results_dir / f".{tag}.lock", on_wait=log):
+        return _aggregate(base, results_dir, quick, tasks, tag)
+
+
+def _aggregate(
+    base: Path, results_dir: Path, quick: bool, tasks: tuple[str, ...], tag: str
+) -> list[dict[str, Any]]:
     if _recorded_settings(base, quick) is None and (old := published(results_dir, tag)) is not None:
         b, policy = old["budget"], old["policy"]  # no work directory here: the report's own settings
     else:
@@ -495,23 +543,21 @@ def aggregate(
         old = published(results_dir, tag, b, policy)
     summaries, experts, runs = [], {}, {}
     for task in TASKS:
-        if task not in tasks and not (old and old["runs"].get(task)):
-            continue  # a task left out here keeps the runs its report holds
         merged = {(r["mode"], r["seed"]): r for r in (old["runs"].get(task, []) if old else [])}
-        for p in sorted((base / task).glob("*_s*/eval.json")):
-            r = json.loads(p.read_text())
-            merged[(r["mode"], r["seed"])] = {k: r[k] for k in RUN_FIELDS}
+        if task in tasks:
+            for p in sorted((base / task).glob("*_s*/eval.json")):
+                r = _job_result(p, b, policy)
+                merged[(r["mode"], r["seed"])] = r
         if not merged:
             continue
         found = [merged[k] for k in sorted(merged, key=lambda k: (MODES.index(k[0]), k[1]))]
         summaries.append(summarise(task, found))
         runs[task] = found
         ref = base / task / "experts.json"
-        if ref.exists():
+        if task in tasks and ref.exists():
             experts[task] = json.loads(ref.read_text())
         elif old and task in old["experts"]:
             experts[task] = old["experts"][task]
-    results_dir.mkdir(parents=True, exist_ok=True)
     payload = {
         "budget": b.__dict__,
         **dataclasses.asdict(policy),

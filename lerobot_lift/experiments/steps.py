@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from lerobot_lift.data import fsutil
 from lerobot_lift.online.evaluate import evaluate_checkpoint
 from lerobot_lift.online.rollout_log import read_jsonl
 
@@ -54,6 +55,15 @@ def collected_marker(root: Path) -> Path:
     return root.parent / f"{root.name}.collected.json"
 
 
+def _move_aside(path: Path, why: str) -> None:
+    """Rename ``path`` to ``path.interrupted.K`` (the first K free): kept, never deleted."""
+    k = 0
+    while (aside := path.parent / f"{path.name}.interrupted.{k}").exists():
+        k += 1
+    os.replace(path, aside)
+    log(f"{path} {why}: moved to {aside}")
+
+
 def collect(
     task: str,
     embodiment: str,
@@ -68,46 +78,74 @@ def collect(
 
     A dataset is created before its first episode, so one left by a killed collection looks like a
     finished one with fewer episodes; it is moved aside (its frames kept, the path logged) and the
-    collection rerun, which, being seeded, gives the dataset an uninterrupted run would have.
+    collection rerun, which, being seeded, gives the dataset an uninterrupted run would have. Two
+    processes asking for one dataset take turns (a lock beside it): the second finds it finished.
     """
-    marker = collected_marker(root)
-    if marker.exists():
-        return
-    info = root / "meta" / "info.json"
-    if info.exists() and json.loads(info.read_text()).get("total_episodes") == episodes:
-        # Finished before the marker existed (every expert episode kept): mark it, do not redo it.
-        marker.write_text(json.dumps({"episodes": episodes}))
-        return
-    if root.exists():
-        k = 0
-        while (aside := root.parent / f"{root.name}.interrupted.{k}").exists():
-            k += 1
-        os.replace(root, aside)
-        log(f"{root} was left by an interrupted collection: moved to {aside}, collecting again")
-    run_logged(
-        [
-            console_script("lift-collect"),
-            f"--task={task}",
-            f"--embodiment={embodiment}",
-            f"--num_episodes={episodes}",
-            f"--root={root}",
-            f"--repo_id={repo_id}",
-            f"--seed={seed}",
-            f"--image_size={image_size}",
-            "--use_videos=false",
-        ],
-        logs / f"collect_{root.name}.log",
-    )
-    marker.write_text(json.dumps({"episodes": episodes, "frames": frames_of(root)}))
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with fsutil.exclusive(root.parent / f".{root.name}.collect.lock", on_wait=log):
+        marker = collected_marker(root)
+        if marker.exists():
+            return
+        info = root / "meta" / "info.json"
+        if info.exists() and json.loads(info.read_text()).get("total_episodes") == episodes:
+            # Finished before the marker existed (every expert episode kept): mark it, do not redo it.
+            fsutil.write_text_beside(marker, json.dumps({"episodes": episodes}))
+            return
+        if root.exists():
+            _move_aside(root, "was left by an interrupted collection; collecting again")
+        run_logged(
+            [
+                console_script("lift-collect"),
+                f"--task={task}",
+                f"--embodiment={embodiment}",
+                f"--num_episodes={episodes}",
+                f"--root={root}",
+                f"--repo_id={repo_id}",
+                f"--seed={seed}",
+                f"--image_size={image_size}",
+                "--use_videos=false",
+            ],
+            logs / f"collect_{root.name}.log",
+        )
+        fsutil.write_text_beside(marker, json.dumps({"episodes": episodes, "frames": frames_of(root)}))
 
 
 CHECKPOINTS_PER_RUN = 4  # a killed training run resumes from its last quarter, not from step 0
 
 
+def _checkpoint_step(step_dir: Path) -> int | None:
+    """The step LeRobot recorded in a checkpoint directory (None: not a whole checkpoint)."""
+    record = step_dir / "training_state" / "training_step.json"
+    if not (step_dir / "pretrained_model" / "train_config.json").is_file() or not record.is_file():
+        return None
+    try:
+        return int(json.loads(record.read_text())["step"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def last_checkpoint(out: Path) -> Path | None:
+    """The newest whole checkpoint of a ``lift-train`` run in ``out`` (None: none yet).
+
+    LeRobot points ``last`` at a checkpoint once it is saved, by unlinking and relinking: with ``last``
+    missing or broken, the newest step directory is whole if an older one shows it was not the first
+    save (a kill during the first save leaves a lone, partial one).
+    """
+    ckpts = out / "checkpoints"
+    last = ckpts / "last"
+    if _checkpoint_step(last) is not None:
+        return last
+    dirs = sorted(d for d in ckpts.iterdir() if d.name.isdigit()) if ckpts.is_dir() else []
+    if len(dirs) >= 2 and _checkpoint_step(dirs[-1]) is not None:
+        return dirs[-1]
+    return None
+
+
 def trained_step(out: Path) -> int:
-    """The step of the last checkpoint a ``lift-train`` run in ``out`` saved (0: none)."""
-    last = out / "checkpoints" / "last"
-    return int(last.resolve().name) if (last / "pretrained_model").exists() else 0
+    """The step of the newest whole checkpoint a ``lift-train`` run in ``out`` saved (0: none)."""
+    ckpt = last_checkpoint(out)
+    step = _checkpoint_step(ckpt) if ckpt is not None else None
+    return step or 0
 
 
 def train_policy(
@@ -123,58 +161,83 @@ def train_policy(
     batch_size: int = 16,
 ) -> Path:
     """``lift-train`` of a new ``lift`` policy (``config``, e.g. ``configs/policy/lift_tiny.json``) on one
-    dataset for ``steps``; ``policy`` overrides its fields. Returns the last checkpoint.
+    dataset for ``steps``; ``policy`` overrides its fields. Returns the final checkpoint.
 
-    A run that reached ``steps`` is not retrained. One killed part way resumes from its last checkpoint
-    (LeRobot's ``--resume``, exact: the sampler and RNG states are saved with it); one killed before its
-    first checkpoint is moved aside (its log kept) and started again.
+    A run that reached ``steps`` is not retrained. One killed part way resumes from its newest whole
+    checkpoint (LeRobot's ``--resume``, exact: the sampler and RNG states are saved with it); one killed
+    before its first checkpoint is moved aside (its log kept) and started again. Two processes asking for
+    one run take turns (a lock beside it): the second finds it finished.
     """
-    ckpt = out / "checkpoints" / "last" / "pretrained_model"
-    done = trained_step(out)
-    if done >= steps:
-        return ckpt
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with fsutil.exclusive(out.parent / f".{out.name}.train.lock", on_wait=log):
+        done = trained_step(out)
+        if done < steps:
+            _train(out, config, repo_id, root, steps, seed, logfile, policy, batch_size, done)
+            if trained_step(out) != steps:
+                raise SystemExit(
+                    f"lift-train in {out} ended at step {trained_step(out)}, not {steps}: see {logfile}"
+                )
+        final = last_checkpoint(out)
+        assert final is not None
+        last = out / "checkpoints" / "last"
+        if final != last:  # `last` lost to a kill between LeRobot's unlink and relink: restored
+            last.unlink(missing_ok=True)
+            last.symlink_to(final.name)
+        drop_resume_points(out)
+        return last / "pretrained_model"
+
+
+def _train(
+    out: Path,
+    config: Path,
+    repo_id: str,
+    root: Path,
+    steps: int,
+    seed: int,
+    logfile: Path,
+    policy: Mapping[str, Any] | None,
+    batch_size: int,
+    done: int,
+) -> None:
     if done:
+        ckpt = last_checkpoint(out)
+        assert ckpt is not None
         log(f"resuming {out} from step {done} of {steps}")
+        # The checkpoint's config names the paths it was trained with; these are where they are now.
         run_logged(
             [
                 console_script("lift-train"),
-                f"--config_path={ckpt / 'train_config.json'}",
+                f"--config_path={ckpt / 'pretrained_model' / 'train_config.json'}",
                 "--resume=true",
-                "--trackio.enable=false",
-            ],
-            logfile,
-        )
-    else:
-        if out.exists():
-            k = 0
-            while (aside := out.parent / f"{out.name}.interrupted.{k}").exists():
-                k += 1
-            os.replace(out, aside)
-            log(f"{out} holds no checkpoint (killed before its first): moved to {aside}, training again")
-        run_logged(
-            [
-                console_script("lift-train"),
-                "--policy.type=lift",
-                f"--config_path={config}",
-                f"--dataset.repo_id={repo_id}",
-                f"--dataset.root={root}",
-                "--dataset.video_backend=pyav",
-                f"--steps={steps}",
-                f"--seed={seed}",
-                f"--save_freq={max(1, steps // CHECKPOINTS_PER_RUN)}",
-                f"--batch_size={batch_size}",
-                *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
                 f"--output_dir={out}",
-                f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
+                f"--dataset.root={root}",
                 "--trackio.enable=false",
-                "--num_workers=0",
             ],
             logfile,
         )
-    if trained_step(out) != steps:
-        raise SystemExit(f"lift-train in {out} ended at step {trained_step(out)}, not {steps}: see {logfile}")
-    drop_resume_points(out)
-    return ckpt
+        return
+    if out.exists():
+        _move_aside(out, "holds no whole checkpoint (killed before its first); training again")
+    run_logged(
+        [
+            console_script("lift-train"),
+            "--policy.type=lift",
+            f"--config_path={config}",
+            f"--dataset.repo_id={repo_id}",
+            f"--dataset.root={root}",
+            "--dataset.video_backend=pyav",
+            f"--steps={steps}",
+            f"--seed={seed}",
+            f"--save_freq={max(1, steps // CHECKPOINTS_PER_RUN)}",
+            f"--batch_size={batch_size}",
+            *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
+            f"--output_dir={out}",
+            f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
+            "--trackio.enable=false",
+            "--num_workers=0",
+        ],
+        logfile,
+    )
 
 
 def drop_resume_points(out: Path) -> None:
