@@ -172,11 +172,40 @@ def train_policy(
     with fsutil.exclusive(out.parent / f".{out.name}.train.lock", on_wait=log):
         done = trained_step(out)
         if done < steps:
-            _train(out, config, repo_id, root, steps, seed, logfile, policy, batch_size, done)
-            if trained_step(out) != steps:
-                raise SystemExit(
-                    f"lift-train in {out} ended at step {trained_step(out)}, not {steps}: see {logfile}"
-                )
+            if done:
+                log(f"resuming {out} from step {done} of {steps}")
+                # The checkpoint's config names the paths it was trained with; these are where they are now.
+                cmd = [
+                    console_script("lift-train"),
+                    f"--config_path={last_checkpoint(out) / 'pretrained_model' / 'train_config.json'}",
+                    "--resume=true",
+                    f"--output_dir={out}",
+                    f"--dataset.root={root}",
+                    "--trackio.enable=false",
+                ]
+            else:
+                if out.exists():
+                    _move_aside(out, "holds no whole checkpoint (killed before its first); training again")
+                cmd = [
+                    console_script("lift-train"),
+                    "--policy.type=lift",
+                    f"--config_path={config}",
+                    f"--dataset.repo_id={repo_id}",
+                    f"--dataset.root={root}",
+                    "--dataset.video_backend=pyav",
+                    f"--steps={steps}",
+                    f"--seed={seed}",
+                    f"--save_freq={max(1, steps // CHECKPOINTS_PER_RUN)}",
+                    f"--batch_size={batch_size}",
+                    *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
+                    f"--output_dir={out}",
+                    f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
+                    "--trackio.enable=false",
+                    "--num_workers=0",
+                ]
+            run_logged(cmd, logfile)
+            if (reached := trained_step(out)) != steps:
+                raise SystemExit(f"lift-train in {out} ended at step {reached}, not {steps}: see {logfile}")
         final = last_checkpoint(out)
         assert final is not None
         last = out / "checkpoints" / "last"
@@ -185,59 +214,6 @@ def train_policy(
             last.symlink_to(final.name)
         drop_resume_points(out)
         return last / "pretrained_model"
-
-
-def _train(
-    out: Path,
-    config: Path,
-    repo_id: str,
-    root: Path,
-    steps: int,
-    seed: int,
-    logfile: Path,
-    policy: Mapping[str, Any] | None,
-    batch_size: int,
-    done: int,
-) -> None:
-    if done:
-        ckpt = last_checkpoint(out)
-        assert ckpt is not None
-        log(f"resuming {out} from step {done} of {steps}")
-        # The checkpoint's config names the paths it was trained with; these are where they are now.
-        run_logged(
-            [
-                console_script("lift-train"),
-                f"--config_path={ckpt / 'pretrained_model' / 'train_config.json'}",
-                "--resume=true",
-                f"--output_dir={out}",
-                f"--dataset.root={root}",
-                "--trackio.enable=false",
-            ],
-            logfile,
-        )
-        return
-    if out.exists():
-        _move_aside(out, "holds no whole checkpoint (killed before its first); training again")
-    run_logged(
-        [
-            console_script("lift-train"),
-            "--policy.type=lift",
-            f"--config_path={config}",
-            f"--dataset.repo_id={repo_id}",
-            f"--dataset.root={root}",
-            "--dataset.video_backend=pyav",
-            f"--steps={steps}",
-            f"--seed={seed}",
-            f"--save_freq={max(1, steps // CHECKPOINTS_PER_RUN)}",
-            f"--batch_size={batch_size}",
-            *(f"--policy.{key}={value}" for key, value in (policy or {}).items()),
-            f"--output_dir={out}",
-            f"--log_freq={max(1, min(100, steps // 5))}",  # a short run still logs its loss
-            "--trackio.enable=false",
-            "--num_workers=0",
-        ],
-        logfile,
-    )
 
 
 def drop_resume_points(out: Path) -> None:
