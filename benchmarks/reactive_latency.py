@@ -155,8 +155,13 @@ def _agreement(policy: LIFTPolicy, batch: dict) -> dict[str, float]:
     noise, rnoise = policy.draw_noise(1, batch[OBS_WRENCH].device, None, None)
     policy.draw_noise = lambda bsz, device, n, r: (noise.clone(), rnoise.clone())
     actions = {}
-    for refresh, cast in (("naive", True), ("float32_force", False), ("incremental", True)):
-        policy.config.refresh = "naive" if refresh == "naive" else "incremental"
+    for refresh, cast in (
+        ("naive", True),
+        ("float32_force", False),
+        ("compiled", True),
+        ("incremental", True),
+    ):
+        policy.config.refresh = refresh if refresh in ("naive", "compiled") else "incremental"
         runtime.cast_force_blocks = cast
         policy.reset()
         steps = [runtime.step(dict(batch, **{OBS_WRENCH: batch[OBS_WRENCH][:, t]})) for t in range(horizon)]
@@ -166,6 +171,8 @@ def _agreement(policy: LIFTPolicy, batch: dict) -> dict[str, float]:
     return {
         "incremental_vs_naive_max_abs": (actions["incremental"] - actions["naive"]).abs().max().item(),
         "float32_force_vs_naive_max_abs": (actions["float32_force"] - actions["naive"]).abs().max().item(),
+        "compiled_vs_naive_max_abs": (actions["compiled"] - actions["naive"]).abs().max().item(),
+        "compiled_vs_incremental_max_abs": (actions["compiled"] - actions["incremental"]).abs().max().item(),
         "incremental_vs_full_chunk_max_abs": (actions["incremental"] - offline).abs().max().item(),
         "action_max_abs": offline.abs().max().item(),
     }
@@ -192,6 +199,13 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         runtime._reactive_layers(), runtime._force_blocks()
 
     with torch.no_grad():
+        # The compiled refresh's first use traces and builds its layer step: timed once, apart.
+        policy.config.refresh = "compiled"
+        started = time.perf_counter()
+        chunk_start()
+        runtime._refresh(None, policy.config.chunk_size // 2)
+        out["compiled_first_use_s"] = time.perf_counter() - started
+        policy.config.refresh = "incremental"
         out["lift_full_chunk_s"] = median_time(lambda: policy.predict_action_chunk(batch), repeats)
         out["lift_chunk_start_s"] = median_time(chunk_start, repeats)
         out["inference_copies_s"] = median_time(inference_copies_made, repeats)
@@ -223,8 +237,11 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         unfused = pack_linears(model.reactive_layers(), fuse=False)[0]  # packed, one GEMV per Linear
         copies["unfused"] = ((layers_key, unfused), copies[True][1])
 
-        def variant(cast: bool, n_threads: int, pack: bool | str = True) -> Callable[[], Any]:
+        def variant(
+            cast: bool, n_threads: int, pack: bool | str = True, refresh: str = "incremental"
+        ) -> Callable[[], Any]:
             def run() -> None:
+                policy.config.refresh = refresh
                 runtime.cast_force_blocks = cast
                 runtime.pack_linears = bool(pack)
                 runtime._layer_cache, runtime._force_block_cache = copies[pack]
@@ -238,7 +255,9 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         variants["incremental_packed_unfused_refresh_s"] = variant(True, threads, pack="unfused")
         variants["incremental_other_threads_refresh_s"] = variant(True, 2 if threads == 1 else 1)
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
+        variants["compiled_refresh_s"] = variant(True, threads, refresh="compiled")
         out.update(interleaved_times(variants, repeats))
+        policy.config.refresh = "incremental"
         torch.set_num_threads(threads)
         runtime.cast_force_blocks = runtime.pack_linears = True
         runtime._layer_cache, runtime._force_block_cache = copies[True]
@@ -257,6 +276,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         out["gemv_bytes_per_s"] = gemv_bandwidth(device.type)
         out["refresh_floor_s"] = sum(read.values()) / out["gemv_bytes_per_s"]
         out["refresh_over_floor"] = out["incremental_refresh_s"] / out["refresh_floor_s"]
+        out["compiled_over_floor"] = out["compiled_refresh_s"] / out["refresh_floor_s"]
         threads = torch.get_num_threads()
         other = 2 if threads == 1 else 1  # the same at another thread count, for the refresh below
         torch.set_num_threads(other)
@@ -312,6 +332,7 @@ def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str
     gc.collect()
     out["full_over_naive"] = out["pi05_full_chunk_s"] / out["naive_refresh_s"]
     out["full_over_incremental"] = out["pi05_full_chunk_s"] / out["incremental_refresh_s"]
+    out["full_over_compiled"] = out["pi05_full_chunk_s"] / out["compiled_refresh_s"]
     out["naive_over_incremental"] = out["naive_refresh_s"] / out["incremental_refresh_s"]
     out["lift_full_over_pi05_full"] = out["lift_full_chunk_s"] / out["pi05_full_chunk_s"]
     out["full_over_floor"] = out["pi05_full_chunk_s"] / out["refresh_floor_s"]
@@ -346,6 +367,10 @@ def report(label: str, r: dict[str, Any]) -> None:
         ("refresh floor (bytes / bandwidth)", ms(r["refresh_floor_s"])),
         ("ratio incremental refresh / floor", f"{r['refresh_over_floor']:9.2f} x   (goal <= 1.3x)"),
         ("ratio pi0.5 full / incremental", f"{r['full_over_incremental']:9.2f} x   (goal >= 10x)"),
+        ("compiled refresh (alternating; refresh='compiled')", ms(r["compiled_refresh_s"])),
+        ("  first use: chunk start + refresh, building its graphs", ms(r["compiled_first_use_s"])),
+        ("ratio compiled refresh / floor", f"{r['compiled_over_floor']:9.2f} x   (goal <= 1.3x)"),
+        ("ratio pi0.5 full / compiled refresh", f"{r['full_over_compiled']:9.2f} x   (goal >= 10x)"),
         ("ratio pi0.5 full / floor", f"{r['full_over_floor']:9.2f} x"),
         ("ratio pi0.5 full / naive", f"{r['full_over_naive']:9.2f} x"),
         ("ratio naive / incremental", f"{r['naive_over_incremental']:9.2f} x"),
@@ -389,6 +414,8 @@ def report(label: str, r: dict[str, Any]) -> None:
     rows += [
         ("max |incremental - naive| (actions, 1 chunk)", f"{r['incremental_vs_naive_max_abs']:9.2e}"),
         ("  with the force cross attention in float32", f"{r['float32_force_vs_naive_max_abs']:9.2e}"),
+        ("max |compiled - naive|", f"{r['compiled_vs_naive_max_abs']:9.2e}"),
+        ("max |compiled - incremental|", f"{r['compiled_vs_incremental_max_abs']:9.2e}"),
         ("max |incremental - full chunk|", f"{r['incremental_vs_full_chunk_max_abs']:9.2e}"),
         ("  (max |action|)", f"{r['action_max_abs']:9.2e}"),
     ]

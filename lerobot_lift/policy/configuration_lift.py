@@ -21,7 +21,7 @@ FORCE_MODES = ("reactive", "newest_frame", "single_frame", "none")
 # The modes that recompute each action at its own control step from the newest wrench (Algorithm 1).
 REFRESHING_MODES = ("reactive", "newest_frame")
 REACTIVE_NOISE_MODES = ("independent", "shared")
-REFRESH_MODES = ("incremental", "naive")
+REFRESH_MODES = ("incremental", "naive", "compiled")
 EXECUTION_MODES = ("sync", "async")
 
 
@@ -92,7 +92,9 @@ class LIFTConfig(PI05Config):
     # Inference noise of the reactive stream: drawn independently, or the same tensor as the base stream.
     reactive_noise: str = "independent"
     # Within-chunk refresh: "incremental" computes one new reactive token per control step against
-    # cached prefix, base-stream and reactive KV; "naive" recomputes the whole suffix (the reference).
+    # cached prefix, base-stream and reactive KV; "naive" recomputes the whole suffix (the reference);
+    # "compiled" is the incremental refresh with each layer's step compiled by torch.compile (fused
+    # small ops; the first chunk compiles, a C++ compiler is needed on CPU).
     refresh: str = "incremental"
     # "sync": action i is computed when observation i arrives (sim, lerobot-eval). "async": the refresh
     # that reads force up to frame k runs while earlier actions execute; its action is used at step k + L.

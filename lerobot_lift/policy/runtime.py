@@ -33,10 +33,11 @@ from typing import Any, Protocol
 import torch
 from torch import Tensor, nn
 
+from lerobot_lift.policy.compiled import CompiledLayers, modulations
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import latency_mask
 from lerobot_lift.policy.inputs import ForceInputError, force_inputs
-from lerobot_lift.policy.packed import pack_linears
+from lerobot_lift.policy.packed import FusedGatedMLP, PackedLinear, pack_linears
 from lerobot_lift.policy.streams import ForceMemory, PrefixCache, TimeCondition, euler_times
 
 
@@ -140,6 +141,11 @@ class ReactiveRuntime:
         # bf16 Linear layers of the refresh run on oneDNN-packed weight copies (CPU; same outputs,
         # faster matrix-vector products); False runs them as they are.
         self.pack_linears = True
+        # refresh="compiled": the compiled layer step, the inference copies it was given, and the chunk's
+        # adaRMS modulations (N, depth, 6, W).
+        self._compiled: CompiledLayers | None = None
+        self._compiled_inputs: tuple[Any, Any] | None = None
+        self._chunk_modulations: Tensor | None = None
         # Counters for tests and benchmarks.
         self.chunks_started = 0
         self.refreshes = 0
@@ -157,12 +163,15 @@ class ReactiveRuntime:
         remakes them. For weights written where the key cannot see it (``.data``, a fused optimiser)."""
         self._force_block_cache = None
         self._layer_cache = None
+        if self._compiled is not None:
+            self._compiled.release()
+        self._compiled_inputs = None
 
     def drop_chunk(self, env_indices: list[int] | None = None) -> None:
         """Start a fresh chunk at the next step (of ``env_indices`` only, if given); the weights' inference
         copies are kept (their key is checked at the chunk start)."""
         self._drain()
-        self._chunk_conditions = None
+        self._chunk_conditions = self._chunk_modulations = None
         if self.state is None:
             return
         if env_indices is None:
@@ -175,7 +184,14 @@ class ReactiveRuntime:
         # threads: a copied runtime remakes both on first use.
         self._drain()
         state = dict(self.__dict__)
-        state.update(_force_block_cache=None, _layer_cache=None, _executor=None, _pending={})
+        state.update(
+            _force_block_cache=None,
+            _layer_cache=None,
+            _executor=None,
+            _pending={},
+            _compiled=None,
+            _compiled_inputs=None,
+        )
         return state
 
     def queued_actions(self) -> int:
@@ -229,7 +245,7 @@ class ReactiveRuntime:
 
     def _step_sync(self) -> Tensor:
         chunk = self.state
-        if self.config.refresh == "incremental":  # one pass for every env, whatever its phase
+        if self.config.refresh != "naive":  # one pass for every env, whatever its phase
             self.refreshes += 1
             return self._refresh_incremental(chunk.index, chunk.memory, chunk.valid)
         out = torch.empty_like(chunk.noise[:, 0])
@@ -276,9 +292,9 @@ class ReactiveRuntime:
         """Prefix KV, noise, empty force history and the full base stream, for envs ``idx`` (None: all)."""
         self._drain()
         # Recomputed lazily: the weights may have changed between chunks.
-        self._chunk_conditions = None
+        self._chunk_conditions = self._chunk_modulations = None
         self._check_weight_copies()
-        if self.config.refresh == "incremental":  # made here, not inside the chunk's first refresh
+        if self.config.refresh != "naive":  # made here, not inside the chunk's first refresh
             self._reactive_layers()
             self._force_blocks()
         sub = batch if idx is None else _batch_subset(batch, idx, bsz)
@@ -347,12 +363,15 @@ class ReactiveRuntime:
             memory, chunk.hidden = self.model.encode_force(frame[:, None], chunk.valid, chunk.hidden)
         chunk.memory[rows, chunk.index] = memory[:, 0]
 
-    def _memory_for_tokens(self, index: Tensor, memory: Tensor, valid: Tensor) -> ForceMemory | None:
+    def _memory_for_tokens(
+        self, index: Tensor, memory: Tensor, valid: Tensor, padded: bool = False
+    ) -> ForceMemory | None:
         """What token index[b] of env b may read: m_0..m_index known so far, admissible where j <= index - L
         (newest_frame: the one frame index - L, gathered).
 
         None when no env has an admissible frame (index < L): the cross attention's update would be
         exactly zero. An env with none among others gets an all-false row, also an exact zero update.
+        ``padded``: all H memory slots, the unwritten ones masked (the same update; one shape per chunk).
         """
         latest = int(index.max())
         latency = self.config.latency_offset
@@ -364,9 +383,10 @@ class ReactiveRuntime:
             frame = (index - latency).clamp(min=0)
             allowed = ((index >= latency) & valid)[:, None, None]
             return ForceMemory(memory[rows, frame][:, None], allowed)
-        admissible = latency_mask(latest + 1, latest + 1, latency, memory.device)[index]  # row per env
+        known = memory.shape[1] if padded else latest + 1
+        admissible = latency_mask(known, known, latency, memory.device)[index]  # row per env
         allowed = (admissible & valid[:, None])[:, None, :]
-        return ForceMemory(memory[:, : latest + 1], allowed)
+        return ForceMemory(memory[:, :known], allowed)
 
     # ----- refresh ------------------------------------------------------------------------------------
     def _prefix(self, idx: Tensor | None) -> PrefixCache:
@@ -415,8 +435,10 @@ class ReactiveRuntime:
         """Drop the inference copies if the weights changed since they were made (once per chunk start)."""
         if self._force_block_cache is not None and self._force_block_cache[0] != self._force_blocks_key():
             self._force_block_cache = None
+            self._compiled_inputs = None
         if self._layer_cache is not None and self._layer_cache[0] != self._layers_key():
             self._layer_cache = None
+            self._compiled_inputs = None  # its weight lists may hold replaced parameters
 
     def _force_blocks(self) -> Mapping[str, nn.Module] | None:
         """The force cross attention in the expert's dtype (None: as they are), cast once per weights,
@@ -441,6 +463,30 @@ class ReactiveRuntime:
             self._layer_cache = (self._layers_key(), layers)
         return self._layer_cache[1]
 
+    def _compiled_layers(self) -> CompiledLayers:
+        """The compiled layer step, given the current inference copies (packed where they all are)."""
+        layers: Sequence[nn.Module] = self._reactive_layers()
+        blocks = self._force_blocks() or self.model.force_blocks_in(self.model.expert_dtype())
+        if self._compiled is None:
+            self._compiled = CompiledLayers()
+        if self._compiled_inputs is None or any(
+            a is not b for a, b in zip(self._compiled_inputs, (layers, blocks), strict=True)
+        ):
+            packed = all(isinstance(layer.mlp, FusedGatedMLP) for layer in layers) and all(
+                isinstance(b.q_proj, PackedLinear) for b in blocks.values()
+            )
+            run = layers if packed else self.model.reactive_layers()
+            self._compiled.update(run, blocks if packed else self.model.force_blocks_in(
+                self.model.expert_dtype()), packed)  # fmt: skip
+            self._compiled_inputs = (layers, blocks)
+        return self._compiled
+
+    def _modulations(self, device: torch.device) -> Tensor:
+        """(N, depth, 6, W): the compiled refresh's adaRMS modulations, memoised for the chunk."""
+        if self._chunk_modulations is None:
+            self._chunk_modulations = modulations(self._conditions(device), self.model.reactive_layers())
+        return self._chunk_modulations
+
     def _conditions(self, device: torch.device) -> list[TimeCondition]:
         """The reactive stream's adaRMS conditions per denoising step, memoised for the chunk."""
         if self._chunk_conditions is None:
@@ -458,9 +504,18 @@ class ReactiveRuntime:
         chunk = self.state
         horizon = chunk.horizon
         p = chunk.prefix_pad.shape[1]
+        compiled = self._compiled_layers() if self.config.refresh == "compiled" else None
         # Force keys/values once per refresh, shared by the N denoising steps.
-        memory_for_tokens = self._memory_for_tokens(index, memory, valid)
-        crosses = self.model.reactive_crosses(memory_for_tokens, self._force_blocks())
+        memory_for_tokens = self._memory_for_tokens(index, memory, valid, padded=compiled is not None)
+        if compiled is None:
+            crosses = self.model.reactive_crosses(memory_for_tokens, self._force_blocks())
+        else:
+            crosses = [None] * len(self.model.reactive_layers())
+            cross_kv = compiled.cross_keys_values(
+                None if memory_for_tokens is None else memory_for_tokens.memory
+            )
+            allowed = None if memory_for_tokens is None else memory_for_tokens.allowed
+            mods = self._modulations(chunk.reactive_noise.device)
         rows = torch.arange(index.shape[0], device=index.device)
         x_tok = chunk.reactive_noise[rows, index][:, None]
         depth, bsz, kv, _, hd = chunk.past_k.shape
@@ -475,7 +530,17 @@ class ReactiveRuntime:
             suffix_k, suffix_v = chunk.suffix_k[step], chunk.suffix_v[step]
             chunk.past_k[:, :, :, p : p + horizon - 1] = torch.gather(suffix_k, 3, seen)
             chunk.past_v[:, :, :, p : p + horizon - 1] = torch.gather(suffix_v, 3, seen)
-            v_t, _ = self.model.velocity_reactive_token(past, inputs, x_tok, condition, crosses, layers)
+            stack = None
+            if compiled is not None:
+
+                def stack(hidden: Tensor, step: int = step) -> Tensor:
+                    return compiled.run(
+                        hidden, mods[step], chunk.past_k, chunk.past_v, inputs, cross_kv, allowed
+                    )
+
+            v_t, _ = self.model.velocity_reactive_token(
+                past, inputs, x_tok, condition, crosses, layers, layer_stack=stack
+            )
             suffix_k.scatter_(3, own, chunk.past_k[:, :, :, -1:])
             suffix_v.scatter_(3, own, chunk.past_v[:, :, :, -1:])
             x_tok = x_tok + dt * v_t
