@@ -2,6 +2,7 @@
 
     python benchmarks/profile_refresh.py                 # 18 layers, bf16, batch 1
     python benchmarks/profile_refresh.py --layers 4      # real widths, 4 layers (stated as such)
+    python benchmarks/profile_refresh.py --light-prefix --vs-compiled   # eager vs compiled vs the floor
 
 Random weights. Prints the refresh's wall time, the ops by self CPU time, and how much of the wall time
 the profiled ops do not account for (Python and dispatch between ops). A profile, not a benchmark.
@@ -18,8 +19,14 @@ import torch
 from torch.profiler import ProfilerActivity, profile
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import setup_threads
-from reactive_latency import _real_config_kwargs, _to_device, build_low_memory
+from _common import interleaved_times, setup_threads
+from reactive_latency import (
+    _real_config_kwargs,
+    _to_device,
+    build_low_memory,
+    gemv_bandwidth,
+    parameter_bytes_read,
+)
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.keys import OBS_WRENCH, WRENCH_DIM
@@ -64,6 +71,13 @@ def main() -> None:
         help="a narrow vision-language model making the same prefix cache (456 tokens, 1 x 256 KV head); "
         "the reactive expert stays gemma_300m: the refresh is unchanged, the model fits beside other jobs",
     )
+    parser.add_argument(
+        "--vs-compiled",
+        action="store_true",
+        help="instead of a profile: the eager and the compiled refresh (refresh='compiled') alternating, "
+        "and their floor (parameter bytes / bf16 GEMV bandwidth), measured in the same run",
+    )
+    parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
     setup_threads(args.threads)
     print(
@@ -83,6 +97,9 @@ def main() -> None:
     i = policy.config.chunk_size // 2
     with torch.no_grad():
         runtime.step(batch)
+        if args.vs_compiled:
+            _vs_compiled(policy, i, args.repeats)
+            return
         for _ in range(2):
             runtime._refresh(None, i)
         start = time.perf_counter()
@@ -100,6 +117,36 @@ def main() -> None:
     print(
         prof.key_averages(group_by_input_shape=True).table(sort_by="self_cpu_time_total", row_limit=args.rows)
     )
+
+
+def _vs_compiled(policy: LIFTPolicy, i: int, repeats: int) -> None:
+    """Eager and compiled refresh of token i alternating, their floor and actions, one run."""
+    runtime = policy.runtime
+
+    def refresh(mode: str):
+        def run():
+            policy.config.refresh = mode
+            return runtime._refresh(None, i)
+
+        return run
+
+    started = time.perf_counter()
+    refresh("compiled")()  # traces and builds the layer step
+    build = time.perf_counter() - started
+    actions = {mode: refresh(mode)().float() for mode in ("incremental", "compiled")}
+    times = interleaved_times({mode: refresh(mode) for mode in ("incremental", "compiled")}, repeats)
+    policy.config.refresh = "incremental"
+    read = sum(parameter_bytes_read(lambda: runtime._refresh(None, i)).values())
+    bandwidth = gemv_bandwidth("cpu")
+    floor = read / bandwidth
+    diff = (actions["compiled"] - actions["incremental"]).abs().max().item()
+    print(f"compiled refresh: first use (building its graphs) {build:.1f} s")
+    print(f"parameter bytes one refresh reads {read / 1e9:.3f} GB; bf16 GEMV {bandwidth / 1e9:.2f} GB/s")
+    print(f"floor {floor * 1e3:.1f} ms")
+    for mode in ("incremental", "compiled"):
+        print(f"{mode:12s} {times[mode] * 1e3:8.1f} ms   {times[mode] / floor:5.2f}x the floor")
+    print(f"eager / compiled {times['incremental'] / times['compiled']:.2f}x (alternating, {repeats} each)")
+    print(f"max |compiled - incremental| action (bf16) {diff:.2e}")
 
 
 if __name__ == "__main__":
