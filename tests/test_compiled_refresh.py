@@ -52,7 +52,6 @@ def _fixed_noise(policy: LIFTPolicy, seed: int) -> None:
         return noise[:bsz].clone(), rnoise[:bsz].clone()
 
     policy.draw_noise = draw
-    policy._calls = calls
 
 
 def _graphs() -> int:
@@ -68,7 +67,10 @@ def test_compiled_refresh_equals_the_eager_incremental_one_and_the_offline_chunk
     policy.draw_noise = lambda bsz, device, n, r: (noise[:bsz].clone(), rnoise[:bsz].clone())
     wrench = batch["observation.wrench"]
     offline = policy.predict_action_chunk(batch, noise=noise, reactive_noise=rnoise)
+    graphs = _graphs()
     compiled = _rollout(policy, batch, wrench, "compiled")
+    # One graph for every layer, denoising step and refresh, with or without an admissible frame.
+    assert _graphs() - graphs <= 1
     assert (compiled - offline).abs().max().item() <= 1e-5
     assert (compiled - _rollout(policy, batch, wrench, "incremental")).abs().max().item() <= 1e-5
 
@@ -137,3 +139,74 @@ def test_compiled_is_a_refresh_mode_and_other_modes_are_refused():
     assert LIFTConfig(refresh="compiled").refresh == "compiled"
     with pytest.raises(ValueError, match="Invalid refresh: 'fused'"):
         LIFTConfig(refresh="fused")
+
+
+def test_compiled_refresh_serves_other_batch_sizes_with_few_graphs():
+    """A new batch size makes the batch dimension symbolic instead of adding a graph per size (dynamo's
+    recompile limit is 8 per function: a graph per size would fail from the ninth)."""
+    policy = _policy()
+    g = torch.Generator().manual_seed(13)
+    graphs = {}
+    for bsz in (1, 3, 5, 7):
+        batch = random_batch(policy.config, batch_size=bsz, generator=g)
+        wrench = torch.randn(bsz, H, 6, generator=g)
+        noise, rnoise = torch.randn(bsz, H, D, generator=g), torch.randn(bsz, H, D, generator=g)
+        policy.draw_noise = lambda b, device, n, r, x=noise, y=rnoise: (x.clone(), y.clone())
+        eager = _rollout(policy, batch, wrench, "incremental")
+        compiled = _rollout(policy, batch, wrench, "compiled")
+        assert (compiled - eager).abs().max().item() <= 1e-5, bsz
+        graphs[bsz] = _graphs()
+    assert graphs[7] == graphs[5] == graphs[3], graphs  # sizes after the second add no graph
+
+
+def test_compiled_async_refresh_drains_the_worker_before_its_copies_are_released(monkeypatch):
+    """execution='async' runs refreshes in a worker thread: a reset mid-chunk must wait for it before
+    the compiled step's inference copies are let go, and the actions stay the eager ones."""
+    from lerobot_lift.policy.compiled import CompiledLayers
+
+    policy = _policy(execution="async")
+    runtime = policy.runtime
+    release = CompiledLayers.release
+
+    def checked_release(self):
+        assert not runtime._pending, "copies released while a refresh was pending"
+        release(self)
+
+    monkeypatch.setattr(CompiledLayers, "release", checked_release)
+    g = torch.Generator().manual_seed(17)
+    batch = random_batch(policy.config, batch_size=2, generator=g)
+    wrench = torch.randn(2, 2 * H, 6, generator=g)
+    outs = {}
+    for refresh in ("incremental", "compiled"):
+        _fixed_noise(policy, 3)
+        policy.config.refresh = refresh
+        policy.reset()
+        steps = []
+        for t in range(2 * H):
+            if t == 6:
+                policy.reset()  # a new episode while refreshes r_7.. are pending in the worker
+            steps.append(policy.select_action(dict(batch, **{"observation.wrench": wrench[:, t]})))
+        outs[refresh] = torch.stack(steps, 1)
+    runtime.close()
+    assert (outs["compiled"] - outs["incremental"]).abs().max().item() <= 1e-5
+
+
+def test_compiled_refresh_keeps_its_inputs_across_refreshes_whatever_cast_force_blocks_says(monkeypatch):
+    """The compiled step runs the force blocks in the expert's dtype: with ``cast_force_blocks = False``
+    it still takes its copies once per weights, not at every refresh."""
+    from lerobot_lift.policy.compiled import CompiledLayers
+
+    policy = _policy()
+    policy.runtime.cast_force_blocks = False
+    updates = []
+    update = CompiledLayers.update
+    monkeypatch.setattr(CompiledLayers, "update", lambda self, *a: (updates.append(1), update(self, *a)))
+    g = torch.Generator().manual_seed(19)
+    batch = random_batch(policy.config, batch_size=2, generator=g)
+    wrench = torch.randn(2, 2 * H, 6, generator=g)
+    _fixed_noise(policy, 4)
+    eager = _rollout(policy, batch, wrench, "incremental")
+    _fixed_noise(policy, 4)
+    compiled = _rollout(policy, batch, wrench, "compiled")
+    assert len(updates) == 1
+    assert (compiled - eager).abs().max().item() <= 1e-5

@@ -22,9 +22,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-from collections.abc import Mapping, Sequence
+import warnings
+import weakref
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -89,16 +92,16 @@ def _token_attention(q: Tensor, k: Tensor, v: Tensor, mask: Tensor, scaling: flo
     """:func:`~lerobot_lift.policy.streams.grouped_attention` for one query token, as reductions.
 
     q (B, heads, 1, hd); k, v (B, kv, S, hd); mask additive (B, 1, 1, S). Written as multiply-and-sum
-    (in float32) rather than matmul, so that inductor fuses it into one pass over the cache: a bf16
-    matmul of this shape otherwise takes a slow path on CPUs without bf16 instructions.
+    rather than matmul, so that inductor fuses it into one pass over the cache (a bf16 matmul of this
+    shape takes a slow path on CPUs without bf16 instructions). Accumulated in float32 and rounded where
+    the matmuls round (scores and probabilities in q's dtype), as the eager path.
     """
     bsz, heads, _, hd = q.shape
     kv_heads = k.shape[1]
     grouped = q.reshape(bsz, kv_heads, heads // kv_heads, 1, hd).float()
-    scores = (grouped * k[:, :, None].float()).sum(-1) * scaling  # (B, kv, rep, S)
-    scores = scores + mask[:, :, None, 0]
-    probs = torch.softmax(scores, dim=-1)
-    out = (probs[..., None] * v[:, :, None].float()).sum(-2)  # (B, kv, rep, hd)
+    scores = (grouped * k[:, :, None].float()).sum(-1).to(q.dtype) * scaling  # (B, kv, rep, S)
+    probs = torch.softmax(scores + mask[:, :, None, 0], dim=-1, dtype=torch.float32).to(q.dtype)
+    out = (probs[..., None].float() * v[:, :, None].float()).sum(-2)  # (B, kv, rep, hd)
     return out.to(q.dtype).reshape(bsz, heads, hd)[:, None]
 
 
@@ -198,6 +201,12 @@ def _check_layer(layer: nn.Module) -> None:
     for norm in (layer.input_layernorm, layer.post_attention_layernorm):
         if getattr(norm, "dense", None) is None:
             raise ValueError("refresh='compiled' needs adaRMS norms (pi0.5's action expert) in every layer")
+    projections = [getattr(layer.self_attn, n, None) for n in ("q_proj", "k_proj", "v_proj", "o_proj")]
+    projections += [getattr(layer.mlp, n, None) for n in ("gate_proj", "up_proj", "down_proj")]
+    if any(getattr(m, "bias", None) is not None for m in projections):
+        raise ValueError(
+            "refresh='compiled' reproduces Gemma's bias-free projections; use refresh='incremental'"
+        )
 
 
 class CompiledLayers:
@@ -209,15 +218,14 @@ class CompiledLayers:
 
     def __init__(self) -> None:
         self._bank = next(_bank_ids)
-        self._compiled = None
+        weakref.finalize(self, _BANKS.pop, self._bank, None)  # safe at interpreter exit, unlike __del__
+        self._compiled: Callable[..., Tensor] | None = None
+        self._eager: Callable[..., Tensor] | None = None
         self._spec: LayerSpec | None = None
         self._weights: list[list[Tensor | None]] = []
         self._cross_norm: list[Tensor | None] = []
         self._cross_blocks: list[nn.Module | None] = []
         self._ids: list[tuple[Tensor, Tensor]] = []
-
-    def __del__(self) -> None:
-        _BANKS.pop(self._bank, None)
 
     def release(self) -> None:
         """Drop the references to the inference copies (their memory); the compiled graph is kept."""
@@ -225,6 +233,8 @@ class CompiledLayers:
         self._weights, self._cross_norm, self._cross_blocks = [], [], []
 
     def update(self, layers: Sequence[nn.Module], blocks: Mapping[str, nn.Module], packed: bool) -> None:
+        """Run ``layers`` with the force cross attention ``blocks`` (by layer index): their packed GEMVs
+        through this bank (``packed``) or their weights as graph inputs. A new graph only for new sizes."""
         depth = len(layers)
         for layer in layers:
             _check_layer(layer)
@@ -283,7 +293,10 @@ class CompiledLayers:
         self._cross_blocks = cross
         if spec != self._spec:  # sizes or packing changed: a new graph (weights alone never need one)
             self._spec = spec
-            self._compiled = torch.compile(functools.partial(layer_step, spec), fullgraph=True, dynamic=False)
+            # Static first; a second batch size makes the batch dimension symbolic (automatic dynamic),
+            # so the graphs of all runtimes stay few, well under dynamo's recompile limit.
+            self._compiled = torch.compile(functools.partial(layer_step, spec), fullgraph=True)
+            self._eager = functools.partial(layer_step, spec)
         device = layers[0].self_attn.o_proj.weight.device
         self._ids = [
             (torch.tensor(self._bank, device=device), torch.tensor(li, device=device)) for li in range(depth)
@@ -311,8 +324,22 @@ class CompiledLayers:
         for li, weights in enumerate(self._weights):
             kv = cross_kv[li]
             cross = None if kv is None else (kv[0], kv[1], allowed, self._cross_norm[li])
-            hidden = self._compiled(
+            hidden = self._step(
                 hidden, mods[li], past_k[li], past_v[li], cos, sin, mask,
                 self._ids[li], weights, cross,
             )  # fmt: skip
         return hidden
+
+    def _step(self, *args: Any) -> Tensor:
+        try:
+            return self._compiled(*args)
+        except torch._dynamo.exc.FailOnRecompileLimitHit:
+            # Too many graphs in this process (dynamo's per-function limit): the same math, eager.
+            warnings.warn(
+                "refresh='compiled': torch.compile's recompile limit was reached; running the layer step "
+                "eagerly (same results, slower)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            self._compiled = self._eager
+            return self._compiled(*args)

@@ -359,7 +359,6 @@ class LIFTPytorch(PI05Pytorch):
         condition: TimeCondition,
         crosses: list[Callable[[Tensor], Tensor] | None],
         layers: Sequence[nn.Module] | None = None,
-        layer_stack: Callable[[Tensor], Tensor] | None = None,
     ) -> tuple[Tensor, list[KV]]:
         """Velocity of one reactive token per env (its own index each), reading cached keys/values.
 
@@ -369,16 +368,11 @@ class LIFTPytorch(PI05Pytorch):
         inputs: ``reactive_token_inputs``; condition: ``reactive_condition`` at this step's time;
         crosses: ``reactive_crosses`` of the tokens' force memory (all reused across calls).
         layers: the reactive decoder layers to run (default ``reactive_layers()``; e.g. packed copies).
-        layer_stack: runs every layer in place of the eager ones (the compiled refresh's: the token's
-        hidden in, the last layer's out, the cache filled); ``past``, ``crosses`` and ``layers`` unused.
-        Returns the velocity (B, 1, D) and, per layer, views of the filled slot (none with ``layer_stack``).
+        Returns the velocity (B, 1, D) and, per layer, views of the filled slot.
         """
         cos, sin, mask = inputs
         backbone = self.paligemma_with_expert
         embs = self.reactive_action_in_proj(x_tok).to(self._expert_dtype())
-        if layer_stack is not None:
-            hidden, _ = ada_norm(backbone.reactive_expert.model.norm, layer_stack(embs), condition)
-            return self.reactive_action_out_proj(_normed(hidden).to(torch.float32)), []
         outs, kvs = joint_forward(
             [self.reactive_layers() if layers is None else layers],
             [backbone.reactive_expert.model.norm],
@@ -393,6 +387,18 @@ class LIFTPytorch(PI05Pytorch):
             fill_past=True,
         )
         return self.reactive_action_out_proj(_normed(outs[0]).to(torch.float32)), kvs
+
+    @torch.no_grad()
+    def velocity_reactive_stack(
+        self, x_tok: Tensor, condition: TimeCondition, layer_stack: Callable[[Tensor], Tensor]
+    ) -> Tensor:
+        """``velocity_reactive_token`` with its layers run by ``layer_stack`` (the compiled refresh's:
+        the tokens' hidden (B, 1, W) in, the last layer's out, the caches filled): the embedding, the
+        final norm and the output projection around them. Returns the velocity (B, 1, D)."""
+        embs = self.reactive_action_in_proj(x_tok).to(self._expert_dtype())
+        norm = self.paligemma_with_expert.reactive_expert.model.norm
+        hidden, _ = ada_norm(norm, layer_stack(embs), condition)
+        return self.reactive_action_out_proj(_normed(hidden).to(torch.float32))
 
     @torch.no_grad()
     def sample_joint(

@@ -25,7 +25,7 @@ imports the model's module.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -161,11 +161,10 @@ class ReactiveRuntime:
     def drop_weight_copies(self) -> None:
         """Drop the weights' inference copies (cast force blocks, packed layers); the next chunk start
         remakes them. For weights written where the key cannot see it (``.data``, a fused optimiser)."""
+        self._drain()  # a refresh in the worker may be reading them
         self._force_block_cache = None
         self._layer_cache = None
-        if self._compiled is not None:
-            self._compiled.release()
-        self._compiled_inputs = None
+        self._release_compiled_inputs()
 
     def drop_chunk(self, env_indices: list[int] | None = None) -> None:
         """Start a fresh chunk at the next step (of ``env_indices`` only, if given); the weights' inference
@@ -435,15 +434,21 @@ class ReactiveRuntime:
         """Drop the inference copies if the weights changed since they were made (once per chunk start)."""
         if self._force_block_cache is not None and self._force_block_cache[0] != self._force_blocks_key():
             self._force_block_cache = None
-            self._compiled_inputs = None
+            self._release_compiled_inputs()
         if self._layer_cache is not None and self._layer_cache[0] != self._layers_key():
             self._layer_cache = None
-            self._compiled_inputs = None  # its weight lists may hold replaced parameters
+            self._release_compiled_inputs()  # its weight lists may hold replaced parameters
 
-    def _force_blocks(self) -> Mapping[str, nn.Module] | None:
+    def _release_compiled_inputs(self) -> None:
+        """Let go of the copies the compiled step was given (their memory); the next use passes new ones."""
+        if self._compiled is not None:
+            self._compiled.release()
+        self._compiled_inputs = None
+
+    def _force_blocks(self, cast: bool | None = None) -> Mapping[str, nn.Module] | None:
         """The force cross attention in the expert's dtype (None: as they are), cast once per weights,
-        its bf16 projections packed (``pack_linears``)."""
-        if not self.cast_force_blocks:
+        its bf16 projections packed (``pack_linears``). ``cast``: instead of ``cast_force_blocks``."""
+        if not (self.cast_force_blocks if cast is None else cast):
             return None
         if self._force_block_cache is None:
             key = self._force_blocks_key()
@@ -464,21 +469,25 @@ class ReactiveRuntime:
         return self._layer_cache[1]
 
     def _compiled_layers(self) -> CompiledLayers:
-        """The compiled layer step, given the current inference copies (packed where they all are)."""
+        """The compiled layer step, given the current inference copies (packed where they all are).
+
+        The force blocks always run in the expert's dtype here (``cast_force_blocks`` is for the eager
+        refresh): the compiled step has one dtype.
+        """
         layers: Sequence[nn.Module] = self._reactive_layers()
-        blocks = self._force_blocks() or self.model.force_blocks_in(self.model.expert_dtype())
+        blocks = self._force_blocks(cast=True)
         if self._compiled is None:
             self._compiled = CompiledLayers()
+        inputs = (layers, blocks)
         if self._compiled_inputs is None or any(
-            a is not b for a, b in zip(self._compiled_inputs, (layers, blocks), strict=True)
+            a is not b for a, b in zip(self._compiled_inputs, inputs, strict=True)
         ):
             packed = all(isinstance(layer.mlp, FusedGatedMLP) for layer in layers) and all(
                 isinstance(b.q_proj, PackedLinear) for b in blocks.values()
             )
-            run = layers if packed else self.model.reactive_layers()
-            self._compiled.update(run, blocks if packed else self.model.force_blocks_in(
-                self.model.expert_dtype()), packed)  # fmt: skip
-            self._compiled_inputs = (layers, blocks)
+            # Unpacked, the originals (packed copies keep no gate_proj); PackedLinear keeps .weight.
+            self._compiled.update(layers if packed else self.model.reactive_layers(), blocks, packed)
+            self._compiled_inputs = inputs
         return self._compiled
 
     def _modulations(self, device: torch.device) -> Tensor:
@@ -504,49 +513,71 @@ class ReactiveRuntime:
         chunk = self.state
         horizon = chunk.horizon
         p = chunk.prefix_pad.shape[1]
-        compiled = self._compiled_layers() if self.config.refresh == "compiled" else None
-        # Force keys/values once per refresh, shared by the N denoising steps.
-        memory_for_tokens = self._memory_for_tokens(index, memory, valid, padded=compiled is not None)
-        if compiled is None:
-            crosses = self.model.reactive_crosses(memory_for_tokens, self._force_blocks())
+        inputs = self.model.reactive_token_inputs(chunk.prefix_pad, index, horizon)
+        if self.config.refresh == "compiled":
+            velocity = self._compiled_velocity(index, memory, valid, inputs)
         else:
-            crosses = [None] * len(self.model.reactive_layers())
-            cross_kv = compiled.cross_keys_values(
-                None if memory_for_tokens is None else memory_for_tokens.memory
-            )
-            allowed = None if memory_for_tokens is None else memory_for_tokens.allowed
-            mods = self._modulations(chunk.reactive_noise.device)
+            velocity = self._eager_velocity(index, memory, valid, inputs)
         rows = torch.arange(index.shape[0], device=index.device)
         x_tok = chunk.reactive_noise[rows, index][:, None]
         depth, bsz, kv, _, hd = chunk.past_k.shape
         seen = index[:, None] + 1 + torch.arange(horizon - 1, device=index.device)  # slots i+1..i+H-1
         seen = seen[None, :, None, :, None].expand(depth, bsz, kv, horizon - 1, hd)
         own = (index + horizon)[None, :, None, None, None].expand(depth, bsz, kv, 1, hd)
-        past = list(zip(chunk.past_k.unbind(0), chunk.past_v.unbind(0), strict=True))
-        inputs = self.model.reactive_token_inputs(chunk.prefix_pad, index, horizon)
-        layers = self._reactive_layers()
         dt = -1.0 / self.config.num_inference_steps
         for step, condition in enumerate(self._conditions(x_tok.device)):
             suffix_k, suffix_v = chunk.suffix_k[step], chunk.suffix_v[step]
             chunk.past_k[:, :, :, p : p + horizon - 1] = torch.gather(suffix_k, 3, seen)
             chunk.past_v[:, :, :, p : p + horizon - 1] = torch.gather(suffix_v, 3, seen)
-            stack = None
-            if compiled is not None:
-
-                def stack(hidden: Tensor, step: int = step) -> Tensor:
-                    return compiled.run(
-                        hidden, mods[step], chunk.past_k, chunk.past_v, inputs, cross_kv, allowed
-                    )
-
-            v_t, _ = self.model.velocity_reactive_token(
-                past, inputs, x_tok, condition, crosses, layers, layer_stack=stack
-            )
+            v_t = velocity(step, condition, x_tok)
             suffix_k.scatter_(3, own, chunk.past_k[:, :, :, -1:])
             suffix_v.scatter_(3, own, chunk.past_v[:, :, :, -1:])
             x_tok = x_tok + dt * v_t
         action = x_tok[:, 0]
         chunk.actions[rows, index] = action
         return action
+
+    def _eager_velocity(
+        self, index: Tensor, memory: Tensor, valid: Tensor, inputs: tuple[Tensor, ...]
+    ) -> Callable[[int, TimeCondition, Tensor], Tensor]:
+        """Velocity of the new tokens at a denoising step, layer by layer in eager mode."""
+        chunk = self.state
+        # Force keys/values once per refresh, shared by the N denoising steps.
+        crosses = self.model.reactive_crosses(
+            self._memory_for_tokens(index, memory, valid), self._force_blocks()
+        )
+        past = list(zip(chunk.past_k.unbind(0), chunk.past_v.unbind(0), strict=True))
+        layers = self._reactive_layers()
+
+        def velocity(step: int, condition: TimeCondition, x_tok: Tensor) -> Tensor:
+            return self.model.velocity_reactive_token(past, inputs, x_tok, condition, crosses, layers)[0]
+
+        return velocity
+
+    def _compiled_velocity(
+        self, index: Tensor, memory: Tensor, valid: Tensor, inputs: tuple[Tensor, ...]
+    ) -> Callable[[int, TimeCondition, Tensor], Tensor]:
+        """The same through the compiled layer step: the force memory padded to H (one shape per chunk),
+        read with an all-false mask while no frame is admissible (an exact zero update: one graph)."""
+        chunk = self.state
+        compiled = self._compiled_layers()
+        tokens = self._memory_for_tokens(index, memory, valid, padded=True)
+        if tokens is None:
+            width = 1 if self.config.force_mode == "newest_frame" else memory.shape[1]
+            none = torch.zeros(index.shape[0], 1, width, dtype=torch.bool, device=memory.device)
+            tokens = ForceMemory(memory[:, :width], none)
+        cross_kv = compiled.cross_keys_values(tokens.memory)
+        mods = self._modulations(chunk.reactive_noise.device)
+
+        def velocity(step: int, condition: TimeCondition, x_tok: Tensor) -> Tensor:
+            def stack(hidden: Tensor) -> Tensor:
+                return compiled.run(
+                    hidden, mods[step], chunk.past_k, chunk.past_v, inputs, cross_kv, tokens.allowed
+                )
+
+            return self.model.velocity_reactive_stack(x_tok, condition, stack)
+
+        return velocity
 
     def _store_action(self, idx: Tensor | None, i: int, action: Tensor) -> None:
         if idx is None:
