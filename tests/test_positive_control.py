@@ -73,8 +73,20 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     assert gap["sign_test_p"] == pytest.approx(2 / 32)
     assert modes["reactive"]["pooled"][:2] == [9, 12]
     assert (tmp_path / "results" / "positive_control.png").stat().st_size > 0
+
     saved = json.loads((tmp_path / "results" / "positive_control.json").read_text())
     assert len(saved["runs"]["book_insertion"]) == 6
+
+
+def test_a_gap_over_one_seed_is_reported_without_a_spread(tmp_path):
+    s, f = "success", "excessive_force"
+    pc.claim_settings(tmp_path, dataclasses.replace(pc.DEFAULT_BUDGET, evals=2), pc.PolicySettings())
+    _job(tmp_path, "book_insertion", "reactive", 0, [s, s])
+    _job(tmp_path, "book_insertion", "none", 0, [s, f])
+    pc.aggregate(tmp_path, tmp_path / "results", quick=False, tasks=("book_insertion",))
+    md = (tmp_path / "results" / "positive_control.md").read_text()
+    assert "vision only: +0.50 success (1 seed); same-episode pairs: 1 won, 0 lost" in md
+    assert "nan" not in md
 
 
 def test_a_finished_job_is_not_rerun(tmp_path):

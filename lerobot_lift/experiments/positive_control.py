@@ -345,10 +345,12 @@ def markdown(
         # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
         ci = f", 95% t interval [{lo:+.2f}, {hi:+.2f}]" if len(g["seeds"]) >= 3 else ""
         wins, losses = g["discordant"]
+        n = len(g["seeds"])
+        # One seed has no spread to show.
+        spread = f"paired over {n} seeds, sd {g['sd']:.2f}{ci}" if n > 1 else "1 seed"
         lines.append(
-            f"- {LABELS[a]} − {LABELS[c]}: {g['mean']:+.2f} success (paired over {len(g['seeds'])} seeds, "
-            f"sd {g['sd']:.2f}{ci}); same-episode pairs: {wins} won, {losses} lost, "
-            f"exact sign test p = {g['sign_test_p']:.2g}"
+            f"- {LABELS[a]} − {LABELS[c]}: {g['mean']:+.2f} success ({spread}); same-episode pairs: "
+            f"{wins} won, {losses} lost, exact sign test p = {g['sign_test_p']:.2g}"
         )
     return "\n".join(lines) + "\n"
 
