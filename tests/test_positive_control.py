@@ -73,7 +73,6 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     assert gap["sign_test_p"] == pytest.approx(2 / 32)
     assert modes["reactive"]["pooled"][:2] == [9, 12]
     assert (tmp_path / "results" / "positive_control.png").stat().st_size > 0
-
     saved = json.loads((tmp_path / "results" / "positive_control.json").read_text())
     assert len(saved["runs"]["book_insertion"]) == 6
 
