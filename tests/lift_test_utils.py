@@ -12,6 +12,22 @@ import numpy as np
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def force_reading_policy(std: float = 0.5, **overrides):
+    """The tiny LIFT (eval mode, seed 0) with its force cross attention's output projections drawn from
+    N(0, std): as after post-training, force changes the actions (zero-initialised, it could not)."""
+    import torch
+
+    from lerobot_lift import LIFTPolicy
+    from lerobot_lift.policy.tiny import tiny_lift_config
+
+    torch.manual_seed(0)
+    policy = LIFTPolicy(tiny_lift_config(**overrides))
+    with torch.no_grad():
+        for block in policy.model.force_cross_attn.values():
+            block.o_proj.weight.normal_(std=std)
+    return policy.eval()
+
+
 def make_wrench_action_dataset(
     root: Path,
     repo_id: str = "local/lift_tiny",

@@ -7,25 +7,17 @@ are marked slow. Float32, tiny size: the paths agree to 1e-5.
 import pytest
 import torch
 import torch._dynamo.utils as dynamo_utils
+from lift_test_utils import force_reading_policy
 
 from lerobot_lift import LIFTPolicy
 from lerobot_lift.policy import packed
 from lerobot_lift.policy.compiled import _BANKS
 from lerobot_lift.policy.configuration_lift import LIFTConfig
-from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
+from lerobot_lift.policy.tiny import random_batch
 
 pytestmark = pytest.mark.slow
 
 H, L, D = 10, 3, 8
-
-
-def _policy(**overrides) -> LIFTPolicy:
-    torch.manual_seed(0)
-    policy = LIFTPolicy(tiny_lift_config(**overrides))
-    with torch.no_grad():
-        for block in policy.model.force_cross_attn.values():
-            block.o_proj.weight.normal_(std=0.5)
-    return policy.eval()
 
 
 def _rollout(
@@ -60,7 +52,7 @@ def _graphs() -> int:
 
 @pytest.mark.parametrize("force_mode", ["reactive", "newest_frame"])
 def test_compiled_refresh_equals_the_eager_incremental_one_and_the_offline_chunk(force_mode):
-    policy = _policy(force_mode=force_mode)
+    policy = force_reading_policy(force_mode=force_mode)
     g = torch.Generator().manual_seed(7)
     batch = random_batch(policy.config, batch_size=2, generator=g)
     noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
@@ -79,7 +71,7 @@ def test_compiled_refresh_follows_new_weights_and_envs_at_other_phases_without_r
     """Two chunks, env 1 restarted mid-chunk (phases differ), then new weights loaded in place, then
     another policy: each time the compiled actions are the eager ones, and the graphs traced on the
     first rollout serve all."""
-    policy = _policy()
+    policy = force_reading_policy()
     g = torch.Generator().manual_seed(5)
     batch = random_batch(policy.config, batch_size=2, generator=g)
     wrench = torch.randn(2, 2 * H, 6, generator=g)
@@ -104,7 +96,7 @@ def test_compiled_refresh_follows_new_weights_and_envs_at_other_phases_without_r
     assert (compiled2 - eager2).abs().max().item() <= 1e-5
     assert (eager2 - eager).abs().max().item() > 1e-3  # the swap did change the actions
     assert _graphs() == graphs, "the compiled layer step was traced again for new weights"
-    policy = _policy()  # another runtime, same sizes
+    policy = force_reading_policy()  # another runtime, same sizes
     eager3, compiled3 = both()
     assert (compiled3 - eager3).abs().max().item() <= 1e-5
     assert _graphs() == graphs, "the compiled layer step was traced again for another runtime"
@@ -119,7 +111,7 @@ def test_compiled_refresh_through_packed_gemvs_equals_the_eager_refresh(monkeypa
         "eligible",
         lambda m: type(m) is torch.nn.Linear and m.weight.device.type == "cpu",
     )
-    policy = _policy()
+    policy = force_reading_policy()
     runtime = policy.runtime
     g = torch.Generator().manual_seed(9)
     batch = random_batch(policy.config, batch_size=2, generator=g)
@@ -144,7 +136,7 @@ def test_compiled_is_a_refresh_mode_and_other_modes_are_refused():
 def test_compiled_refresh_serves_other_batch_sizes_with_few_graphs():
     """A new batch size makes the batch dimension symbolic instead of adding a graph per size (dynamo's
     recompile limit is 8 per function: a graph per size would fail from the ninth)."""
-    policy = _policy()
+    policy = force_reading_policy()
     g = torch.Generator().manual_seed(13)
     graphs = {}
     for bsz in (1, 3, 5, 7):
@@ -164,7 +156,7 @@ def test_compiled_async_refresh_drains_the_worker_before_its_copies_are_released
     the compiled step's inference copies are let go, and the actions stay the eager ones."""
     from lerobot_lift.policy.compiled import CompiledLayers
 
-    policy = _policy(execution="async")
+    policy = force_reading_policy(execution="async")
     runtime = policy.runtime
     release = CompiledLayers.release
 
@@ -196,7 +188,7 @@ def test_compiled_refresh_keeps_its_inputs_across_refreshes_whatever_cast_force_
     it still takes its copies once per weights, not at every refresh."""
     from lerobot_lift.policy.compiled import CompiledLayers
 
-    policy = _policy()
+    policy = force_reading_policy()
     policy.runtime.cast_force_blocks = False
     updates = []
     update = CompiledLayers.update

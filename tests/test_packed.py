@@ -2,11 +2,11 @@
 
 import pytest
 import torch
+from lift_test_utils import force_reading_policy
 from torch import nn
 
-from lerobot_lift import LIFTPolicy
 from lerobot_lift.policy import packed
-from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
+from lerobot_lift.policy.tiny import random_batch
 
 H = 10
 needs_onednn = pytest.mark.skipif(not packed.available(), reason="no oneDNN bf16 on this CPU/torch build")
@@ -96,11 +96,7 @@ def _rollout(policy, batch, steps):
 
 
 def _bf16_policy(monkeypatch):
-    torch.manual_seed(0)
-    policy = LIFTPolicy(tiny_lift_config(dtype=torch.bfloat16)).eval()
-    with torch.no_grad():
-        for block in policy.model.force_cross_attn.values():
-            block.o_proj.weight.normal_(std=0.5)  # the force path is not a no-op
+    policy = force_reading_policy(dtype=torch.bfloat16)
     g = torch.Generator().manual_seed(1)
     batch = random_batch(policy.config, batch_size=2, generator=g)
     noise, rnoise = torch.randn(2, H, 8, generator=g), torch.randn(2, H, 8, generator=g)  # padded to 8

@@ -2,26 +2,18 @@
 
 import pytest
 import torch
+from lift_test_utils import force_reading_policy
 
 from lerobot_lift import LIFTPolicy
-from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
+from lerobot_lift.policy.tiny import random_batch
 
 H, L, D = 10, 3, 8
 ATOL = 1e-6
 
 
-def _trained_like(**overrides) -> LIFTPolicy:
-    torch.manual_seed(0)
-    policy = LIFTPolicy(tiny_lift_config(**overrides))
-    with torch.no_grad():
-        for block in policy.model.force_cross_attn.values():
-            block.o_proj.weight.normal_(std=0.5)  # as after post-training: force now matters
-    return policy.eval()
-
-
 @pytest.fixture(scope="module")
 def policy():
-    return _trained_like()
+    return force_reading_policy()
 
 
 @pytest.fixture
@@ -95,7 +87,7 @@ def test_last_reactive_action_ignores_base_noise_in_one_layer_one_step():
     one = {"width": 64, "depth": 1, "mlp_dim": 128, "num_heads": 8, "num_kv_heads": 1, "head_dim": 16}
     tower = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
     spec = {**one, **{f"vision_{k}": v for k, v in tower.items()}, "vision_patch_size": 8, "vocab_size": 1024}
-    policy = _trained_like(
+    policy = force_reading_policy(
         action_expert_variant="dummy_depth1",
         paligemma_variant="dummy_depth1",
         custom_variants={"dummy_depth1": spec},
@@ -112,7 +104,7 @@ def test_last_reactive_action_ignores_base_noise_in_one_layer_one_step():
 
 
 def test_single_frame_mode_reads_only_the_first_frame():
-    policy = _trained_like(force_mode="single_frame")
+    policy = force_reading_policy(force_mode="single_frame")
     g = torch.Generator().manual_seed(4)
     batch = random_batch(policy.config, batch_size=2, generator=g)
     noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
@@ -130,7 +122,7 @@ def _depth1(**overrides) -> LIFTPolicy:
     one = {"width": 64, "depth": 1, "mlp_dim": 128, "num_heads": 8, "num_kv_heads": 1, "head_dim": 16}
     tower = {"hidden_size": 32, "intermediate_size": 64, "num_hidden_layers": 1, "num_attention_heads": 2}
     spec = {**one, **{f"vision_{k}": v for k, v in tower.items()}, "vision_patch_size": 8, "vocab_size": 1024}
-    return _trained_like(
+    return force_reading_policy(
         action_expert_variant="dummy_depth1",
         paligemma_variant="dummy_depth1",
         custom_variants={"dummy_depth1": spec},
@@ -157,7 +149,7 @@ def test_one_layer_one_step_frame_j_reaches_r_j_plus_l_and_only_reactive_keeps_i
 
 
 def test_newest_frame_memory_encodes_each_frame_alone_and_admits_only_frame_i_minus_l():
-    policy = _trained_like(force_mode="newest_frame")
+    policy = force_reading_policy(force_mode="newest_frame")
     model = policy.model
     g = torch.Generator().manual_seed(8)
     force = torch.randn(2, H, 6, generator=g)

@@ -3,21 +3,13 @@
 import pytest
 import torch
 from lerobot.policies.pi05 import PI05Policy
+from lift_test_utils import force_reading_policy
 
 from lerobot_lift import LIFTPolicy
 from lerobot_lift.policy.inputs import ForceInputError
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
 
 H, L, D = 10, 3, 8
-
-
-def _policy(**overrides) -> LIFTPolicy:
-    torch.manual_seed(0)
-    policy = LIFTPolicy(tiny_lift_config(**overrides))
-    with torch.no_grad():
-        for block in policy.model.force_cross_attn.values():
-            block.o_proj.weight.normal_(std=0.5)
-    return policy.eval()
 
 
 def _fix_noise(monkeypatch, policy, noise, rnoise):
@@ -39,7 +31,7 @@ def _rollout(policy, batch, wrench, steps=H):
 def setup(monkeypatch, request):
     """Both modes that refresh within the chunk go through the same runtime."""
     g = torch.Generator().manual_seed(7)
-    policy = _policy(force_mode=request.param)
+    policy = force_reading_policy(force_mode=request.param)
     batch = random_batch(policy.config, batch_size=2, generator=g)
     noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
     _fix_noise(monkeypatch, policy, noise, rnoise)
@@ -231,7 +223,7 @@ def test_force_mode_none_is_exactly_pi05_select_action(monkeypatch):
 
 
 def test_single_frame_mode_is_open_loop_per_chunk(monkeypatch):
-    policy = _policy(force_mode="single_frame")
+    policy = force_reading_policy(force_mode="single_frame")
     g = torch.Generator().manual_seed(3)
     batch = random_batch(policy.config, batch_size=1, generator=g)
     noise = torch.randn(1, H, D, generator=g)
@@ -251,7 +243,7 @@ def test_batched_refresh_of_envs_at_different_phases_is_one_pass_equal_to_single
     """Four envs, each reset at its own step, so that their chunk phases all differ (0, 2, 5, 7 at the
     last steps): one incremental pass per control step serves them all, and each env's actions equal
     its own rollout at batch 1."""
-    policy = _policy()
+    policy = force_reading_policy()
     g = torch.Generator().manual_seed(11)
     n_env, steps, resets = 4, H, {1: 2, 2: 5, 3: 7}
     batch = random_batch(policy.config, batch_size=n_env, generator=g)
@@ -312,7 +304,7 @@ def test_batched_refresh_of_envs_at_different_phases_is_one_pass_equal_to_single
 
 
 def test_force_blocks_for_a_bf16_expert_are_bf16_copies_and_float32_ones_are_the_blocks():
-    policy = _policy()
+    policy = force_reading_policy()
     model = policy.model
     assert model.force_blocks_in(torch.float32) is model.force_cross_attn  # float32: exact, no copy
     blocks = model.force_blocks_in(torch.bfloat16)
@@ -383,7 +375,7 @@ class _Deferred:
 def test_async_refresh_reads_the_force_known_when_it_was_launched_not_when_it_runs(monkeypatch):
     """has_force switches off mid-chunk: a refresh launched before the switch still reads the force."""
     g = torch.Generator().manual_seed(3)
-    policy = _policy(force_mode="reactive", execution="async")
+    policy = force_reading_policy(force_mode="reactive", execution="async")
     batch = random_batch(policy.config, batch_size=2, generator=g)
     noise, rnoise = torch.randn(2, H, D, generator=g), torch.randn(2, H, D, generator=g)
     _fix_noise(monkeypatch, policy, noise, rnoise)
