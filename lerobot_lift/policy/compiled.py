@@ -302,10 +302,8 @@ class CompiledLayers:
             (torch.tensor(self._bank, device=device), torch.tensor(li, device=device)) for li in range(depth)
         ]
 
-    def cross_keys_values(self, memory: Tensor | None) -> list[tuple[Tensor, Tensor] | None]:
+    def cross_keys_values(self, memory: Tensor) -> list[tuple[Tensor, Tensor] | None]:
         """Per layer, its force cross attention's keys/values of ``memory`` (B, M, D), once per refresh."""
-        if memory is None:
-            return [None] * len(self._cross_blocks)
         return [None if b is None else b.memory_kv(memory) for b in self._cross_blocks]
 
     def run(
@@ -316,7 +314,7 @@ class CompiledLayers:
         past_v: Tensor,
         inputs: tuple[Tensor, ...],
         cross_kv: Sequence[tuple[Tensor, Tensor] | None],
-        allowed: Tensor | None,
+        allowed: Tensor,
     ) -> Tensor:
         """All layers for one denoising step: hidden (B, 1, W), mods (depth, 6, W), past_k/v (depth, B, kv,
         P + H, hd); returns the last layer's hidden (before the final norm)."""

@@ -370,11 +370,12 @@ class ReactiveRuntime:
 
         None when no env has an admissible frame (index < L): the cross attention's update would be
         exactly zero. An env with none among others gets an all-false row, also an exact zero update.
-        ``padded``: all H memory slots, the unwritten ones masked (the same update; one shape per chunk).
+        ``padded``: never None, and all H memory slots with the unwritten ones masked (the same update;
+        one shape per chunk, for the compiled step).
         """
         latest = int(index.max())
         latency = self.config.latency_offset
-        if latest < latency:
+        if latest < latency and not padded:
             return None
         if self.config.force_mode == "newest_frame":
             # One admissible frame per env: gather it, so keys/values are projected for it alone.
@@ -562,10 +563,7 @@ class ReactiveRuntime:
         chunk = self.state
         compiled = self._compiled_layers()
         tokens = self._memory_for_tokens(index, memory, valid, padded=True)
-        if tokens is None:
-            width = 1 if self.config.force_mode == "newest_frame" else memory.shape[1]
-            none = torch.zeros(index.shape[0], 1, width, dtype=torch.bool, device=memory.device)
-            tokens = ForceMemory(memory[:, :width], none)
+        assert tokens is not None
         cross_kv = compiled.cross_keys_values(tokens.memory)
         mods = self._modulations(chunk.reactive_noise.device)
 
