@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mujoco
 import pytest
 
 from lerobot_lift.experiments import positive_control as pc
@@ -138,9 +139,12 @@ def test_quick_run_trains_scores_and_reports(tmp_path):
     runs = report["runs"]["hanoi_ring"]
     assert sorted(r["mode"] for r in runs) == ["none", "reactive"]
     assert all(len(r["reasons"]) == pc.budget(True).evals for r in runs)
-    assert set(report["experts"]["hanoi_ring"]) == {"force", "blind"}
+    assert set(report["experts"]["hanoi_ring"]) == {"force", "blind", "mujoco"}
     assert "reactive-none" in report["summaries"][0]["gaps"]
     assert (results / "positive_control_quick.png").exists()
+    # The cloth's contacts differ between MuJoCo releases: each run names the one it was simulated with.
+    assert {r["mujoco"] for r in runs} == {mujoco.__version__} == {report["experts"]["hanoi_ring"]["mujoco"]}
+    assert f"MuJoCo {mujoco.__version__}." in (results / "positive_control_quick.md").read_text()
 
 
 def test_a_work_directory_refuses_settings_it_was_not_run_with(tmp_path):
@@ -256,7 +260,7 @@ def test_a_report_keeps_its_runs_when_the_work_directory_is_gone(tmp_path):
     work = tmp_path / "work"
     pc.published(results, "positive_control", EVALS2, pc.PolicySettings())  # the run's check
     pc.claim_settings(work, EVALS2, pc.PolicySettings())
-    _job(work, "hanoi_ring", "reactive", 2, [f, f])
+    _job(work, "hanoi_ring", "reactive", 2, [f, f], mujoco="4.1.0")
     _job(work, "hanoi_ring", "none", 1, [s, f])
     _job(work, "book_insertion", "reactive", 0, [s, s])  # a task not reported this time: not pooled
     summaries = pc.aggregate(work, results, quick=False, tasks=("hanoi_ring",))
@@ -272,6 +276,9 @@ def test_a_report_keeps_its_runs_when_the_work_directory_is_gone(tmp_path):
         ("none", 1),
     ]
     assert saved["runs"]["book_insertion"] == [_run("none", 0, [s, f])]  # the report's other task stays
+    # A run's MuJoCo release is kept; runs from before it was recorded say so.
+    assert saved["runs"]["hanoi_ring"][2]["mujoco"] == "4.1.0"
+    assert hanoi["mujoco"] == ["4.1.0", "unrecorded"]
     # Aggregated again from no work directory at all: the report reproduces itself.
     again = pc.aggregate(tmp_path / "gone", results, quick=False)
     assert json.dumps(again) == json.dumps(summaries)  # via JSON: a one-seed sd is NaN
@@ -328,6 +335,7 @@ OK2 = ["success", "x"]
         ({"hanoi_ring": [_run("none", 0, ["success"] * 3)]}, r"\.reasons: expected a list of 2 strings"),
         ({"hanoi_ring": [_run("none", 0, OK2), _run("none", 0, OK2)]}, r"\[1\]: a second none run of seed 0"),
         ({"mars": []}, r"runs\.mars: expected a list of runs"),
+        ({"hanoi_ring": [{**_run("none", 0, OK2), "mujoco": 4.1}]}, r"\[0\]\.mujoco: expected a version"),
     ],
 )
 def test_a_malformed_report_is_refused_by_field(tmp_path, runs, message):

@@ -212,12 +212,26 @@ def run_job(
     res = steps.evaluate_checkpoint(
         ckpt, task, {"image_size": IMAGE_SIZE}, n_rollouts=b.evals, max_steps=b.max_steps
     )
-    result = {"task": task, "mode": mode, "seed": seed, **dataclasses.asdict(policy), **res.to_dict()}
+    result = {
+        "task": task,
+        "mode": mode,
+        "seed": seed,
+        **dataclasses.asdict(policy),
+        **res.to_dict(),
+        "mujoco": mujoco_version(),
+    }
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, result_path)  # a kill mid-write leaves no half result to be mistaken for a finished job
     log(f"  {task} {mode} s{seed}: score {res.mean_score:.2f}, success {res.success_rate:.0%}")
     return result
+
+
+def mujoco_version() -> str:
+    """The MuJoCo release a result was simulated with: the cloth's contacts differ between releases."""
+    import mujoco
+
+    return mujoco.__version__
 
 
 def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
@@ -234,6 +248,7 @@ def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
     for controller in ("force", "blind"):
         r = evaluate(task, controller, seeds, max_steps=b.max_steps)
         ref[controller] = {"successes": r.successes, "n": r.n, "mean_score": r.mean_score}
+    ref["mujoco"] = mujoco_version()
     write_text_beside(path, json.dumps(ref, indent=1))
     return ref
 
@@ -292,7 +307,8 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
             "discordant": [wins, losses],
             "sign_test_p": reports.sign_test(wins, losses),
         }
-    return {"task": task, "modes": modes, "gaps": gaps}
+    mujoco = sorted({r.get("mujoco", "unrecorded") for r in results})
+    return {"task": task, "modes": modes, "gaps": gaps, "mujoco": mujoco}
 
 
 def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:
@@ -314,7 +330,7 @@ def markdown(
         "",
         f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
         f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{lr}; {b.evals} evaluation rollouts per "
-        "seed, common random numbers.",
+        f"seed, common random numbers; MuJoCo {', '.join(summary.get('mujoco', ['unrecorded']))}.",
         "",
         "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
         "|---|---|---|---|---|---|",
@@ -422,7 +438,12 @@ def _check_run(run: Any, where: str, evals: int) -> dict[str, Any]:
         )
     if abs(sum(r == "success" for r in reasons) / len(reasons) - run["success_rate"]) > 1e-9:
         raise ValueError(f"{where}.success_rate: {run['success_rate']} disagrees with its reasons")
-    return {k: run[k] for k in RUN_FIELDS}
+    kept = {k: run[k] for k in RUN_FIELDS}
+    if "mujoco" in run:  # runs made before the version was recorded have none
+        if not isinstance(run["mujoco"], str) or not run["mujoco"].strip() or len(run["mujoco"]) > 40:
+            raise ValueError(f"{where}.mujoco: expected a version string, got {run['mujoco']!r:.60}")
+        kept["mujoco"] = run["mujoco"]
+    return kept
 
 
 def _check_experts(experts: Any, where: str) -> dict[str, Any]:
