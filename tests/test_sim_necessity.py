@@ -15,8 +15,9 @@ from lerobot_lift.sim.necessity import evaluate, format_table, wilson_interval
 # tasks and 10 for the cloth (its physics is the slow one).
 SEEDS = {"book_insertion": 20, "hanoi_ring": 20, "towel_fold": 10}
 STALL = {"book_insertion": 300, "hanoi_ring": 300, "towel_fold": 150}
-# The towel's blind twin on these seeds, as calibrated (MuJoCo 4.0-4.1: 1/10). MuJoCo 4.2.0's cloth contacts
-# raised it to 4/10, which the gap and the Fisher test below still let through.
+# The towel's blind twin on these seeds, as calibrated (MuJoCo 4.0-4.1: 1/10; its rate over more episodes
+# is about 0.4, docs/sim.md). MuJoCo 4.2.0's cloth contacts flipped 3 of them, which the gap and the Fisher
+# test below still let through.
 MAX_BLIND_SUCCESSES = {"towel_fold": 2}
 
 
