@@ -309,6 +309,14 @@ def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
     assert not (tmp_path / "w2").exists()  # refused before the directory was claimed or data collected
 
 
+def test_runs_of_two_mujoco_releases_are_not_pooled(tmp_path):
+    pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
+    _job(tmp_path, "towel_fold", "reactive", 0, ["success", "x"], mujoco="4.1.0")
+    _job(tmp_path, "towel_fold", "none", 0, ["x", "x"], mujoco="4.2.0")
+    with pytest.raises(ValueError, match=r"towel_fold: the runs were simulated with MuJoCo 4.1.0 and 4.2.0"):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+
+
 def test_a_job_run_with_other_settings_is_refused_by_file(tmp_path):
     pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
     _job(tmp_path, "hanoi_ring", "reactive", 0, ["success", "x"], force_lr_scale=5.0)

@@ -574,6 +574,13 @@ def _aggregate(
         if not merged:
             continue
         found = [merged[k] for k in sorted(merged, key=lambda k: (MODES.index(k[0]), k[1]))]
+        releases = sorted({r["mujoco"] for r in found if "mujoco" in r})
+        if len(releases) > 1:
+            # Another release may simulate the same episode differently: the same-episode pairs break.
+            raise ValueError(
+                f"{task}: the runs were simulated with MuJoCo {' and '.join(releases)}; pool runs of one "
+                "release (rerun the others under it, or give another --name)"
+            )
         summaries.append(summarise(task, found))
         runs[task] = found
         ref = base / task / "experts.json"
