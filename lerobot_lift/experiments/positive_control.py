@@ -330,7 +330,7 @@ def markdown(
         "",
         f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
         f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{lr}; {b.evals} evaluation rollouts per "
-        f"seed, common random numbers; MuJoCo {', '.join(summary.get('mujoco', ['unrecorded']))}.",
+        f"seed, common random numbers; MuJoCo {', '.join(summary['mujoco'])}.",
         "",
         "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
         "|---|---|---|---|---|---|",
@@ -574,14 +574,15 @@ def _aggregate(
         if not merged:
             continue
         found = [merged[k] for k in sorted(merged, key=lambda k: (MODES.index(k[0]), k[1]))]
-        releases = sorted({r["mujoco"] for r in found if "mujoco" in r})
+        summary = summarise(task, found)
+        releases = [v for v in summary["mujoco"] if v != "unrecorded"]
         if len(releases) > 1:
             # Another release may simulate the same episode differently: the same-episode pairs break.
             raise ValueError(
                 f"{task}: the runs were simulated with MuJoCo {' and '.join(releases)}; pool runs of one "
                 "release (rerun the others under it, or give another --name)"
             )
-        summaries.append(summarise(task, found))
+        summaries.append(summary)
         runs[task] = found
         ref = base / task / "experts.json"
         if task in tasks and ref.exists():
