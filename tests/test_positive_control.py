@@ -317,6 +317,48 @@ def test_runs_of_two_mujoco_releases_are_not_pooled(tmp_path):
         pc.aggregate(tmp_path, tmp_path / "results", quick=False)
 
 
+def _experts(base: Path, task: str, **extra) -> Path:
+    path = base / task / "experts.json"
+    one = {"successes": 1, "n": 2, "mean_score": 0.5}
+    path.write_text(json.dumps({"force": one, "blind": one, **extra}))
+    return path
+
+
+def test_an_experts_reference_of_another_mujoco_release_is_not_pooled(tmp_path):
+    pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
+    _job(tmp_path, "towel_fold", "reactive", 0, ["success", "x"], mujoco="4.1.0")
+    _experts(tmp_path, "towel_fold", mujoco="4.2.0")
+    with pytest.raises(
+        ValueError, match=r"towel_fold: the experts' reference was simulated with MuJoCo 4.2.0, "
+    ):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    _experts(tmp_path, "towel_fold", mujoco="4.1.0")  # the same release, or one unrecorded, is pooled
+    pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    _experts(tmp_path, "towel_fold")
+    pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+
+
+@pytest.mark.parametrize(
+    ("write", "message"),
+    [
+        (lambda p: p.write_text("{not json"), r"experts.json: not a readable experts' reference"),
+        (
+            lambda p: _experts(p.parents[1], "towel_fold", mujoco=4.1),
+            r"experts.json.towel_fold.mujoco: expected a",
+        ),
+        (lambda p: p.write_text('{"force": {"n": 2}}'), r"experts.json.towel_fold.force: expected integers"),
+    ],
+)
+def test_a_malformed_experts_reference_is_refused_by_file_and_field(tmp_path, write, message):
+    pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
+    _job(tmp_path, "towel_fold", "reactive", 0, ["success", "x"])
+    write(tmp_path / "towel_fold" / "experts.json")
+    with pytest.raises(ValueError, match=message):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    with pytest.raises(ValueError, match=message):
+        pc.expert_reference("towel_fold", tmp_path, quick=False)
+
+
 def test_a_job_run_with_other_settings_is_refused_by_file(tmp_path):
     pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
     _job(tmp_path, "hanoi_ring", "reactive", 0, ["success", "x"], force_lr_scale=5.0)
@@ -329,6 +371,7 @@ def test_a_job_run_with_other_settings_is_refused_by_file(tmp_path):
 
 
 OK2 = ["success", "x"]
+OK_EXPERT = {"successes": 1, "n": 2, "mean_score": 0.5}
 
 
 @pytest.mark.parametrize(
@@ -369,6 +412,10 @@ def test_a_malformed_report_is_refused_by_field(tmp_path, runs, message):
         (
             {"experts": {"hanoi_ring": {"force": {"successes": True, "n": 4, "mean_score": 1}}}},
             r"integers successes",
+        ),
+        (
+            {"experts": {"hanoi_ring": {"force": OK_EXPERT, "blind": OK_EXPERT, "mujoco": ""}}},
+            r"experts\.hanoi_ring\.mujoco: expected a version string",
         ),
     ],
 )

@@ -15,10 +15,10 @@ from lerobot_lift.sim.necessity import evaluate, format_table, wilson_interval
 # tasks and 10 for the cloth (its physics is the slow one).
 SEEDS = {"book_insertion": 20, "hanoi_ring": 20, "towel_fold": 10}
 STALL = {"book_insertion": 300, "hanoi_ring": 300, "towel_fold": 150}
-# The towel's blind twin on these seeds, as calibrated (MuJoCo 4.0-4.1: 1/10; its rate over more episodes
-# is about 0.4, docs/sim.md). MuJoCo 4.2.0's cloth contacts flipped 3 of them, which the gap and the Fisher
-# test below still let through.
-MAX_BLIND_SUCCESSES = {"towel_fold": 2}
+# The blind twin's successes on these seeds as calibrated (MuJoCo 4.0-4.1: book 8/20, Hanoi 2/20, towel 1/10;
+# the towel's rate over more episodes is about 0.4, docs/sim.md), plus a little slack. MuJoCo 4.2.0's cloth
+# contacts flipped 3 towel seeds, which the gap and the Fisher test below still let through.
+MAX_BLIND_SUCCESSES = {"book_insertion": 10, "hanoi_ring": 4, "towel_fold": 2}
 
 
 def fisher_one_sided(a_success: int, a_n: int, b_success: int, b_n: int) -> float:
@@ -55,5 +55,5 @@ def test_force_is_necessary(task):
     assert force.success_rate >= 0.9, "the force-using expert must solve the task"
     assert blind.success_rate <= force.success_rate - 0.3, "force-blind must do clearly worse"
     assert fisher_one_sided(force.successes, n, blind.successes, n) < 0.01
-    assert blind.successes <= MAX_BLIND_SUCCESSES.get(task, n), "the blind twin does better than calibrated"
+    assert blind.successes <= MAX_BLIND_SUCCESSES[task], "the blind twin does better than calibrated"
     assert state.success_rate <= 0.2, "the arm's own position and the nominal layout must not solve it"

@@ -241,7 +241,7 @@ def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
 
     path = base / task / "experts.json"
     if path.exists():
-        return json.loads(path.read_text())
+        return read_experts(path, task)
     b = budget(quick)
     seeds = range(EVAL_SEED, EVAL_SEED + b.evals)
     ref = {}
@@ -440,10 +440,14 @@ def _check_run(run: Any, where: str, evals: int) -> dict[str, Any]:
         raise ValueError(f"{where}.success_rate: {run['success_rate']} disagrees with its reasons")
     kept = {k: run[k] for k in RUN_FIELDS}
     if "mujoco" in run:  # runs made before the version was recorded have none
-        if not isinstance(run["mujoco"], str) or not run["mujoco"].strip() or len(run["mujoco"]) > 40:
-            raise ValueError(f"{where}.mujoco: expected a version string, got {run['mujoco']!r:.60}")
-        kept["mujoco"] = run["mujoco"]
+        kept["mujoco"] = _check_release(run["mujoco"], f"{where}.mujoco")
     return kept
+
+
+def _check_release(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not value.strip() or len(value) > 40:
+        raise ValueError(f"{where}: expected a version string, got {value!r:.60}")
+    return value
 
 
 def _check_experts(experts: Any, where: str) -> dict[str, Any]:
@@ -462,7 +466,20 @@ def _check_experts(experts: Any, where: str) -> dict[str, Any]:
                     f"{where}.{task}.{who}: expected integers successes, n with 0 <= successes <= n, "
                     f"n >= 1 and mean_score in [0, 1], got {e!r:.80}"
                 )
+        if "mujoco" in ref:  # references made before the version was recorded have none
+            _check_release(ref["mujoco"], f"{where}.{task}.mujoco")
     return experts
+
+
+def read_experts(path: Path, task: str) -> dict[str, Any]:
+    """A work directory's experts' reference for ``task``, refused by field when malformed."""
+    try:
+        ref = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(
+            f"{path}: not a readable experts' reference ({err}); delete it to measure again"
+        ) from err
+    return _check_experts({task: ref}, str(path))[task]
 
 
 def published(
@@ -582,13 +599,20 @@ def _aggregate(
                 f"{task}: the runs were simulated with MuJoCo {' and '.join(releases)}; pool runs of one "
                 "release (rerun the others under it, or give another --name)"
             )
-        summaries.append(summary)
-        runs[task] = found
         ref = base / task / "experts.json"
         if task in tasks and ref.exists():
-            experts[task] = json.loads(ref.read_text())
+            experts[task] = read_experts(ref, task)
         elif old and task in old["experts"]:
             experts[task] = old["experts"][task]
+        ref_release = experts.get(task, {}).get("mujoco")
+        if ref_release is not None and releases and ref_release != releases[0]:
+            # The experts' column is read as "on the same episodes": another release breaks that too.
+            raise ValueError(
+                f"{task}: the experts' reference was simulated with MuJoCo {ref_release}, the runs with "
+                f"{releases[0]}; measure it again under {releases[0]} (delete {ref} and rerun)"
+            )
+        summaries.append(summary)
+        runs[task] = found
     payload = {
         "budget": b.__dict__,
         **dataclasses.asdict(policy),
