@@ -5,6 +5,7 @@
     .venv/bin/python examples/positive_control.py --quick                           # smoke run, minutes
     .venv/bin/python examples/positive_control.py --aggregate                       # the report only
     .venv/bin/python examples/positive_control.py --task hanoi_ring --episodes 300 --name hanoi_e300
+    .venv/bin/python examples/positive_control.py --task hanoi_ring --compare hanoi_s5000:reactive reactive
 
 Per task: 100 robot demonstrations (with force) from the scripted expert, then per mode (reactive,
 newest_frame, single_frame, none) and seed one tiny LIFT trained 2500 steps on them and scored on 20 evaluation episodes
@@ -12,7 +13,8 @@ newest_frame, single_frame, none) and seed one tiny LIFT trained 2500 steps on t
 2-core machine. A job's result is kept beside its checkpoint, so a rerun resumes; `--aggregate` writes
 results/positive_control.{md,json,png}, with the scripted experts (force-using and force-blind) on the same
 episodes for reference. The report keeps every run it pooled, so a study goes on from its committed report
-on a machine without its work directory: new seeds are added to the report's runs.
+on a machine without its work directory: new seeds are added to the report's runs. `--compare` pairs one
+study's mode with another's (the same seeds and evaluation episodes) from their reports.
 """
 
 from __future__ import annotations
@@ -68,7 +70,23 @@ def main() -> None:
     )
     parser.add_argument("--results", default=str(REPO / "results"))
     parser.add_argument("--aggregate", action="store_true", help="write the report from finished jobs only")
+    parser.add_argument(
+        "--compare",
+        nargs=2,
+        metavar="[NAME:]MODE",
+        default=None,
+        help="print the paired gap of one study's mode against another's from their reports, on each "
+        "--task (NAME: the study's --name; none: the default study), e.g. hanoi_s5000:reactive reactive",
+    )
     args = parser.parse_args()
+    if args.compare:
+        sides = [(side.rpartition(":")[0] or None, side.rpartition(":")[2]) for side in args.compare]
+        try:
+            for task in args.task:
+                print(pc.compare(Path(args.results), task, *sides))
+        except ValueError as err:
+            parser.error(str(err))
+        return
     if any(s < 0 for s in args.seeds):
         parser.error(f"--seeds must be >= 0, got {args.seeds}")
     if args.jobs < 1:

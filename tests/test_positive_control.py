@@ -429,3 +429,51 @@ def test_an_unreadable_report_is_refused(tmp_path):
     (tmp_path / "positive_control.json").write_text("{not json")
     with pytest.raises(ValueError, match=r"not a readable report .*move it aside"):
         pc.published(tmp_path, "positive_control")
+
+
+def test_two_studies_compare_by_seed_and_episode(tmp_path):
+    s, f = "success", "x"
+    b4 = dataclasses.replace(pc.DEFAULT_BUDGET, evals=4)
+    steps5000 = dataclasses.replace(b4, steps=5000)
+    _report(
+        tmp_path, {"hanoi_ring": [_run("reactive", 0, [f, f, f, f]), _run("reactive", 1, [s, f, f, f])]}, b=b4
+    )
+    longer = [
+        _run("reactive", 0, [s, s, f, f]),
+        _run("reactive", 1, [s, s, s, f]),
+        _run("reactive", 2, [s] * 4),
+    ]
+    _report(tmp_path, {"hanoi_ring": longer}, "positive_control_s5000", steps5000)
+    line = pc.compare(tmp_path, "hanoi_ring", ("s5000", "reactive"), (None, "reactive"))
+    # Seeds 0 and 1 only: 0.50 - 0 and 0.75 - 0.25; pairs: 2 won on seed 0, 2 on seed 1, none lost;
+    # sign test 2 * 0.5**4 = 0.125.
+    assert "+0.50 success (per seed +0.50, +0.50, seeds [0, 1])" in line
+    assert "4 won, 0 lost, exact sign test p = 0.12" in line
+    assert "t interval" not in line  # two seeds: no interval shown
+    with pytest.raises(ValueError, match=r"no none run of hanoi_ring"):
+        pc.compare(tmp_path, "hanoi_ring", ("s5000", "reactive"), (None, "none"))
+    _report(tmp_path, {"hanoi_ring": [_run("reactive", 0, OK2)]}, "positive_control_e2", EVALS2)
+    with pytest.raises(
+        ValueError, match=r"scored with evals=2, positive_control with evals=4: their rollouts"
+    ):
+        pc.compare(tmp_path, "hanoi_ring", ("e2", "reactive"), (None, "reactive"))
+    mj = [{**_run("reactive", 0, [s, f, f, f]), "mujoco": "4.2.0"}]
+    _report(tmp_path, {"hanoi_ring": mj}, "positive_control_mj", b4)
+    _report(tmp_path, {"hanoi_ring": [{**_run("reactive", 0, [f] * 4), "mujoco": "4.1.0"}]}, b=b4)
+    with pytest.raises(ValueError, match=r"MuJoCo 4.1.0 and 4.2.0; the episodes do not pair up"):
+        pc.compare(tmp_path, "hanoi_ring", ("mj", "reactive"), (None, "reactive"))
+
+
+def test_the_script_compares_two_studies(tmp_path):
+    b4 = dataclasses.replace(pc.DEFAULT_BUDGET, evals=4)
+    _report(tmp_path, {"hanoi_ring": [_run("none", 0, ["success", "x", "x", "x"])]}, b=b4)
+    _report(tmp_path, {"hanoi_ring": [_run("reactive", 0, ["success"] * 4)]}, "positive_control_l3", b4)
+    cmd = [sys.executable, str(SCRIPT), "--task", "hanoi_ring", "--results", str(tmp_path)]
+    proc = subprocess.run(
+        [*cmd, "--compare", "l3:reactive", "none"], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "positive_control_l3 reactive − positive_control none: +0.75 success" in proc.stdout
+    assert "3 won, 0 lost" in proc.stdout
+    proc = subprocess.run([*cmd, "--compare", "l3:fast", "none"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2 and "mode must be one of" in proc.stderr

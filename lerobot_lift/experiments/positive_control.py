@@ -281,34 +281,39 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
         }
     gaps = {}
     for a, c in GAPS:
-        if a not in by_mode or c not in by_mode:
-            continue
-        common = sorted(set(by_mode[a]) & set(by_mode[c]))
-        diffs = [by_mode[a][s]["success_rate"] - by_mode[c][s]["success_rate"] for s in common]
-        if not diffs:
-            continue
-        mean, sd = _mean_sd(diffs)
-        half = reports.t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
-        # Common random numbers: rollout k of a seed meets the same episode under both modes, so the
-        # rollouts pair up; pairs where exactly one mode succeeds carry the evidence.
-        pairs = [
-            (ra == "success", rc == "success")
-            for s in common
-            for ra, rc in zip(by_mode[a][s]["reasons"], by_mode[c][s]["reasons"], strict=True)
-        ]
-        wins = sum(x and not y for x, y in pairs)
-        losses = sum(y and not x for x, y in pairs)
-        gaps[f"{a}-{c}"] = {
-            "seeds": common,
-            "diffs": diffs,
-            "mean": mean,
-            "sd": sd,
-            "ci95": [mean - half, mean + half],
-            "discordant": [wins, losses],
-            "sign_test_p": reports.sign_test(wins, losses),
-        }
+        if a in by_mode and c in by_mode and (gap := paired_gap(by_mode[a], by_mode[c])) is not None:
+            gaps[f"{a}-{c}"] = gap
     mujoco = sorted({r.get("mujoco", "unrecorded") for r in results})
     return {"task": task, "modes": modes, "gaps": gaps, "mujoco": mujoco}
+
+
+def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> dict[str, Any] | None:
+    """``a`` minus ``c`` in success over the seeds both have (runs by seed; None: no seed in common): per
+    seed, the mean with its 95% t interval, and the same-episode pairs with their exact sign test."""
+    common = sorted(set(a) & set(c))
+    diffs = [a[s]["success_rate"] - c[s]["success_rate"] for s in common]
+    if not diffs:
+        return None
+    mean, sd = _mean_sd(diffs)
+    half = reports.t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
+    # Common random numbers: rollout k of a seed meets the same episode under both, so the rollouts pair
+    # up; pairs where exactly one succeeds carry the evidence.
+    pairs = [
+        (ra == "success", rc == "success")
+        for s in common
+        for ra, rc in zip(a[s]["reasons"], c[s]["reasons"], strict=True)
+    ]
+    wins = sum(x and not y for x, y in pairs)
+    losses = sum(y and not x for x, y in pairs)
+    return {
+        "seeds": common,
+        "diffs": diffs,
+        "mean": mean,
+        "sd": sd,
+        "ci95": [mean - half, mean + half],
+        "discordant": [wins, losses],
+        "sign_test_p": reports.sign_test(wins, losses),
+    }
 
 
 def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:
@@ -545,6 +550,49 @@ def published(
             checked[task].append(run)
     experts = _check_experts(payload.get("experts", {}), f"{path}: experts")
     return {"budget": have_b, "policy": have_p, "runs": checked, "experts": experts}
+
+
+def compare(results_dir: Path, task: str, a: tuple[str | None, str], c: tuple[str | None, str]) -> str:
+    """One mode of one study against one mode of another (``(name, mode)``; name None: the default study),
+    from their committed reports: the paired gap in success over the seeds both ran, as a markdown item.
+
+    Two studies pair up episode by episode only when they scored the same evaluation episodes (the same
+    rollouts and control steps) under one MuJoCo release; otherwise the comparison is refused by field.
+    """
+    sides = []
+    for name, mode in (a, c):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        tag = report_tag(name, False)
+        report = published(results_dir, tag)
+        if report is None:
+            raise ValueError(f"{results_dir / tag}.json: no such report")
+        runs = {r["seed"]: r for r in report["runs"].get(task, []) if r["mode"] == mode}
+        if not runs:
+            raise ValueError(f"{results_dir / tag}.json: no {mode} run of {task}")
+        sides.append((tag, report["budget"], runs))
+    (tag_a, b_a, runs_a), (tag_c, b_c, runs_c) = sides
+    for key in ("evals", "max_steps"):
+        if getattr(b_a, key) != getattr(b_c, key):
+            raise ValueError(
+                f"{tag_a} scored with {key}={getattr(b_a, key)}, {tag_c} with {key}={getattr(b_c, key)}: "
+                "their rollouts are not the same episodes"
+            )
+    releases = {r.get("mujoco") for r in [*runs_a.values(), *runs_c.values()]} - {None}
+    if len(releases) > 1:
+        raise ValueError(f"{task}: MuJoCo {' and '.join(sorted(releases))}; the episodes do not pair up")
+    gap = paired_gap(runs_a, runs_c)
+    if gap is None:
+        raise ValueError(f"{tag_a} {a[1]} and {tag_c} {c[1]} have no {task} seed in common")
+    lo, hi = gap["ci95"]
+    n = len(gap["seeds"])
+    ci = f", 95% t interval [{lo:+.2f}, {hi:+.2f}]" if n >= 3 else ""
+    wins, losses = gap["discordant"]
+    return (
+        f"- {task}, {tag_a} {a[1]} − {tag_c} {c[1]}: {gap['mean']:+.2f} success (per seed "
+        f"{', '.join(f'{d:+.2f}' for d in gap['diffs'])}, seeds {gap['seeds']}{ci}); same-episode pairs: "
+        f"{wins} won, {losses} lost, exact sign test p = {gap['sign_test_p']:.2g}"
+    )
 
 
 def _job_result(path: Path, b: Budget, policy: PolicySettings) -> dict[str, Any]:
