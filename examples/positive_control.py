@@ -75,11 +75,23 @@ def main() -> None:
         nargs=2,
         metavar="[NAME:]MODE",
         default=None,
-        help="print the paired gap of one study's mode against another's from their reports, on each "
-        "--task (NAME: the study's --name; none: the default study), e.g. hanoi_s5000:reactive reactive",
+        help="print the paired gap of one study's mode against another's from their reports, over the "
+        "seeds both ran, on each --task (NAME: the study's --name; MODE alone: the default study), e.g. "
+        "hanoi_s5000:reactive reactive",
     )
     args = parser.parse_args()
     if args.compare:
+        given = [
+            f
+            for f, on in (("--name", args.name), ("--aggregate", args.aggregate), ("--quick", args.quick))
+            if on
+        ]
+        if given:
+            parser.error(
+                f"--compare reads two committed reports named in its arguments; drop {', '.join(given)}"
+            )
+        if not args.task:
+            parser.error("--compare needs at least one --task")
         sides = [(side.rpartition(":")[0] or None, side.rpartition(":")[2]) for side in args.compare]
         try:
             for task in args.task:

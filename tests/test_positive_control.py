@@ -336,6 +336,24 @@ def test_an_experts_reference_of_another_mujoco_release_is_not_pooled(tmp_path):
     pc.aggregate(tmp_path, tmp_path / "results", quick=False)
     _experts(tmp_path, "towel_fold")
     pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    saved = json.loads((tmp_path / "results" / "positive_control.json").read_text())
+    assert saved["experts"]["towel_fold"]["force"] == {"successes": 1, "n": 2, "mean_score": 0.5}
+    # A reference measured on other rollouts is not "the same episodes" either.
+    (tmp_path / "towel_fold" / "experts.json").write_text(
+        json.dumps({w: {"successes": 1, "n": 3, "mean_score": 0.5} for w in ("force", "blind")})
+    )
+    with pytest.raises(
+        ValueError, match=r"towel_fold: the experts' reference has \[3\] rollouts, the study 2"
+    ):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+
+
+def test_a_reports_experts_of_another_release_are_refused_naming_the_report(tmp_path):
+    one = {"successes": 1, "n": 2, "mean_score": 0.5}
+    runs = {"towel_fold": [{**_run("reactive", 0, OK2), "mujoco": "4.1.0"}]}
+    _report(tmp_path, runs, experts={"towel_fold": {"force": one, "blind": one, "mujoco": "4.2.0"}})
+    with pytest.raises(ValueError, match=r"positive_control.json experts.towel_fold \(rerun the study in a"):
+        pc.aggregate(tmp_path / "no_work_dir", tmp_path, quick=False)
 
 
 @pytest.mark.parametrize(
@@ -344,9 +362,9 @@ def test_an_experts_reference_of_another_mujoco_release_is_not_pooled(tmp_path):
         (lambda p: p.write_text("{not json"), r"experts.json: not a readable experts' reference"),
         (
             lambda p: _experts(p.parents[1], "towel_fold", mujoco=4.1),
-            r"experts.json.towel_fold.mujoco: expected a",
+            r"experts.json: mujoco: expected a",
         ),
-        (lambda p: p.write_text('{"force": {"n": 2}}'), r"experts.json.towel_fold.force: expected integers"),
+        (lambda p: p.write_text('{"force": {"n": 2}}'), r"experts.json: force: expected integers"),
     ],
 )
 def test_a_malformed_experts_reference_is_refused_by_file_and_field(tmp_path, write, message):
@@ -460,8 +478,20 @@ def test_two_studies_compare_by_seed_and_episode(tmp_path):
     mj = [{**_run("reactive", 0, [s, f, f, f]), "mujoco": "4.2.0"}]
     _report(tmp_path, {"hanoi_ring": mj}, "positive_control_mj", b4)
     _report(tmp_path, {"hanoi_ring": [{**_run("reactive", 0, [f] * 4), "mujoco": "4.1.0"}]}, b=b4)
-    with pytest.raises(ValueError, match=r"MuJoCo 4.1.0 and 4.2.0; the episodes do not pair up"):
+    with pytest.raises(
+        ValueError, match=r"positive_control_mj MuJoCo 4.2.0; positive_control MuJoCo 4.1.0: the"
+    ):
         pc.compare(tmp_path, "hanoi_ring", ("mj", "reactive"), (None, "reactive"))
+    _report(tmp_path, {"hanoi_ring": [_run("reactive", 0, [f] * 4)]}, "positive_control_short", b4)
+    _report(tmp_path, {"hanoi_ring": [_run("none", 5, [f] * 4)]}, "positive_control_s5", b4)
+    with pytest.raises(ValueError, match=r"have no hanoi_ring seed in common"):
+        pc.compare(tmp_path, "hanoi_ring", ("short", "reactive"), ("s5", "none"))
+    b9 = dataclasses.replace(b4, max_steps=9)
+    _report(tmp_path, {"hanoi_ring": [_run("none", 0, [f] * 4)]}, "positive_control_m", b9)
+    with pytest.raises(
+        ValueError, match=r"positive_control_short scored with max_steps=200, positive_control_m"
+    ):
+        pc.compare(tmp_path, "hanoi_ring", ("short", "reactive"), ("m", "none"))
 
 
 def test_the_script_compares_two_studies(tmp_path):
@@ -476,4 +506,8 @@ def test_the_script_compares_two_studies(tmp_path):
     assert "positive_control_l3 reactive − positive_control none: +0.75 success" in proc.stdout
     assert "3 won, 0 lost" in proc.stdout
     proc = subprocess.run([*cmd, "--compare", "l3:fast", "none"], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2 and "mode must be one of" in proc.stderr
+    assert proc.returncode == 2 and "l3: mode must be one of" in proc.stderr
+    proc = subprocess.run(
+        [*cmd, "--compare", "l3:reactive", "none", "--quick"], capture_output=True, text=True
+    )
+    assert proc.returncode == 2 and "drop --quick" in proc.stderr

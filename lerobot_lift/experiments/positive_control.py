@@ -241,7 +241,7 @@ def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
 
     path = base / task / "experts.json"
     if path.exists():
-        return read_experts(path, task)
+        return read_experts(path)
     b = budget(quick)
     seeds = range(EVAL_SEED, EVAL_SEED + b.evals)
     ref = {}
@@ -288,8 +288,9 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> dict[str, Any] | None:
-    """``a`` minus ``c`` in success over the seeds both have (runs by seed; None: no seed in common): per
-    seed, the mean with its 95% t interval, and the same-episode pairs with their exact sign test."""
+    """``a`` minus ``c`` in success over the seeds both have (runs by seed; None: no seed in common): the
+    per-seed differences, their mean with its 95% t interval over seeds, and the same-episode pairs with
+    their exact sign test."""
     common = sorted(set(a) & set(c))
     diffs = [a[s]["success_rate"] - c[s]["success_rate"] for s in common]
     if not diffs:
@@ -459,32 +460,39 @@ def _check_experts(experts: Any, where: str) -> dict[str, Any]:
     if not isinstance(experts, dict):
         raise ValueError(f"{where}: expected an object by task")
     for task, ref in experts.items():
-        for who in ("force", "blind"):
-            e = ref.get(who) if isinstance(ref, dict) else None
-            ok = isinstance(e, dict) and all(
-                isinstance(e.get(k), int) and not isinstance(e.get(k), bool) for k in ("successes", "n")
-            )
-            score = e.get("mean_score") if ok else None
-            ok = ok and isinstance(score, int | float) and not isinstance(score, bool) and 0 <= score <= 1
-            if not ok or not 0 <= e["successes"] <= e["n"] or e["n"] < 1:
-                raise ValueError(
-                    f"{where}.{task}.{who}: expected integers successes, n with 0 <= successes <= n, "
-                    f"n >= 1 and mean_score in [0, 1], got {e!r:.80}"
-                )
-        if "mujoco" in ref:  # references made before the version was recorded have none
-            _check_release(ref["mujoco"], f"{where}.{task}.mujoco")
+        _check_reference(ref, f"{where}.{task}.")
     return experts
 
 
-def read_experts(path: Path, task: str) -> dict[str, Any]:
-    """A work directory's experts' reference for ``task``, refused by field when malformed."""
+def _check_reference(ref: Any, where: str) -> dict[str, Any]:
+    """One task's experts' reference; ``where`` prefixes each field's name in a refusal."""
+    for who in ("force", "blind"):
+        e = ref.get(who) if isinstance(ref, dict) else None
+        ok = isinstance(e, dict) and all(
+            isinstance(e.get(k), int) and not isinstance(e.get(k), bool) for k in ("successes", "n")
+        )
+        score = e.get("mean_score") if ok else None
+        ok = ok and isinstance(score, int | float) and not isinstance(score, bool) and 0 <= score <= 1
+        if not ok or not 0 <= e["successes"] <= e["n"] or e["n"] < 1:
+            raise ValueError(
+                f"{where}{who}: expected integers successes, n with 0 <= successes <= n, "
+                f"n >= 1 and mean_score in [0, 1], got {e!r:.80}"
+            )
+    if "mujoco" in ref:  # references made before the version was recorded have none
+        _check_release(ref["mujoco"], f"{where}mujoco")
+    return ref
+
+
+def read_experts(path: Path) -> dict[str, Any]:
+    """A work directory's experts' reference, refused by field when malformed."""
     try:
         ref = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise ValueError(
-            f"{path}: not a readable experts' reference ({err}); delete it to measure again"
+            f"{path}: not a readable experts' reference ({err}); delete it and rerun the study to "
+            "measure it again"
         ) from err
-    return _check_experts({task: ref}, str(path))[task]
+    return _check_reference(ref, f"{path}: ")
 
 
 def published(
@@ -562,7 +570,7 @@ def compare(results_dir: Path, task: str, a: tuple[str | None, str], c: tuple[st
     sides = []
     for name, mode in (a, c):
         if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+            raise ValueError(f"{name or 'the default study'}: mode must be one of {MODES}, got {mode!r}")
         tag = report_tag(name, False)
         report = published(results_dir, tag)
         if report is None:
@@ -578,9 +586,10 @@ def compare(results_dir: Path, task: str, a: tuple[str | None, str], c: tuple[st
                 f"{tag_a} scored with {key}={getattr(b_a, key)}, {tag_c} with {key}={getattr(b_c, key)}: "
                 "their rollouts are not the same episodes"
             )
-    releases = {r.get("mujoco") for r in [*runs_a.values(), *runs_c.values()]} - {None}
-    if len(releases) > 1:
-        raise ValueError(f"{task}: MuJoCo {' and '.join(sorted(releases))}; the episodes do not pair up")
+    found = {tag: {r.get("mujoco") for r in runs.values()} - {None} for tag, _, runs in sides}
+    if len(set().union(*found.values())) > 1:
+        held = "; ".join(f"{tag} MuJoCo {', '.join(sorted(v))}" for tag, v in found.items() if v)
+        raise ValueError(f"{task}: {held}: the episodes do not pair up across MuJoCo releases")
     gap = paired_gap(runs_a, runs_c)
     if gap is None:
         raise ValueError(f"{tag_a} {a[1]} and {tag_c} {c[1]} have no {task} seed in common")
@@ -649,16 +658,25 @@ def _aggregate(
             )
         ref = base / task / "experts.json"
         if task in tasks and ref.exists():
-            experts[task] = read_experts(ref, task)
+            experts[task], source = read_experts(ref), f"{ref} (delete it and rerun the study)"
         elif old and task in old["experts"]:
             experts[task] = old["experts"][task]
-        ref_release = experts.get(task, {}).get("mujoco")
-        if ref_release is not None and releases and ref_release != releases[0]:
-            # The experts' column is read as "on the same episodes": another release breaks that too.
-            raise ValueError(
-                f"{task}: the experts' reference was simulated with MuJoCo {ref_release}, the runs with "
-                f"{releases[0]}; measure it again under {releases[0]} (delete {ref} and rerun)"
-            )
+            source = f"{results_dir / tag}.json experts.{task} (rerun the study in a work directory)"
+        if task in experts:
+            # The experts' column is read as "on the same episodes": other rollouts or another release
+            # break that.
+            ref_release = experts[task].get("mujoco")
+            if ref_release is not None and releases and ref_release != releases[0]:
+                raise ValueError(
+                    f"{task}: the experts' reference was simulated with MuJoCo {ref_release}, the runs with "
+                    f"{releases[0]}; measure it again under {releases[0]}: {source}"
+                )
+            n = {experts[task][who]["n"] for who in ("force", "blind")}
+            if n != {b.evals}:
+                raise ValueError(
+                    f"{task}: the experts' reference has {sorted(n)} rollouts, the study {b.evals}; "
+                    f"measure it again on the study's episodes: {source}"
+                )
         summaries.append(summary)
         runs[task] = found
     payload = {
