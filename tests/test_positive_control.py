@@ -465,7 +465,7 @@ def test_two_studies_compare_by_seed_and_episode(tmp_path):
     line = pc.compare(tmp_path, "hanoi_ring", ("s5000", "reactive"), (None, "reactive"))
     # Seeds 0 and 1 only: 0.50 - 0 and 0.75 - 0.25; pairs: 2 won on seed 0, 2 on seed 1, none lost;
     # sign test 2 * 0.5**4 = 0.125.
-    assert "+0.50 success (per seed +0.50, +0.50, seeds [0, 1])" in line
+    assert "+0.50 success (paired over 2 seeds [0, 1], per seed +0.50, +0.50, sd 0.00)" in line
     assert "4 won, 0 lost, exact sign test p = 0.12" in line
     assert "t interval" not in line  # two seeds: no interval shown
     with pytest.raises(ValueError, match=r"no none run of hanoi_ring"):
@@ -492,6 +492,38 @@ def test_two_studies_compare_by_seed_and_episode(tmp_path):
         ValueError, match=r"positive_control_short scored with max_steps=200, positive_control_m"
     ):
         pc.compare(tmp_path, "hanoi_ring", ("short", "reactive"), ("m", "none"))
+
+
+def test_a_comparison_over_three_seeds_shows_the_t_interval_and_one_seed_none(tmp_path):
+    s, f = "success", "x"
+    b4 = dataclasses.replace(pc.DEFAULT_BUDGET, evals=4)
+    base = [_run("none", k, [f] * 4) for k in range(3)]
+    _report(tmp_path, {"hanoi_ring": base}, b=b4)
+    lift = [
+        _run("reactive", 0, [s, s, f, f]),
+        _run("reactive", 1, [s, f, f, f]),
+        _run("reactive", 2, [s, s, s, f]),
+    ]
+    _report(tmp_path, {"hanoi_ring": lift}, "positive_control_l", b4)
+    line = pc.compare(tmp_path, "hanoi_ring", ("l", "reactive"), (None, "none"))
+    # Diffs 0.50, 0.25, 0.75: mean 0.50, sd 0.25; t(2) = 4.303, half width 4.303 * 0.25 / sqrt(3) = 0.62.
+    assert "+0.50 success (paired over 3 seeds [0, 1, 2], per seed +0.50, +0.25, +0.75, sd 0.25, " in line
+    assert "95% t interval [-0.12, +1.12]); same-episode pairs: 6 won, 0 lost" in line
+    _report(tmp_path, {"hanoi_ring": lift[:1]}, "positive_control_one", b4)
+    line = pc.compare(tmp_path, "hanoi_ring", ("one", "reactive"), (None, "none"))
+    assert "+0.50 success (1 seed, seed 0); same-episode pairs: 2 won, 0 lost" in line
+
+
+@pytest.mark.parametrize("content", ["{half", "[1, 2]"])
+def test_an_unreadable_job_result_is_refused_naming_it(tmp_path, content):
+    pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
+    bad = pc.job_dir(tmp_path, "hanoi_ring", "none", 0) / "eval.json"
+    bad.parent.mkdir(parents=True)
+    bad.write_text(content)
+    with pytest.raises(ValueError, match=rf"{bad}: (not a readable job result|expected an object)"):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    with pytest.raises(ValueError, match=rf"{bad}: (not a readable job result|expected an object)"):
+        pc.run_job("hanoi_ring", "none", 0, tmp_path, quick=True, configs=tmp_path / "missing")
 
 
 def test_the_script_compares_two_studies(tmp_path):

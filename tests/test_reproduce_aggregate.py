@@ -268,3 +268,114 @@ def test_a_run_of_some_presets_keeps_the_seeds_other_finished_variants_in_its_re
     saved = json.loads((results / "book_insertion_quick_seed4.json").read_text())
     assert saved["curves"] == {"pi05_dagger": [[0, 0.1], [60, 0.3]], "lift": [[0, 0.1], [60, 0.6]]}
     assert saved["generalisation"]["in-distribution"] == 0.5
+
+
+class _Result:
+    """What ``evaluate_checkpoint`` returns, for a stage one scoring ``scores``."""
+
+    def __init__(self, scores: list[float], reasons: list[str]):
+        self.mean_score, self.seconds = sum(scores) / len(scores), 0.0
+        self.success_rate = reasons.count("success") / len(reasons)
+        self._d = {"mean_score": self.mean_score, "scores": scores, "reasons": reasons}
+
+    def to_dict(self) -> dict:
+        return dict(self._d)
+
+
+def _fresh_work_dir(monkeypatch, sc, base: Path, start: _Result) -> list:
+    """A work directory without runs (another machine, a wiped outputs/): every step but scoring mocked."""
+    ran = []
+    monkeypatch.setattr(sc.steps, "collect", lambda *a, **k: None)
+    monkeypatch.setattr(sc.steps, "frames_of", lambda root: 40)
+    monkeypatch.setattr(sc, "stage_one", lambda *a, **k: base / "stage1")
+    monkeypatch.setattr(sc, "run_variant", lambda name, *a, **k: ran.append(name))
+    monkeypatch.setattr(sc.steps, "evaluate_checkpoint", lambda *a, **k: start)
+    return ran
+
+
+def _published_report(results: Path, b: dict, seed: int) -> dict:
+    cache: dict = {}
+    _finished_online_run(results / "elsewhere", "pi05_dagger", b, cache, 0.3)
+    for key in ("lift@0", "lift@20", "lift@final_id"):
+        cache[key] = {"mean_score": 0.1, "scores": [0.1, 0.1], "reasons": ["success", "time_limit"]}
+    report = {
+        "budget": b,
+        "seed": seed,
+        "curves": {"pi05_dagger": [[0, 0.1], [60, 0.3]], "lift": [[0, 0.1], [60, 0.6]]},
+        "markers": {},
+        "generalisation": {"in-distribution": 0.5},
+        "scores": cache,
+    }
+    results.mkdir(parents=True, exist_ok=True)
+    (results / f"book_insertion_quick_seed{seed}.json").write_text(json.dumps(report))
+    return report
+
+
+def test_a_run_in_a_fresh_work_dir_keeps_the_reports_variants_from_the_same_stage_one(tmp_path, monkeypatch):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    base, results = tmp_path / "work", tmp_path / "results"
+    old = _published_report(results, b, 3)
+    # This stage one ends every evaluation episode as the report's start points do: the same model.
+    ran = _fresh_work_dir(monkeypatch, sc, base, _Result([0.1, 0.1], ["success", "time_limit"]))
+    monkeypatch.setattr(
+        sc, "_score_variant", lambda name, *a, **k: a[-2].update({name: [(0, 0.1), (60, 0.4)]})
+    )
+    sc.reproduce("book_insertion", True, 3, ["lift_sop"], base, results, Path("configs"))
+    assert ran == ["lift_sop"]
+    saved = json.loads((results / "book_insertion_quick_seed3.json").read_text())
+    assert saved["curves"] == {**old["curves"], "lift_sop": [[0, 0.1], [60, 0.4]]}
+    assert saved["generalisation"] == {"in-distribution": 0.5}  # LIFT's, kept with it
+    assert saved["scores"]["pi05_dagger@20"] == old["scores"]["pi05_dagger@20"]
+    assert saved["scores"]["lift@final_id"] == old["scores"]["lift@final_id"]
+    md = (results / "book_insertion_quick_seed3_summary.md").read_text()
+    assert "Kept from the earlier report (trained in another work directory from the same stage one): " in md
+
+
+def test_a_reports_variants_from_another_stage_one_are_refused_not_overwritten(tmp_path, monkeypatch):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    base, results = tmp_path / "work", tmp_path / "results"
+    _published_report(results, b, 3)
+    before = (results / "book_insertion_quick_seed3.json").read_text()
+    ran = _fresh_work_dir(monkeypatch, sc, base, _Result([0.1, 0.5], ["success", "success"]))
+    monkeypatch.setattr(sc, "_score_variant", lambda name, *a, **k: a[-2].update({name: [(0, 0.1)]}))
+    with pytest.raises(
+        ValueError, match=r"book_insertion_quick_seed3.json: its pi05_dagger run started from a"
+    ):
+        sc.reproduce("book_insertion", True, 3, ["lift_sop"], base, results, Path("configs"))
+    assert ran == []  # refused right after stage one, before any preset was trained
+    assert (results / "book_insertion_quick_seed3.json").read_text() == before
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ("{half", "not a readable report"),
+        ({"budget": {"online": 5}}, r"budget \{'online': 5\}, this run has"),
+        ({"seed": 2}, "seed 2, this run has 3"),
+        ({"curves": {"lift": [[0, "high"]]}}, r"curves\.lift: not a variant's curve"),
+        ({"curves": {"no_such_preset": []}}, r"curves\.no_such_preset"),
+        ({"markers": {"lift_offline": [60]}}, r"markers\.lift_offline"),
+        ({"generalisation": {"grey_book": "good"}}, "generalisation: expected scores by condition"),
+    ],
+)
+def test_a_bad_seed_report_is_refused_by_field_before_any_work(tmp_path, change, message):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    path = tmp_path / "r.json"
+    good = {"budget": b, "seed": 3, "curves": {}, "markers": {}, "generalisation": {}, "scores": {}}
+    path.write_text(change if isinstance(change, str) else json.dumps({**good, **change}))
+    with pytest.raises(ValueError, match=message):
+        sc.published_seed(path, b, 3)
+    path.write_text(json.dumps(good))
+    assert sc.published_seed(path, b, 3)["seed"] == 3
+
+
+def test_an_unreadable_seed_report_is_refused_by_aggregate_naming_it(tmp_path):
+    (tmp_path / "book_insertion_seed1.json").write_text("[1, 2")
+    with pytest.raises(ValueError, match=r"book_insertion_seed1.json: not a readable report"):
+        aggregate("book_insertion", tmp_path)

@@ -25,6 +25,7 @@ import os
 import statistics
 import textwrap
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -187,7 +188,7 @@ def run_job(
     out = job_dir(base, task, mode, seed)
     result_path = out / "eval.json"
     if result_path.exists():
-        return json.loads(result_path.read_text())
+        return _read_job(result_path)
     b = b or budget(quick)
     policy = policy or PolicySettings()
     root = collect_data(task, base, b)
@@ -225,6 +226,19 @@ def run_job(
     os.replace(tmp, result_path)  # a kill mid-write leaves no half result to be mistaken for a finished job
     log(f"  {task} {mode} s{seed}: score {res.mean_score:.2f}, success {res.success_rate:.0%}")
     return result
+
+
+def _read_job(path: Path) -> dict[str, Any]:
+    """A finished job's result file as an object, refused with its path when it is not one."""
+    try:
+        r = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(
+            f"{path}: not a readable job result ({err}); delete it to run the job again"
+        ) from err
+    if not isinstance(r, dict):
+        raise ValueError(f"{path}: expected an object with {', '.join(RUN_FIELDS)}, got {r!r:.60}")
+    return r
 
 
 def mujoco_version() -> str:
@@ -283,8 +297,13 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
     for a, c in GAPS:
         if a in by_mode and c in by_mode and (gap := paired_gap(by_mode[a], by_mode[c])) is not None:
             gaps[f"{a}-{c}"] = gap
-    mujoco = sorted({r.get("mujoco", "unrecorded") for r in results})
-    return {"task": task, "modes": modes, "gaps": gaps, "mujoco": mujoco}
+    unrecorded = ["unrecorded"] if any("mujoco" not in r for r in results) else []
+    return {"task": task, "modes": modes, "gaps": gaps, "mujoco": _releases(results) + unrecorded}
+
+
+def _releases(runs: Iterable[dict[str, Any]]) -> list[str]:
+    """The MuJoCo releases ``runs`` recorded, sorted (runs made before the release was recorded add none)."""
+    return sorted({r["mujoco"] for r in runs if "mujoco" in r})
 
 
 def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> dict[str, Any] | None:
@@ -363,18 +382,30 @@ def markdown(
     lines.append("")
     for name, g in summary["gaps"].items():
         a, c = name.split("-")
-        lo, hi = g["ci95"]
-        # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
-        ci = f", 95% t interval [{lo:+.2f}, {hi:+.2f}]" if len(g["seeds"]) >= 3 else ""
-        wins, losses = g["discordant"]
-        n = len(g["seeds"])
-        # One seed has no spread to show.
-        spread = f"paired over {n} seeds, sd {g['sd']:.2f}{ci}" if n > 1 else "1 seed"
-        lines.append(
-            f"- {LABELS[a]} − {LABELS[c]}: {g['mean']:+.2f} success ({spread}); same-episode pairs: "
-            f"{wins} won, {losses} lost, exact sign test p = {g['sign_test_p']:.2g}"
-        )
+        lines.append(_gap_line(f"{LABELS[a]} − {LABELS[c]}", g))
     return "\n".join(lines) + "\n"
+
+
+def _gap_line(head: str, gap: dict[str, Any], per_seed: bool = False) -> str:
+    """A :func:`paired_gap` as a markdown item; ``per_seed``: list each seed's difference too."""
+    n = len(gap["seeds"])
+    if n == 1:  # one seed has no spread to show
+        spread = f"1 seed, seed {gap['seeds'][0]}" if per_seed else "1 seed"
+    else:
+        spread = f"paired over {n} seeds"
+        if per_seed:
+            diffs = ", ".join(f"{d:+.2f}" for d in gap["diffs"])
+            spread += f" {gap['seeds']}, per seed {diffs}"
+        spread += f", sd {gap['sd']:.2f}"
+        # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
+        if n >= 3:
+            lo, hi = gap["ci95"]
+            spread += f", 95% t interval [{lo:+.2f}, {hi:+.2f}]"
+    wins, losses = gap["discordant"]
+    return (
+        f"- {head}: {gap['mean']:+.2f} success ({spread}); same-episode pairs: {wins} won, {losses} lost, "
+        f"exact sign test p = {gap['sign_test_p']:.2g}"
+    )
 
 
 def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], path: Path) -> None:
@@ -586,27 +617,19 @@ def compare(results_dir: Path, task: str, a: tuple[str | None, str], c: tuple[st
                 f"{tag_a} scored with {key}={getattr(b_a, key)}, {tag_c} with {key}={getattr(b_c, key)}: "
                 "their rollouts are not the same episodes"
             )
-    found = {tag: {r.get("mujoco") for r in runs.values()} - {None} for tag, _, runs in sides}
+    found = {tag: _releases(runs.values()) for tag, _, runs in sides}
     if len(set().union(*found.values())) > 1:
-        held = "; ".join(f"{tag} MuJoCo {', '.join(sorted(v))}" for tag, v in found.items() if v)
+        held = "; ".join(f"{tag} MuJoCo {', '.join(v)}" for tag, v in found.items() if v)
         raise ValueError(f"{task}: {held}: the episodes do not pair up across MuJoCo releases")
     gap = paired_gap(runs_a, runs_c)
     if gap is None:
         raise ValueError(f"{tag_a} {a[1]} and {tag_c} {c[1]} have no {task} seed in common")
-    lo, hi = gap["ci95"]
-    n = len(gap["seeds"])
-    ci = f", 95% t interval [{lo:+.2f}, {hi:+.2f}]" if n >= 3 else ""
-    wins, losses = gap["discordant"]
-    return (
-        f"- {task}, {tag_a} {a[1]} − {tag_c} {c[1]}: {gap['mean']:+.2f} success (per seed "
-        f"{', '.join(f'{d:+.2f}' for d in gap['diffs'])}, seeds {gap['seeds']}{ci}); same-episode pairs: "
-        f"{wins} won, {losses} lost, exact sign test p = {gap['sign_test_p']:.2g}"
-    )
+    return _gap_line(f"{task}, {tag_a} {a[1]} − {tag_c} {c[1]}", gap, per_seed=True)
 
 
 def _job_result(path: Path, b: Budget, policy: PolicySettings) -> dict[str, Any]:
     """A work directory's finished job, checked like a report's run and against the study's settings."""
-    r = json.loads(path.read_text())
+    r = _read_job(path)
     for key, value in dataclasses.asdict(policy).items():
         if r.get(key, getattr(PolicySettings(), key)) != value:
             raise ValueError(f"{path}: run with {key}={r.get(key)}, the study with {key}={value}")
@@ -649,7 +672,7 @@ def _aggregate(
             continue
         found = [merged[k] for k in sorted(merged, key=lambda k: (MODES.index(k[0]), k[1]))]
         summary = summarise(task, found)
-        releases = [v for v in summary["mujoco"] if v != "unrecorded"]
+        releases = _releases(found)
         if len(releases) > 1:
             # Another release may simulate the same episode differently: the same-episode pairs break.
             raise ValueError(

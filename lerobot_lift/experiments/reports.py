@@ -142,8 +142,14 @@ def seed_results(tag: str, results: Path) -> dict[int, dict[str, Any]]:
     found = {}
     for path in [results / f"{tag}.json", *sorted(results.glob(f"{tag}_seed*.json"))]:
         if path.exists():
-            data = json.loads(path.read_text())
-            found[int(data.get("seed", 0))] = data
+            try:
+                data = json.loads(path.read_text())
+            except (OSError, UnicodeDecodeError, ValueError) as err:
+                raise ValueError(f"{path}: not a readable report ({err}); move it aside") from err
+            seed = data.get("seed", 0) if isinstance(data, dict) else None
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ValueError(f"{path}: expected a report object with an integer seed >= 0")
+            found[seed] = data
     return found
 
 

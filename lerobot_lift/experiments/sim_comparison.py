@@ -174,6 +174,108 @@ def aggregate(tag: str, results: Path) -> None:
     print(md)
 
 
+def _variant_of(key: str) -> str:
+    return key.split("@", 1)[0]
+
+
+def published_seed(path: Path, b: dict[str, int], seed: int) -> dict[str, Any] | None:
+    """A seed's committed report (None: there is none), refused by field when it is not one of this
+    budget and seed or not in the shape :func:`reproduce` writes."""
+    if not path.exists():
+        return None
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(f"{path}: not a readable report ({err}); move it aside to rerun the seed") from err
+    if not isinstance(report, dict):
+        raise ValueError(f"{path}: expected an object with budget, seed, curves, markers, scores")
+    for key, want in (("budget", b), ("seed", seed)):
+        if report.get(key, 0 if key == "seed" else None) != want:
+            raise ValueError(
+                f"{path}: {key} {report.get(key)!r}, this run has {want!r}: move the report aside (or give "
+                "another --results) to report this run"
+            )
+    for key, ok in (
+        ("curves", lambda v: isinstance(v, list) and all(_point(p) for p in v)),
+        ("markers", _point),
+        ("scores", lambda v: isinstance(v, dict) and isinstance(v.get("scores"), list)),
+    ):
+        table = report.get(key, {})
+        if not isinstance(table, dict):
+            raise ValueError(f"{path}: {key}: expected an object, got {type(table).__name__}")
+        for name, value in table.items():
+            if _variant_of(name) not in VARIANTS or not ok(value):
+                raise ValueError(f"{path}: {key}.{name}: not a variant's {key[:-1]} ({str(value)[:60]})")
+    gen = report.get("generalisation", {})
+    if not isinstance(gen, dict) or not all(isinstance(v, int | float) for v in gen.values()):
+        raise ValueError(f"{path}: generalisation: expected scores by condition, got {str(gen)[:60]}")
+    return {"curves": {}, "markers": {}, "scores": {}, "generalisation": {}, **report, "path": path}
+
+
+def _point(p: Any) -> bool:
+    return (
+        isinstance(p, list | tuple)
+        and len(p) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in p)
+    )
+
+
+def _keep_published(
+    old: dict[str, Any] | None,
+    task: str,
+    b: dict[str, int],
+    stage1: Path,
+    configs: Path,
+    cache: steps.ScoreCache,
+    curves: dict[str, Any],
+    markers: dict[str, Any],
+) -> list[str]:
+    """Add the report's variants that this work directory has not run to ``curves``/``markers``; their names.
+
+    Each started from a stage one trained elsewhere: kept only if this stage one is the same model, as
+    far as rollouts tell: its start point scores every evaluation episode as the report's does.
+    """
+    if old is None:
+        return []
+    kept = []
+    for name in VARIANTS:
+        if name in curves or name in markers or not (name in old["curves"] or name in old["markers"]):
+            continue
+        _check_start(old, name, task, b, stage1, configs, cache)
+        if name in old["curves"]:
+            curves[name] = [tuple(p) for p in old["curves"][name]]
+        else:
+            markers[name] = tuple(old["markers"][name])
+        kept.append(name)
+    if kept:
+        log(f"kept from {old['path']}: {', '.join(kept)} (same stage one)")
+    return kept
+
+
+def _check_start(
+    old: dict[str, Any],
+    name: str,
+    task: str,
+    b: dict[str, int],
+    stage1: Path,
+    configs: Path,
+    cache: steps.ScoreCache,
+) -> None:
+    """Refuse to keep the report's ``name`` unless this ``stage1`` scores its start point alike."""
+    start = old["scores"].get(f"{name}@0")
+    if start is None:
+        raise ValueError(f"{old['path']}: {name} has no scored start point ({name}@0) to check it by")
+    overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
+    mine = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
+    if (mine["scores"], mine["reasons"]) != (start["scores"], start.get("reasons")):
+        raise ValueError(
+            f"{old['path']}: its {name} run started from a stage one that scores "
+            f"{start.get('mean_score')} on the evaluation episodes, this work directory's "
+            f"{mine['mean_score']} (or ends them otherwise): it was another model, so that run cannot "
+            "share this seed's report; run every preset of the seed here, or move the report aside"
+        )
+
+
 def _score_keys(name: str, workdir: Path) -> list[str]:
     """The score-cache keys of a variant's report: stage one and each checkpoint (offline: the final)."""
     if not VARIANTS[name].online:
@@ -234,6 +336,9 @@ def reproduce(
     results.mkdir(parents=True, exist_ok=True)
     start = time.time()
 
+    # The committed report may hold variants that exist nowhere else (another work directory, a wiped
+    # outputs/): they are kept, not overwritten by a run of other presets.
+    old = published_seed(results / f"{tag}.json", b, seed)
     data = base / "data"
     log(f"1/5 data for {task}")
     steps.collect(task, "handheld", data / "handheld", f"local/{task}_handheld", b["dv_episodes"], 0, logs)
@@ -248,6 +353,12 @@ def reproduce(
     stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
 
     cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"])
+    # The report's runs that will be kept: checked against this stage one before any training.
+    for name in VARIANTS:
+        reported = old is not None and (name in old["curves"] or name in old["markers"])
+        if reported and name not in variants and not _scored(name, base, b, cache):
+            _check_start(old, name, task, b, stage1, configs, cache)
+    cache.save()
     curves: dict[str, list[tuple[int, float]]] = {}
     markers: dict[str, tuple[int, float]] = {}
     for name in variants:
@@ -261,6 +372,7 @@ def reproduce(
     for name in VARIANTS:
         if name not in variants and _scored(name, base, b, cache):
             _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
+    kept = _keep_published(old, task, b, stage1, configs, cache, curves, markers)
     curves = {n: curves[n] for n in VARIANTS if n in curves}
     markers = {n: markers[n] for n in VARIANTS if n in markers}
 
@@ -277,6 +389,10 @@ def reproduce(
                 f"lift@final_{flag}", final, task, {}, b["evals"], **{flag: True}
             )["mean_score"]
         cache.save()
+    if not generalisation and old and "lift" in kept:
+        generalisation = old["generalisation"]
+    scores = {k: v for k, v in (old or {}).get("scores", {}).items() if _variant_of(k) in kept}
+    scores.update(cache.results)
 
     wall = steps.add_wall_time(base, time.time() - start)
     plot(task, curves, markers, results / f"{tag}_curves.png", b["evals"])
@@ -304,6 +420,12 @@ def reproduce(
         "same data, published before the run ended.\n\n"
         f"{table}\n\n{noise}"
         + (
+            f"Kept from the earlier report (trained in another work directory from the same stage one): "
+            f"{', '.join(VARIANTS[n].label for n in kept)}.\n\n"
+            if kept
+            else ""
+        )
+        + (
             f"## Generalisation of the final LIFT checkpoint\n\n| condition | score |\n| --- | --- |\n{gen}\n\n"
             if gen
             else ""
@@ -321,7 +443,7 @@ def reproduce(
                 "curves": curves,
                 "markers": markers,
                 "generalisation": generalisation,
-                "scores": cache.results,
+                "scores": scores,
             },
             indent=1,
         )
