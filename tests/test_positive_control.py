@@ -63,11 +63,17 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     assert gap["sd"] == pytest.approx(sd)
     half = 4.303 * sd / math.sqrt(3)
     assert gap["ci95"] == pytest.approx([5 / 12 - half, 5 / 12 + half])
+    # Graded score: 1 for a success, 0.5 otherwise, so each seed's score gap is half its success gap.
+    assert gap["score"]["diffs"] == pytest.approx([0.25, 0.125, 0.25])
+    assert gap["score"]["mean"] == pytest.approx(5 / 24)
+    assert gap["score"]["ci95"] == pytest.approx([5 / 24 - half / 2, 5 / 24 + half / 2])
     modes = summaries[0]["modes"]
     assert modes["reactive"]["success_mean_sd"][0] == pytest.approx(0.75)
     assert modes["none"]["ended"] == {"excessive_force": 6, "success": 4, "side_collision": 2}
     md = (tmp_path / "results" / "positive_control.md").read_text()
     assert "| LIFT (reactive force) | 3 | 0.75 ± 0.25" in md
+    lo, hi = 5 / 24 - half / 2, 5 / 24 + half / 2
+    assert f"+0.21 graded score (sd {sd / 2:.2f}, 95% t interval [{lo:+.2f}, {hi:+.2f}]); same-episode" in md
     assert "scripted expert, force-blind | - | 0.25 | 1/4" in md
     # Same-episode pairs: reactive alone succeeds in 2 + 1 + 2 rollouts, none alone in 0: p = 2 / 2^5.
     assert gap["discordant"] == [5, 0]
@@ -85,7 +91,7 @@ def test_a_gap_over_one_seed_is_reported_without_a_spread(tmp_path):
     _job(tmp_path, "book_insertion", "none", 0, [s, f])
     pc.aggregate(tmp_path, tmp_path / "results", quick=False, tasks=("book_insertion",))
     md = (tmp_path / "results" / "positive_control.md").read_text()
-    assert "vision only: +0.50 success (1 seed); same-episode pairs: 1 won, 0 lost" in md
+    assert "vision only: +0.50 success (1 seed), +0.25 graded score; same-episode pairs: 1 won, 0 lost" in md
     assert "nan" not in md
 
 
@@ -508,10 +514,14 @@ def test_a_comparison_over_three_seeds_shows_the_t_interval_and_one_seed_none(tm
     line = pc.compare(tmp_path, "hanoi_ring", ("l", "reactive"), (None, "none"))
     # Diffs 0.50, 0.25, 0.75: mean 0.50, sd 0.25; t(2) = 4.303, half width 4.303 * 0.25 / sqrt(3) = 0.62.
     assert "+0.50 success (paired over 3 seeds [0, 1, 2], per seed +0.50, +0.25, +0.75, sd 0.25, " in line
+    # The graded score of these runs is their success: the same figures again.
+    assert (
+        "95% t interval [-0.12, +1.12]), +0.50 graded score (per seed +0.50, +0.25, +0.75, sd 0.25," in line
+    )
     assert "95% t interval [-0.12, +1.12]); same-episode pairs: 6 won, 0 lost" in line
     _report(tmp_path, {"hanoi_ring": lift[:1]}, "positive_control_one", b4)
     line = pc.compare(tmp_path, "hanoi_ring", ("one", "reactive"), (None, "none"))
-    assert "+0.50 success (1 seed, seed 0); same-episode pairs: 2 won, 0 lost" in line
+    assert "+0.50 success (1 seed, seed 0), +0.50 graded score; same-episode pairs: 2 won, 0 lost" in line
 
 
 @pytest.mark.parametrize("content", ["{half", "[1, 2]"])

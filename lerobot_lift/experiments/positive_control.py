@@ -311,11 +311,11 @@ def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> di
     per-seed differences, their mean with its 95% t interval over seeds, and the same-episode pairs with
     their exact sign test."""
     common = sorted(set(a) & set(c))
-    diffs = [a[s]["success_rate"] - c[s]["success_rate"] for s in common]
-    if not diffs:
+    if not common:
         return None
-    mean, sd = _mean_sd(diffs)
-    half = reports.t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
+    diffs, mean, sd, ci = _t_interval([a[s]["success_rate"] - c[s]["success_rate"] for s in common])
+    # The graded score: where successes are rare (the towel), the partial progress is what differs.
+    score = _t_interval([a[s]["mean_score"] - c[s]["mean_score"] for s in common])
     # Common random numbers: rollout k of a seed meets the same episode under both, so the rollouts pair
     # up; pairs where exactly one succeeds carry the evidence.
     pairs = [
@@ -330,10 +330,18 @@ def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> di
         "diffs": diffs,
         "mean": mean,
         "sd": sd,
-        "ci95": [mean - half, mean + half],
+        "ci95": ci,
+        "score": dict(zip(("diffs", "mean", "sd", "ci95"), score, strict=True)),
         "discordant": [wins, losses],
         "sign_test_p": reports.sign_test(wins, losses),
     }
+
+
+def _t_interval(diffs: list[float]) -> tuple[list[float], float, float, list[float]]:
+    """Per-seed differences, their mean and sd, and the mean's 95% t interval over seeds (nan from one)."""
+    mean, sd = _mean_sd(diffs)
+    half = reports.t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
+    return diffs, mean, sd, [mean - half, mean + half]
 
 
 def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:
@@ -390,22 +398,28 @@ def _gap_line(head: str, gap: dict[str, Any], per_seed: bool = False) -> str:
     """A :func:`paired_gap` as a markdown item; ``per_seed``: list each seed's difference too."""
     n = len(gap["seeds"])
     if n == 1:  # one seed has no spread to show
-        spread = f"1 seed, seed {gap['seeds'][0]}" if per_seed else "1 seed"
+        where = f"1 seed, seed {gap['seeds'][0]}" if per_seed else "1 seed"
     else:
-        spread = f"paired over {n} seeds"
-        if per_seed:
-            diffs = ", ".join(f"{d:+.2f}" for d in gap["diffs"])
-            spread += f" {gap['seeds']}, per seed {diffs}"
-        spread += f", sd {gap['sd']:.2f}"
-        # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
-        if n >= 3:
-            lo, hi = gap["ci95"]
-            spread += f", 95% t interval [{lo:+.2f}, {hi:+.2f}]"
+        where = f"paired over {n} seeds" + (f" {gap['seeds']}" if per_seed else "")
+        where += f", {_spread(gap, per_seed)}"
+    score = gap["score"]
+    graded = f", {score['mean']:+.2f} graded score" + (f" ({_spread(score, per_seed)})" if n > 1 else "")
     wins, losses = gap["discordant"]
     return (
-        f"- {head}: {gap['mean']:+.2f} success ({spread}); same-episode pairs: {wins} won, {losses} lost, "
-        f"exact sign test p = {gap['sign_test_p']:.2g}"
+        f"- {head}: {gap['mean']:+.2f} success ({where}){graded}; same-episode pairs: {wins} won, "
+        f"{losses} lost, exact sign test p = {gap['sign_test_p']:.2g}"
     )
+
+
+def _spread(g: dict[str, Any], per_seed: bool) -> str:
+    """``g``'s per-seed differences (``per_seed``), sd and t interval (from two seeds)."""
+    text = ", ".join(f"{d:+.2f}" for d in g["diffs"]) if per_seed else ""
+    text = (f"per seed {text}, " if text else "") + f"sd {g['sd']:.2f}"
+    # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
+    if len(g["diffs"]) >= 3:
+        lo, hi = g["ci95"]
+        text += f", 95% t interval [{lo:+.2f}, {hi:+.2f}]"
+    return text
 
 
 def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], path: Path) -> None:
