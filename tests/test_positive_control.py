@@ -524,6 +524,20 @@ def test_a_comparison_over_three_seeds_shows_the_t_interval_and_one_seed_none(tm
     assert "+0.50 success (1 seed, seed 0), +0.50 graded score; same-episode pairs: 2 won, 0 lost" in line
 
 
+def test_a_comparison_gives_the_graded_score_gap_apart_from_success(tmp_path):
+    s, f = "success", "x"
+    b4 = dataclasses.replace(pc.DEFAULT_BUDGET, evals=4)
+    # Graded scores apart from success: 0.30 and 0.20 against 0.10 and 0.10; successes 1/4 each seed.
+    base = [{**_run("none", k, [s, f, f, f]), "mean_score": 0.10} for k in range(2)]
+    other = [{**_run("reactive", k, [s, f, f, f]), "mean_score": m} for k, m in ((0, 0.30), (1, 0.20))]
+    _report(tmp_path, {"hanoi_ring": base}, b=b4)
+    _report(tmp_path, {"hanoi_ring": other}, "positive_control_g", b4)
+    line = pc.compare(tmp_path, "hanoi_ring", ("g", "reactive"), (None, "none"))
+    # Score diffs 0.20, 0.10: mean 0.15, sd |0.20 - 0.10| / sqrt(2) = 0.07; no interval from two seeds.
+    assert "+0.00 success (paired over 2 seeds [0, 1], per seed +0.00, +0.00, sd 0.00), " in line
+    assert "+0.15 graded score (per seed +0.20, +0.10, sd 0.07); same-episode pairs: 0 won, 0 lost" in line
+
+
 @pytest.mark.parametrize("content", ["{half", "[1, 2]"])
 def test_an_unreadable_job_result_is_refused_naming_it(tmp_path, content):
     pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())

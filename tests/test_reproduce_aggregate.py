@@ -330,24 +330,77 @@ def test_a_run_in_a_fresh_work_dir_keeps_the_reports_variants_from_the_same_stag
     assert saved["scores"]["pi05_dagger@20"] == old["scores"]["pi05_dagger@20"]
     assert saved["scores"]["lift@final_id"] == old["scores"]["lift@final_id"]
     md = (results / "book_insertion_quick_seed3_summary.md").read_text()
-    assert "Kept from the earlier report (trained in another work directory from the same stage one): " in md
+    assert (
+        "Kept from the earlier report (trained in another work directory from the same stage one, outside "
+        "the wall time below): pi0.5 w/ online DAgger, LIFT." in md
+    )
 
 
-def test_a_reports_variants_from_another_stage_one_are_refused_not_overwritten(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    ("start", "differs"),
+    [
+        (_Result([0.1, 0.5], ["success", "time_limit"]), "scores 1"),  # another score, the same ends
+        (_Result([0.1, 0.1], ["time_limit", "time_limit"]), "reasons 1"),  # the same scores, another end
+    ],
+)
+def test_a_reports_variants_from_another_stage_one_are_refused_not_overwritten(
+    tmp_path, monkeypatch, start, differs
+):
     from lerobot_lift.experiments import sim_comparison as sc
 
     b = sc.budget(True)
     base, results = tmp_path / "work", tmp_path / "results"
     _published_report(results, b, 3)
     before = (results / "book_insertion_quick_seed3.json").read_text()
-    ran = _fresh_work_dir(monkeypatch, sc, base, _Result([0.1, 0.5], ["success", "success"]))
+    ran = _fresh_work_dir(monkeypatch, sc, base, start)
     monkeypatch.setattr(sc, "_score_variant", lambda name, *a, **k: a[-2].update({name: [(0, 0.1)]}))
     with pytest.raises(
-        ValueError, match=r"book_insertion_quick_seed3.json: its pi05_dagger run started from a"
+        ValueError,
+        match=rf"book_insertion_quick_seed3.json: its pi05_dagger run started from another stage one .*"
+        rf"\(rollouts differing: {differs}\); run every preset",
     ):
         sc.reproduce("book_insertion", True, 3, ["lift_sop"], base, results, Path("configs"))
     assert ran == []  # refused right after stage one, before any preset was trained
     assert (results / "book_insertion_quick_seed3.json").read_text() == before
+    # The check's rollouts are kept for the next attempt in this directory.
+    assert "pi05_dagger@0" in json.loads((base / "scores.json").read_text())
+
+
+def test_a_kept_variant_keeps_the_reports_points_over_a_stale_cache_and_on_a_second_run(
+    tmp_path, monkeypatch
+):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    base, results = tmp_path / "work", tmp_path / "results"
+    old = _published_report(results, b, 3)
+    base.mkdir()
+    # A point of pi05_dagger left in this directory's cache with no run behind it: not the report's run.
+    stale = {"mean_score": 0.9, "scores": [0.9, 0.9], "reasons": ["success", "success"]}
+    (base / "scores.json").write_text(json.dumps({"pi05_dagger@20": stale}))
+    _fresh_work_dir(monkeypatch, sc, base, _Result([0.1, 0.1], ["success", "time_limit"]))
+    monkeypatch.setattr(
+        sc, "_score_variant", lambda name, *a, **k: a[-2].update({name: [(0, 0.1), (60, 0.4)]})
+    )
+    for _ in range(2):  # the second run reads the merged report as the committed one
+        sc.reproduce("book_insertion", True, 3, ["lift_sop"], base, results, Path("configs"))
+        saved = json.loads((results / "book_insertion_quick_seed3.json").read_text())
+        assert saved["scores"]["pi05_dagger@20"] == old["scores"]["pi05_dagger@20"]
+        assert saved["curves"] == {**old["curves"], "lift_sop": [[0, 0.1], [60, 0.4]]}
+        assert saved["generalisation"] == {"in-distribution": 0.5}
+
+
+def test_a_reported_variant_without_a_start_point_is_refused(tmp_path, monkeypatch):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    base, results = tmp_path / "work", tmp_path / "results"
+    report = _published_report(results, b, 3)
+    del report["scores"]["pi05_dagger@0"]
+    (results / "book_insertion_quick_seed3.json").write_text(json.dumps(report))
+    _fresh_work_dir(monkeypatch, sc, base, _Result([0.1, 0.1], ["success", "time_limit"]))
+    with pytest.raises(ValueError, match=r"pi05_dagger has no scored start point \(pi05_dagger@0\) to check"):
+        sc.reproduce("book_insertion", True, 3, ["lift_sop"], base, results, Path("configs"))
 
 
 @pytest.mark.parametrize(
@@ -360,6 +413,10 @@ def test_a_reports_variants_from_another_stage_one_are_refused_not_overwritten(t
         ({"curves": {"no_such_preset": []}}, r"curves\.no_such_preset"),
         ({"markers": {"lift_offline": [60]}}, r"markers\.lift_offline"),
         ({"generalisation": {"grey_book": "good"}}, "generalisation: expected scores by condition"),
+        (
+            {"scores": {"lift@0": {"mean_score": 0.1, "scores": [0.1]}}},
+            r"scores\.lift@0: not a variant's score",
+        ),
     ],
 )
 def test_a_bad_seed_report_is_refused_by_field_before_any_work(tmp_path, change, message):

@@ -313,9 +313,11 @@ def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> di
     common = sorted(set(a) & set(c))
     if not common:
         return None
-    diffs, mean, sd, ci = _t_interval([a[s]["success_rate"] - c[s]["success_rate"] for s in common])
+    diffs = [a[s]["success_rate"] - c[s]["success_rate"] for s in common]
+    mean, sd, ci = reports.t_interval(diffs)
     # The graded score: where successes are rare (the towel), the partial progress is what differs.
-    score = _t_interval([a[s]["mean_score"] - c[s]["mean_score"] for s in common])
+    score_diffs = [a[s]["mean_score"] - c[s]["mean_score"] for s in common]
+    score = (score_diffs, *reports.t_interval(score_diffs))
     # Common random numbers: rollout k of a seed meets the same episode under both, so the rollouts pair
     # up; pairs where exactly one succeeds carry the evidence.
     pairs = [
@@ -335,13 +337,6 @@ def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> di
         "discordant": [wins, losses],
         "sign_test_p": reports.sign_test(wins, losses),
     }
-
-
-def _t_interval(diffs: list[float]) -> tuple[list[float], float, float, list[float]]:
-    """Per-seed differences, their mean and sd, and the mean's 95% t interval over seeds (nan from one)."""
-    mean, sd = _mean_sd(diffs)
-    half = reports.t95(len(diffs)) * sd / math.sqrt(len(diffs)) if len(diffs) > 1 else float("nan")
-    return diffs, mean, sd, [mean - half, mean + half]
 
 
 def _fmt(mean_sd: tuple[float, float] | list[float]) -> str:

@@ -279,6 +279,16 @@ def t95(n: int) -> float:
     return table[n - 2] if 2 <= n <= 30 else 1.96
 
 
+def t_interval(diffs: Sequence[float]) -> tuple[float, float, list[float]]:
+    """The mean of per-seed ``diffs``, their sd and the mean's 95% t interval over seeds (nan from one)."""
+    mean = statistics.fmean(diffs)
+    if len(diffs) < 2:
+        return mean, float("nan"), [float("nan"), float("nan")]
+    sd = statistics.stdev(diffs)
+    half = t95(len(diffs)) * sd / math.sqrt(len(diffs))
+    return mean, sd, [mean - half, mean + half]
+
+
 def sign_test(wins: int, losses: int) -> float:
     """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
     n = wins + losses
@@ -349,11 +359,8 @@ def paired_differences(
         if common:
             diffs = [per_seed_mean[reference][s] - per_seed_mean[other][s] for s in common]
             ahead = sum(d > 0 for d in diffs)
-            mean = statistics.mean(diffs)
-            ci = ""
-            if len(diffs) >= 3:
-                half = t95(len(diffs)) * statistics.stdev(diffs) / math.sqrt(len(diffs))
-                ci = f", 95% t interval [{mean - half:+.2f}, {mean + half:+.2f}]"
+            mean, _, (lo, hi) = t_interval(diffs)
+            ci = f", 95% t interval [{lo:+.2f}, {hi:+.2f}]" if len(diffs) >= 3 else ""
             lines.append(
                 f"- {variants[reference].label} minus {variants[other].label}, mean over online checkpoints, "
                 "per seed: "

@@ -198,7 +198,14 @@ def published_seed(path: Path, b: dict[str, int], seed: int) -> dict[str, Any] |
     for key, ok in (
         ("curves", lambda v: isinstance(v, list) and all(_point(p) for p in v)),
         ("markers", _point),
-        ("scores", lambda v: isinstance(v, dict) and isinstance(v.get("scores"), list)),
+        (
+            "scores",
+            lambda v: (
+                isinstance(v, dict)
+                and isinstance(v.get("mean_score"), int | float)
+                and all(isinstance(v.get(f), list) for f in ("scores", "reasons"))
+            ),
+        ),
     ):
         table = report.get(key, {})
         if not isinstance(table, dict):
@@ -220,38 +227,6 @@ def _point(p: Any) -> bool:
     )
 
 
-def _keep_published(
-    old: dict[str, Any] | None,
-    task: str,
-    b: dict[str, int],
-    stage1: Path,
-    configs: Path,
-    cache: steps.ScoreCache,
-    curves: dict[str, Any],
-    markers: dict[str, Any],
-) -> list[str]:
-    """Add the report's variants that this work directory has not run to ``curves``/``markers``; their names.
-
-    Each started from a stage one trained elsewhere: kept only if this stage one is the same model, as
-    far as rollouts tell: its start point scores every evaluation episode as the report's does.
-    """
-    if old is None:
-        return []
-    kept = []
-    for name in VARIANTS:
-        if name in curves or name in markers or not (name in old["curves"] or name in old["markers"]):
-            continue
-        _check_start(old, name, task, b, stage1, configs, cache)
-        if name in old["curves"]:
-            curves[name] = [tuple(p) for p in old["curves"][name]]
-        else:
-            markers[name] = tuple(old["markers"][name])
-        kept.append(name)
-    if kept:
-        log(f"kept from {old['path']}: {', '.join(kept)} (same stage one)")
-    return kept
-
-
 def _check_start(
     old: dict[str, Any],
     name: str,
@@ -261,18 +236,25 @@ def _check_start(
     configs: Path,
     cache: steps.ScoreCache,
 ) -> None:
-    """Refuse to keep the report's ``name`` unless this ``stage1`` scores its start point alike."""
+    """Refuse to keep the report's ``name`` unless this ``stage1`` scores its start point alike: every
+    evaluation episode with the same score, end and length (where both recorded lengths)."""
     start = old["scores"].get(f"{name}@0")
     if start is None:
-        raise ValueError(f"{old['path']}: {name} has no scored start point ({name}@0) to check it by")
+        raise ValueError(
+            f"{old['path']}: {name} has no scored start point ({name}@0) to check its stage one by: run "
+            "every preset of the seed here, or move the report aside"
+        )
     overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
     mine = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
-    if (mine["scores"], mine["reasons"]) != (start["scores"], start.get("reasons")):
+    fields = ["scores", "reasons"] + (["steps"] if "steps" in start and "steps" in mine else [])
+    differ = {f: sum(x != y for x, y in zip(mine[f], start[f], strict=False)) for f in fields}
+    if any(differ.values()) or len(mine["scores"]) != len(start["scores"]):
+        counts = ", ".join(f"{f} {n}" for f, n in differ.items() if n)
         raise ValueError(
-            f"{old['path']}: its {name} run started from a stage one that scores "
-            f"{start.get('mean_score')} on the evaluation episodes, this work directory's "
-            f"{mine['mean_score']} (or ends them otherwise): it was another model, so that run cannot "
-            "share this seed's report; run every preset of the seed here, or move the report aside"
+            f"{old['path']}: its {name} run started from another stage one than this work directory's: "
+            f"their start points score {start['mean_score']} and {mine['mean_score']} on the evaluation "
+            f"episodes (rollouts differing: {counts or 'their number'}); run every preset of the seed "
+            "here, or move the report aside"
         )
 
 
@@ -353,12 +335,21 @@ def reproduce(
     stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
 
     cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"])
-    # The report's runs that will be kept: checked against this stage one before any training.
+    # The report's runs that this work directory has not made: kept if this stage one is theirs, checked
+    # before any training (the rollouts of the check and the time spent are kept on a refusal too).
+    kept = []
     for name in VARIANTS:
         reported = old is not None and (name in old["curves"] or name in old["markers"])
         if reported and name not in variants and not _scored(name, base, b, cache):
+            kept.append(name)
+    try:
+        for name in kept:
             _check_start(old, name, task, b, stage1, configs, cache)
-    cache.save()
+    except ValueError:
+        steps.add_wall_time(base, time.time() - start)
+        raise
+    finally:
+        cache.save()
     curves: dict[str, list[tuple[int, float]]] = {}
     markers: dict[str, tuple[int, float]] = {}
     for name in variants:
@@ -372,13 +363,19 @@ def reproduce(
     for name in VARIANTS:
         if name not in variants and _scored(name, base, b, cache):
             _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
-    kept = _keep_published(old, task, b, stage1, configs, cache, curves, markers)
+    for name in kept:
+        if name in old["curves"]:
+            curves[name] = [tuple(p) for p in old["curves"][name]]
+        else:
+            markers[name] = tuple(old["markers"][name])
+    if kept:
+        log(f"kept from {old['path']}: {', '.join(kept)} (same stage one)")
     curves = {n: curves[n] for n in VARIANTS if n in curves}
     markers = {n: markers[n] for n in VARIANTS if n in markers}
 
     generalisation = {}
     shift_keys = ["lift@final_id", *(f"lift@final_{flag}" for flag in SHIFTS[task])]
-    if "lift" in variants or all(k in cache.results for k in shift_keys):
+    if "lift" not in kept and ("lift" in variants or all(k in cache.results for k in shift_keys)):
         log("5/5 generalisation of the final LIFT checkpoint")
         final = steps.checkpoints_with_samples(base / "runs" / "lift")[-1][2]
         generalisation["in-distribution"] = cache.score("lift@final_id", final, task, {}, b["evals"])[
@@ -389,10 +386,11 @@ def reproduce(
                 f"lift@final_{flag}", final, task, {}, b["evals"], **{flag: True}
             )["mean_score"]
         cache.save()
-    if not generalisation and old and "lift" in kept:
+    if "lift" in kept:
         generalisation = old["generalisation"]
-    scores = {k: v for k, v in (old or {}).get("scores", {}).items() if _variant_of(k) in kept}
-    scores.update(cache.results)
+    # A kept variant's points are the report's; any entry of that name in this cache is not its run's.
+    scores = {k: v for k, v in cache.results.items() if _variant_of(k) not in kept}
+    scores.update({k: v for k, v in (old or {}).get("scores", {}).items() if _variant_of(k) in kept})
 
     wall = steps.add_wall_time(base, time.time() - start)
     plot(task, curves, markers, results / f"{tag}_curves.png", b["evals"])
@@ -400,7 +398,7 @@ def reproduce(
     gen = "\n".join(f"| {k} | {v:.2f} |" for k, v in generalisation.items())
     errors = [
         statistics.stdev(r["scores"]) / math.sqrt(len(r["scores"]))
-        for r in cache.results.values()
+        for r in scores.values()
         if len(r["scores"]) > 1
     ]
     noise = (
@@ -420,7 +418,8 @@ def reproduce(
         "same data, published before the run ended.\n\n"
         f"{table}\n\n{noise}"
         + (
-            f"Kept from the earlier report (trained in another work directory from the same stage one): "
+            "Kept from the earlier report (trained in another work directory from the same stage one, "
+            f"outside the wall time below): "
             f"{', '.join(VARIANTS[n].label for n in kept)}.\n\n"
             if kept
             else ""
