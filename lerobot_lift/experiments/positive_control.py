@@ -230,12 +230,7 @@ def run_job(
 
 def _read_job(path: Path) -> dict[str, Any]:
     """A finished job's result file as an object, refused with its path when it is not one."""
-    try:
-        r = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ValueError(
-            f"{path}: not a readable job result ({err}); delete it to run the job again"
-        ) from err
+    r = reports.read_json(path, "job result", "delete it to run the job again")
     if not isinstance(r, dict):
         raise ValueError(f"{path}: expected an object with {', '.join(RUN_FIELDS)}, got {r!r:.60}")
     return r
@@ -525,13 +520,7 @@ def _check_reference(ref: Any, where: str) -> dict[str, Any]:
 
 def read_experts(path: Path) -> dict[str, Any]:
     """A work directory's experts' reference, refused by field when malformed."""
-    try:
-        ref = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ValueError(
-            f"{path}: not a readable experts' reference ({err}); delete it and rerun the study to "
-            "measure it again"
-        ) from err
+    ref = reports.read_json(path, "experts' reference", "delete it and rerun the study to measure it again")
     return _check_reference(ref, f"{path}: ")
 
 
@@ -548,12 +537,7 @@ def published(
     path = results_dir / f"{tag}.json"
     if not path.exists():
         return None
-    try:
-        payload = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ValueError(
-            f"{path}: not a readable report ({err}); move it aside to start the study anew"
-        ) from err
+    payload = reports.read_json(path, "report", "move it aside to start the study anew")
     if not isinstance(payload, dict) or not isinstance(payload.get("budget"), dict):
         raise ValueError(f"{path}: expected an object with a budget, got {str(payload)[:60]}")
     fields = [f.name for f in dataclasses.fields(Budget)]

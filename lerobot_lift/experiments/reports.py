@@ -137,15 +137,21 @@ def summary_table(
     return "\n".join(rows)
 
 
+def read_json(path: Path, what: str, remedy: str) -> Any:
+    """``path`` parsed as JSON (plain data, no code), refused naming the file, ``what`` it should be and
+    the ``remedy`` when it cannot be read or parsed."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(f"{path}: not a readable {what} ({err}); {remedy}") from err
+
+
 def seed_results(tag: str, results: Path) -> dict[int, dict[str, Any]]:
     """Every training seed's ``<tag>.json`` (seed 0) or ``<tag>_seed<S>.json`` in ``results``, by seed."""
     found = {}
     for path in [results / f"{tag}.json", *sorted(results.glob(f"{tag}_seed*.json"))]:
         if path.exists():
-            try:
-                data = json.loads(path.read_text())
-            except (OSError, UnicodeDecodeError, ValueError) as err:
-                raise ValueError(f"{path}: not a readable report ({err}); move it aside") from err
+            data = read_json(path, "report", "move it aside")
             seed = data.get("seed", 0) if isinstance(data, dict) else None
             if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
                 raise ValueError(f"{path}: expected a report object with an integer seed >= 0")

@@ -183,10 +183,7 @@ def published_seed(path: Path, b: dict[str, int], seed: int) -> dict[str, Any] |
     budget and seed or not in the shape :func:`reproduce` writes."""
     if not path.exists():
         return None
-    try:
-        report = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
-        raise ValueError(f"{path}: not a readable report ({err}); move it aside to rerun the seed") from err
+    report = reports.read_json(path, "report", "move it aside to rerun the seed")
     if not isinstance(report, dict):
         raise ValueError(f"{path}: expected an object with budget, seed, curves, markers, scores")
     for key, want in (("budget", b), ("seed", seed)):
