@@ -68,6 +68,7 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     assert gap["score"]["mean"] == pytest.approx(5 / 24)
     assert gap["score"]["ci95"] == pytest.approx([5 / 24 - half / 2, 5 / 24 + half / 2])
     modes = summaries[0]["modes"]
+    assert modes["reactive"]["score"] == pytest.approx([0.875, 0.75, 1.0])  # 0.5 + successes / 8
     assert modes["reactive"]["success_mean_sd"][0] == pytest.approx(0.75)
     assert modes["none"]["ended"] == {"excessive_force": 6, "success": 4, "side_collision": 2}
     md = (tmp_path / "results" / "positive_control.md").read_text()

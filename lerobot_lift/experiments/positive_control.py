@@ -284,6 +284,7 @@ def summarise(task: str, results: list[dict[str, Any]]) -> dict[str, Any]:
             "seeds": sorted(runs),
             "pooled": [pooled, rollouts, *wilson_interval(pooled, rollouts)],
             "success": succ,
+            "score": score,
             "success_mean_sd": _mean_sd(succ),
             "score_mean_sd": _mean_sd(score),
             "ended": dict(ends.most_common()),
@@ -413,37 +414,35 @@ def _spread(g: dict[str, Any], per_seed: bool) -> str:
 
 
 def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], path: Path) -> None:
-    fig, axes = reports.pyplot().subplots(1, len(summaries), figsize=(4 * len(summaries), 3.4), squeeze=False)
-    for ax, summary in zip(axes[0], summaries, strict=True):
+    """Per task, success (top) and graded score (bottom) by mode: mean ± sd over seeds, each seed a dot,
+    the scripted experts on the same episodes as lines."""
+    n = len(summaries)
+    fig, axes = reports.pyplot().subplots(2, n, figsize=(4 * n, 6.4), squeeze=False)
+    rows = (
+        ("success", "success_mean_sd", "success rate", lambda e: e["successes"] / e["n"]),
+        ("score", "score_mean_sd", "graded score", lambda e: e["mean_score"]),
+    )
+    for col, summary in enumerate(summaries):
         task = summary["task"]
         modes = [m for m in MODES if m in summary["modes"]]
-        for x, mode in enumerate(modes):
-            m = summary["modes"][mode]
-            mean, sd = m["success_mean_sd"]
-            ax.bar(
-                x,
-                mean,
-                yerr=0 if math.isnan(sd) else sd,
-                color="C0" if mode == "reactive" else "C7",
-                capsize=4,
-                alpha=0.8,
-            )
-            ax.scatter([x] * len(m["success"]), m["success"], color="k", s=12, zorder=3)
-        ref = experts.get(task)
-        if ref:
-            for name, style in (("force", "-"), ("blind", "--")):
-                ax.axhline(
-                    ref[name]["successes"] / ref[name]["n"],
-                    color="C3",
-                    ls=style,
-                    lw=1,
-                    label=f"expert ({name})",
-                )
-            ax.legend(fontsize=7, loc="upper right")
-        ax.set_xticks(range(len(modes)), [textwrap.fill(LABELS[m], 14) for m in modes], fontsize=7)
-        ax.set_ylim(0, 1.05)
-        ax.set_title(task, fontsize=9)
-        ax.set_ylabel("success rate")
+        for row, (key, mean_key, ylabel, expert_value) in enumerate(rows):
+            ax = axes[row][col]
+            for x, mode in enumerate(modes):
+                m = summary["modes"][mode]
+                mean, sd = m[mean_key]
+                color = "C0" if mode == "reactive" else "C7"
+                ax.bar(x, mean, yerr=0 if math.isnan(sd) else sd, color=color, capsize=4, alpha=0.8)
+                ax.scatter([x] * len(m[key]), m[key], color="k", s=12, zorder=3)
+            ref = experts.get(task)
+            if ref:
+                for name, style in (("force", "-"), ("blind", "--")):
+                    ax.axhline(expert_value(ref[name]), color="C3", ls=style, lw=1, label=f"expert ({name})")
+                ax.legend(fontsize=7, loc="upper right")
+            ax.set_xticks(range(len(modes)), [textwrap.fill(LABELS[m], 14) for m in modes], fontsize=7)
+            ax.set_ylim(0, 1.05)
+            ax.set_ylabel(ylabel)
+            if row == 0:
+                ax.set_title(task, fontsize=9)
     path.parent.mkdir(parents=True, exist_ok=True)
     reports.save_figure(fig, path)
 
