@@ -313,7 +313,7 @@ def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> di
     mean, sd, ci = reports.t_interval(diffs)
     # The graded score: where successes are rare (the towel), the partial progress is what differs.
     score_diffs = [a[s]["mean_score"] - c[s]["mean_score"] for s in common]
-    score = (score_diffs, *reports.t_interval(score_diffs))
+    score_mean, score_sd, score_ci = reports.t_interval(score_diffs)
     # Common random numbers: rollout k of a seed meets the same episode under both, so the rollouts pair
     # up; pairs where exactly one succeeds carry the evidence.
     pairs = [
@@ -329,7 +329,7 @@ def paired_gap(a: dict[int, dict[str, Any]], c: dict[int, dict[str, Any]]) -> di
         "mean": mean,
         "sd": sd,
         "ci95": ci,
-        "score": dict(zip(("diffs", "mean", "sd", "ci95"), score, strict=True)),
+        "score": {"diffs": score_diffs, "mean": score_mean, "sd": score_sd, "ci95": score_ci},
         "discordant": [wins, losses],
         "sign_test_p": reports.sign_test(wins, losses),
     }
@@ -404,13 +404,13 @@ def _gap_line(head: str, gap: dict[str, Any], per_seed: bool = False) -> str:
 
 def _spread(g: dict[str, Any], per_seed: bool) -> str:
     """``g``'s per-seed differences (``per_seed``), sd and t interval (from two seeds)."""
-    text = ", ".join(f"{d:+.2f}" for d in g["diffs"]) if per_seed else ""
-    text = (f"per seed {text}, " if text else "") + f"sd {g['sd']:.2f}"
+    parts = [f"per seed {', '.join(f'{d:+.2f}' for d in g['diffs'])}"] if per_seed else []
+    parts.append(f"sd {g['sd']:.2f}")
     # A t interval from two seeds says little (its quantile is 12.7); it is shown from three on.
     if len(g["diffs"]) >= 3:
         lo, hi = g["ci95"]
-        text += f", 95% t interval [{lo:+.2f}, {hi:+.2f}]"
-    return text
+        parts.append(f"95% t interval [{lo:+.2f}, {hi:+.2f}]")
+    return ", ".join(parts)
 
 
 def plot(summaries: list[dict[str, Any]], experts: dict[str, dict[str, Any]], path: Path) -> None:

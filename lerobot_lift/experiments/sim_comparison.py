@@ -95,6 +95,11 @@ def _preset(configs: Path, name: str) -> Path:
     return configs / "dagger" / f"{name}.json"
 
 
+def _overrides(configs: Path, name: str) -> dict[str, Any]:
+    """The policy overrides a preset scores its checkpoints with (its force reading)."""
+    return json.loads(_preset(configs, name).read_text())["policy_overrides"]
+
+
 def run_variant(
     name: str, task: str, base: Path, b: dict[str, int], stage1: Path, logs: Path, seed: int, configs: Path
 ) -> Path:
@@ -241,7 +246,7 @@ def _check_start(
             f"{old['path']}: {name} has no scored start point ({name}@0) to check its stage one by: run "
             "every preset of the seed here, or move the report aside"
         )
-    overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
+    overrides = _overrides(configs, name)
     mine = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
     fields = ["scores", "reasons"] + (["steps"] if "steps" in start and "steps" in mine else [])
     differ = {f: sum(x != y for x, y in zip(mine[f], start[f], strict=False)) for f in fields}
@@ -286,7 +291,7 @@ def _score_variant(
 ) -> None:
     """A finished variant's curve (online) or final point (offline), scored through ``cache``."""
     workdir = base / "runs" / name
-    overrides = json.loads(_preset(configs, name).read_text())["policy_overrides"]
+    overrides = _overrides(configs, name)
     s0 = cache.score(f"{name}@0", stage1, task, overrides, b["evals"])
     if VARIANTS[name].online:
         pts = [(0, s0["mean_score"])]
@@ -372,7 +377,9 @@ def reproduce(
 
     generalisation = {}
     shift_keys = ["lift@final_id", *(f"lift@final_{flag}" for flag in SHIFTS[task])]
-    if "lift" not in kept and ("lift" in variants or all(k in cache.results for k in shift_keys)):
+    if "lift" in kept:
+        generalisation = old["generalisation"]
+    elif "lift" in variants or all(k in cache.results for k in shift_keys):
         log("5/5 generalisation of the final LIFT checkpoint")
         final = steps.checkpoints_with_samples(base / "runs" / "lift")[-1][2]
         generalisation["in-distribution"] = cache.score("lift@final_id", final, task, {}, b["evals"])[
@@ -383,8 +390,6 @@ def reproduce(
                 f"lift@final_{flag}", final, task, {}, b["evals"], **{flag: True}
             )["mean_score"]
         cache.save()
-    if "lift" in kept:
-        generalisation = old["generalisation"]
     # A kept variant's points are the report's; any entry of that name in this cache is not its run's.
     scores = {k: v for k, v in cache.results.items() if _variant_of(k) not in kept}
     scores.update({k: v for k, v in (old or {}).get("scores", {}).items() if _variant_of(k) in kept})
