@@ -107,7 +107,22 @@ def device_name() -> str:
         return torch.cuda.get_device_name(0)
     import os
 
-    return f"cpu ({os.cpu_count()} cores, {torch.get_num_threads()} torch threads)"
+    return (
+        f"cpu {_cpu_model()} ({os.cpu_count()} cores, {torch.get_num_threads()} torch threads, "
+        f"{torch.backends.cpu.get_cpu_capability()})"
+    )
+
+
+def _cpu_model() -> str:
+    """The CPU's model name and family (Linux), so that figures from different machines stay apart."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return "(model unknown)"
+    fields = dict(line.split(":", 1) for line in info.splitlines()[:30] if ":" in line)
+    model = fields.get("model name\t", "").strip() or "(model unknown)"
+    family = fields.get("cpu family\t", "").strip()
+    return f"{model}, family {family}" if family else model
 
 
 def print_table(title: str, rows: list[tuple[str, str]]) -> None:

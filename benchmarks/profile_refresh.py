@@ -3,6 +3,7 @@
     python benchmarks/profile_refresh.py                 # 18 layers, bf16, batch 1
     python benchmarks/profile_refresh.py --layers 4      # real widths, 4 layers (stated as such)
     python benchmarks/profile_refresh.py --light-prefix --vs-compiled   # eager vs compiled vs the floor
+    python benchmarks/profile_refresh.py --light-prefix --refresh compiled   # the compiled refresh's ops
 
 Random weights. Prints the refresh's wall time, the ops by self CPU time, and how much of the wall time
 the profiled ops do not account for (Python and dispatch between ops). A profile, not a benchmark.
@@ -24,7 +25,8 @@ from reactive_latency import (
     _real_config_kwargs,
     _to_device,
     build_low_memory,
-    gemv_bandwidth,
+    gemv_bandwidths,
+    gemv_replay,
     parameter_bytes_read,
 )
 
@@ -78,11 +80,22 @@ def main() -> None:
         "and their floor (parameter bytes / bf16 GEMV bandwidth), measured in the same run",
     )
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument(
+        "--unpacked",
+        action="store_true",
+        help="plain F.linear weights, as on a CPU without oneDNN's packed bf16 GEMVs",
+    )
+    parser.add_argument(
+        "--refresh",
+        choices=("incremental", "compiled"),
+        default="incremental",
+        help="the refresh to profile (compiled: its graphs are built before the profile)",
+    )
     args = parser.parse_args()
     setup_threads(args.threads)
     print(
         f"torch threads {torch.get_num_threads()}, layers {args.layers or 18}, batch {args.batch}, "
-        f"light prefix {args.light_prefix}"
+        f"light prefix {args.light_prefix}, unpacked {args.unpacked}"
     )
     kwargs = _real_config_kwargs(args.layers, "bfloat16", "cpu")
     if args.light_prefix:
@@ -94,12 +107,15 @@ def main() -> None:
     batch = _to_device(batch, "cpu")
     batch[OBS_WRENCH] = torch.randn(args.batch, WRENCH_DIM)
     runtime = policy.runtime
+    if args.unpacked:
+        runtime.pack_linears = False
     i = policy.config.chunk_size // 2
     with torch.no_grad():
         runtime.step(batch)
         if args.vs_compiled:
             _vs_compiled(policy, i, args.repeats)
             return
+        policy.config.refresh = args.refresh
         for _ in range(2):
             runtime._refresh(None, i)
         start = time.perf_counter()
@@ -134,15 +150,32 @@ def _vs_compiled(policy: LIFTPolicy, i: int, repeats: int) -> None:
     refresh("compiled")()  # traces and builds the layer step
     build = time.perf_counter() - started
     actions = {mode: refresh(mode)().float() for mode in ("incremental", "compiled")}
-    times = interleaved_times({mode: refresh(mode) for mode in ("incremental", "compiled")}, repeats)
+    replay, calls = gemv_replay(refresh("incremental"))
+    fns = {mode: refresh(mode) for mode in ("incremental", "compiled")}
+    times = interleaved_times({**fns, "GEMVs alone": replay}, repeats)
     policy.config.refresh = "incremental"
+    # Counted on unpacked layers: the hooks see a module's parameters, fused packed copies hide theirs.
+    packing, runtime.pack_linears = runtime.pack_linears, False
+    runtime.drop_weight_copies()
+    runtime._refresh(None, i)  # the new copies' first refresh also computes the chunk's adaRMS: not counted
     read = sum(parameter_bytes_read(lambda: runtime._refresh(None, i)).values())
-    bandwidth = gemv_bandwidth("cpu")
-    floor = read / bandwidth
+    runtime.pack_linears = packing
+    runtime.drop_weight_copies()
+    kernels = gemv_bandwidths("cpu")
+    bandwidth = max(kernels.values())
+    # The lower of: the bytes at the best 512 MiB GEMV, and the refresh's own GEMVs replayed alone.
+    floor = min(read / bandwidth, times["GEMVs alone"])
     diff = (actions["compiled"] - actions["incremental"]).abs().max().item()
     print(f"compiled refresh: first use (building its graphs) {build:.1f} s")
-    print(f"parameter bytes one refresh reads {read / 1e9:.3f} GB; bf16 GEMV {bandwidth / 1e9:.2f} GB/s")
-    print(f"floor {floor * 1e3:.1f} ms")
+    by_kernel = ", ".join(f"{k} {v / 1e9:.2f}" for k, v in kernels.items())
+    print(
+        f"parameter bytes one refresh reads {read / 1e9:.3f} GB; bf16 GEMV {bandwidth / 1e9:.2f} GB/s "
+        f"(the best of: {by_kernel})"
+    )
+    print(
+        f"bytes / bandwidth {read / bandwidth * 1e3:.1f} ms; the eager refresh's {calls} GEMVs alone, replayed "
+        f"(alternating) {times['GEMVs alone'] * 1e3:.1f} ms; floor (the lower) {floor * 1e3:.1f} ms"
+    )
     for mode in ("incremental", "compiled"):
         print(f"{mode:12s} {times[mode] * 1e3:8.1f} ms   {times[mode] / floor:5.2f}x the floor")
     print(f"eager / compiled {times['incremental'] / times['compiled']:.2f}x (alternating, {repeats} each)")

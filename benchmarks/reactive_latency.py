@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import Tensor
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import (
@@ -37,6 +38,7 @@ from _common import (
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.keys import OBS_WRENCH, WRENCH_DIM
+from lerobot_lift.policy import packed
 from lerobot_lift.policy.packed import pack_linears
 from lerobot_lift.policy.runtime import ChunkState
 from lerobot_lift.policy.tiny import TINY_SETTINGS, random_batch, tiny_features
@@ -59,21 +61,42 @@ def _real_config_kwargs(layers: int | None, dtype: str, device: str) -> dict[str
 
 
 def gemv_bandwidth(device: str, mib: int = 512, repeats: int = 7) -> float:
-    """Bytes/s at which a bf16 matrix-vector product at batch 1 streams a ``mib`` MiB weight (torch)."""
+    """Bytes/s at which the machine's fastest bf16 matrix-vector product at batch 1 streams a ``mib`` MiB
+    weight: the best of :func:`gemv_bandwidths` (the floor is set by the best GEMV the machine has)."""
+    return max(gemv_bandwidths(device, mib, repeats).values())
+
+
+def gemv_bandwidths(device: str, mib: int = 512, repeats: int = 7) -> dict[str, float]:
+    """Bytes/s of a bf16 GEMV at batch 1 over a ``mib`` MiB weight, by kernel: ``plain`` (``F.linear``)
+    and, where this torch build and CPU run it, ``packed`` (oneDNN's blocked layout, what the refresh
+    uses on such CPUs: on some it streams twice as fast as ``F.linear``)."""
     side = int((mib * 2**20 / 2) ** 0.5)
     weight = torch.randn(side, side, device=device).to(torch.bfloat16)
     x = torch.randn(1, side, device=device).to(torch.bfloat16)
     nbytes = weight.numel() * weight.element_size()
     sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
-    times = []
-    for _ in range(repeats + 2):
-        sync()
-        start = time.perf_counter()
-        torch.nn.functional.linear(x, weight)
-        sync()
-        times.append(time.perf_counter() - start)
-    del weight
-    return nbytes / statistics.median(times[2:])
+    kernels: dict[str, Callable[[], Any]] = {"plain": lambda: torch.nn.functional.linear(x, weight)}
+    if device == "cpu" and packed.available():
+        layer = torch.nn.Linear(side, side, bias=False, device="meta")  # no second 512 MiB weight
+        layer.weight = torch.nn.Parameter(weight, requires_grad=False)
+        fast = packed.PackedLinear(layer)
+
+        def run_packed() -> Tensor:
+            with torch.no_grad():
+                return fast(x)
+
+        kernels["packed"] = run_packed
+    out = {}
+    for name, kernel in kernels.items():
+        times = []
+        for _ in range(repeats + 2):
+            sync()
+            start = time.perf_counter()
+            kernel()
+            sync()
+            times.append(time.perf_counter() - start)
+        out[name] = nbytes / statistics.median(times[2:])
+    return out
 
 
 def parameter_bytes_read(fn: Callable[[], Any]) -> dict[str, int]:
@@ -95,6 +118,33 @@ def parameter_bytes_read(fn: Callable[[], Any]) -> dict[str, int]:
     finally:
         handle.remove()
     return by_dtype
+
+
+def gemv_replay(fn: Callable[[], Any]) -> tuple[Callable[[], None], int]:
+    """The matrix-vector products of ``fn`` alone, to time beside it: a function calling each Linear
+    layer (plain or packed) that ``fn`` called, in the same order, on its recorded input, with nothing
+    between them; and how many calls that is. What a refresh would cost if it did nothing but read its
+    weights through the kernels it uses: its floor on a machine where these shapes stream faster than
+    the 512 MiB GEMV of :func:`gemv_bandwidth`."""
+    gemvs = (torch.nn.Linear, packed.PackedLinear, packed.PackedConcat)
+    calls: list[tuple[torch.nn.Module, Tensor]] = []
+
+    def hook(module: torch.nn.Module, args: Any) -> None:
+        if isinstance(module, gemvs):
+            calls.append((module, args[0].detach().clone()))
+
+    handle = torch.nn.modules.module.register_module_forward_pre_hook(hook)
+    try:
+        fn()
+    finally:
+        handle.remove()
+
+    def replay() -> None:
+        with torch.no_grad():
+            for module, x in calls:
+                module(x)
+
+    return replay, len(calls)
 
 
 def build_low_memory(make: Callable[[], torch.nn.Module]) -> Any:
@@ -256,6 +306,10 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         variants["incremental_other_threads_refresh_s"] = variant(True, 2 if threads == 1 else 1)
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
         variants["compiled_refresh_s"] = variant(True, threads, refresh="compiled")
+        # The same refresh's GEMVs alone (default: packed, fused), alternating with the refreshes.
+        variant(True, threads)()
+        replay, out["gemv_replay_calls"] = gemv_replay(lambda: runtime._refresh(None, i))
+        variants["gemv_replay_s"] = replay
         out.update(interleaved_times(variants, repeats))
         policy.config.refresh = "incremental"
         torch.set_num_threads(threads)
@@ -273,15 +327,19 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         gru = parameter_bytes_read(lambda: model.encode_force(frame, state.valid, state.hidden))
         out["refresh_param_bytes"] = read
         out["force_step_param_bytes"] = gru  # the GRU step of each control step, outside the refresh
-        out["gemv_bytes_per_s"] = gemv_bandwidth(device.type)
-        out["refresh_floor_s"] = sum(read.values()) / out["gemv_bytes_per_s"]
+        out["gemv_bytes_per_s_by_kernel"] = gemv_bandwidths(device.type)
+        out["gemv_bytes_per_s"] = max(out["gemv_bytes_per_s_by_kernel"].values())
+        # The floor: the weights read at the best bandwidth measured, by the 512 MiB GEMV or by the
+        # refresh's own GEMVs replayed (its shapes may stream faster than one large weight).
+        out["refresh_floor_bandwidth_s"] = sum(read.values()) / out["gemv_bytes_per_s"]
+        out["refresh_floor_s"] = min(out["refresh_floor_bandwidth_s"], out["gemv_replay_s"])
         out["refresh_over_floor"] = out["incremental_refresh_s"] / out["refresh_floor_s"]
         out["compiled_over_floor"] = out["compiled_refresh_s"] / out["refresh_floor_s"]
         threads = torch.get_num_threads()
         other = 2 if threads == 1 else 1  # the same at another thread count, for the refresh below
         torch.set_num_threads(other)
         out["other_threads"] = other
-        out["gemv_bytes_per_s_other_threads"] = gemv_bandwidth(device.type)
+        out["gemv_bytes_per_s_other_threads"] = gemv_bandwidth(device.type)  # the best kernel there too
         torch.set_num_threads(threads)
 
         # Batched refresh: B envs in one pass, at one phase and at B different phases.
@@ -363,8 +421,18 @@ def report(label: str, r: dict[str, Any]) -> None:
             "  + the GRU step of the control step",
             f"{sum(r['force_step_param_bytes'].values()) / 1e6:9.2f} MB",
         ),
-        ("bf16 GEMV bandwidth, batch 1, 512 MiB weight", f"{r['gemv_bytes_per_s'] / 1e9:9.2f} GB/s"),
-        ("refresh floor (bytes / bandwidth)", ms(r["refresh_floor_s"])),
+        (
+            "bf16 GEMV bandwidth, batch 1, 512 MiB weight (the best kernel)",
+            f"{r['gemv_bytes_per_s'] / 1e9:9.2f} GB/s ("
+            + ", ".join(f"{k} {v / 1e9:.2f}" for k, v in r.get("gemv_bytes_per_s_by_kernel", {}).items())
+            + ")",
+        ),
+        ("bytes / that bandwidth", ms(r.get("refresh_floor_bandwidth_s", r["refresh_floor_s"]))),
+        (
+            "the refresh's GEMVs alone, replayed (alternating)",
+            f"{ms(r['gemv_replay_s'])}  ({r['gemv_replay_calls']} calls)" if "gemv_replay_s" in r else "-",
+        ),
+        ("refresh floor (the lower of the two)", ms(r["refresh_floor_s"])),
         ("ratio incremental refresh / floor", f"{r['refresh_over_floor']:9.2f} x   (goal <= 1.3x)"),
         ("ratio pi0.5 full / incremental", f"{r['full_over_incremental']:9.2f} x   (goal >= 10x)"),
         ("compiled refresh (alternating; refresh='compiled')", ms(r["compiled_refresh_s"])),
