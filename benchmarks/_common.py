@@ -119,9 +119,10 @@ def _cpu_model() -> str:
         info = Path("/proc/cpuinfo").read_text()
     except OSError:
         return "(model unknown)"
-    fields = dict(line.split(":", 1) for line in info.splitlines()[:30] if ":" in line)
-    model = fields.get("model name\t", "").strip() or "(model unknown)"
-    family = fields.get("cpu family\t", "").strip()
+    pairs = (line.split(":", 1) for line in info.splitlines()[:30] if ":" in line)
+    fields = {key.strip(): value.strip() for key, value in pairs}
+    model = fields.get("model name") or "(model unknown)"
+    family = fields.get("cpu family")
     return f"{model}, family {family}" if family else model
 
 

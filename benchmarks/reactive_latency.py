@@ -307,8 +307,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
         variants["compiled_refresh_s"] = variant(True, threads, refresh="compiled")
         # The same refresh's GEMVs alone (default: packed, fused), alternating with the refreshes.
-        variant(True, threads)()
-        replay, out["gemv_replay_calls"] = gemv_replay(lambda: runtime._refresh(None, i))
+        replay, out["gemv_replay_calls"] = gemv_replay(variant(True, threads))
         variants["gemv_replay_s"] = replay
         out.update(interleaved_times(variants, repeats))
         policy.config.refresh = "incremental"
