@@ -56,6 +56,12 @@ def main() -> None:
         default=1.0,
         help="learning rate of the force path (GRU, cross attention) as a multiple of the rest's",
     )
+    parser.add_argument(
+        "--force_hidden_dim",
+        type=int,
+        default=None,
+        help="width of the GRU force memory (default: half the action expert's width, 32 for lift_tiny)",
+    )
     parser.add_argument("--episodes", type=int, default=None, help="robot demonstrations (default 100)")
     parser.add_argument("--steps", type=int, default=None, help="training steps per job (default 2500)")
     parser.add_argument(
@@ -106,7 +112,7 @@ def main() -> None:
     if args.name is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
         parser.error(f"--name must be letters, digits, '_' or '-', got {args.name!r}")
     try:
-        policy = pc.PolicySettings(args.latency_offset, args.force_lr_scale)
+        policy = pc.PolicySettings(args.latency_offset, args.force_lr_scale, args.force_hidden_dim)
     except ValueError as err:
         parser.error(f"--{err}")
     base = Path(args.out or REPO / "outputs" / pc.report_tag(args.name, args.quick))
@@ -115,6 +121,7 @@ def main() -> None:
         given["--latency_offset"] = args.latency_offset
     if args.force_lr_scale != 1:
         given["--force_lr_scale"] = args.force_lr_scale
+    given["--force_hidden_dim"] = args.force_hidden_dim
     given = {k: v for k, v in given.items() if v is not None}
     if args.aggregate and given:
         parser.error(f"--aggregate reports the settings the study was run with; drop {', '.join(given)}")

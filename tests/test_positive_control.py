@@ -120,7 +120,7 @@ def test_a_job_trains_with_the_studys_policy_settings(tmp_path, monkeypatch):
             tmp_path,
             False,
             tmp_path,
-            pc.PolicySettings(2, 5.0),
+            pc.PolicySettings(2, 5.0, 128),
             pc.budget(False, steps=77),
         )
     assert (seen["force_mode"], seen["latency_offset"], seen["force_lr_scale"], seen["steps"]) == (
@@ -129,6 +129,21 @@ def test_a_job_trains_with_the_studys_policy_settings(tmp_path, monkeypatch):
         5.0,
         77,
     )
+    assert seen["force_hidden_dim"] == 128
+
+
+def test_the_default_force_memory_width_is_left_to_the_policy(tmp_path, monkeypatch):
+    seen = {}
+
+    def train_policy(out, config, repo_id, root, **kwargs):
+        seen.update(kwargs["policy"])
+        raise RuntimeError("stop after the call")
+
+    monkeypatch.setattr(pc, "collect_data", lambda task, base, b: tmp_path / "data")
+    monkeypatch.setattr(pc.steps, "train_policy", train_policy)
+    with pytest.raises(RuntimeError, match="stop after the call"):
+        pc.run_job("hanoi_ring", "reactive", 0, tmp_path, False, tmp_path, pc.PolicySettings())
+    assert "force_hidden_dim" not in seen  # the config's own default (half the expert's width) holds
 
 
 def test_an_unknown_mode_is_refused_by_name(tmp_path):
@@ -167,8 +182,15 @@ def test_a_work_directory_refuses_settings_it_was_not_run_with(tmp_path):
         pc.claim_settings(tmp_path, b, pc.PolicySettings(force_lr_scale=10.0))
     with pytest.raises(ValueError, match="steps must be >= 1, got 0"):
         pc.budget(False, steps=0)
+    with pytest.raises(ValueError, match="force_hidden_dim=None, this run asks for force_hidden_dim=128"):
+        pc.claim_settings(tmp_path, b, pc.PolicySettings(force_hidden_dim=128))
     with pytest.raises(ValueError, match="force_lr_scale must be positive and finite, got -1"):
         pc.PolicySettings(force_lr_scale=-1)
+    for bad in (0, 2.5, True):
+        with pytest.raises(
+            ValueError, match=f"force_hidden_dim must be an integer >= 1 \\(or None\\), got {bad}"
+        ):
+            pc.PolicySettings(force_hidden_dim=bad)
 
 
 def test_a_record_from_before_a_setting_existed_holds_its_default(tmp_path):
@@ -219,6 +241,13 @@ def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_pat
         [*cmd, "--force_lr_scale", "0", "--name", "z"], capture_output=True, text=True, timeout=300
     )
     assert zero.returncode == 2 and "--force_lr_scale must be positive and finite, got 0.0" in zero.stderr
+    narrow = subprocess.run(
+        [*cmd, "--force_hidden_dim", "0", "--name", "z"], capture_output=True, text=True, timeout=300
+    )
+    assert (
+        narrow.returncode == 2
+        and "--force_hidden_dim must be an integer >= 1 (or None), got 0" in narrow.stderr
+    )
     report = subprocess.run(
         [*cmd, "--aggregate", "--steps", "7"], capture_output=True, text=True, timeout=300
     )
@@ -298,6 +327,27 @@ def test_a_report_alone_is_reported_under_its_own_settings(tmp_path):
     md = (tmp_path / "positive_control_s5000.md").read_text()
     assert "100 robot demonstrations, 5000 steps (batch 16)" in md
     assert json.loads((tmp_path / "positive_control_s5000.json").read_text())["budget"]["steps"] == 5000
+
+
+def test_a_wider_force_memory_is_a_study_setting_kept_by_its_report(tmp_path):
+    wide = pc.PolicySettings(force_hidden_dim=128)
+    pc.claim_settings(tmp_path / "work", EVALS2, wide)
+    _job(tmp_path / "work", "hanoi_ring", "reactive", 0, ["success", "x"], force_hidden_dim=128)
+    pc.aggregate(tmp_path / "work", tmp_path / "r", quick=False, tasks=("hanoi_ring",), name="fh128")
+    assert (
+        "latency offset 0, force memory width 128;"
+        in (tmp_path / "r" / "positive_control_fh128.md").read_text()
+    )
+    report = pc.published(tmp_path / "r", "positive_control_fh128", EVALS2, wide)
+    assert report["policy"] == wide
+    with pytest.raises(ValueError, match="force_hidden_dim=128, this one has force_hidden_dim=None"):
+        pc.published(tmp_path / "r", "positive_control_fh128", EVALS2, pc.PolicySettings())
+    # A job trained at the default width is not pooled into the wide study.
+    _job(tmp_path / "work", "hanoi_ring", "none", 0, ["x", "x"])
+    with pytest.raises(
+        ValueError, match="run with force_hidden_dim=None, the study with force_hidden_dim=128"
+    ):
+        pc.aggregate(tmp_path / "work", tmp_path / "r", quick=False, tasks=("hanoi_ring",), name="fh128")
 
 
 def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
@@ -430,6 +480,8 @@ def test_a_malformed_report_is_refused_by_field(tmp_path, runs, message):
         ({"budget": {"steps": 5}}, "budget: expected the fields episodes, steps"),
         ({"latency_offset": 1.7}, r"latency_offset: expected an integer >= 0, got 1.7"),
         ({"force_lr_scale": 0}, "force_lr_scale must be positive and finite"),
+        ({"force_hidden_dim": 0}, r"force_hidden_dim: expected an integer >= 1, got 0"),
+        ({"force_hidden_dim": "128"}, r"force_hidden_dim: expected an integer >= 1, got '128'"),
         (
             {"experts": {"hanoi_ring": {"force": {"successes": 5, "n": 4, "mean_score": 1}}}},
             r"experts\.hanoi_ring\.force",

@@ -84,12 +84,22 @@ class PolicySettings:
 
     latency_offset: int = 0
     force_lr_scale: float = 1.0  # the force path's learning rate over the rest's
+    # The GRU force memory's width (None: the policy's default, half the action expert's width).
+    force_hidden_dim: int | None = None
 
     def __post_init__(self):
         if self.latency_offset < 0:
             raise ValueError(f"latency_offset must be >= 0, got {self.latency_offset}")
         if not (math.isfinite(self.force_lr_scale) and self.force_lr_scale > 0):
             raise ValueError(f"force_lr_scale must be positive and finite, got {self.force_lr_scale}")
+        if self.force_hidden_dim is not None and (
+            isinstance(self.force_hidden_dim, bool)
+            or not isinstance(self.force_hidden_dim, int)
+            or self.force_hidden_dim < 1
+        ):
+            raise ValueError(
+                f"force_hidden_dim must be an integer >= 1 (or None), got {self.force_hidden_dim!r}"
+            )
 
 
 SETTINGS = "settings.json"
@@ -145,7 +155,10 @@ def recorded(base: Path, quick: bool) -> tuple[Budget, PolicySettings]:
     """The budget and policy settings a work directory was run with (the defaults where unrecorded)."""
     have = _recorded_settings(base, quick) or settings(budget(quick), PolicySettings())
     b = Budget(**{f.name: int(have[f.name]) for f in dataclasses.fields(Budget)})
-    return b, PolicySettings(int(have["latency_offset"]), float(have["force_lr_scale"]))
+    hidden = have["force_hidden_dim"]
+    return b, PolicySettings(
+        int(have["latency_offset"]), float(have["force_lr_scale"]), None if hidden is None else int(hidden)
+    )
 
 
 def report_tag(name: str | None, quick: bool) -> str:
@@ -206,6 +219,7 @@ def run_job(
             "force_mode": mode,
             "latency_offset": policy.latency_offset,
             "force_lr_scale": policy.force_lr_scale,
+            **({} if policy.force_hidden_dim is None else {"force_hidden_dim": policy.force_hidden_dim}),
             "image_resolution": f"[{IMAGE_SIZE},{IMAGE_SIZE}]",
         },
     )
@@ -349,6 +363,8 @@ def markdown(
     task = summary["task"]
     policy = policy or PolicySettings()
     lr = "" if policy.force_lr_scale == 1 else f", force-path learning rate x{policy.force_lr_scale:g}"
+    if policy.force_hidden_dim is not None:
+        lr += f", force memory width {policy.force_hidden_dim}"
     lines = [
         f"### {task}",
         "",
@@ -547,9 +563,12 @@ def published(
     scale = payload.get("force_lr_scale", 1.0)
     if isinstance(scale, bool) or not isinstance(scale, int | float):
         raise ValueError(f"{path}: force_lr_scale: expected a number, got {scale!r}")
+    hidden = payload.get("force_hidden_dim")
     try:
         have_p = PolicySettings(
-            _check_int(payload.get("latency_offset", 0), f"{path}: latency_offset", 0), float(scale)
+            _check_int(payload.get("latency_offset", 0), f"{path}: latency_offset", 0),
+            float(scale),
+            None if hidden is None else _check_int(hidden, f"{path}: force_hidden_dim", 1),
         )
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from err
