@@ -237,6 +237,8 @@ def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_pat
     assert unnamed.returncode == 2 and "--episodes make another study: give it a --name" in unnamed.stderr
     lr = subprocess.run([*cmd, "--force_lr_scale", "5"], capture_output=True, text=True, timeout=300)
     assert lr.returncode == 2 and "--force_lr_scale make another study" in lr.stderr
+    wide = subprocess.run([*cmd, "--force_hidden_dim", "128"], capture_output=True, text=True, timeout=300)
+    assert wide.returncode == 2 and "--force_hidden_dim make another study" in wide.stderr
     zero = subprocess.run(
         [*cmd, "--force_lr_scale", "0", "--name", "z"], capture_output=True, text=True, timeout=300
     )
@@ -439,8 +441,12 @@ def test_a_job_run_with_other_settings_is_refused_by_file(tmp_path):
     _job(tmp_path, "hanoi_ring", "reactive", 0, ["success", "x"], force_lr_scale=5.0)
     with pytest.raises(ValueError, match=r"reactive_s0/eval.json: run with force_lr_scale=5.0, the study"):
         pc.aggregate(tmp_path, tmp_path / "results", quick=False)
-    _job(tmp_path, "hanoi_ring", "none", 0, ["success"])  # 1 rollout in a study of 2
     (pc.job_dir(tmp_path, "hanoi_ring", "reactive", 0) / "eval.json").unlink()
+    _job(tmp_path, "hanoi_ring", "reactive", 1, ["success", "x"], force_hidden_dim=128)
+    with pytest.raises(ValueError, match=r"reactive_s1/eval.json: run with force_hidden_dim=128, the study"):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+    (pc.job_dir(tmp_path, "hanoi_ring", "reactive", 1) / "eval.json").unlink()
+    _job(tmp_path, "hanoi_ring", "none", 0, ["success"])  # 1 rollout in a study of 2
     with pytest.raises(ValueError, match=r"none_s0/eval.json.reasons: expected a list of 2 strings"):
         pc.aggregate(tmp_path, tmp_path / "results", quick=False)
 

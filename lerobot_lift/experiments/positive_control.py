@@ -563,13 +563,11 @@ def published(
     scale = payload.get("force_lr_scale", 1.0)
     if isinstance(scale, bool) or not isinstance(scale, int | float):
         raise ValueError(f"{path}: force_lr_scale: expected a number, got {scale!r}")
+    offset = _check_int(payload.get("latency_offset", 0), f"{path}: latency_offset", 0)
     hidden = payload.get("force_hidden_dim")
+    hidden = None if hidden is None else _check_int(hidden, f"{path}: force_hidden_dim", 1)
     try:
-        have_p = PolicySettings(
-            _check_int(payload.get("latency_offset", 0), f"{path}: latency_offset", 0),
-            float(scale),
-            None if hidden is None else _check_int(hidden, f"{path}: force_hidden_dim", 1),
-        )
+        have_p = PolicySettings(offset, float(scale), hidden)
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from err
     if payload.get("image_size", IMAGE_SIZE) != IMAGE_SIZE:
