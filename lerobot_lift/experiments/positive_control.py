@@ -362,14 +362,14 @@ def markdown(
 ) -> str:
     task = summary["task"]
     policy = policy or PolicySettings()
-    lr = "" if policy.force_lr_scale == 1 else f", force-path learning rate x{policy.force_lr_scale:g}"
+    extra = "" if policy.force_lr_scale == 1 else f", force-path learning rate x{policy.force_lr_scale:g}"
     if policy.force_hidden_dim is not None:
-        lr += f", force memory width {policy.force_hidden_dim}"
+        extra += f", force memory width {policy.force_hidden_dim}"
     lines = [
         f"### {task}",
         "",
         f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
-        f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{lr}; {b.evals} evaluation rollouts per "
+        f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{extra}; {b.evals} evaluation rollouts per "
         f"seed, common random numbers; MuJoCo {', '.join(summary['mujoco'])}.",
         "",
         "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
