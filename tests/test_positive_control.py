@@ -626,3 +626,78 @@ def test_the_script_compares_two_studies(tmp_path):
         [*cmd, "--compare", "l3:reactive", "none", "--quick"], capture_output=True, text=True
     )
     assert proc.returncode == 2 and "drop --quick" in proc.stderr
+
+
+def _collected(base: Path, task: str, episodes, frames) -> Path:
+    root = pc.data_root(base, task)
+    (root / "meta").mkdir(parents=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": episodes, "total_frames": frames}))
+    pc.steps.collected_marker(root).write_text("{}")
+    return root
+
+
+def test_the_report_names_the_demonstrations_the_jobs_trained_on(tmp_path):
+    # The operator completed 93 of the 100 episodes asked: the report says 93, from the dataset itself,
+    # and keeps saying it when aggregated again without the work directory.
+    work, results = tmp_path / "work", tmp_path / "results"
+    pc.claim_settings(work, EVALS2, pc.PolicySettings())
+    _job(work, "towel_fold", "reactive", 0, ["success", "x"])
+    _collected(work, "towel_fold", 93, 8367)
+    pc.aggregate(work, results, quick=False)
+    said = (
+        "Behaviour cloning on 93 robot demonstrations (8367 frames; the scripted operator completed 93 of "
+        "the 100 episodes asked), 2500 steps"
+    )
+    assert said in (results / "positive_control.md").read_text()
+    report = json.loads((results / "positive_control.json").read_text())
+    assert report["demonstrations"] == {"towel_fold": {"episodes": 93, "frames": 8367}}
+    pc.aggregate(tmp_path / "elsewhere", results, quick=False)
+    assert said in (results / "positive_control.md").read_text()
+    # Every episode kept: only the frames are added; none recorded: the budget's count, as before.
+    other = tmp_path / "other"
+    pc.claim_settings(other, EVALS2, pc.PolicySettings())
+    _job(other, "book_insertion", "reactive", 0, ["success", "x"])
+    _collected(other, "book_insertion", 100, 6416)
+    pc.aggregate(other, tmp_path / "r2", quick=False)
+    assert (
+        "on 100 robot demonstrations (6416 frames), 2500"
+        in (tmp_path / "r2" / "positive_control.md").read_text()
+    )
+    pc.steps.collected_marker(pc.data_root(other, "book_insertion")).unlink()  # not collected here
+    pc.aggregate(other, tmp_path / "r3", quick=False)
+    assert "on 100 robot demonstrations, 2500" in (tmp_path / "r3" / "positive_control.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("demos", "message"),
+    [
+        (
+            {"towel_fold": {"episodes": 101, "frames": 500}},
+            r"demonstrations.towel_fold.episodes: 101 kept, more than the budget's 100",
+        ),
+        (
+            {"towel_fold": {"episodes": 5}},
+            r"demonstrations.towel_fold: expected an object with episodes, frames",
+        ),
+        (
+            {"towel_fold": {"episodes": 5, "frames": 4}},
+            r"demonstrations.towel_fold.frames: expected an integer >= 5",
+        ),
+        ({"laundry": {"episodes": 5, "frames": 5}}, r"demonstrations: expected an object by task"),
+        ([], r"demonstrations: expected an object by task"),
+    ],
+)
+def test_a_reports_malformed_demonstrations_are_refused_by_field(tmp_path, demos, message):
+    _report(tmp_path, {"towel_fold": [_run("reactive", 0, OK2)]}, demonstrations=demos)
+    with pytest.raises(ValueError, match=rf"positive_control.json: {message}"):
+        pc.aggregate(tmp_path / "no_work_dir", tmp_path, quick=False)
+
+
+def test_a_malformed_dataset_info_is_refused_naming_the_file(tmp_path):
+    pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
+    _job(tmp_path, "towel_fold", "reactive", 0, ["success", "x"])
+    _collected(tmp_path, "towel_fold", 93, "many")
+    with pytest.raises(
+        ValueError, match=r"data_robot/meta/info.json: total_frames: expected an integer >= 93"
+    ):
+        pc.aggregate(tmp_path, tmp_path / "results", quick=False)

@@ -179,6 +179,35 @@ def collect_data(task: str, base: Path, b: Budget) -> Path:
     return root
 
 
+def demonstrations(base: Path, task: str) -> dict[str, int] | None:
+    """The robot demonstrations a study's jobs trained on, as kept in its work directory: episodes and
+    frames (None: not collected here). The scripted operator's failed episodes are not kept, so a task
+    can hold fewer episodes than the budget asks for."""
+    root = data_root(base, task)
+    if not steps.collected_marker(root).exists():
+        return None
+    path = root / "meta" / "info.json"
+    info = reports.read_json(path, "dataset info", "collect the study's data again")
+    if not isinstance(info, dict):
+        raise ValueError(f"{path}: expected an object with total_episodes, total_frames, got {info!r:.60}")
+    episodes = _check_int(info.get("total_episodes"), f"{path}: total_episodes", 1)
+    return {
+        "episodes": episodes,
+        "frames": _check_int(info.get("total_frames"), f"{path}: total_frames", episodes),
+    }
+
+
+def _check_demonstrations(d: Any, where: str, asked: int) -> dict[str, int]:
+    """A report's ``{"episodes", "frames"}`` of one task's kept demonstrations, at most ``asked`` episodes;
+    ``where`` names the field in a refusal."""
+    if not isinstance(d, dict) or sorted(d) != ["episodes", "frames"]:
+        raise ValueError(f"{where}: expected an object with episodes, frames, got {d!r:.80}")
+    episodes = _check_int(d["episodes"], f"{where}.episodes", 1)
+    if episodes > asked:
+        raise ValueError(f"{where}.episodes: {episodes} kept, more than the budget's {asked}")
+    return {"episodes": episodes, "frames": _check_int(d["frames"], f"{where}.frames", episodes)}
+
+
 def job_dir(base: Path, task: str, mode: str, seed: int) -> Path:
     return base / task / f"{mode}_s{seed}"
 
@@ -359,16 +388,26 @@ def markdown(
     experts: dict[str, Any] | None,
     b: Budget,
     policy: PolicySettings | None = None,
+    demos: dict[str, int] | None = None,
 ) -> str:
+    """One task's section of the report; ``demos``: the demonstrations kept (None: not recorded)."""
     task = summary["task"]
     policy = policy or PolicySettings()
     extra = "" if policy.force_lr_scale == 1 else f", force-path learning rate x{policy.force_lr_scale:g}"
     if policy.force_hidden_dim is not None:
         extra += f", force memory width {policy.force_hidden_dim}"
+    data = f"{b.episodes} robot demonstrations"
+    if demos is not None:
+        data = f"{demos['episodes']} robot demonstrations ({demos['frames']} frames"
+        if demos["episodes"] < b.episodes:
+            data += (
+                f"; the scripted operator completed {demos['episodes']} of the {b.episodes} episodes asked"
+            )
+        data += ")"
     lines = [
         f"### {task}",
         "",
-        f"Behaviour cloning on {b.episodes} robot demonstrations, {b.steps} steps (batch {b.batch_size}), "
+        f"Behaviour cloning on {data}, {b.steps} steps (batch {b.batch_size}), "
         f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{extra}; {b.evals} evaluation rollouts per "
         f"seed, common random numbers; MuJoCo {', '.join(summary['mujoco'])}.",
         "",
@@ -597,7 +636,14 @@ def published(
             seen.add((run["mode"], run["seed"]))
             checked[task].append(run)
     experts = _check_experts(payload.get("experts", {}), f"{path}: experts")
-    return {"budget": have_b, "policy": have_p, "runs": checked, "experts": experts}
+    demos = payload.get("demonstrations", {})  # reports written before it was recorded have none
+    if not isinstance(demos, dict) or any(task not in TASKS for task in demos):
+        raise ValueError(f"{path}: demonstrations: expected an object by task ({', '.join(TASKS)})")
+    demos = {
+        task: _check_demonstrations(d, f"{path}: demonstrations.{task}", have_b.episodes)
+        for task, d in demos.items()
+    }
+    return {"budget": have_b, "policy": have_p, "runs": checked, "experts": experts, "demonstrations": demos}
 
 
 def compare(results_dir: Path, task: str, a: tuple[str | None, str], c: tuple[str | None, str]) -> str:
@@ -670,7 +716,7 @@ def _aggregate(
     else:
         b, policy = recorded(base, quick)
         old = published(results_dir, tag, b, policy)
-    summaries, experts, runs = [], {}, {}
+    summaries, experts, runs, demos = [], {}, {}, {}
     for task in TASKS:
         merged = {(r["mode"], r["seed"]): r for r in (old["runs"].get(task, []) if old else [])}
         if task in tasks:
@@ -709,6 +755,11 @@ def _aggregate(
                     f"{task}: the experts' reference has {sorted(n)} rollouts, the study {b.evals}; "
                     f"measure it again on the study's episodes: {source}"
                 )
+        here = demonstrations(base, task) if task in tasks else None
+        if here is not None:
+            demos[task] = _check_demonstrations(here, str(data_root(base, task)), b.episodes)
+        elif old and task in old["demonstrations"]:
+            demos[task] = old["demonstrations"][task]
         summaries.append(summary)
         runs[task] = found
     payload = {
@@ -717,12 +768,13 @@ def _aggregate(
         "image_size": IMAGE_SIZE,
         "summaries": summaries,
         "experts": experts,
+        "demonstrations": demos,
         "runs": runs,
     }
     # Atomic: the report now holds runs that may exist nowhere else.
     write_text_beside(results_dir / f"{tag}.json", json.dumps(payload, indent=1), durable=True)
     md = ["## Positive control: offline behaviour cloning with and without force", ""]
-    md += [markdown(s, experts.get(s["task"]), b, policy) for s in summaries]
+    md += [markdown(s, experts.get(s["task"]), b, policy, demos.get(s["task"])) for s in summaries]
     write_text_beside(results_dir / f"{tag}.md", "\n".join(md))
     if summaries:
         plot(summaries, experts, results_dir / f"{tag}.png")
