@@ -637,23 +637,35 @@ def _collected(base: Path, task: str, episodes, frames) -> Path:
 
 
 def test_the_report_names_the_demonstrations_the_jobs_trained_on(tmp_path):
-    # The operator completed 93 of the 100 episodes asked: the report says 93, from the dataset itself,
-    # and keeps saying it when aggregated again without the work directory.
+    # The operator succeeded in 93 of the 100 episodes: the report says 93, from the dataset itself, and
+    # keeps saying it when aggregated again without the work directory or without the task.
     work, results = tmp_path / "work", tmp_path / "results"
     pc.claim_settings(work, EVALS2, pc.PolicySettings())
     _job(work, "towel_fold", "reactive", 0, ["success", "x"])
     _collected(work, "towel_fold", 93, 8367)
     pc.aggregate(work, results, quick=False)
     said = (
-        "Behaviour cloning on 93 robot demonstrations (8367 frames; the scripted operator completed 93 of "
-        "the 100 episodes asked), 2500 steps"
+        "Behaviour cloning on 93 robot demonstrations (8367 frames; the scripted operator succeeded in 93 "
+        "of 100 episodes), 2500 steps"
     )
     assert said in (results / "positive_control.md").read_text()
     report = json.loads((results / "positive_control.json").read_text())
     assert report["demonstrations"] == {"towel_fold": {"episodes": 93, "frames": 8367}}
     pc.aggregate(tmp_path / "elsewhere", results, quick=False)
     assert said in (results / "positive_control.md").read_text()
-    # Every episode kept: only the frames are added; none recorded: the budget's count, as before.
+    pc.aggregate(work, results, quick=False, tasks=("book_insertion",))
+    assert said in (results / "positive_control.md").read_text()
+    # This directory's data differs from what the report's runs trained on: refused, naming both.
+    (work / "towel_fold" / "data_robot" / "meta" / "info.json").write_text(
+        json.dumps({"total_episodes": 90, "total_frames": 8000})
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"towel_fold: .*data_robot holds 90 demonstrations, 8000 frames; .*positive_control.json "
+        r"demonstrations.towel_fold 93, 8367: the runs trained on other data",
+    ):
+        pc.aggregate(work, results, quick=False)
+    # Every episode kept: only the frames are added; none recorded: the budget's count.
     other = tmp_path / "other"
     pc.claim_settings(other, EVALS2, pc.PolicySettings())
     _job(other, "book_insertion", "reactive", 0, ["success", "x"])
@@ -666,6 +678,7 @@ def test_the_report_names_the_demonstrations_the_jobs_trained_on(tmp_path):
     pc.steps.collected_marker(pc.data_root(other, "book_insertion")).unlink()  # not collected here
     pc.aggregate(other, tmp_path / "r3", quick=False)
     assert "on 100 robot demonstrations, 2500" in (tmp_path / "r3" / "positive_control.md").read_text()
+    assert json.loads((tmp_path / "r3" / "positive_control.json").read_text())["demonstrations"] == {}
 
 
 @pytest.mark.parametrize(
@@ -673,7 +686,7 @@ def test_the_report_names_the_demonstrations_the_jobs_trained_on(tmp_path):
     [
         (
             {"towel_fold": {"episodes": 101, "frames": 500}},
-            r"demonstrations.towel_fold.episodes: 101 kept, more than the budget's 100",
+            r"demonstrations.towel_fold.episodes: 101, more than the 100 the budget attempts",
         ),
         (
             {"towel_fold": {"episodes": 5}},
@@ -683,8 +696,8 @@ def test_the_report_names_the_demonstrations_the_jobs_trained_on(tmp_path):
             {"towel_fold": {"episodes": 5, "frames": 4}},
             r"demonstrations.towel_fold.frames: expected an integer >= 5",
         ),
-        ({"laundry": {"episodes": 5, "frames": 5}}, r"demonstrations: expected an object by task"),
-        ([], r"demonstrations: expected an object by task"),
+        ({"laundry": {"episodes": 5, "frames": 5}}, r"demonstrations.laundry: not a task, expected one of"),
+        ([], r"demonstrations: expected an object by task, got list"),
     ],
 )
 def test_a_reports_malformed_demonstrations_are_refused_by_field(tmp_path, demos, message):
@@ -693,11 +706,37 @@ def test_a_reports_malformed_demonstrations_are_refused_by_field(tmp_path, demos
         pc.aggregate(tmp_path / "no_work_dir", tmp_path, quick=False)
 
 
-def test_a_malformed_dataset_info_is_refused_naming_the_file(tmp_path):
+def test_a_reports_demonstrations_keep_their_fields_only(tmp_path):
+    demos = {"towel_fold": {"episodes": 93, "frames": 8367, "later": "field"}}
+    _report(tmp_path, {"towel_fold": [_run("reactive", 0, OK2)]}, demonstrations=demos)
+    pc.aggregate(tmp_path / "no_work_dir", tmp_path, quick=False)
+    saved = json.loads((tmp_path / "positive_control.json").read_text())
+    assert saved["demonstrations"] == {"towel_fold": {"episodes": 93, "frames": 8367}}
+
+
+@pytest.mark.parametrize(
+    ("info", "message"),
+    [
+        (
+            {"total_episodes": 93, "total_frames": "many"},
+            r"info.json: total_frames: expected an integer >= 93",
+        ),
+        ({"total_episodes": 300, "total_frames": 9000}, r"info.json: total_episodes: 300, more than the 100"),
+        ({"total_frames": 9000}, r"info.json: total_episodes: expected an integer >= 1, got None"),
+        ([1], r"info.json: expected an object with total_episodes, total_frames"),
+        (
+            None,
+            r"info.json: not a readable dataset info .*; delete .*data_robot and .*data_robot.collected.json",
+        ),
+    ],
+)
+def test_a_malformed_dataset_info_is_refused_naming_the_file(tmp_path, info, message):
     pc.claim_settings(tmp_path, EVALS2, pc.PolicySettings())
     _job(tmp_path, "towel_fold", "reactive", 0, ["success", "x"])
-    _collected(tmp_path, "towel_fold", 93, "many")
-    with pytest.raises(
-        ValueError, match=r"data_robot/meta/info.json: total_frames: expected an integer >= 93"
-    ):
+    root = _collected(tmp_path, "towel_fold", 93, 8367)
+    if info is None:
+        (root / "meta" / "info.json").unlink()
+    else:
+        (root / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=rf"data_robot/meta/{message}"):
         pc.aggregate(tmp_path, tmp_path / "results", quick=False)

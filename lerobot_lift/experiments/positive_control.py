@@ -179,18 +179,22 @@ def collect_data(task: str, base: Path, b: Budget) -> Path:
     return root
 
 
-def demonstrations(base: Path, task: str) -> dict[str, int] | None:
+def demonstrations(base: Path, task: str, asked: int) -> dict[str, int] | None:
     """The robot demonstrations a study's jobs trained on, as kept in its work directory: episodes and
-    frames (None: not collected here). The scripted operator's failed episodes are not kept, so a task
-    can hold fewer episodes than the budget asks for."""
+    frames (None: not collected here). Only the scripted operator's successful episodes are kept, so a
+    task can hold fewer than the ``asked`` episodes the budget attempts."""
     root = data_root(base, task)
-    if not steps.collected_marker(root).exists():
+    marker = steps.collected_marker(root)
+    if not marker.exists():
         return None
     path = root / "meta" / "info.json"
-    info = reports.read_json(path, "dataset info", "collect the study's data again")
+    remedy = f"delete {root} and {marker}, then rerun the study to collect it again"
+    info = reports.read_json(path, "dataset info", remedy)
     if not isinstance(info, dict):
         raise ValueError(f"{path}: expected an object with total_episodes, total_frames, got {info!r:.60}")
     episodes = _check_int(info.get("total_episodes"), f"{path}: total_episodes", 1)
+    if episodes > asked:
+        raise ValueError(f"{path}: total_episodes: {episodes}, more than the {asked} the budget attempts")
     return {
         "episodes": episodes,
         "frames": _check_int(info.get("total_frames"), f"{path}: total_frames", episodes),
@@ -199,12 +203,12 @@ def demonstrations(base: Path, task: str) -> dict[str, int] | None:
 
 def _check_demonstrations(d: Any, where: str, asked: int) -> dict[str, int]:
     """A report's ``{"episodes", "frames"}`` of one task's kept demonstrations, at most ``asked`` episodes;
-    ``where`` names the field in a refusal."""
-    if not isinstance(d, dict) or sorted(d) != ["episodes", "frames"]:
+    ``where`` names the field in a refusal. Other keys (a later version's) are dropped."""
+    if not isinstance(d, dict) or not {"episodes", "frames"} <= d.keys():
         raise ValueError(f"{where}: expected an object with episodes, frames, got {d!r:.80}")
     episodes = _check_int(d["episodes"], f"{where}.episodes", 1)
     if episodes > asked:
-        raise ValueError(f"{where}.episodes: {episodes} kept, more than the budget's {asked}")
+        raise ValueError(f"{where}.episodes: {episodes}, more than the {asked} the budget attempts")
     return {"episodes": episodes, "frames": _check_int(d["frames"], f"{where}.frames", episodes)}
 
 
@@ -400,9 +404,7 @@ def markdown(
     if demos is not None:
         data = f"{demos['episodes']} robot demonstrations ({demos['frames']} frames"
         if demos["episodes"] < b.episodes:
-            data += (
-                f"; the scripted operator completed {demos['episodes']} of the {b.episodes} episodes asked"
-            )
+            data += f"; the scripted operator succeeded in {demos['episodes']} of {b.episodes} episodes"
         data += ")"
     lines = [
         f"### {task}",
@@ -637,8 +639,11 @@ def published(
             checked[task].append(run)
     experts = _check_experts(payload.get("experts", {}), f"{path}: experts")
     demos = payload.get("demonstrations", {})  # reports written before it was recorded have none
-    if not isinstance(demos, dict) or any(task not in TASKS for task in demos):
-        raise ValueError(f"{path}: demonstrations: expected an object by task ({', '.join(TASKS)})")
+    if not isinstance(demos, dict):
+        raise ValueError(f"{path}: demonstrations: expected an object by task, got {type(demos).__name__}")
+    for task in demos:
+        if task not in TASKS:
+            raise ValueError(f"{path}: demonstrations.{task}: not a task, expected one of {', '.join(TASKS)}")
     demos = {
         task: _check_demonstrations(d, f"{path}: demonstrations.{task}", have_b.episodes)
         for task, d in demos.items()
@@ -755,11 +760,17 @@ def _aggregate(
                     f"{task}: the experts' reference has {sorted(n)} rollouts, the study {b.evals}; "
                     f"measure it again on the study's episodes: {source}"
                 )
-        here = demonstrations(base, task) if task in tasks else None
-        if here is not None:
-            demos[task] = _check_demonstrations(here, str(data_root(base, task)), b.episodes)
-        elif old and task in old["demonstrations"]:
-            demos[task] = old["demonstrations"][task]
+        here = demonstrations(base, task, b.episodes) if task in tasks else None
+        there = old["demonstrations"].get(task) if old else None
+        if here is not None and there is not None and here != there:
+            # The report's runs trained on other data than this directory's: they do not pool.
+            raise ValueError(
+                f"{task}: {data_root(base, task)} holds {here['episodes']} demonstrations, "
+                f"{here['frames']} frames; {results_dir / tag}.json demonstrations.{task} "
+                f"{there['episodes']}, {there['frames']}: the runs trained on other data (give another --name)"
+            )
+        if here or there:
+            demos[task] = here or there
         summaries.append(summary)
         runs[task] = found
     payload = {
