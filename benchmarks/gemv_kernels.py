@@ -1,0 +1,110 @@
+"""The refresh's bf16 GEMV shapes at batch 1, per kernel: plain ``F.linear``, the oneDNN-packed layer the
+refresh runs (``policy/packed.py``) and inductor's frozen graph, with and without max-autotune's C++ GEMM
+template, and with the template alone. Prints each kernel's weight bandwidth and its ratio to the packed
+layer, measured side by side.
+
+    .venv/bin/python benchmarks/gemv_kernels.py               # two threads, 256 MiB of weights a shape
+    .venv/bin/python benchmarks/gemv_kernels.py --threads 1 --mib 64
+
+Each shape is a chain of distinct weights (``--mib`` in all, more than the last-level cache) read one after
+the other, as a refresh reads its layers; the kernels run in alternation. A timing, never a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+import torch._inductor.config as inductor_config
+from _common import interleaved_times
+from torch import Tensor, nn
+
+from lerobot_lift.policy import packed
+
+PACKED = "oneDNN packed (the refresh's)"
+# gemma_300m's fused q/k/v, fused gate/up and down projections (out x in).
+SHAPES = {"qkv": (2560, 1024), "gate_up": (8192, 1024), "down": (1024, 4096)}
+INDUCTOR = {
+    "inductor": {"freezing": True},
+    "inductor, max-autotune (C++ template or ATen)": {
+        "freezing": True,
+        "max_autotune": True,
+        "max_autotune_gemm_backends": "CPP,ATEN",
+    },
+    "inductor, max-autotune, C++ template only": {
+        "freezing": True,
+        "max_autotune": True,
+        "max_autotune_gemm_backends": "CPP",
+    },
+}
+
+
+class Chain(nn.Module):
+    """``count`` bias-free Linear layers of one shape, each applied to the same input."""
+
+    def __init__(self, layers: list[nn.Module]):
+        super().__init__()
+        self.layers = nn.ModuleList(layers)
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        return [layer(x) for layer in self.layers]
+
+
+def measure(
+    n: int, k: int, count: int, repeats: int
+) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
+    """Seconds per chain of ``count`` GEMVs of one shape, per kernel, each run in alternation with the
+    packed layer (its ratio to packed is measured side by side); each kernel's largest difference from the
+    packed layer's outputs."""
+    plain = Chain([nn.Linear(k, n, bias=False) for _ in range(count)]).bfloat16().eval()
+    x = torch.randn(1, k, dtype=torch.bfloat16)
+    with torch.no_grad():
+        packed_chain = Chain([packed.PackedLinear(layer) for layer in plain.layers])
+        ref = packed_chain(x)
+        times = interleaved_times(
+            {PACKED: lambda: packed_chain(x), "F.linear": lambda: plain(x)}, repeats=repeats
+        )
+        ratios = {label: t / times[PACKED] for label, t in times.items()}
+        errors = {}
+        for label, conf in INDUCTOR.items():
+            # Built and timed under its configuration: a graph rebuilt outside it would be another kernel.
+            torch._dynamo.reset()
+            with inductor_config.patch(conf):
+                compiled = torch.compile(Chain(list(plain.layers)))
+                out = compiled(x)
+                errors[label] = max((a.float() - b.float()).abs().max().item() for a, b in zip(out, ref))
+                pair = interleaved_times(
+                    {PACKED: lambda: packed_chain(x), label: lambda c=compiled: c(x)}, repeats
+                )
+            times[label], ratios[label] = pair[label], pair[label] / pair[PACKED]
+        return times, ratios, errors
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--mib", type=float, default=256, help="weights per shape, MiB")
+    parser.add_argument("--repeats", type=int, default=7)
+    args = parser.parse_args()
+    if not packed.available():
+        raise SystemExit("this CPU or torch build has no oneDNN packed bf16 linear: nothing to compare")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    print(f"torch {torch.__version__}, {args.threads} threads, {args.mib:g} MiB of weights a shape")
+    for name, (n, k) in SHAPES.items():
+        count = max(4, int(args.mib * 2**20 // (n * k * 2)))
+        times, ratios, errors = measure(n, k, count, args.repeats)
+        nbytes = count * n * k * 2
+        print(f"\n{name}: {n} x {k} ({n * k * 2 / 2**20:.1f} MiB), {count} weights")
+        for label, t in times.items():
+            err = f", max |diff| from packed {errors[label]:.1e}" if label in errors else ""
+            print(
+                f"  {label:44s} {t / count * 1e6:7.0f} us a GEMV  {nbytes / t / 1e9:5.1f} GB/s  "
+                f"{ratios[label]:5.2f}x packed{err}"
+            )
+
+
+if __name__ == "__main__":
+    main()
