@@ -25,7 +25,7 @@ from reactive_latency import (
     _real_config_kwargs,
     _to_device,
     build_low_memory,
-    gemv_bandwidths,
+    gemv_kernels,
     gemv_replay,
     parameter_bytes_read,
 )
@@ -152,7 +152,9 @@ def _vs_compiled(policy: LIFTPolicy, i: int, repeats: int) -> None:
     actions = {mode: refresh(mode)().float() for mode in ("incremental", "compiled")}
     replay, calls = gemv_replay(refresh("incremental"))
     fns = {mode: refresh(mode) for mode in ("incremental", "compiled")}
-    times = interleaved_times({**fns, "GEMVs alone": replay}, repeats)
+    kernels, gemv_nbytes = gemv_kernels("cpu")  # the floor's 512 MiB GEMV, alternating with the refreshes
+    times = interleaved_times({**fns, "GEMVs alone": replay, **kernels}, repeats)
+    kernels = {name: gemv_nbytes / times.pop(name) for name in list(kernels)}
     policy.config.refresh = "incremental"
     # Counted on unpacked layers: the hooks see a module's parameters, fused packed copies hide theirs.
     packing, runtime.pack_linears = runtime.pack_linears, False
@@ -161,7 +163,6 @@ def _vs_compiled(policy: LIFTPolicy, i: int, repeats: int) -> None:
     read = sum(parameter_bytes_read(lambda: runtime._refresh(None, i)).values())
     runtime.pack_linears = packing
     runtime.drop_weight_copies()
-    kernels = gemv_bandwidths("cpu")
     bandwidth = max(kernels.values())
     # The lower of: the bytes at the best 512 MiB GEMV, and the refresh's own GEMVs replayed alone.
     floor = min(read / bandwidth, times["GEMVs alone"])

@@ -15,7 +15,6 @@ import argparse
 import dataclasses
 import gc
 import os
-import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -60,22 +59,22 @@ def _real_config_kwargs(layers: int | None, dtype: str, device: str) -> dict[str
     }
 
 
-def gemv_bandwidth(device: str, mib: int = 512, repeats: int = 7) -> float:
-    """Bytes/s at which the machine's fastest bf16 matrix-vector product at batch 1 streams a ``mib`` MiB
-    weight: the best of :func:`gemv_bandwidths` (the floor is set by the best GEMV the machine has)."""
-    return max(gemv_bandwidths(device, mib, repeats).values())
-
-
-def gemv_bandwidths(device: str, mib: int = 512, repeats: int = 7) -> dict[str, float]:
-    """Bytes/s of a bf16 GEMV at batch 1 over a ``mib`` MiB weight, by kernel: ``plain`` (``F.linear``)
-    and, where this torch build and CPU run it, ``packed`` (oneDNN's blocked layout, what the refresh
-    uses on such CPUs: on some it streams twice as fast as ``F.linear``)."""
+def gemv_kernels(device: str, mib: int = 512) -> tuple[dict[str, Callable[[], Any]], int]:
+    """A bf16 GEMV at batch 1 over one ``mib`` MiB weight, by kernel, and the weight's bytes: ``plain``
+    (``F.linear``) and, where this torch build and CPU run it, ``packed`` (oneDNN's blocked layout, what
+    the refresh uses on such CPUs: on some it streams twice as fast as ``F.linear``). Returned as
+    functions so that a caller can time them in alternation with what they bound: this VM's memory
+    bandwidth drifts by up to 2x within minutes, so a floor timed apart is a floor of another moment."""
     side = int((mib * 2**20 / 2) ** 0.5)
     weight = torch.randn(side, side, device=device).to(torch.bfloat16)
     x = torch.randn(1, side, device=device).to(torch.bfloat16)
     nbytes = weight.numel() * weight.element_size()
-    sync = torch.cuda.synchronize if device == "cuda" else (lambda: None)
-    kernels: dict[str, Callable[[], Any]] = {"plain": lambda: torch.nn.functional.linear(x, weight)}
+
+    def run_plain() -> Tensor:
+        with torch.no_grad():
+            return torch.nn.functional.linear(x, weight)
+
+    kernels: dict[str, Callable[[], Any]] = {"plain": run_plain}
     if device == "cpu" and packed.available():
         layer = torch.nn.Linear(side, side, bias=False, device="meta")  # no second 512 MiB weight
         layer.weight = torch.nn.Parameter(weight, requires_grad=False)
@@ -86,17 +85,7 @@ def gemv_bandwidths(device: str, mib: int = 512, repeats: int = 7) -> dict[str, 
                 return fast(x)
 
         kernels["packed"] = run_packed
-    out = {}
-    for name, kernel in kernels.items():
-        times = []
-        for _ in range(repeats + 2):
-            sync()
-            start = time.perf_counter()
-            kernel()
-            sync()
-            times.append(time.perf_counter() - start)
-        out[name] = nbytes / statistics.median(times[2:])
-    return out
+    return kernels, nbytes
 
 
 def parameter_bytes_read(fn: Callable[[], Any]) -> dict[str, int]:
@@ -125,7 +114,7 @@ def gemv_replay(fn: Callable[[], Any]) -> tuple[Callable[[], None], int]:
     layer (plain or packed) that ``fn`` called, in the same order, on its recorded input, with nothing
     between them; and how many calls that is. What a refresh would cost if it did nothing but read its
     weights through the kernels it uses: its floor on a machine where these shapes stream faster than
-    the 512 MiB GEMV of :func:`gemv_bandwidth`."""
+    the 512 MiB GEMV of :func:`gemv_kernels`."""
     gemvs = (torch.nn.Linear, packed.PackedLinear, packed.PackedConcat)
     calls: list[tuple[torch.nn.Module, Tensor]] = []
 
@@ -303,12 +292,23 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         variants = {"incremental_float32_force_refresh_s": variant(False, threads)}
         variants["incremental_unpacked_refresh_s"] = variant(True, threads, pack=False)
         variants["incremental_packed_unfused_refresh_s"] = variant(True, threads, pack="unfused")
-        variants["incremental_other_threads_refresh_s"] = variant(True, 2 if threads == 1 else 1)
+        other = 2 if threads == 1 else 1
+        variants["incremental_other_threads_refresh_s"] = variant(True, other)
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
         variants["compiled_refresh_s"] = variant(True, threads, refresh="compiled")
         # The same refresh's GEMVs alone (default: packed, fused), alternating with the refreshes.
-        replay, out["gemv_replay_calls"] = gemv_replay(variant(True, threads))
+        recorded = variant(True, threads)
+        recorded()  # after new copies the first refresh also computes the adaRMS modulations: not replayed
+        replay, out["gemv_replay_calls"] = gemv_replay(recorded)
         variants["gemv_replay_s"] = replay
+        # The 512 MiB GEMV that sets the floor's bandwidth, alternating with the refreshes it bounds.
+        kernels, gemv_nbytes = gemv_kernels(device.type)
+        for name, kernel in kernels.items():
+            for n_threads, suffix in ((threads, ""), (other, "_other_threads")):  # floors of both
+                variants[f"gemv_512mib_{name}{suffix}_s"] = lambda k=kernel, n=n_threads: (
+                    torch.set_num_threads(n),
+                    k(),
+                )
         out.update(interleaved_times(variants, repeats))
         policy.config.refresh = "incremental"
         torch.set_num_threads(threads)
@@ -326,19 +326,22 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         gru = parameter_bytes_read(lambda: model.encode_force(frame, state.valid, state.hidden))
         out["refresh_param_bytes"] = read
         out["force_step_param_bytes"] = gru  # the GRU step of each control step, outside the refresh
-        out["gemv_bytes_per_s_by_kernel"] = gemv_bandwidths(device.type)
+        by_kernel = {name: gemv_nbytes / out.pop(f"gemv_512mib_{name}_s") for name in kernels}
+        other_by_kernel = {
+            name: gemv_nbytes / out.pop(f"gemv_512mib_{name}_other_threads_s") for name in kernels
+        }
+        del kernels
+        out["gemv_bytes_per_s_by_kernel"] = by_kernel
         out["gemv_bytes_per_s"] = max(out["gemv_bytes_per_s_by_kernel"].values())
         # The floor: the weights read at the best bandwidth measured, by the 512 MiB GEMV or by the
         # refresh's own GEMVs replayed (its shapes may stream faster than one large weight).
         out["refresh_floor_bandwidth_s"] = sum(read.values()) / out["gemv_bytes_per_s"]
         out["refresh_floor_s"] = min(out["refresh_floor_bandwidth_s"], out["gemv_replay_s"])
-        out["refresh_over_floor"] = out["incremental_refresh_s"] / out["refresh_floor_s"]
+        # Both ratios from refreshes timed in alternation with the floor's GEMVs.
+        out["refresh_over_floor"] = out["incremental_refresh_interleaved_s"] / out["refresh_floor_s"]
         out["compiled_over_floor"] = out["compiled_refresh_s"] / out["refresh_floor_s"]
-        threads = torch.get_num_threads()
-        other = 2 if threads == 1 else 1  # the same at another thread count, for the refresh below
-        torch.set_num_threads(other)
         out["other_threads"] = other
-        out["gemv_bytes_per_s_other_threads"] = gemv_bandwidth(device.type)  # the best kernel there too
+        out["gemv_bytes_per_s_other_threads"] = max(other_by_kernel.values())  # the best kernel there too
         torch.set_num_threads(threads)
 
         # Batched refresh: B envs in one pass, at one phase and at B different phases.
@@ -432,7 +435,10 @@ def report(label: str, r: dict[str, Any]) -> None:
             f"{ms(r['gemv_replay_s'])}  ({r['gemv_replay_calls']} calls)" if "gemv_replay_s" in r else "-",
         ),
         ("refresh floor (the lower of the two)", ms(r["refresh_floor_s"])),
-        ("ratio incremental refresh / floor", f"{r['refresh_over_floor']:9.2f} x   (goal <= 1.3x)"),
+        (
+            "ratio incremental refresh (alternating) / floor",
+            f"{r['refresh_over_floor']:9.2f} x   (goal <= 1.3x)",
+        ),
         ("ratio pi0.5 full / incremental", f"{r['full_over_incremental']:9.2f} x   (goal >= 10x)"),
         ("compiled refresh (alternating; refresh='compiled')", ms(r["compiled_refresh_s"])),
         ("  first use: chunk start + refresh, building its graphs", ms(r["compiled_first_use_s"])),

@@ -52,3 +52,44 @@ def test_gemv_replay_calls_every_gemv_of_a_refresh_again_in_order(monkeypatch, p
     fused = sum(isinstance(m, packed.PackedConcat) for m in during_refresh)
     assert (fused > 0) == packing  # packed: q/k/v and gate/up run as one GEMV each, and are replayed
     assert torch.equal(runtime.state.actions, actions)  # the replay leaves the chunk alone
+
+
+def test_floor_gemv_kernels_compute_the_product_they_time():
+    from reactive_latency import gemv_kernels
+
+    kernels, nbytes = gemv_kernels("cpu", mib=1)
+    side = int((2**20 / 2) ** 0.5)
+    assert nbytes == side * side * 2  # a bf16 side x side weight, the bytes the bandwidth divides
+    outs = {name: kernel() for name, kernel in kernels.items()}
+    assert "plain" in outs and all(out.shape == (1, side) for out in outs.values())
+    if "packed" in outs:  # oneDNN's packed layout computes the same product
+        torch.testing.assert_close(outs["packed"].float(), outs["plain"].float(), atol=2e-2, rtol=2e-2)
+
+
+def _hand_kernel():
+    from gemv_kernels import build_hand_kernel
+
+    hand, why = build_hand_kernel()
+    if hand is None:
+        pytest.skip(why)
+    return hand
+
+
+@pytest.mark.slow
+def test_hand_written_gemv_matches_a_float64_product_and_refuses_bad_shapes():
+    hand = _hand_kernel()  # built by torch's extension loader: tens of seconds the first time
+    g = torch.Generator().manual_seed(0)
+    for n, k in ((8, 32), (2560, 1024), (1024, 4096)):
+        w = torch.randn(n, k, generator=g).bfloat16()
+        x = torch.randn(1, k, generator=g).bfloat16()
+        want = (x.double() @ w.double().T).bfloat16()  # independent: float64 on the same bf16 inputs
+        for ahead in (0, 4096):  # prefetching the next weight changes no result
+            got = hand.gemv(w, x, w, ahead)
+            assert got.shape == (1, n) and got.dtype == torch.bfloat16
+            # One bf16 rounding of a float32 sum: within 2 bf16 ulps of the exact product.
+            torch.testing.assert_close(got.float(), want.float(), atol=1e-2, rtol=2**-7)
+    w = torch.zeros(6, 32).bfloat16()
+    with pytest.raises(RuntimeError, match=r"out % 4 == 0.*weight \(6, 32\)"):
+        hand.gemv(w, torch.zeros(1, 32).bfloat16(), w, 0)
+    with pytest.raises(RuntimeError, match="must be bfloat16"):
+        hand.gemv(w.float(), torch.zeros(1, 32), w, 0)
