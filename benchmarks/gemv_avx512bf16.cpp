@@ -30,19 +30,21 @@ inline void rows4(const uint16_t* w, const uint16_t* x, int64_t k, at::BFloat16*
 
 }  // namespace
 
-// weight: (out, in) bf16, contiguous, in % 32 == 0, out % 4 == 0; x: (1, in) bf16. next: the weight
+// weight: (out, in) bf16, contiguous, in % 32 == 0, out % 4 == 0; x: (1, in) bf16; all on the CPU. next: the weight
 // read next (any bf16 tensor), of which each thread prefetches `ahead` bytes of its share; ahead 0: none.
 torch::Tensor gemv(const torch::Tensor& weight, const torch::Tensor& x, const torch::Tensor& next,
                    int64_t ahead) {
   TORCH_CHECK(weight.scalar_type() == at::kBFloat16 && x.scalar_type() == at::kBFloat16 &&
                   next.scalar_type() == at::kBFloat16,
               "gemv: weight, x and next must be bfloat16");
+  TORCH_CHECK(weight.device().is_cpu() && x.device().is_cpu() && next.device().is_cpu(),
+              "gemv: weight, x and next must be CPU tensors");
   TORCH_CHECK(weight.dim() == 2 && weight.is_contiguous() && x.is_contiguous() && next.is_contiguous(),
               "gemv: weight must be a contiguous (out, in) matrix, x and next contiguous");
   const int64_t n = weight.size(0), k = weight.size(1);
-  TORCH_CHECK(k % 32 == 0 && n % kRows == 0 && x.numel() == k,
-              "gemv: need in % 32 == 0, out % 4 == 0 and x of in elements; got weight (", n, ", ", k,
-              "), x of ", x.numel());
+  TORCH_CHECK(k % 32 == 0 && n % kRows == 0 && x.dim() == 2 && x.size(0) == 1 && x.size(1) == k,
+              "gemv: need in % 32 == 0, out % 4 == 0 and x of shape (1, in); got weight (", n, ", ", k,
+              "), x ", x.sizes());
   auto y = torch::empty({1, n}, x.options());
   const auto* w = static_cast<const uint16_t*>(weight.data_ptr());
   const auto* xv = static_cast<const uint16_t*>(x.data_ptr());

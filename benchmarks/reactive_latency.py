@@ -297,10 +297,12 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         variants["incremental_refresh_interleaved_s"] = variant(True, threads)
         variants["compiled_refresh_s"] = variant(True, threads, refresh="compiled")
         # The same refresh's GEMVs alone (default: packed, fused), alternating with the refreshes.
+        # Recorded after a warm-up refresh of this variant: recorded cold at real shapes, it held 1496 GEMVs
+        # against the 1136 of each refresh timed.
         recorded = variant(True, threads)
-        recorded()  # after new copies the first refresh also computes the adaRMS modulations: not replayed
+        recorded()
         replay, out["gemv_replay_calls"] = gemv_replay(recorded)
-        variants["gemv_replay_s"] = replay
+        variants["gemv_replay_s"] = lambda: (torch.set_num_threads(threads), replay())
         # The 512 MiB GEMV that sets the floor's bandwidth, alternating with the refreshes it bounds.
         kernels, gemv_nbytes = gemv_kernels(device.type)
         for name, kernel in kernels.items():
@@ -330,7 +332,7 @@ def _measure_lift(config_kwargs: dict[str, Any], batch: dict, repeats: int) -> d
         other_by_kernel = {
             name: gemv_nbytes / out.pop(f"gemv_512mib_{name}_other_threads_s") for name in kernels
         }
-        del kernels
+        del variants, kernels  # the 512 MiB weight and its packed copy
         out["gemv_bytes_per_s_by_kernel"] = by_kernel
         out["gemv_bytes_per_s"] = max(out["gemv_bytes_per_s_by_kernel"].values())
         # The floor: the weights read at the best bandwidth measured, by the 512 MiB GEMV or by the

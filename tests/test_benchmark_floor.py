@@ -54,7 +54,7 @@ def test_gemv_replay_calls_every_gemv_of_a_refresh_again_in_order(monkeypatch, p
     assert torch.equal(runtime.state.actions, actions)  # the replay leaves the chunk alone
 
 
-def test_floor_gemv_kernels_compute_the_product_they_time():
+def test_floor_gemv_kernels_agree_and_count_their_weight_bytes():
     from reactive_latency import gemv_kernels
 
     kernels, nbytes = gemv_kernels("cpu", mib=1)
@@ -83,13 +83,19 @@ def test_hand_written_gemv_matches_a_float64_product_and_refuses_bad_shapes():
         w = torch.randn(n, k, generator=g).bfloat16()
         x = torch.randn(1, k, generator=g).bfloat16()
         want = (x.double() @ w.double().T).bfloat16()  # independent: float64 on the same bf16 inputs
-        for ahead in (0, 4096):  # prefetching the next weight changes no result
-            got = hand.gemv(w, x, w, ahead)
+        other = torch.randn(3, 64).bfloat16()  # a next weight of another size: only prefetched
+        for nxt, ahead in ((w, 0), (w, 4096), (other, 1 << 20)):  # prefetching changes no result
+            got = hand.gemv(w, x, nxt, ahead)
             assert got.shape == (1, n) and got.dtype == torch.bfloat16
-            # One bf16 rounding of a float32 sum: within 2 bf16 ulps of the exact product.
+            # Each side rounded once to bf16 (the float32 sum's own error is far smaller): at most one bf16
+            # ulp apart, <= 2**-7 relative; absolute where the sum cancels.
             torch.testing.assert_close(got.float(), want.float(), atol=1e-2, rtol=2**-7)
     w = torch.zeros(6, 32).bfloat16()
     with pytest.raises(RuntimeError, match=r"out % 4 == 0.*weight \(6, 32\)"):
         hand.gemv(w, torch.zeros(1, 32).bfloat16(), w, 0)
+    with pytest.raises(RuntimeError, match=r"in % 32 == 0.*weight \(8, 48\)"):
+        hand.gemv(torch.zeros(8, 48).bfloat16(), torch.zeros(1, 48).bfloat16(), w, 0)
+    with pytest.raises(RuntimeError, match=r"x of shape \(1, in\).*x \[2, 16\]"):
+        hand.gemv(torch.zeros(8, 32).bfloat16(), torch.zeros(2, 16).bfloat16(), w, 0)
     with pytest.raises(RuntimeError, match="must be bfloat16"):
         hand.gemv(w.float(), torch.zeros(1, 32), w, 0)
