@@ -59,8 +59,9 @@ class Chain(nn.Module):
         return [layer(x) for layer in self.layers]
 
 
-def build_hand_kernel() -> tuple[Any, str]:
-    """The hand-written GEMV's extension, or None and why not (no AVX512-BF16, or no compiler)."""
+def build_hand_kernel(build_directory: str | None = None) -> tuple[Any, str]:
+    """The hand-written GEMV's extension, or None and why not (no AVX512-BF16, or no compiler). Built in
+    ``build_directory`` (default: torch's extension cache, where a killed build leaves its lock behind)."""
     try:
         flags = Path("/proc/cpuinfo").read_text().split()
     except OSError:
@@ -77,6 +78,7 @@ def build_hand_kernel() -> tuple[Any, str]:
             [str(source)],
             extra_cflags=["-O3", "-fopenmp", *isa],
             extra_ldflags=["-fopenmp"],
+            build_directory=build_directory,
         ), ""
     except Exception as err:  # a missing compiler or ninja: report, and compare the rest
         return None, f"building {source.name} failed: {err}"

@@ -66,18 +66,19 @@ def test_floor_gemv_kernels_agree_and_count_their_weight_bytes():
         torch.testing.assert_close(outs["packed"].float(), outs["plain"].float(), atol=2e-2, rtol=2e-2)
 
 
-def _hand_kernel():
+def _hand_kernel(build_directory: Path):
     from gemv_kernels import build_hand_kernel
 
-    hand, why = build_hand_kernel()
+    # A fresh build directory: a lock left in torch's cache by a killed build would hang the test.
+    hand, why = build_hand_kernel(str(build_directory))
     if hand is None:
         pytest.skip(why)
     return hand
 
 
 @pytest.mark.slow
-def test_hand_written_gemv_matches_a_float64_product_and_refuses_bad_shapes():
-    hand = _hand_kernel()  # built by torch's extension loader: tens of seconds the first time
+def test_hand_written_gemv_matches_a_float64_product_and_refuses_bad_shapes(tmp_path):
+    hand = _hand_kernel(tmp_path)  # built by torch's extension loader: tens of seconds
     g = torch.Generator().manual_seed(0)
     for n, k in ((8, 32), (2560, 1024), (1024, 4096)):
         w = torch.randn(n, k, generator=g).bfloat16()
