@@ -102,29 +102,26 @@ def measure(
         over_floor = count * n * k * 2 / times[PACKED] / (floor[1] / times.pop("floor"))
         ratios = {label: t / times[PACKED] for label, t in times.items()}
         errors = {}
+
+        def against_packed(label: str, fn: Callable[[], list[Tensor]]) -> None:
+            """``fn``'s largest difference from the packed chain, and its time beside it."""
+            errors[label] = max((a.float() - b.float()).abs().max().item() for a, b in zip(fn(), ref))
+            pair = interleaved_times({PACKED: lambda: packed_chain(x), label: fn}, repeats)
+            times[label], ratios[label] = pair[label], pair[label] / pair[PACKED]
+
         if hand is not None:
             weights = [layer.weight.contiguous() for layer in plain.layers]
-            hands: dict[str, Callable[[], Any]] = {
-                HAND: lambda: [hand.gemv(w, x, w, 0) for w in weights],
-                HAND_PREFETCH: lambda: [
-                    hand.gemv(w, x, weights[(j + 1) % count], AHEAD) for j, w in enumerate(weights)
-                ],
-            }
-            for label, fn in hands.items():
-                errors[label] = max((a.float() - b.float()).abs().max().item() for a, b in zip(fn(), ref))
-                pair = interleaved_times({PACKED: lambda: packed_chain(x), label: fn}, repeats)
-                times[label], ratios[label] = pair[label], pair[label] / pair[PACKED]
+            against_packed(HAND, lambda: [hand.gemv(w, x, w, 0) for w in weights])
+            against_packed(
+                HAND_PREFETCH,
+                lambda: [hand.gemv(w, x, weights[(j + 1) % count], AHEAD) for j, w in enumerate(weights)],
+            )
         for label, conf in INDUCTOR.items():
             # Built and timed under its configuration: a graph rebuilt outside it would be another kernel.
             torch._dynamo.reset()
             with inductor_config.patch(conf):
                 compiled = torch.compile(Chain(list(plain.layers)))
-                out = compiled(x)
-                errors[label] = max((a.float() - b.float()).abs().max().item() for a, b in zip(out, ref))
-                pair = interleaved_times(
-                    {PACKED: lambda: packed_chain(x), label: lambda c=compiled: c(x)}, repeats
-                )
-            times[label], ratios[label] = pair[label], pair[label] / pair[PACKED]
+                against_packed(label, lambda c=compiled: c(x))  # its first call builds the graph
         return times, ratios, errors, over_floor
 
 
