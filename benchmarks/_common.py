@@ -11,6 +11,8 @@ from typing import Any
 
 import torch
 
+from lerobot_lift.data.fsutil import write_text_beside
+
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
@@ -98,7 +100,7 @@ def setup_threads(threads: int | None) -> None:
 def save_results(name: str, payload: dict[str, Any]) -> Path:
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
-    path.write_text(json.dumps(payload, indent=2))
+    write_text_beside(path, json.dumps(payload, indent=2))  # a kill keeps the committed results whole
     return path
 
 

@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import time
+from pathlib import Path
 
 # One core, including Mesa's software rasteriser threads; set before anything loads GL.
 os.environ.setdefault("LP_NUM_THREADS", "1")
@@ -27,6 +28,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
+from lerobot_lift.data.fsutil import write_text_beside
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.registration import TASK_NAMES
@@ -128,8 +130,7 @@ def main() -> None:
         row = f"{task:<16}" + "".join(f"{rtf[s]:>11.1f}x" for s in args.sizes)
         print(row + f"{env_ms:>10.2f}{raw_ms:>10.2f}{ratio:>9.2f}x", flush=True)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
+        write_text_beside(Path(args.json), json.dumps(results, indent=2))
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ OBS_WRENCH_STREAM = "observation.wrench_stream"
 # ``side_collision``); LeRobot keeps only floats from ``metrics`` (the last value of each per episode, written to
 # ``eval_info.json``), so there the reason is one-hot: ``end_<reason>: 1.0``.
 ENV_REASON = "reason"
+ENV_SCORE = "score"  # the task's graded progress so far, in [0, 1] (docs/sim.md)
 ENV_METRICS = "metrics"
 END_REASON_PREFIX = "end_"
 

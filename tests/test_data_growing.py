@@ -19,6 +19,7 @@ from lerobot_lift.data.synthetic import (
     make_vision_dataset,
     record_force_episode,
 )
+from lerobot_lift.data.validation import LiftDatasetError
 
 CAMS = {"wrist": (8, 8, 3)}
 # Episode 0 exists at start; the appender adds 1 and 2 on request. Long new episodes make "a new frame
@@ -139,6 +140,19 @@ def test_refresh_reads_only_the_new_episode_files(tmp_path, monkeypatch):
     assert expected <= set(read)
     assert mixed.refresh_online() == 0
     assert_nothing_lost_or_duplicated(mixed.online, [3, 5, 6])
+
+
+def test_an_episode_whose_frames_are_missing_from_its_data_file_is_named(tmp_path):
+    mixed = make_mixed(tmp_path)
+    with ForceEpisodeRecorder.open(tmp_path / "df") as rec:
+        record_force_episode(rec, 1, 5, cameras=CAMS)
+    data = tmp_path / "df/data/chunk-000/file-001.parquet"
+    pq.write_table(pq.read_table(data).slice(0, 2), data)  # cut short from outside
+    with pytest.raises(
+        LiftDatasetError, match=r"episodes 1\.\.1 hold 5 frames by meta/episodes, but .* hold 2"
+    ):
+        mixed.refresh_online()
+    assert_nothing_lost_or_duplicated(mixed.online, list(INITIAL))  # what was read stays as it was
 
 
 def test_reader_never_sees_an_uncommitted_episode(tmp_path):

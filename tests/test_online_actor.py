@@ -55,6 +55,16 @@ def test_swap_copies_the_weights_in_place_and_equals_a_fresh_load(checkpoints, o
     assert any(not torch.equal(after[k], before[k]) for k in before)  # the weights did change
 
 
+def test_overrides_are_checked_like_policy_flags_and_named_when_wrong(checkpoints):
+    a, _ = checkpoints
+    bundle = PolicyBundle.load(a, 0, overrides={"force_mode": "none"})
+    assert bundle.policy.config.force_mode == "none" and bundle.saved_config.force_mode == "reactive"
+    with pytest.raises(ValueError, match="forcemode"):  # misspelled: not a new attribute
+        PolicyBundle.load(a, 0, overrides={"forcemode": "none"})
+    with pytest.raises(ValueError, match=r"latency_offset L=99 must be in \[0, chunk_size="):
+        PolicyBundle.load(a, 0, overrides={"latency_offset": 99})
+
+
 def test_a_checkpoint_with_another_config_is_not_swapped_in_place(checkpoints, tmp_path):
     a, b = checkpoints
     other = tmp_path / "other"

@@ -60,6 +60,22 @@ def dry_run(tmp_path, *sets: str) -> None:
         ("actor.max_rollouts=-3", r"actor\.max_rollouts must be a positive int or null"),
         ("actor.max_online_samples=abc", r"`actor\.max_online_samples`: .*Couldn't parse 'abc' into an int"),
         ("actor.max_rollouts=many", r"`actor\.max_rollouts`: .*Couldn't parse 'many'"),
+        ("actor.corrector.stall_steps=0", r"corrector\.stall_steps must be a positive int, got 0"),
+        (
+            "actor.corrector.min_takeover_steps=90",
+            r"corrector\.min_takeover_steps \(90\) must be <= max_takeover_steps \(60\)",
+        ),
+        (
+            "actor.corrector.safety_fraction=1.5",
+            r"corrector\.safety_fraction must be a number > 0, at most 1, got 1\.5",
+        ),
+        ("actor.corrector.stall_motion=-0.1", r"corrector\.stall_motion must be a number > 0, got -0\.1"),
+        ("torch_threads=0", r"torch_threads must be a positive int or null, got 0"),
+        (
+            'env={"image_size": 4}',
+            r"env\.image_size must be an int or \[height, width\] between 8 and 640, got 4",
+        ),
+        ('env={"image_size": [64, 64, 3]}', r"env\.image_size must be an int or \[height, width\]"),
     ],
 )
 def test_dry_run_refuses_bad_budgets_and_push_every_by_name(tmp_path, capsys, override, message):
@@ -120,6 +136,19 @@ def test_offline_preset_without_its_force_data_is_refused_naming_it_and_its_embo
         f"lift-collect --task=book_insertion --embodiment={embodiment} --num_episodes=40 --seed=1000" in line
     )
     assert hint.endswith("--tiny")
+
+
+def test_a_non_square_camera_runs_but_a_tiny_run_of_it_is_refused_by_name(tmp_path, capsys):
+    dry_run(tmp_path, 'env={"image_size": [48, 64]}')  # LiftEnv's (height, width)
+    assert "online samples" in capsys.readouterr().out
+    argv = ["--config", str(PRESET), "--dry-run", "--tiny", "--set", f"workdir={tmp_path / 'tiny'}"]
+    with pytest.raises(SystemExit) as exit_info:
+        lift_dagger.main([*argv, "--set", 'env={"image_size": [48, 64]}'])
+    assert exit_info.value.code == 2
+    assert (
+        "env.image_size is 48x64; lift-collect and the tiny policy record square images"
+        in capsys.readouterr().err
+    )
 
 
 def test_dry_run_of_a_tiny_run_plans_inputs_under_the_workdir_and_the_smoke_budget(tmp_path, capsys):

@@ -414,6 +414,41 @@ def test_hand_edited_config_json_reports_the_real_cause(tmp_path, trained_like):
         LIFTPolicy.from_pretrained(tmp_path)
 
 
+DUMMY_GEMMA = {"width": 64, "depth": 4, "mlp_dim": 128, "num_heads": 8, "num_kv_heads": 1, "head_dim": 16}
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({**DUMMY_GEMMA, "width": -64}, r"custom_variants\['bad'\]\.width must be a positive int, got -64"),
+        ({**DUMMY_GEMMA, "depth": 2.5}, r"custom_variants\['bad'\]\.depth must be a positive int, got 2\.5"),
+        (
+            {k: v for k, v in DUMMY_GEMMA.items() if k != "head_dim"},
+            r"custom_variants\['bad'\]: missing \['head_dim'\]",
+        ),
+        ({**DUMMY_GEMMA, "heads": 8}, r"custom_variants\['bad'\]: missing \[\], unknown \['heads'\]"),
+        ({**DUMMY_GEMMA, "vision_hidden_size": 32}, r"custom_variants\['bad'\]: a vision tower needs all of"),
+    ],
+    ids=["negative", "fraction", "missing", "unknown", "half_a_tower"],
+)
+def test_a_custom_variant_from_a_config_file_is_checked_by_name(spec, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_lift_config(custom_variants={"bad": spec}, action_expert_variant="bad")
+
+
+def test_grafting_into_a_deeper_config_rechecks_its_layers_against_the_checkpoint(tmp_path):
+    """The expert's size follows the pi05 weights; a force layer only the config's size has is named."""
+    torch.manual_seed(0)
+    PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)  # the dummy expert: 4 layers
+    deeper = tiny_lift_config(
+        action_expert_variant="dummy_depth6",
+        custom_variants={"dummy_depth6": {**DUMMY_GEMMA, "depth": 6}},
+        force_cross_attn_layers=[5],
+    )
+    with pytest.raises(ValueError, match=r"force_cross_attn_layers has 5, but dummy has 4 layers"):
+        LIFTPolicy.from_pretrained(tmp_path, config=deeper)
+
+
 def test_constant_wrench_stats_do_not_blow_a_reading_up(trained_like):
     # A D_f whose wrench never changed has q01 == q99 (and std 0); LeRobot's eps alone gives 1e9.
     constant = {k: torch.full((6,), 2.0) for k in ("q01", "q99", "mean", "min", "max")}

@@ -193,6 +193,33 @@ def test_a_work_directory_refuses_settings_it_was_not_run_with(tmp_path):
             pc.PolicySettings(force_hidden_dim=bad)
 
 
+def test_a_settings_record_is_created_whole_once_and_a_bad_one_is_named(tmp_path, monkeypatch):
+    import errno
+    import pathlib
+
+    b = pc.budget(False)
+    real_write = pathlib.Path.write_text
+
+    def half_then_full(self, text, *args, **kwargs):  # the disk fills mid-write
+        real_write(self, text[: len(text) // 2])
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pathlib.Path, "write_text", half_then_full)
+    with pytest.raises(OSError, match="No space"):
+        pc.claim_settings(tmp_path, b, pc.PolicySettings())
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []  # no half record that would refuse every later run
+    pc.claim_settings(tmp_path, b, pc.PolicySettings())
+    assert pc.recorded(tmp_path, quick=False) == (b, pc.PolicySettings())
+    # The second of two creators reads the first's record instead of writing its own.
+    assert not pc.create_text_beside(tmp_path / pc.SETTINGS, "{}")
+    assert pc.recorded(tmp_path, quick=False) == (b, pc.PolicySettings())
+
+    (tmp_path / pc.SETTINGS).write_text('{"episodes": 1')  # cut short from outside
+    with pytest.raises(ValueError, match=r"settings\.json is not a settings record"):
+        pc.claim_settings(tmp_path, b, pc.PolicySettings())
+
+
 def test_a_record_from_before_a_setting_existed_holds_its_default(tmp_path):
     old = {**dataclasses.asdict(pc.DEFAULT_BUDGET), "latency_offset": 0}  # no force_lr_scale
     (tmp_path / pc.SETTINGS).write_text(json.dumps(old))

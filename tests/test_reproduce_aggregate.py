@@ -154,6 +154,37 @@ def test_score_cache_rolls_out_each_checkpoint_setting_once_and_persists(tmp_pat
     }
 
 
+def test_score_cache_survives_a_full_disk_and_names_a_bad_file(tmp_path, monkeypatch):
+    import errno
+    import pathlib
+
+    from lerobot_lift.experiments import steps
+
+    path = tmp_path / "scores.json"
+    cache = steps.ScoreCache(path)
+    cache.results = {"lift@0": {"mean_score": 0.5}}
+    cache.save()
+    good = path.read_text()
+    real_write = pathlib.Path.write_text
+
+    def half_then_full(self, text, *args, **kwargs):  # the disk fills mid-write
+        real_write(self, text[: len(text) // 2])
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    cache.results["lift@200"] = {"mean_score": 0.7}
+    monkeypatch.setattr(pathlib.Path, "write_text", half_then_full)
+    with pytest.raises(OSError, match="No space"):
+        cache.save()
+    monkeypatch.undo()
+    assert path.read_text() == good
+    assert [p.name for p in tmp_path.iterdir()] == ["scores.json"]  # no partial left beside it
+    assert steps.ScoreCache(path).results == {"lift@0": {"mean_score": 0.5}}
+
+    path.write_text(good[:10])  # cut short from outside
+    with pytest.raises(ValueError, match=r"scores\.json is not a score cache"):
+        steps.ScoreCache(path)
+
+
 PLOT_VARIANTS = {
     "pi05_dagger": Variant("pi0.5 w/ online DAgger", online=True),
     "lift_offline": Variant("LIFT w/o online DAgger", online=False),

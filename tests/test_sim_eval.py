@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -83,6 +84,18 @@ def test_the_wrench_arrives_in_the_policy_batch_as_observation_wrench():
     assert 0.15 < float(batch["observation.wrench"][:, 2].mean()) < 0.5
     assert list(vec.call("task_description")) == ["place the ring onto the pole"] * 2
     vec.close()
+
+
+# One control period (0.1 s) of physics steps: 2 ms on the rigid tasks, 4 ms on the towel's cloth.
+@pytest.mark.parametrize("task, samples", [("book_insertion", 50), ("hanoi_ring", 50), ("towel_fold", 25)])
+def test_the_declared_wrench_stream_has_the_shape_the_env_returns(task, samples):
+    cfg = LiftEnvConfig(task=task, obs_type="state", wrench_stream=True)
+    assert cfg.features["wrench_stream"].shape == (samples, 6)
+    assert cfg.features_map["wrench_stream"] == "observation.wrench_stream"
+    env = gym.make(cfg.gym_id, **cfg.gym_kwargs)
+    obs, _ = env.reset(seed=0)
+    assert obs["wrench_stream"].shape == (samples, 6)
+    env.close()
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,7 @@ load unchanged; only the registered extra sizes take a different path.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from lerobot.policies.pi05 import modeling_pi05
@@ -71,8 +72,25 @@ class VariantSpec:
         return out
 
     @classmethod
-    def from_dict(cls, d: dict[str, int]) -> VariantSpec:
+    def from_dict(cls, d: dict[str, int], where: str = "variant") -> VariantSpec:
+        """The spec a config file carries (``to_dict``'s form); ``where`` names it in an error."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{where} must be a dict of sizes, got {type(d).__name__}")
+        gemma = ("width", "depth", "mlp_dim", "num_heads", "num_kv_heads", "head_dim")
+        tower = tuple(f"vision_{f.name}" for f in dataclasses.fields(VisionSpec))
+        missing = [f for f in gemma if f not in d]
+        unknown = sorted(set(d) - {*gemma, *tower, "vocab_size"})
+        if missing or unknown:
+            raise ValueError(
+                f"{where}: missing {missing}, unknown {unknown}; expected the ints {list(gemma)}, "
+                f"optionally {list(tower)} (all or none) and vocab_size"
+            )
+        for k, v in d.items():
+            if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+                raise ValueError(f"{where}.{k} must be a positive int, got {v!r}")
         vision = {k.removeprefix("vision_"): v for k, v in d.items() if k.startswith("vision_")}
+        if vision and len(vision) != len(tower):
+            raise ValueError(f"{where}: a vision tower needs all of {list(tower)}, got {sorted(vision)}")
         plain = {k: v for k, v in d.items() if not k.startswith("vision_")}
         return cls(**plain, vision=VisionSpec(**vision) if vision else None)
 

@@ -14,7 +14,8 @@
 The training loop over the mix is :mod:`lerobot_lift.online.training` (``lift-train``): the data layer
 knows no policy and no sim.
 
-Names are imported lazily, so ``import lerobot_lift.data.feedback`` stays cheap.
+Names are imported lazily, so ``import lerobot_lift.data.feedback`` loads no other data module (the
+package root still registers the policy and env types with LeRobot, as a plugin must).
 """
 
 from importlib import import_module

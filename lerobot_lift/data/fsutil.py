@@ -77,8 +77,32 @@ def write_text_beside(dst: Path, text: str, durable: bool = False) -> None:
     """Atomically write ``text`` to ``dst`` outside a dataset, staging it in the same directory."""
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
-    tmp.write_text(text)
-    publish(tmp, dst, durable)
+    try:
+        tmp.write_text(text)
+        publish(tmp, dst, durable)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a full disk leaves no stray partial beside the good file
+        raise
+
+
+def create_text_beside(dst: Path, text: str) -> bool:
+    """Create ``dst`` holding ``text`` whole, unless it exists: False then, and ``dst`` is left as it is.
+
+    Written aside and hard-linked into place, so of two creators one wins and a kill leaves no half file.
+    """
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
+    try:
+        tmp.write_text(text)
+        fsync_file(tmp)
+        try:
+            os.link(tmp, dst)
+        except FileExistsError:
+            return False
+        fsync_dir(dst.parent)
+        return True
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_json_beside(dst: Path, obj: Any, durable: bool = False) -> None:

@@ -245,6 +245,17 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             for c, f in data_files
         ]
         new_frames = _typed(pa.concat_tables(tables), self._hf_features)
+        # The episodes' metadata counts frames; a data file that lacks them (cut, or from another
+        # dataset) must be named here, not fail as an index out of range below.
+        counted = int(rows.column("dataset_to_index")[-1].as_py()) - int(
+            rows.column("dataset_from_index")[0].as_py()
+        )
+        if len(new_frames) != counted:
+            files = [meta.data_path.format(chunk_index=c, file_index=f) for c, f in data_files]
+            raise LiftDatasetError(
+                f"{self.root}: episodes {have}..{target - 1} hold {counted} frames by meta/episodes, but "
+                f"{files} hold {len(new_frames)} of theirs"
+            )
         self._check(new_frames)
         expected_start = meta.total_frames
         first_index = new_frames.with_format("arrow", columns=["index"])[:1].column("index")[0].as_py()

@@ -27,7 +27,15 @@ from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.schema import partial_force_problems, placeholder
 from lerobot_lift.data.stats import masked_wrench_stats
 from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
-from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, OBS_WRENCH, SOURCE, SOURCE_OFFLINE, SOURCE_ONLINE
+from lerobot_lift.keys import (
+    FORCE_KEYS,
+    HAS_FORCE,
+    OBS_WRENCH,
+    SOURCE,
+    SOURCE_OFFLINE,
+    SOURCE_ONLINE,
+    WRENCH_DIM,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -37,7 +45,13 @@ def _force_columns(ds) -> tuple[np.ndarray, np.ndarray] | None:
     if hf is None or len(hf) == 0 or OBS_WRENCH not in hf.column_names or HAS_FORCE not in hf.column_names:
         return None
     table = hf.with_format("arrow", columns=[OBS_WRENCH, HAS_FORCE])[:]
-    wrench = table.column(OBS_WRENCH).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(-1, 6)
+    wrench = (
+        table.column(OBS_WRENCH)
+        .combine_chunks()
+        .flatten()
+        .to_numpy(zero_copy_only=False)
+        .reshape(-1, WRENCH_DIM)
+    )
     return wrench, table.column(HAS_FORCE).to_numpy(zero_copy_only=False)
 
 
@@ -53,7 +67,7 @@ def mixed_stats(offline, online, use_imagenet_stats: bool = False) -> dict[str, 
     ]
     stats = aggregate_stats(as_numpy) if as_numpy else {}
     columns = [c for c in (_force_columns(offline), _force_columns(online)) if c is not None]
-    wrench = np.concatenate([w for w, _ in columns]) if columns else np.zeros((0, 6))
+    wrench = np.concatenate([w for w, _ in columns]) if columns else np.zeros((0, WRENCH_DIM))
     has_force = np.concatenate([h for _, h in columns]) if columns else np.zeros(0)
     stats[OBS_WRENCH] = masked_wrench_stats(wrench, has_force)
     if use_imagenet_stats:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from lerobot_lift.data.fsutil import exclusive, write_text_beside
+from lerobot_lift.data.fsutil import create_text_beside, exclusive, write_text_beside
 from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.steps import log
 from lerobot_lift.sim.necessity import wilson_interval
@@ -120,7 +120,17 @@ def _recorded_settings(base: Path, quick: bool) -> dict[str, Any] | None:
     path = base / SETTINGS
     if path.exists():
         # A setting added since the record was written held its default there.
-        return {**dataclasses.asdict(PolicySettings()), **json.loads(path.read_text())}
+        try:
+            record = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(
+                f"{path} is not a settings record ({e}); restore it or start another --name"
+            ) from e
+        if not isinstance(record, dict):
+            raise ValueError(
+                f"{path} is not a settings record (a JSON object); restore it or start another --name"
+            )
+        return {**dataclasses.asdict(PolicySettings()), **record}
     return settings(budget(quick), PolicySettings()) if _has_work(base) else None
 
 
@@ -143,10 +153,8 @@ def claim_settings(base: Path, b: Budget, policy: PolicySettings, quick: bool = 
     if path.exists():
         return have
     base.mkdir(parents=True, exist_ok=True)
-    try:  # exclusive: of two runs started at once on one directory, the second reads the first's record
-        with open(path, "x") as f:
-            json.dump(want, f, indent=1)
-    except FileExistsError:
+    # Exclusive: of two runs started at once on one directory, the second reads the first's record.
+    if not create_text_beside(path, json.dumps(want, indent=1)):
         return claim_settings(base, b, policy, quick)
     return want
 

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from lerobot_lift.data.fsutil import write_text_beside
 from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.reports import Variant
 from lerobot_lift.experiments.steps import log
@@ -174,7 +175,7 @@ def aggregate(tag: str, results: Path) -> None:
         + "\n"
         + reports.outcomes_table(runs, VARIANTS)
     )
-    (results / f"{tag}_seeds_summary.md").write_text(md)
+    write_text_beside(results / f"{tag}_seeds_summary.md", md)
     log(f"done: {results / (tag + '_seeds_summary.md')}")
     print(md)
 
@@ -434,8 +435,9 @@ def reproduce(
         + f"Wall time: {wall / 60:.0f} min on this machine, summed over the invocations that built "
         f"{base.name}.\n"
     )
-    (results / f"{tag}_summary.md").write_text(md)
-    (results / f"{tag}.json").write_text(
+    write_text_beside(results / f"{tag}_summary.md", md)
+    write_text_beside(
+        results / f"{tag}.json",
         json.dumps(
             {
                 "budget": b,
@@ -447,7 +449,7 @@ def reproduce(
                 "scores": scores,
             },
             indent=1,
-        )
+        ),
     )
     log(f"done: {results / (tag + '_summary.md')}")
     print(md)

@@ -266,7 +266,16 @@ class ScoreCache:
     def __init__(self, path: Path, max_steps: int = MAX_STEPS):
         self.path = path
         self.max_steps = max_steps
-        self.results: dict[str, dict[str, Any]] = json.loads(path.read_text()) if path.exists() else {}
+        self.results: dict[str, dict[str, Any]] = {}
+        if path.exists():
+            try:
+                self.results = json.loads(path.read_text())
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path} is not a score cache ({e}); remove it to score again.") from e
+            if not isinstance(self.results, dict):
+                raise ValueError(
+                    f"{path} is not a score cache (a JSON object by key); remove it to score again."
+                )
 
     def score(
         self, key: str, checkpoint: Path, task: str, overrides: Mapping[str, Any], n: int, **env: Any
@@ -297,12 +306,12 @@ class ScoreCache:
         return self.results[key]
 
     def save(self) -> None:
-        self.path.write_text(json.dumps(self.results, indent=1))
+        fsutil.write_text_beside(self.path, json.dumps(self.results, indent=1), durable=True)
 
 
 def add_wall_time(base: Path, seconds: float) -> float:
     """Wall time summed over the invocations that built ``base`` (a resumed run skips finished steps)."""
     path = base / "wall_time.json"
     total = (json.loads(path.read_text())["seconds"] if path.exists() else 0.0) + seconds
-    path.write_text(json.dumps({"seconds": total}))
+    fsutil.write_text_beside(path, json.dumps({"seconds": total}), durable=True)
     return total

@@ -35,7 +35,9 @@ from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 
 from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.frames import dataset_frame
+from lerobot_lift.data.fsutil import write_text_beside
 from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
+from lerobot_lift.keys import ENV_REASON, ENV_SCORE
 from lerobot_lift.online.bundle import PolicyBundle, validate_checkpoint_files
 from lerobot_lift.online.checkpoints import CheckpointChannel, PublishedCheckpoint
 from lerobot_lift.online.config import DAggerConfig
@@ -304,7 +306,7 @@ class Actor:
         self.corrector.reset()
         obs, info = self.env.reset(seed=self.settings.seed + index)
         self._probe = obs
-        info = {"score": 0.0, **info}
+        info = {ENV_SCORE: 0.0, **info}
         segments: list[int] = []
         in_segment = False
         triggers: list[str] = []
@@ -342,7 +344,7 @@ class Actor:
             obs, _, terminated, truncated, info = self.env.step(action)
             steps += 1
             if terminated or truncated:
-                reason = info.get("reason", "terminated" if terminated else "truncated")
+                reason = info.get(ENV_REASON, "terminated" if terminated else "truncated")
                 break
         if in_segment:
             segments.append(self._save_segment(index, len(segments), reason=reason))
@@ -353,7 +355,7 @@ class Actor:
             "checkpoint_step": bundle.step,
             "reason": reason,
             "interrupted": reason == INTERRUPTED,
-            "score": float(info.get("score", 0.0)),
+            "score": float(info.get(ENV_SCORE, 0.0)),
             "is_success": bool(info.get("is_success", False)),
             "steps": steps,
             "interventions": interventions,
@@ -476,7 +478,7 @@ def main(argv: list[str] | None = None) -> None:
 def write_summary(actor: Actor) -> None:
     """``actor_summary.json``: this run's timing (what no log holds) for ``lift-dagger``'s summary."""
     summary = {"next_rollout": actor.next_rollout, "online_samples": actor.online_samples(), **actor.timing()}
-    (actor.workdir / "actor_summary.json").write_text(json.dumps(summary, indent=1))
+    write_text_beside(actor.workdir / "actor_summary.json", json.dumps(summary, indent=1))
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ from safetensors.torch import load_file
 from lerobot_lift.data.frames import policy_batch
 from lerobot_lift.data.schema import camera_key
 from lerobot_lift.keys import ENV_PIXELS
+from lerobot_lift.policy.configuration_lift import with_overrides
 from lerobot_lift.policy.grafting import SAFETENSORS_FILE, load_weights
 from lerobot_lift.policy.modeling_lift import LIFTPolicy
 
@@ -94,10 +95,8 @@ class PolicyBundle:
     def load(
         cls, path: str | Path, step: int, device: str = "cpu", overrides: dict | None = None
     ) -> PolicyBundle:
-        config = PreTrainedConfig.from_pretrained(path)
-        saved = copy.deepcopy(config)
-        for key, value in (overrides or {}).items():
-            setattr(config, key, value)
+        saved = PreTrainedConfig.from_pretrained(path)
+        config = with_overrides(copy.deepcopy(saved), overrides or {})
         config.device = device
         if has_peft_adapter_config(str(path)):  # a PEFT learner's: its base model, then the adapter
             peft_config = PeftConfig.from_pretrained(str(path))

@@ -21,6 +21,7 @@ import draccus
 from draccus.utils import DraccusException
 from lerobot.configs import PeftConfig
 
+from lerobot_lift.data.fsutil import write_text_beside
 from lerobot_lift.data.samplers import MixSamplerConfig
 from lerobot_lift.online.corrector import CorrectorConfig
 
@@ -161,6 +162,38 @@ class DAggerConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.mode == "online" and self.offline_force_data is not None:
             raise ValueError("offline_force_data is for mode='offline'; an online run grows its own D_f")
+        if self.torch_threads is not None and (
+            isinstance(self.torch_threads, bool)
+            or not isinstance(self.torch_threads, int)
+            or self.torch_threads <= 0
+        ):
+            raise DAggerConfigError(
+                f"torch_threads must be a positive int or null, got {self.torch_threads!r}"
+            )
+        self.image_hw()  # checked here, not first in a subprocess
+
+    def image_hw(self) -> tuple[int, int]:
+        """The camera size of the run's env (``env.image_size``: an int or ``[height, width]``; default 64)."""
+        size = self.env.get("image_size", 64)
+        hw = [size, size] if isinstance(size, int) and not isinstance(size, bool) else size
+        if not (
+            isinstance(hw, (list, tuple))
+            and len(hw) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and 8 <= v <= 640 for v in hw)
+        ):
+            raise DAggerConfigError(
+                f"env.image_size must be an int or [height, width] between 8 and 640, got {size!r}"
+            )
+        return int(hw[0]), int(hw[1])
+
+    def square_image_size(self) -> int:
+        """``env.image_size`` as one side, for what records square images (lift-collect, the tiny policy)."""
+        height, width = self.image_hw()
+        if height != width:
+            raise DAggerConfigError(
+                f"env.image_size is {height}x{width}; lift-collect and the tiny policy record square images"
+            )
+        return height
 
     def threads(self) -> int:
         return self.torch_threads or max(1, (os.cpu_count() or 2) // 2)
@@ -216,14 +249,16 @@ class DAggerConfig:
         return draccus.encode(self)
 
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2))
+        write_text_beside(Path(path), json.dumps(self.to_dict(), indent=2))
 
     # ----- inputs -------------------------------------------------------------------------------------
     def missing_inputs(self, resumes: bool = False) -> list[str]:
         """One line per input the run needs and does not find: D_v, the offline force data, the stage-one
         policy (not needed when the learner ``resumes`` its own checkpoint). Each line names the path and
         the command that makes it. Hub ids (``org/name``, no local root) are left to the processes."""
-        size = int(self.env.get("image_size", 64))
+        height, width = self.image_hw()
+        # lift-collect records square images; for another shape the hint names the height.
+        size = height if height == width else f"{height} (square; env.image_size is {height}x{width})"
         lines = []
         for field_name, ref in (("offline", self.offline), ("offline_force_data", self.offline_force_data)):
             if ref is None or ref.root is None or (Path(ref.root) / "meta" / "info.json").is_file():

@@ -8,6 +8,7 @@ the operator's intervention switch). Both return a :class:`Decision` per control
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -15,7 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from lerobot_lift.keys import ENV_AGENT_POS, ENV_WRENCH, WRENCH_DIM
+from lerobot_lift.keys import ENV_AGENT_POS, ENV_SCORE, ENV_WRENCH, WRENCH_DIM
 
 TRIGGERS = ("stall", "safety_wrench", "pushing", "deviation", "gripper", "operator")
 
@@ -64,6 +65,37 @@ class CorrectorConfig:
     max_takeover_steps: int = 60
     handback_tol: float = 0.3
 
+    def __post_init__(self) -> None:
+        # stall_steps = 0 would call every step a stall, so every frame would become a correction.
+        for name in (
+            "stall_steps",
+            "deviation_steps",
+            "pushing_steps",
+            "min_takeover_steps",
+            "max_takeover_steps",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"corrector.{name} must be a positive int, got {value!r}")
+        if self.min_takeover_steps > self.max_takeover_steps:
+            raise ValueError(
+                f"corrector.min_takeover_steps ({self.min_takeover_steps}) must be <= max_takeover_steps "
+                f"({self.max_takeover_steps})"
+            )
+        for name, low, high in (
+            ("stall_motion", 0.0, math.inf),
+            ("deviation_tol", 0.0, math.inf),
+            ("critical_tol", 0.0, math.inf),
+            ("gripper_tol", 0.0, 2.0),
+            ("safety_fraction", 0.0, 1.0),
+            ("pushing_force", 0.0, math.inf),
+            ("handback_tol", 0.0, math.inf),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low < value <= high:
+                upper = "" if high == math.inf else f", at most {high:g}"
+                raise ValueError(f"corrector.{name} must be a number > {low:g}{upper}, got {value!r}")
+
 
 class ScriptedCorrector:
     """The sim's operator: a scripted expert with privileged state, able to take over from any state."""
@@ -100,7 +132,7 @@ class ScriptedCorrector:
         if self._deviating >= cfg.deviation_steps or deviation > cfg.critical_tol:
             return "deviation"
         self._history.append(
-            (float(info.get("score", 0.0)), np.asarray(observation[ENV_AGENT_POS][:3], np.float64))
+            (float(info.get(ENV_SCORE, 0.0)), np.asarray(observation[ENV_AGENT_POS][:3], np.float64))
         )
         if len(self._history) > cfg.stall_steps:
             (score0, pos0), (score1, _) = self._history[0], self._history[-1]

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from lerobot_lift.keys import ENV_REASON, ENV_SCORE
 from lerobot_lift.online.bundle import PolicyBundle
 
 EVAL_SEED = 10_000  # evaluation seeds are far from any collection / rollout seed
@@ -69,8 +70,8 @@ def evaluate_policy(
                     n += 1
                     if terminated or truncated:
                         break
-                scores.append(float(info.get("score", 0.0)))
-                reasons.append(str(info.get("reason", "")))
+                scores.append(float(info.get(ENV_SCORE, 0.0)))
+                reasons.append(str(info.get(ENV_REASON, "")))
                 steps.append(n)
     finally:
         env.close()

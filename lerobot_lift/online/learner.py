@@ -25,16 +25,17 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import draccus
 import torch
 from lerobot.configs import DatasetConfig, PreTrainedConfig, TrackioConfig
 from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_lift.compat.train_loop import after_last_checkpoint
 from lerobot_lift.compat.video import quiet_video_backend
+from lerobot_lift.data import fsutil
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.training import LiftTrainPipelineConfig, OnlineDatasetConfig, run
+from lerobot_lift.policy.configuration_lift import with_overrides
 
 logger = logging.getLogger(__name__)
 
@@ -47,9 +48,7 @@ def resume_config(cfg: DAggerConfig) -> Path | None:
 
 def policy_config(path: str | Path, overrides: Mapping[str, Any]) -> PreTrainedConfig:
     """A checkpoint's policy config with ``overrides`` applied and checked, as ``--policy.<field>=...`` would be."""
-    config = PreTrainedConfig.from_pretrained(path)
-    fields = {**draccus.encode(config), **overrides}
-    updated = draccus.decode(type(config), fields)  # decodes the values and runs __post_init__ again
+    updated = with_overrides(PreTrainedConfig.from_pretrained(path), overrides)
     updated.pretrained_path = Path(path)
     return updated
 
@@ -120,7 +119,7 @@ def prepare_restart(cfg: DAggerConfig) -> None:
             for line in cfg.learner_trace.read_text().splitlines()
             if line.strip() and _trace_step(line) is not None and _trace_step(line) <= step
         ]
-        cfg.learner_trace.write_text("".join(line + "\n" for line in kept))
+        fsutil.write_text_beside(cfg.learner_trace, "".join(line + "\n" for line in kept), durable=True)
 
 
 def _trace_step(line: str) -> int | None:

@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+from lerobot_lift.data import fsutil
+
 ROLLOUT_LOG = "rollouts.jsonl"
 BUDGET_REASON = "sample_budget"  # a rollout the actor ended because D_f reached its sample budget
 
@@ -43,7 +45,8 @@ class RolloutLog:
         if self.path.exists():
             text = self.path.read_text()
             if text and not text.endswith("\n"):
-                self.path.write_text(text[: text.rfind("\n") + 1])
+                # Atomically: a kill during the repair must not lose the whole lines before the cut one.
+                fsutil.write_text_beside(self.path, text[: text.rfind("\n") + 1], durable=True)
 
     def records(self) -> list[dict[str, Any]]:
         return read_jsonl(self.path)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from draccus.utils import ParsingError
+import draccus
+from draccus.utils import DecodingError, ParsingError
 from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
@@ -57,6 +58,23 @@ def config_file_errors(path: str | Path) -> Iterator[None]:
         if isinstance(cause, (TypeError, ValueError)):
             raise ValueError(f"Invalid config.json in {path}: {cause}") from e
         raise
+
+
+def with_overrides(config: PreTrainedConfig, overrides: Mapping[str, Any]) -> PreTrainedConfig:
+    """``config`` with ``overrides`` applied as ``--policy.<field>=...`` would be: decoded and checked again.
+
+    A plain ``setattr`` would skip ``__post_init__`` and turn a misspelled name into a new attribute.
+    """
+    if not overrides:
+        return config
+    fields_ = {**draccus.encode(config), **overrides}
+    try:
+        return draccus.decode(type(config), fields_)
+    except DecodingError as e:  # an unknown field, or a value of the wrong type
+        raise ValueError(f"Invalid policy override(s) {dict(overrides)}: {e}") from e
+    except ParsingError as e:  # draccus hides __post_init__'s message in __cause__
+        cause = e.__cause__ if isinstance(e.__cause__, (TypeError, ValueError)) else e
+        raise ValueError(f"Invalid policy override(s) {dict(overrides)}: {cause}") from e
 
 
 @PreTrainedConfig.register_subclass("lift")
@@ -120,7 +138,9 @@ class LIFTConfig(PI05Config):
 
     def __post_init__(self):
         for name, spec in self.custom_variants.items():
-            variants.register_variant(name, variants.VariantSpec.from_dict(spec))
+            variants.register_variant(
+                name, variants.VariantSpec.from_dict(spec, f"custom_variants[{name!r}]")
+            )
         if self.tokenizer_name is not None:
             self.text_tokenizer_name, self.tokenizer_name = self.tokenizer_name, None
         super().__post_init__()  # pi0.5's checks; lerobot_lift.compat lets it accept the extra sizes

@@ -24,7 +24,7 @@ from safetensors.torch import load_file
 from torch import Tensor
 
 from lerobot_lift.compat import variants
-from lerobot_lift.policy.configuration_lift import LIFTConfig, config_file_errors
+from lerobot_lift.policy.configuration_lift import LIFTConfig, config_file_errors, with_overrides
 from lerobot_lift.policy.processor_safety import check_processor_configs
 
 SAFETENSORS_FILE = "model.safetensors"
@@ -206,11 +206,18 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
         if config is None:
             config = lift_config_from_pi05(saved)
         else:
-            # The sizes must follow the weights being grafted.
-            for name in ("paligemma_variant", "action_expert_variant", "image_resolution"):
-                if getattr(config, name) != getattr(saved, name):
-                    logging.info("Grafting: %s=%r taken from the pi05 checkpoint", name, getattr(saved, name))
-                    setattr(config, name, getattr(saved, name))
+            # The sizes must follow the weights being grafted, and the config's checks hold for them.
+            sizes = {
+                name: getattr(saved, name)
+                for name in ("paligemma_variant", "action_expert_variant", "image_resolution")
+                if getattr(config, name) != getattr(saved, name)
+            }
+            if sizes:
+                logging.info("Grafting: %s taken from the pi05 checkpoint", sizes)
+                try:
+                    config = with_overrides(config, sizes)
+                except ValueError as e:
+                    raise ValueError(f"Grafting '{path}' with its sizes {sizes}: {e}") from e
     elif saved.type != "lift":
         raise ValueError(f"'{path}' is a '{saved.type}' checkpoint; LIFT loads 'lift' or 'pi05' checkpoints")
     policy = cls(config if config is not None else saved)

@@ -30,7 +30,7 @@ from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.frames import dataset_frame
 from lerobot_lift.data.recorder import MIN_SVTAV1_SIZE, ForceEpisodeRecorder
 from lerobot_lift.data.schema import lift_schema
-from lerobot_lift.keys import DEFAULT_WRENCH_FRAME
+from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, ENV_REASON, ENV_SCORE
 from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, EMBODIMENTS, ROBOT_TYPE, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS, make_env
@@ -175,13 +175,13 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
                 obs, _, terminated, truncated, info = env.step(action)
                 if terminated or truncated:
                     break
-            scores.append(float(info["score"]))
+            scores.append(float(info[ENV_SCORE]))
             successes.append(bool(info["is_success"]))
             if info["is_success"] or cfg.keep_failures:
                 rec.save_episode(
                     {
-                        "reason": info.get("reason"),
-                        "score": info["score"],
+                        "reason": info.get(ENV_REASON),
+                        "score": info[ENV_SCORE],
                         "seed": cfg.seed + i,
                         "embodiment": cfg.embodiment,
                     }

@@ -69,7 +69,7 @@ def _collect_tiny(cfg: DAggerConfig, root: Path, repo_id: str, embodiment: str, 
             root=str(root),
             repo_id=repo_id,
             seed=seed,
-            image_size=int(cfg.env.get("image_size", 64)),
+            image_size=cfg.square_image_size(),
             wrench_noise_std=float(cfg.env.get("wrench_noise_std", 0.05)),
             use_videos=False,
         )
@@ -89,7 +89,7 @@ def build_tiny_inputs(cfg: DAggerConfig) -> None:
     if not (out / "config.json").is_file():
         print(f"lift-dagger --tiny: an untrained tiny LIFT policy into {out}", flush=True)
         meta = LeRobotDatasetMetadata(cfg.offline.repo_id, root=cfg.offline.root)
-        save_tiny_policy(out, meta, int(cfg.env.get("image_size", 64)))
+        save_tiny_policy(out, meta, cfg.square_image_size())
 
 
 def save_tiny_policy(out: Path, meta, image_size: int) -> None:
@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> None:
                 sets.append(f"workdir={cfg.workdir.rstrip('/')}_tiny")  # the preset's real run stays apart
             sets += tiny_inputs(DAggerConfig.load(args.config, [*sets, *args.set]))
             cfg = DAggerConfig.load(args.config, [*sets, *args.set])  # the user's --set still wins
+            cfg.square_image_size()
     except DAggerConfigError as e:
         parser.error(str(e))  # exits 2 before anything is started or written, also under --dry-run
     config_path = cfg.root / RESOLVED_CONFIG

@@ -21,7 +21,7 @@ from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.recorder import episode_info
 from lerobot_lift.data.schema import camera_key
 from lerobot_lift.data.validation import LiftDatasetError
-from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_NAMES
+from lerobot_lift.keys import ENV_REASON, FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_NAMES
 
 logger = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ def read_episode(
     frames = [_hwc_uint8(ds[start + int(s)][cam]) for s in steps]
     info = episode_info(ds, episode)
     task = ds.meta.episodes[episode].get("tasks") or []
-    end = f", ended: {info['reason']}" if info.get("reason") else ""
+    end = f", ended: {info[ENV_REASON]}" if info.get(ENV_REASON) else ""
     title = f"{ds.repo_id}, episode {episode} ({stop - start} frames{end}): {', '.join(task)}"
     return EpisodeTrace(
         title=title,

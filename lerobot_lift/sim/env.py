@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_lift.keys import ENV_AGENT_POS, ENV_PIXELS, ENV_WRENCH, ENV_WRENCH_STREAM
+from lerobot_lift.keys import ENV_AGENT_POS, ENV_PIXELS, ENV_SCORE, ENV_WRENCH, ENV_WRENCH_STREAM
 from lerobot_lift.sim.ending import end_info
 from lerobot_lift.sim.ft_sensor import WristFTSensor
 from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, OBS_TYPES
@@ -116,7 +116,7 @@ class LiftEnv(gym.Env):
 
         self.lift_task: LiftTask = TASKS[task](self.flags)
         self.timestep = self.lift_task.timestep
-        self.n_substeps = round(1.0 / (CONTROL_HZ * self.timestep))
+        self.n_substeps = self.lift_task.control_substeps()
         self.task = task
         self.task_description = self.lift_task.description
         self.xml = self._build_xml()
@@ -195,7 +195,7 @@ class LiftEnv(gym.Env):
         # Seeds what a scripted operator perceives this episode (its noisy estimates of the world): drawn from
         # the env's generator, so it follows reset(seed=...), and the same for every expert on the episode.
         self.perception_seed = int(self.np_random.integers(2**31))
-        return self._observation(), {"is_success": False, "score": 0.0}
+        return self._observation(), {"is_success": False, ENV_SCORE: 0.0}
 
     def step(self, action):
         act = validate_action(action)
@@ -209,7 +209,7 @@ class LiftEnv(gym.Env):
 
         previous = self.score
         self.score = max(self.score, float(status.score))
-        info: dict[str, Any] = {"is_success": bool(status.success), "score": self.score}
+        info: dict[str, Any] = {"is_success": bool(status.success), ENV_SCORE: self.score}
         terminated, truncated, reason = False, False, None
         if status.success:
             terminated, reason = True, "success"

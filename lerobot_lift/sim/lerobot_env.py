@@ -64,7 +64,8 @@ class LiftEnvConfig(EnvConfig):
     grey_book: bool = False
     # "robot" (wrist phone camera, F/T sensor) or "handheld" (the stage-one device: its own camera, no wrench).
     embodiment: str = "robot"
-    # Also observe the period's 500 Hz F/T samples as observation.wrench_stream, (50, 6).
+    # Also observe the period's raw F/T samples as observation.wrench_stream, (substeps, 6): (50, 6) at
+    # the rigid tasks' 500 Hz, (25, 6) on the towel's 250 Hz physics.
     wrench_stream: bool = False
     # Language prompt; None uses the task's own description.
     instruction: str | None = None
@@ -103,7 +104,12 @@ class LiftEnvConfig(EnvConfig):
         self.features[ENV_AGENT_POS] = PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))
         self.features[ENV_WRENCH] = PolicyFeature(type=FeatureType.STATE, shape=(WRENCH_DIM,))
         if self.wrench_stream:
-            self.features[ENV_WRENCH_STREAM] = PolicyFeature(type=FeatureType.STATE, shape=(50, WRENCH_DIM))
+            from lerobot_lift.sim.tasks import TASKS
+
+            samples = TASKS[self.task].control_substeps()
+            self.features[ENV_WRENCH_STREAM] = PolicyFeature(
+                type=FeatureType.STATE, shape=(samples, WRENCH_DIM)
+            )
             self.features_map[ENV_WRENCH_STREAM] = OBS_WRENCH_STREAM
 
     @property

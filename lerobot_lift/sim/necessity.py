@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lerobot_lift.keys import ENV_AGENT_POS
+from lerobot_lift.keys import ENV_AGENT_POS, ENV_REASON, ENV_SCORE
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.registration import TASK_NAMES
 from lerobot_lift.sim.robot import MAX_OPENING
@@ -226,7 +226,7 @@ def run_episode(
 ) -> Outcome:
     """One episode of ``act(env, obs)`` (``None`` ends it) under the protocol of this module."""
     obs, _ = env.reset(seed=seed)
-    info: dict = {"score": 0.0, "is_success": False}
+    info: dict = {ENV_SCORE: 0.0, "is_success": False}
     best, since, contact, reason = 0.0, 0, 0, "time_limit"
     for step in range(1, max_steps + 1):
         action = act(env, obs)
@@ -236,14 +236,14 @@ def run_episode(
         obs, _, terminated, truncated, info = env.step(action)
         contact += env.lift_task.hand_contact_force() > CONTACT_FORCE
         if terminated or truncated:
-            reason = info.get("reason", "time_limit")
+            reason = info.get(ENV_REASON, "time_limit")
             break
-        if info["score"] > best:
-            best, since = info["score"], step
+        if info[ENV_SCORE] > best:
+            best, since = info[ENV_SCORE], step
         elif step - since >= stall_steps:
             reason = "stalled"
             break
-    return Outcome(bool(info.get("is_success")), float(info["score"]), reason, env.elapsed_steps, contact)
+    return Outcome(bool(info.get("is_success")), float(info[ENV_SCORE]), reason, env.elapsed_steps, contact)
 
 
 def evaluate(

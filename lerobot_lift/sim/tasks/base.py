@@ -14,7 +14,7 @@ import numpy as np
 
 from lerobot_lift.sim.ft_sensor import WristFTSensor
 from lerobot_lift.sim.robot import Robot, Workspace
-from lerobot_lift.sim.scene import TIMESTEP, ShiftFlags
+from lerobot_lift.sim.scene import CONTROL_HZ, TIMESTEP, ShiftFlags
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,11 @@ class LiftTask(abc.ABC):
     def __init__(self, flags: ShiftFlags) -> None:
         self.flags = flags
         self.sim: Sim | None = None
+
+    @classmethod
+    def control_substeps(cls) -> int:
+        """Physics steps per control step: the length of one period's raw F/T stream."""
+        return round(1.0 / (CONTROL_HZ * cls.timestep))
 
     @abc.abstractmethod
     def build(self, root: ET.Element) -> None:
