@@ -374,3 +374,25 @@ def test_a_full_disk_during_save_episode_commits_nothing_and_the_same_call_succe
         full["disk"] = False
         assert rec.save_episode() == 1
     assert_episodes_exact(tmp_path / "d_f", [3, 4])
+
+
+@pytest.mark.parametrize("links", [True, False], ids=["hard_links", "no_hard_links"])
+def test_a_record_is_created_once_whole_also_where_the_filesystem_has_no_hard_links(
+    tmp_path, monkeypatch, links
+):
+    import errno
+    import os
+
+    from lerobot_lift.data import fsutil
+
+    if not links:  # FAT, some network mounts
+
+        def no_link(src, dst):
+            raise OSError(errno.EPERM, "Operation not permitted")
+
+        monkeypatch.setattr(os, "link", no_link)
+    path = tmp_path / "record.json"
+    assert fsutil.create_text_beside(path, '{"first": 1}')
+    assert not fsutil.create_text_beside(path, '{"second": 2}')  # the second creator leaves it as it is
+    assert path.read_text() == '{"first": 1}'
+    assert [p.name for p in tmp_path.iterdir()] == ["record.json"]  # no staged copy left beside it

@@ -93,3 +93,22 @@ def test_pushing_into_a_resisting_contact_takes_over_after_two_steps():
     expert_still = ScriptedCorrector(PlanExpert(still), CorrectorConfig(pushing_force=6.0, pushing_steps=2))
     assert not any(expert_away.step(None, pushed, away, {}).take_over for _ in range(4))
     assert not any(expert_still.step(None, pushed, still, {}).take_over for _ in range(4))
+
+
+def test_a_threshold_can_turn_its_trigger_off_but_a_count_cannot_be_zero():
+    off = CorrectorConfig(
+        stall_motion=0.0, handback_tol=0.0, deviation_tol=float("inf"), pushing_force=float("inf")
+    )
+    assert off.stall_motion == 0.0 and off.deviation_tol == float("inf")
+    for bad, message in (
+        ({"stall_steps": 0}, "corrector.stall_steps must be a positive int, got 0"),
+        ({"deviation_tol": float("nan")}, "corrector.deviation_tol must be a number > 0"),
+        ({"gripper_tol": 0.0}, "corrector.gripper_tol must be a number > 0"),
+        ({"min_takeover_steps": 61}, "corrector.min_takeover_steps (61) must be <= max_takeover_steps (60)"),
+    ):
+        try:
+            CorrectorConfig(**bad)
+        except ValueError as e:
+            assert message in str(e)
+        else:
+            raise AssertionError(f"{bad} was accepted")

@@ -66,10 +66,13 @@ def dry_run(tmp_path, *sets: str) -> None:
             r"corrector\.min_takeover_steps \(90\) must be <= max_takeover_steps \(60\)",
         ),
         (
-            "actor.corrector.safety_fraction=1.5",
-            r"corrector\.safety_fraction must be a number > 0, at most 1, got 1\.5",
+            "actor.corrector.safety_fraction=0",
+            r"corrector\.safety_fraction must be a number > 0 \(inf: off\), got 0",
         ),
-        ("actor.corrector.stall_motion=-0.1", r"corrector\.stall_motion must be a number > 0, got -0\.1"),
+        (
+            "actor.corrector.stall_motion=-0.1",
+            r"corrector\.stall_motion must be a number >= 0 \(inf: off\), got -0\.1",
+        ),
         ("torch_threads=0", r"torch_threads must be a positive int or null, got 0"),
         (
             'env={"image_size": 4}',

@@ -134,6 +134,16 @@ def test_graft_from_a_pi05_checkpoint_directory(tmp_path):
     assert (reference - _chunk(via_train, batch)).abs().max() <= 1e-6
 
 
+def test_grafting_takes_the_checkpoints_sizes_onto_the_callers_config(tmp_path):
+    """lerobot-train builds the processors from, and saves, the config it passed in: it must hold the sizes
+    the weights were grafted at."""
+    torch.manual_seed(0)
+    PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)  # 32 px
+    config = tiny_lift_config(image_resolution=(48, 48))
+    policy = LIFTPolicy.from_pretrained(tmp_path, config=config)
+    assert policy.config is config and config.image_resolution == (32, 32)
+
+
 def test_graft_with_a_missing_pi05_weight_is_an_error(tmp_path):
     torch.manual_seed(0)
     PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)

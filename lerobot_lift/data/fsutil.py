@@ -89,6 +89,8 @@ def create_text_beside(dst: Path, text: str) -> bool:
     """Create ``dst`` holding ``text`` whole, unless it exists: False then, and ``dst`` is left as it is.
 
     Written aside and hard-linked into place, so of two creators one wins and a kill leaves no half file.
+    Where the filesystem has no hard links (FAT, some network mounts) it is an exclusive create instead,
+    whole unless the process dies mid-write.
     """
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
@@ -99,10 +101,30 @@ def create_text_beside(dst: Path, text: str) -> bool:
             os.link(tmp, dst)
         except FileExistsError:
             return False
+        except OSError as e:
+            if e.errno not in NO_HARD_LINKS:
+                raise
+            return _create_exclusive(dst, text)
         fsync_dir(dst.parent)
         return True
     finally:
         tmp.unlink(missing_ok=True)
+
+
+NO_HARD_LINKS = {errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS, errno.EXDEV}
+
+
+def _create_exclusive(dst: Path, text: str) -> bool:
+    try:
+        fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        return False
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    fsync_dir(dst.parent)
+    return True
 
 
 def write_json_beside(dst: Path, obj: Any, durable: bool = False) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from typing import Any
 import datasets
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import torch
 from datasets.table import InMemoryTable
@@ -245,17 +247,25 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             for c, f in data_files
         ]
         new_frames = _typed(pa.concat_tables(tables), self._hf_features)
-        # The episodes' metadata counts frames; a data file that lacks them (cut, or from another
-        # dataset) must be named here, not fail as an index out of range below.
-        counted = int(rows.column("dataset_to_index")[-1].as_py()) - int(
-            rows.column("dataset_from_index")[0].as_py()
-        )
-        if len(new_frames) != counted:
-            files = [meta.data_path.format(chunk_index=c, file_index=f) for c, f in data_files]
-            raise LiftDatasetError(
-                f"{self.root}: episodes {have}..{target - 1} hold {counted} frames by meta/episodes, but "
-                f"{files} hold {len(new_frames)} of theirs"
+        # The episodes' metadata counts each one's frames; a data file that lacks some (cut, or from
+        # another dataset) must be named here, not fail as an index out of range below.
+        counted = dict(
+            zip(
+                rows.column("episode_index").to_pylist(),
+                pc.subtract(rows.column("dataset_to_index"), rows.column("dataset_from_index")).to_pylist(),
+                strict=True,
             )
+        )
+        held = Counter(
+            new_frames.with_format("arrow", columns=["episode_index"])[:].column("episode_index").to_pylist()
+        )
+        wrong = {ep: (n, held.get(ep, 0)) for ep, n in counted.items() if held.get(ep, 0) != n}
+        if wrong:
+            files = [meta.data_path.format(chunk_index=c, file_index=f) for c, f in data_files]
+            detail = ", ".join(
+                f"episode {ep}: {n} by meta/episodes, {h} in the data" for ep, (n, h) in wrong.items()
+            )
+            raise LiftDatasetError(f"{self.root}: frames missing or extra in {files} ({detail})")
         self._check(new_frames)
         expected_start = meta.total_frames
         first_index = new_frames.with_format("arrow", columns=["index"])[:1].column("index")[0].as_py()

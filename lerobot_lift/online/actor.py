@@ -383,7 +383,12 @@ class Actor:
         return budget is not None and self.online_samples() + self.recorder.pending_frames >= budget
 
     def _save_segment(self, rollout: int, segment: int, reason: str) -> int:
-        info = {"rollout": rollout, "segment": segment, "reason": reason, "checkpoint_step": self.bundle.step}
+        info = {
+            "rollout": rollout,
+            "segment": segment,
+            ENV_REASON: reason,
+            "checkpoint_step": self.bundle.step,
+        }
         return self.recorder.save_episode(info)
 
     def timing(self) -> dict[str, float]:

@@ -257,8 +257,10 @@ class DAggerConfig:
         policy (not needed when the learner ``resumes`` its own checkpoint). Each line names the path and
         the command that makes it. Hub ids (``org/name``, no local root) are left to the processes."""
         height, width = self.image_hw()
-        # lift-collect records square images; for another shape the hint names the height.
-        size = height if height == width else f"{height} (square; env.image_size is {height}x{width})"
+        # lift-collect records square images; for another shape the hint says so after the command.
+        square = (
+            "" if height == width else f" (lift-collect records squares; env.image_size is {height}x{width})"
+        )
         lines = []
         for field_name, ref in (("offline", self.offline), ("offline_force_data", self.offline_force_data)):
             if ref is None or ref.root is None or (Path(ref.root) / "meta" / "info.json").is_file():
@@ -269,7 +271,7 @@ class DAggerConfig:
             lines.append(
                 f"{field_name}.root {ref.root} holds no dataset (no meta/info.json); make it with: "
                 f"lift-collect --task={self.task} --embodiment={embodiment} --num_episodes=40{seed} "
-                f"--image_size={size} --use_videos=false --root={ref.root} --repo_id={ref.repo_id}"
+                f"--image_size={height} --use_videos=false --root={ref.root} --repo_id={ref.repo_id}{square}"
             )
         if not resumes and not _is_hub_id(self.initial_policy):
             policy = Path(self.initial_policy)
@@ -279,7 +281,7 @@ class DAggerConfig:
                 lines.append(
                     f"initial_policy {policy} holds no policy (no config.json); make it with: lift-train "
                     "--policy.type=lift --config_path=configs/policy/lift_tiny.json "
-                    f"--policy.image_resolution=[{size},{size}] --dataset.repo_id={self.offline.repo_id} "
+                    f"--policy.image_resolution=[{height},{width}] --dataset.repo_id={self.offline.repo_id} "
                     f"--dataset.root={self.offline.root} --output_dir={out}"
                 )
         return lines

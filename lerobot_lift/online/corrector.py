@@ -82,19 +82,22 @@ class CorrectorConfig:
                 f"corrector.min_takeover_steps ({self.min_takeover_steps}) must be <= max_takeover_steps "
                 f"({self.max_takeover_steps})"
             )
-        for name, low, high in (
-            ("stall_motion", 0.0, math.inf),
-            ("deviation_tol", 0.0, math.inf),
-            ("critical_tol", 0.0, math.inf),
-            ("gripper_tol", 0.0, 2.0),
-            ("safety_fraction", 0.0, 1.0),
-            ("pushing_force", 0.0, math.inf),
-            ("handback_tol", 0.0, math.inf),
+        # A threshold of inf turns its trigger off; 0 where it is a distance (stall_motion 0: no stall,
+        # handback_tol 0: hand back only at max_takeover_steps).
+        for name, zero_ok in (
+            ("stall_motion", True),
+            ("deviation_tol", False),
+            ("critical_tol", False),
+            ("gripper_tol", False),
+            ("safety_fraction", False),
+            ("pushing_force", False),
+            ("handback_tol", True),
         ):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not low < value <= high:
-                upper = "" if high == math.inf else f", at most {high:g}"
-                raise ValueError(f"corrector.{name} must be a number > {low:g}{upper}, got {value!r}")
+            number = not isinstance(value, bool) and isinstance(value, (int, float)) and not math.isnan(value)
+            if not number or value < 0 or (value == 0 and not zero_ok):
+                bound = ">= 0" if zero_ok else "> 0"
+                raise ValueError(f"corrector.{name} must be a number {bound} (inf: off), got {value!r}")
 
 
 class ScriptedCorrector:

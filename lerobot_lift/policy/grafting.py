@@ -215,9 +215,12 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
             if sizes:
                 logging.info("Grafting: %s taken from the pi05 checkpoint", sizes)
                 try:
-                    config = with_overrides(config, sizes)
+                    with_overrides(config, sizes)
                 except ValueError as e:
                     raise ValueError(f"Grafting '{path}' with its sizes {sizes}: {e}") from e
+                # On the caller's object: lerobot-train saves and builds processors from that config.
+                for name, value in sizes.items():
+                    setattr(config, name, value)
     elif saved.type != "lift":
         raise ValueError(f"'{path}' is a '{saved.type}' checkpoint; LIFT loads 'lift' or 'pi05' checkpoints")
     policy = cls(config if config is not None else saved)

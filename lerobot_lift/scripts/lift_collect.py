@@ -180,8 +180,8 @@ def collect(cfg: CollectConfig) -> dict[str, float]:
             if info["is_success"] or cfg.keep_failures:
                 rec.save_episode(
                     {
-                        "reason": info.get(ENV_REASON),
-                        "score": info[ENV_SCORE],
+                        ENV_REASON: info.get(ENV_REASON),
+                        ENV_SCORE: info[ENV_SCORE],
                         "seed": cfg.seed + i,
                         "embodiment": cfg.embodiment,
                     }

@@ -48,7 +48,8 @@ class LiftEnv(gym.Env):
         action_scaling: motion per step of a unit action (default 2 cm and 0.1 rad).
         embodiment: ``"robot"`` (the wrist phone camera, the F/T sensor) or ``"handheld"`` (the stage-one
             handheld device: its own camera pose and lens, no force sensor, so ``wrench`` reads zeros).
-        wrench_stream: also observe ``wrench_stream``, the period's 500 Hz F/T samples ``(50, 6)``.
+        wrench_stream: also observe ``wrench_stream``, the period's physics-rate F/T samples ``(substeps, 6)``:
+            ``(50, 6)`` on the rigid tasks' 2 ms step, ``(25, 6)`` on the towel's 4 ms.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
