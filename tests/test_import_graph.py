@@ -118,3 +118,30 @@ def test_compat_imports_lerobot_only():
             elif isinstance(node, ast.Import):
                 third_party.update(alias.name.split(".")[0] for alias in node.names)
     assert third_party - set(sys.stdlib_module_names) <= {"lerobot", "lerobot_lift"}
+
+
+def _drawn_edges() -> set[tuple[str, str]]:
+    """The arrows of docs/architecture.md's diagram (``a --> b & c``)."""
+    text = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    diagram = text.split("```mermaid", 1)[1].split("```", 1)[0]
+    edges = set()
+    for line in diagram.splitlines():
+        if "-->" in line:
+            source, targets = line.split("-->")
+            edges |= {(source.strip(), t.strip()) for t in targets.split("&")}
+    return edges
+
+
+def test_the_architecture_diagram_draws_the_imports_the_code_has():
+    code = {
+        (_part(module), _part(target))
+        for module, targets in GRAPH.items()
+        for target in targets
+        if _part(module) not in ("<root>", _part(target))
+    }
+    drawn = _drawn_edges()
+    reach = {part: {b for a, b in drawn if a == part} for part in ALLOWED}
+    for _ in ALLOWED:  # the transitive closure of the drawn arrows
+        reach = {part: below | {c for b in below for c in reach[b]} for part, below in reach.items()}
+    assert sorted(drawn - code) == []  # an arrow the code does not have
+    assert sorted((a, b) for a, b in code if b not in reach[a]) == []  # an import the diagram misses
