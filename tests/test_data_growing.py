@@ -149,7 +149,8 @@ def test_an_episode_whose_frames_are_missing_from_its_data_file_is_named(tmp_pat
     data = tmp_path / "df/data/chunk-000/file-001.parquet"
     pq.write_table(pq.read_table(data).slice(0, 2), data)  # cut short from outside
     with pytest.raises(
-        LiftDatasetError, match=r"frames missing or extra in .*file-001.parquet.* \(episode 1: 5 by meta/episodes, 2 in the data\)"
+        LiftDatasetError,
+        match=r"frames missing or extra in .*file-001.parquet.* \(episode 1: 5 by meta/episodes, 2 in the data\)",
     ):
         mixed.refresh_online()
     assert_nothing_lost_or_duplicated(mixed.online, list(INITIAL))  # what was read stays as it was
