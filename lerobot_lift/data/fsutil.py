@@ -73,10 +73,15 @@ def write_json(root: Path, dst: Path, obj: Any, durable: bool = True) -> None:
     write_bytes(root, dst, json.dumps(obj, indent=4, ensure_ascii=False).encode(), durable)
 
 
+def _staged_beside(dst: Path) -> Path:
+    """A fresh hidden path next to ``dst`` (same filesystem, so a rename or link to ``dst`` is atomic)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    return dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
+
+
 def write_text_beside(dst: Path, text: str, durable: bool = False) -> None:
     """Atomically write ``text`` to ``dst`` outside a dataset, staging it in the same directory."""
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
+    tmp = _staged_beside(dst)
     try:
         tmp.write_text(text)
         publish(tmp, dst, durable)
@@ -92,8 +97,7 @@ def create_text_beside(dst: Path, text: str) -> bool:
     Where the filesystem has no hard links (FAT, some network mounts) it is an exclusive create instead,
     whole unless the process dies mid-write.
     """
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.parent / f".{dst.name}.{uuid.uuid4().hex}.tmp"
+    tmp = _staged_beside(dst)
     try:
         tmp.write_text(text)
         fsync_file(tmp)

@@ -24,6 +24,7 @@ from lerobot.configs import PeftConfig
 from lerobot_lift.data.fsutil import write_text_beside
 from lerobot_lift.data.samplers import MixSamplerConfig
 from lerobot_lift.online.corrector import CorrectorConfig
+from lerobot_lift.sim.layout import MAX_IMAGE_SIZE, MIN_IMAGE_SIZE
 
 MODES = ("online", "offline")
 
@@ -38,7 +39,8 @@ def _positive(owner: str, name: str, value: Any, optional: bool = False) -> None
     # bool is an int to Python, never a count here.
     if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
         allowed = "a positive int or null" if optional else "a positive int"
-        raise DAggerConfigError(f"{owner}.{name} must be {allowed}, got {value!r}")
+        where = f"{owner}.{name}" if owner else name
+        raise DAggerConfigError(f"{where} must be {allowed}, got {value!r}")
 
 
 @dataclass
@@ -162,14 +164,7 @@ class DAggerConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.mode == "online" and self.offline_force_data is not None:
             raise ValueError("offline_force_data is for mode='offline'; an online run grows its own D_f")
-        if self.torch_threads is not None and (
-            isinstance(self.torch_threads, bool)
-            or not isinstance(self.torch_threads, int)
-            or self.torch_threads <= 0
-        ):
-            raise DAggerConfigError(
-                f"torch_threads must be a positive int or null, got {self.torch_threads!r}"
-            )
+        _positive("", "torch_threads", self.torch_threads, optional=True)
         self.image_hw()  # checked here, not first in a subprocess
 
     def image_hw(self) -> tuple[int, int]:
@@ -179,10 +174,14 @@ class DAggerConfig:
         if not (
             isinstance(hw, (list, tuple))
             and len(hw) == 2
-            and all(isinstance(v, int) and not isinstance(v, bool) and 8 <= v <= 640 for v in hw)
+            and all(
+                isinstance(v, int) and not isinstance(v, bool) and MIN_IMAGE_SIZE <= v <= MAX_IMAGE_SIZE
+                for v in hw
+            )
         ):
             raise DAggerConfigError(
-                f"env.image_size must be an int or [height, width] between 8 and 640, got {size!r}"
+                f"env.image_size must be an int or [height, width] between {MIN_IMAGE_SIZE} and "
+                f"{MAX_IMAGE_SIZE}, got {size!r}"
             )
         return int(hw[0]), int(hw[1])
 

@@ -14,7 +14,14 @@ from gymnasium import spaces
 from lerobot_lift.keys import ENV_AGENT_POS, ENV_PIXELS, ENV_SCORE, ENV_WRENCH, ENV_WRENCH_STREAM
 from lerobot_lift.sim.ending import end_info
 from lerobot_lift.sim.ft_sensor import WristFTSensor
-from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, CAMERAS, OBS_TYPES
+from lerobot_lift.sim.layout import (
+    ACTION_DIM,
+    ACTION_NAMES,
+    CAMERAS,
+    MAX_IMAGE_SIZE,
+    MIN_IMAGE_SIZE,
+    OBS_TYPES,
+)
 from lerobot_lift.sim.mjcf import to_string
 from lerobot_lift.sim.robot import EMBODIMENTS, ActionScaling, Robot, add_robot
 from lerobot_lift.sim.scene import CONTROL_HZ, ShiftFlags, new_scene
@@ -308,8 +315,10 @@ def validate_action(action: Any) -> np.ndarray:
 
 def _hw(size: int | Sequence[int], name: str) -> tuple[int, int]:
     hw = (int(size), int(size)) if np.isscalar(size) else tuple(int(s) for s in size)
-    if len(hw) != 2 or min(hw) < 8 or max(hw) > 640:
-        raise ValueError(f"{name} must be an int or (height, width) between 8 and 640, got {size!r}.")
+    if len(hw) != 2 or min(hw) < MIN_IMAGE_SIZE or max(hw) > MAX_IMAGE_SIZE:
+        raise ValueError(
+            f"{name} must be an int or (height, width) between {MIN_IMAGE_SIZE} and {MAX_IMAGE_SIZE}, got {size!r}."
+        )
     return hw
 
 

@@ -9,6 +9,8 @@ STATE_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening")
 ACTION_DIM = len(ACTION_NAMES)
 STATE_DIM = len(STATE_NAMES)
 CAMERAS = ("wrist", "front")
+# Camera sizes (px, each side) the renderer can produce: its offscreen framebuffer is the largest.
+MIN_IMAGE_SIZE, MAX_IMAGE_SIZE = 8, 640
 OBS_TYPES = ("pixels_agent_pos", "state")
 ROBOT_TYPE = "lift_sim"  # the datasets' robot_type
 EMBODIMENTS = (

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_lift.sim.layout import MAX_IMAGE_SIZE
 from lerobot_lift.sim.mjcf import section, sub
 
 TIMESTEP = 0.002  # s, physics step (a task may use another, LiftTask.timestep)
@@ -93,7 +94,7 @@ def new_scene(
         diffuse=(0.45, 0.45, 0.45),
         specular=(0.05, 0.05, 0.05),
     )
-    sub(visual, "global", offwidth=640, offheight=640)
+    sub(visual, "global", offwidth=MAX_IMAGE_SIZE, offheight=MAX_IMAGE_SIZE)
     sub(visual, "map", znear=0.005, zfar=20.0)
 
     asset = section(root, "asset")
