@@ -10,6 +10,7 @@ and applies the few patches to LeRobot's internals that the policy and data laye
 """
 
 from lerobot_lift import compat
+from lerobot_lift import wrench_state as _wrench_state  # noqa: F401  # registers lift_wrench_from_state
 from lerobot_lift.keys import LIFT_BATCH_KEYS
 from lerobot_lift.policy import processor_lift as _processor_lift  # noqa: F401  # registers processor steps
 from lerobot_lift.policy.configuration_lift import LIFTConfig

@@ -140,23 +140,6 @@ def untrained_stage_one(out: Path, dataset_root: Path, **overrides):
     return out
 
 
-class _StillPolicy:
-    def reset(self) -> None:
-        pass
-
-
-class StillBundle:
-    """Stands in for a PolicyBundle: a policy that holds still (the corrector acts anyway)."""
-
-    step = 0
-    policy = _StillPolicy()
-
-    def act(self, obs, text):
-        from lerobot_lift.sim.layout import ACTION_DIM
-
-        return np.zeros(ACTION_DIM, np.float32)
-
-
 class AlwaysCorrects:
     """A corrector that takes over at every step with a still action."""
 
@@ -171,16 +154,54 @@ class AlwaysCorrects:
 
 
 def run_stand_in_actor(cfg):
-    """The real sim actor of ``cfg`` (rollout loop, D_f recorder, log, summary) with :class:`StillBundle`
-    and :class:`AlwaysCorrects`: no model, no learner. Returns the actor, after its summary is written."""
-    from lerobot_lift.online.actor import build_actor, write_summary
+    """The real sim actor of ``cfg`` (``lift_dagger`` on LeRobot's sim robot: the loop, D_f, log, summary) whose
+    operator takes over at every step with a still action. Returns the strategy, torn down."""
 
-    actor = build_actor(cfg)
-    actor.corrector, actor.bundle = AlwaysCorrects(), StillBundle()
+    def prepare(ctx, strategy):
+        strategy._teleop._corrector = AlwaysCorrects()
+
+    return run_sim_actor(cfg, prepare=prepare)[1]
+
+
+def dagger_config(tmp_path: Path, stage_one: dict, task: str = "book_insertion", **actor):
+    """A run config of the sim actor on ``stage_one`` (the ``book_stage_one`` fixture), 32 px, in ``tmp_path``."""
+    from lerobot_lift.online.config import DAggerConfig
+
+    return DAggerConfig.from_dict(
+        {
+            "name": "t",
+            "task": task,
+            "workdir": str(tmp_path / "run"),
+            "offline": {"repo_id": "local/dv", "root": str(stage_one["dv"])},
+            "initial_policy": str(stage_one["stage1"]),
+            "env": {"image_size": 32},
+            "actor": actor,
+        }
+    )
+
+
+def run_sim_actor(cfg, stop=None, prepare=None):
+    """``lift-dagger``'s actor of ``cfg`` in this process: LeRobot's rollout context on its sim robot and the
+    lift_dagger strategy, set up, run and torn down. ``stop`` (a threading.Event) is the rollout's shutdown
+    event; ``prepare(ctx, strategy)`` runs after setup. Returns (ctx, strategy)."""
+    import threading
+
+    import torch
+    from lerobot.rollout import build_rollout_context, create_strategy
+
+    from lerobot_lift.online.dagger import ensure_online_dataset
+    from lerobot_lift.rollout.actor import rollout_config
+
+    ensure_online_dataset(cfg)
+    rc = rollout_config(cfg)
+    ctx = build_rollout_context(rc, stop or threading.Event())
+    strategy = create_strategy(rc.strategy)
     try:
-        actor.run()
+        strategy.setup(ctx)
+        if prepare is not None:
+            prepare(ctx, strategy)
+        torch.manual_seed(0)  # the policy's noise: as the reference loops draw it
+        strategy.run(ctx)
     finally:
-        actor.recorder.finalize()
-        actor.env.close()
-        write_summary(actor)
-    return actor
+        strategy.teardown(ctx)
+    return ctx, strategy

@@ -197,16 +197,15 @@ def test_lerobot_helpers_lift_calls():
 
 
 def test_dagger_strategy_internals_lift_dagger_builds_on():
-    """Not patched: ``lift_dagger`` subclasses LeRobot's DAggerStrategy, replays its setup without the
-    ``--dataset.*`` checks and hooks two of its methods; its loop must still call them and write frames
-    through ``ctx.data.dataset`` (``CorrectionDataset`` stands in for a LeRobotDataset there)."""
-    from lerobot.datasets import VideoEncodingManager
+    """Not patched: ``lift_dagger`` subclasses LeRobot's DAggerStrategy, runs its own corrections loop with
+    DAgger's phases, transitions, input devices, push and teardown, and dispatches through LeRobot's engine
+    helpers; a change to any of these needs a look."""
+    from lerobot.inference import commit_action, next_interpolated_action
     from lerobot.rollout.strategies import core, dagger
 
-    from lerobot_lift.rollout.strategy import LIFTDAggerStrategy
+    from lerobot_lift.rollout.strategy import LIFTDAggerStrategy, LIFTDAggerStrategyConfig
 
     assert issubclass(LIFTDAggerStrategy, dagger.DAggerStrategy)
-    assert params(core.RolloutStrategy._tick) == ["self", "timer", "new_cycle"]
     assert params(dagger.DAggerStrategy._apply_transition) == params(LIFTDAggerStrategy._apply_transition)
     assert params(dagger.DAggerStrategy._apply_transition) == [
         "self",
@@ -220,6 +219,19 @@ def test_dagger_strategy_internals_lift_dagger_builds_on():
         "timer",
     ]
     assert params(dagger._init_dagger_keyboard) == params(dagger._init_dagger_pedal) == ["events", "cfg"]
+    assert [p.value for p in dagger.DAggerPhase] == ["autonomous", "paused", "correcting"]
+    events = dagger.DAggerEvents()
+    events.request_transition("pause_resume")
+    assert events.consume_transition() == (dagger.DAggerPhase.AUTONOMOUS, dagger.DAggerPhase.PAUSED)
+    for name in ("stop_recording", "upload_requested", "reset", "phase"):
+        assert hasattr(events, name), name
+    strategy = LIFTDAggerStrategy(LIFTDAggerStrategyConfig())
+    for name in ("_background_push", "teardown", "_needs_push", "_episode_lock", "_push_executor", "_events"):
+        assert hasattr(strategy, name), name
+    for name in ("_init_engine", "_process_observation_and_notify", "_handle_warmup", "reset_control_state"):
+        assert callable(getattr(core.RolloutStrategy, name)), name
+    assert params(next_interpolated_action)[:3] == ["engine", "interpolator", "obs_frame"]
+    assert params(commit_action)[:3] == ["engine", "interpolator", "send"]
     # What DAggerStrategy.setup does; LIFTDAggerStrategy.setup does the same but _require_dataset_cfg (and
     # the episode duration of record_autonomous, which lift_dagger refuses). A change here needs a look.
     assert set(dagger.DAggerStrategy.setup.__code__.co_names) >= {
@@ -230,26 +242,52 @@ def test_dagger_strategy_internals_lift_dagger_builds_on():
         "_init_dagger_pedal",
         "estimate_max_episode_seconds",
     }
-    assert set(dagger.DAggerStrategy.setup.__code__.co_names) <= {
-        "DEFAULT_VIDEO_FILE_SIZE_IN_MB", "ThreadPoolExecutor", "_episode_duration_s", "_events",
-        "_init_dagger_keyboard", "_init_dagger_pedal", "_init_engine", "_listener", "_pedal_thread",
-        "_push_executor", "_require_dataset_cfg", "cfg", "config", "data", "dataset_features",
-        "estimate_max_episode_seconds", "fps", "info", "input_device", "keyboard", "logger", "num_episodes",
-        "pedal", "record_autonomous", "runtime", "streaming_encoding", "target_video_file_size_mb",
-    }  # fmt: skip
-    loop = dagger.DAggerStrategy._run_corrections_only
-    for name in (
-        "_tick",
-        "_apply_transition",
-        "_require_dataset",
-        "add_frame",
-        "save_episode",
-        "num_episodes",
-    ):
-        assert looks_up(loop, name), name
-    assert looks_up(VideoEncodingManager.__exit__, "writer") and looks_up(
-        VideoEncodingManager.__exit__, "root"
+
+
+def test_sim_robot_internals_the_sim_operator_and_the_films_read(tmp_path):
+    """``compat.sim_robot.local_gym_env``: the gymnasium env LeRobot's SimRobot steps (``SimRobot._env._envs[0]``);
+    ``start_episode`` takes a seed; ``latest`` carries the episode's metrics."""
+    import numpy as np
+    from lerobot.robots.sim_robot import SimRobot, SimRobotConfig
+
+    from lerobot_lift.compat.sim_robot import local_gym_env
+    from lerobot_lift.sim.env import LiftEnv
+    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+
+    assert "seed" in params(SimRobot.start_episode)
+    robot = SimRobot(
+        SimRobotConfig(env=LiftEnvConfig(task="book_insertion", image_size=16), calibration_dir=tmp_path)
     )
+    try:
+        robot.connect()
+        env = local_gym_env(robot)
+        assert isinstance(env.unwrapped, LiftEnv)
+        robot.start_episode(seed=3)
+        robot.send_action(dict.fromkeys(robot.action_features, 0.0))
+        assert env.unwrapped.elapsed_steps == 1
+        assert float(np.asarray(robot.latest.metrics["score"]).reshape(-1)[0]) == env.unwrapped.score
+        assert robot.latest.task == ("insert the book into the shelf slot",)
+    finally:
+        robot.disconnect()
+    assert local_gym_env(object()) is None
+
+
+def test_the_free_running_timer_keeps_lerobots_cadence_statistics_and_never_sleeps(monkeypatch):
+    from lerobot.utils import cycle_timer
+
+    from lerobot_lift.compat.sim_robot import free_running_timer
+
+    slept = []
+    monkeypatch.setattr(cycle_timer, "precise_sleep", lambda s: slept.append(s))
+    timer = free_running_timer(10)
+    for _ in range(5):
+        timer.tick()
+        timer.wait()
+    assert slept == [] and timer.snapshot().ticks == 5
+    paced = cycle_timer.CycleTimer(1)
+    paced.tick()
+    paced.wait()  # the stock timer sleeps out the rest of its 1 s tick
+    assert len(slept) == 1
 
 
 def test_video_backend_fallback_warning_is_said_once_in_one_line(monkeypatch, caplog, capsys):

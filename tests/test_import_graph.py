@@ -12,17 +12,19 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "lerobot_lift"
 
-# Part -> the parts it may import (besides itself). "keys" is a module, the others are subpackages.
+# Part -> the parts it may import (besides itself). "keys" and "wrench_state" are modules, the others are
+# subpackages.
 ALLOWED: dict[str, set[str]] = {
     "keys": set(),
+    "wrench_state": {"keys"},
     "compat": set(),
     "policy": {"compat", "keys"},
     "data": {"compat", "keys"},
-    "sim": {"keys"},
+    "sim": {"keys", "wrench_state"},
     "online": {"compat", "keys", "policy", "data", "sim"},
-    "rollout": {"compat", "keys", "policy", "data", "online"},
-    "scripts": {"compat", "keys", "policy", "data", "sim", "online"},
-    "experiments": {"compat", "keys", "policy", "data", "sim", "online", "rollout", "scripts"},
+    "rollout": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online"},
+    "scripts": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online"},
+    "experiments": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online", "rollout", "scripts"},
 }
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -191,45 +190,6 @@ def test_learner_killed_and_restarted_resumes_from_its_checkpoint(assets, tmp_pa
     assert steps == list(range(1, 46))  # each step once: the killed tail was dropped and redone
     assert resumed_from >= 15 and "Resuming" in proc.stdout + proc.stderr
     assert channel.latest().step == 45
-
-
-def test_corrupt_or_unloadable_checkpoints_are_never_loaded(assets, tmp_path):
-    from lerobot_lift.data.recorder import ForceEpisodeRecorder
-    from lerobot_lift.online.actor import Actor, ActorSettings
-    from lerobot_lift.online.corrector import ScriptedCorrector
-    from lerobot_lift.online.dagger import ensure_online_dataset
-    from lerobot_lift.sim import make_env
-    from lerobot_lift.sim.experts import make_expert
-
-    cfg = DAggerConfig.load(_config(assets, tmp_path / "run"))
-    ensure_online_dataset(cfg)
-    channel = CheckpointChannel(cfg.channel_root)
-    channel.publish(assets["stage1"], step=10)
-    env = make_env("book_insertion", image_size=32)
-    actor = Actor(
-        env,
-        ScriptedCorrector(make_expert(env)),
-        ForceEpisodeRecorder.open(cfg.online_root),
-        channel,
-        cfg.actor_dir,
-        assets["stage1"],
-        ActorSettings(),
-    )
-    actor.maybe_swap_policy()
-    assert actor.bundle.step == 10
-    newer = channel.publish(assets["stage1"], step=20)
-    weights = newer.path / "model.safetensors"
-    weights.write_bytes(weights.read_bytes()[:-10] + b"corruption")  # same size, other bytes
-    actor.maybe_swap_policy()
-    assert actor.bundle.step == 10
-    # A checkpoint whose files match its manifest but that cannot be loaded is rejected too.
-    broken = tmp_path / "broken"
-    shutil.copytree(assets["stage1"], broken)  # a LeRobot 0.7 checkpoint holds a tokenizer/ folder
-    (broken / "config.json").write_text('{"type": "lift", "force_mode": "no such mode"}')
-    channel.publish(broken, step=30)
-    actor.maybe_swap_policy()
-    assert actor.bundle.step == 10 and 30 in actor.rejected
-    actor.recorder.finalize()
 
 
 def _adaptive_w_on(l_on: float, l_off: float, alpha: float = 1.5) -> float:

@@ -123,7 +123,7 @@ def test_learner_and_actor_killed_at_seeded_points_lose_and_duplicate_no_frame_o
             "actor kill point",
             run,
         )
-        os.kill(_child(run.pid, "lerobot_lift.online.actor"), signal.SIGKILL)
+        os.kill(_child(run.pid, "lerobot_lift.rollout.actor"), signal.SIGKILL)
         assert run.wait(timeout=TIMEOUT) == 1  # an actor failure stops the run (the learner by SIGINT)
     finally:
         if run.poll() is None:

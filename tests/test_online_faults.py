@@ -1,25 +1,17 @@
-"""Issue 12: what the online loop keeps through a stop, a kill and a failing learner."""
+"""Issue 12: what the online loop keeps through a stop, a kill and a failing learner (the actor's own stop
+and kill: test_rollout_sim.py)."""
 
 from __future__ import annotations
 
-import signal
 import sys
 import textwrap
 from pathlib import Path
-from types import SimpleNamespace
 
-import numpy as np
 import pytest
 
-from lerobot_lift.data.frames import dataset_frame
-from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
 from lerobot_lift.online import dagger
-from lerobot_lift.online.actor import INTERRUPTED, KILLED, Actor, ActorSettings, stop_on_signals
-from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
-from lerobot_lift.online.corrector import Decision
-from lerobot_lift.online.rollout_log import read_jsonl
-from lerobot_lift.sim import make_env
+from lerobot_lift.online.rollout_log import KILLED, read_jsonl
 
 
 def _cfg(tmp_path: Path, **learner) -> DAggerConfig:
@@ -34,112 +26,6 @@ def _cfg(tmp_path: Path, **learner) -> DAggerConfig:
             "learner": learner,
         }
     )
-
-
-class _Bundle:
-    """A policy that outputs zeros: these tests are about what the actor records, not what it learns."""
-
-    step = 0
-
-    def __init__(self, action_dim: int):
-        self.policy = SimpleNamespace(reset=lambda: None)
-        self._action = np.zeros(action_dim, np.float32)
-
-    def act(self, observation: dict, task: str) -> np.ndarray:
-        return self._action
-
-
-class _Corrector:
-    """Takes over from step ``start``; at step ``interrupt_at`` a SIGINT arrives (raised in process)."""
-
-    def __init__(self, action: np.ndarray, start: int, interrupt_at: int):
-        self.action, self.start, self.interrupt_at = action, start, interrupt_at
-        self.t = 0
-
-    def reset(self) -> None:
-        self.t = 0
-
-    def step(self, env, observation, policy_action, info) -> Decision:
-        t, self.t = self.t, self.t + 1
-        if t == self.interrupt_at:
-            signal.raise_signal(signal.SIGINT)
-        return Decision(
-            take_over=t >= self.start, action=self.action, trigger="test" if t == self.start else None
-        )
-
-
-def _actor(cfg: DAggerConfig, corrector, env) -> Actor:
-    dagger.ensure_online_dataset(cfg)
-    actor = Actor(
-        env,
-        corrector,
-        ForceEpisodeRecorder.open(cfg.online_root),
-        CheckpointChannel(cfg.channel_root),
-        cfg.actor_dir,
-        None,
-        ActorSettings(max_rollouts=3, max_steps=40),
-    )
-    actor.bundle = _Bundle(env.action_space.shape[0])
-    return actor
-
-
-def test_a_stop_mid_correction_saves_the_open_segment_and_logs_the_rollout_as_interrupted(tmp_path):
-    cfg = _cfg(tmp_path)
-    env = make_env(cfg.task, **cfg.env)
-    action = np.zeros(env.action_space.shape, np.float32)
-    actor = _actor(cfg, _Corrector(action, start=2, interrupt_at=6), env)
-    try:
-        with stop_on_signals(actor):
-            actor.run()
-    finally:
-        actor.recorder.finalize()
-        env.close()
-    meta = ForceEpisodeRecorder.open(cfg.online_root)
-    try:
-        assert meta.num_episodes == 1 and meta.num_frames == 5  # steps 2..6: the SIGINT step is kept
-        info = episode_info(meta.meta, 0)
-        assert info["rollout"] == 0 and info["segment"] == 0 and info["reason"] == INTERRUPTED
-    finally:
-        meta.finalize()
-    records = read_jsonl(cfg.actor_dir / "rollouts.jsonl")
-    assert len(records) == 1  # no rollout after the stop
-    assert records[0]["reason"] == INTERRUPTED and records[0]["interrupted"] is True
-    assert records[0]["episodes"] == [0] and records[0]["online_samples"] == 5 and records[0]["steps"] == 7
-
-
-def test_a_killed_rollouts_saved_segments_are_logged_on_restart_as_killed(tmp_path):
-    cfg = _cfg(tmp_path)
-    dagger.ensure_online_dataset(cfg)
-    env = make_env(cfg.task, **cfg.env)
-    try:
-        # What a killed actor leaves: rollout 0 logged, rollout 1's first segment saved, no line for it.
-        first = _actor(cfg, _Corrector(np.zeros(env.action_space.shape, np.float32), 0, -1), env)
-        first.settings.max_rollouts, first.settings.max_steps = 1, 3
-        first.run()
-        obs, _ = env.reset(seed=1)
-        for _ in range(4):
-            first.recorder.add_frame(
-                dataset_frame(
-                    obs,
-                    np.zeros(env.action_space.shape, np.float32),
-                    first.task,
-                    has_force=True,
-                    intervention=True,
-                )
-            )
-        first._save_segment(1, 0, reason="handback")
-        first.recorder.finalize()
-
-        second = _actor(cfg, _Corrector(np.zeros(env.action_space.shape, np.float32), 0, -1), env)
-        second.recorder.finalize()
-    finally:
-        env.close()
-    records = read_jsonl(cfg.actor_dir / "rollouts.jsonl")
-    assert [r["rollout"] for r in records] == [0, 1] and second.next_rollout == 2
-    assert records[1]["reason"] == KILLED and records[1]["episodes"] == [1]
-    assert records[1]["interventions"] == 4 and records[1]["online_samples"] == 7
-    # Every D_f episode is named by exactly one logged rollout.
-    assert sorted(e for r in records for e in r["episodes"]) == [0, 1]
 
 
 def _fake_commands(tmp_path: Path, learner_fails: int):
@@ -214,22 +100,48 @@ def test_learner_max_restarts_must_be_a_non_negative_int(value):
         LearnerConfig(max_restarts=value)
 
 
-def test_a_ctrl_c_seen_twice_as_sigint_then_sigterm_is_one_stop_and_a_repeated_signal_aborts():
-    """lift-dagger forwards its stop to the actor as SIGTERM, after the terminal's SIGINT."""
-    asked = []
-    fake = SimpleNamespace(stopping=False)
+@pytest.mark.slow
+def test_a_ctrl_c_under_lift_dagger_sigint_then_sigterm_leaves_every_corrected_frame_logged_once(
+    tmp_path, book_stage_one
+):
+    """The actor process (LeRobot's rollout) gets the terminal's SIGINT and lift-dagger's SIGTERM: the first
+    stops the loop, the second exits at once; either way the open correction is saved and, once a restart has
+    logged what a cut-short exit left (as every actor start does), every D_f episode is named by one rollout."""
+    import signal
+    import subprocess
+    import time
 
-    def request_stop() -> None:
-        asked.append(True)
-        fake.stopping = True
+    from lift_test_utils import dagger_config
 
-    fake.request_stop = request_stop
-    with stop_on_signals(fake):
-        signal.raise_signal(signal.SIGINT)  # the terminal's Ctrl-C
-        signal.raise_signal(signal.SIGTERM)  # lift-dagger's forwarded stop: not an abort
-        assert asked == [True]
-        with pytest.raises(KeyboardInterrupt):
-            signal.raise_signal(signal.SIGINT)  # a second Ctrl-C: abort now
+    from lerobot_lift.data.recorder import ForceEpisodeRecorder
+    from lerobot_lift.online.rollout_log import RolloutLog, log_killed_rollouts
+
+    cfg = dagger_config(tmp_path, book_stage_one, max_rollouts=200, max_steps=30, max_online_samples=None)
+    dagger.ensure_online_dataset(cfg)
+    config = tmp_path / "run.json"
+    cfg.save(config)
+    actor = subprocess.Popen(
+        [sys.executable, "-m", "lerobot_lift.rollout.actor", "--config", str(config)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    log = cfg.actor_dir / "rollouts.jsonl"
+    deadline = time.monotonic() + 600  # a guard against hangs only
+    while len(read_jsonl(log)) < 2 and actor.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    actor.send_signal(signal.SIGINT)
+    actor.send_signal(signal.SIGTERM)
+    assert actor.wait(timeout=300) in (0, 1)
+    recorder = ForceEpisodeRecorder.open(cfg.online_root)
+    meta = recorder.meta
+    records = read_jsonl(log) + log_killed_rollouts(RolloutLog(cfg.actor_dir), meta)
+    recorder.finalize()
+    named = sorted(e for r in records for e in r["episodes"])
+    assert named == list(range(meta.total_episodes))
+    assert [r["rollout"] for r in records] == list(range(len(records)))
+    assert meta.total_frames == sum(r["interventions"] for r in records if r["reason"] != KILLED) + sum(
+        meta.episodes[e]["length"] for r in records if r["reason"] == KILLED for e in r["episodes"]
+    )
 
 
 def test_mean_rollout_time_leaves_out_a_killed_rollouts_unknown_duration():
@@ -240,21 +152,20 @@ def test_mean_rollout_time_leaves_out_a_killed_rollouts_unknown_duration():
     assert mean_rollout_s([{"duration_s": None}]) == 0.0
 
 
-def test_a_film_that_cannot_be_saved_does_not_lose_the_rollouts_log_line(tmp_path, monkeypatch):
+def test_a_film_that_cannot_be_saved_does_not_lose_the_rollouts_log_line(
+    tmp_path, monkeypatch, book_stage_one
+):
+    from lift_test_utils import dagger_config, run_sim_actor
+
     from lerobot_lift.online import progress
 
     def full_disk(self, path, title):
         raise OSError(28, "No space left on device", str(path))
 
     monkeypatch.setattr(progress.RolloutFilm, "save", full_disk)
-    cfg = _cfg(tmp_path)
-    env = make_env(cfg.task, **cfg.env)
-    actor = _actor(cfg, _Corrector(np.zeros(env.action_space.shape, np.float32), 0, -1), env)
-    actor.settings.max_rollouts, actor.settings.max_steps, actor.settings.film_every = 1, 3, 1
-    try:
-        actor.run()
-    finally:
-        actor.recorder.finalize()
-        env.close()
+    cfg = dagger_config(
+        tmp_path, book_stage_one, max_rollouts=2, max_steps=6, film_every=1, max_online_samples=None
+    )
+    run_sim_actor(cfg)
     records = read_jsonl(cfg.actor_dir / "rollouts.jsonl")
-    assert [r["rollout"] for r in records] == [0] and records[0]["episodes"] == [0]
+    assert [r["rollout"] for r in records] == [0, 1]

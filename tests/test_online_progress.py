@@ -1,7 +1,7 @@
 """The loop made visible (issue 15): the actor's film strips, its metrics to trackio, the periodic evaluation.
 
-Tiny: the actor is the real sim actor with a stand-in policy and corrector (no model); trackio is a fake
-module (no tracking happens in tests); the evaluator's rollouts are replaced by a fixed result, its
+Tiny: the actor is the real sim actor on the tiny stage one with an operator that always takes over; trackio
+is a fake module (no tracking happens in tests); the evaluator's rollouts are replaced by a fixed result, its
 scheduling, logs and figure are the real ones.
 """
 
@@ -33,19 +33,17 @@ def _cfg(workdir, **sections) -> DAggerConfig:
     return DAggerConfig.from_dict(data)
 
 
-def test_actor_saves_a_film_strip_every_k_rollouts_and_tracks_nothing_by_default(tmp_path):
-    from lerobot_lift.online.dagger import ensure_online_dataset
-
+def test_actor_saves_a_film_strip_every_k_rollouts_and_tracks_nothing_by_default(tmp_path, book_stage_one):
     cfg = _cfg(
         tmp_path / "run",
         actor={"max_rollouts": 3, "max_steps": 6, "film_every": 2, "max_online_samples": None},
+        initial_policy=str(book_stage_one["stage1"]),
     )
-    ensure_online_dataset(cfg)
-    actor = run_stand_in_actor(cfg)
+    strategy = run_stand_in_actor(cfg)
     films = sorted(p.name for p in (cfg.actor_dir / "films").glob("*.png"))
     assert films == ["rollout_00000.png", "rollout_00002.png"]
     assert all((cfg.actor_dir / "films" / f).stat().st_size > 1000 for f in films)
-    assert actor.on_rollout is None  # actor.trackio is off unless asked for
+    assert strategy.rollouts.on_rollout is None  # actor.trackio is off unless asked for
 
 
 def test_actor_tracker_logs_each_rollouts_numbers_to_trackio_in_lerobots_project(tmp_path, monkeypatch):
@@ -55,7 +53,8 @@ def test_actor_tracker_logs_each_rollouts_numbers_to_trackio_in_lerobots_project
     fake.log = lambda metrics, step=None: calls["log"].append((metrics, step))
     fake.finish = lambda: calls["finish"].append(True)
     monkeypatch.setitem(sys.modules, "trackio", fake)
-    tracker = ActorTracker(_cfg(tmp_path / "run", actor={"trackio": True}))
+    cfg = _cfg(tmp_path / "run", actor={"trackio": True})
+    tracker = ActorTracker(cfg.name, cfg.to_dict())
     tracker({"rollout": 4, "score": 0.5, "interventions": 3, "reason": "success", "is_success": True})
     tracker.finish()
     (init,) = calls["init"]

@@ -1,8 +1,8 @@
 """The run's figures (issue 15): computed once from the files, the same in the live line and the summary.
 
-The resumed run is the real actor (its rollout loop, D_f recorder, log and summary) in the sim, with a
-stand-in policy and a corrector that always takes over, so it needs no model and no learner; the
-"kill" is the first actor stopping after two rollouts, the second resuming on the same workdir.
+The resumed run is the real actor (lift_dagger on LeRobot's sim robot: its loop, D_f, log and summary) on
+the tiny stage one, with an operator that always takes over, and no learner; the "kill" is the first actor
+stopping after two rollouts, the second resuming on the same workdir.
 """
 
 from __future__ import annotations
@@ -20,14 +20,14 @@ from lerobot_lift.online.status import RunStatus, run_status, summary_lines
 STEPS = 10  # per rollout
 
 
-def _cfg(workdir, **actor) -> DAggerConfig:
+def _cfg(workdir, stage1="stage1", **actor) -> DAggerConfig:
     return DAggerConfig.from_dict(
         {
             "name": "t",
             "task": "book_insertion",
             "workdir": str(workdir),
             "offline": {"repo_id": "local/dv", "root": str(workdir / "dv")},
-            "initial_policy": str(workdir / "stage1"),
+            "initial_policy": str(workdir / stage1),
             "env": {"image_size": 32},
             "actor": {"max_steps": STEPS, **actor},
         }
@@ -35,16 +35,14 @@ def _cfg(workdir, **actor) -> DAggerConfig:
 
 
 @pytest.fixture(scope="module")
-def resumed(tmp_path_factory):
+def resumed(tmp_path_factory, book_stage_one):
     """Two rollouts (20 samples), then a resumed actor with a budget of 35: one more whole rollout, one
     cut at the budget."""
-    from lerobot_lift.online.dagger import ensure_online_dataset
-
     workdir = tmp_path_factory.mktemp("resumed") / "run"
-    first = _cfg(workdir, max_rollouts=2, max_online_samples=None)
-    ensure_online_dataset(first)
+    stage1 = book_stage_one["stage1"]
+    first = _cfg(workdir, stage1, max_rollouts=2, max_online_samples=None)
     run_stand_in_actor(first)
-    second = _cfg(workdir, max_online_samples=35)
+    second = _cfg(workdir, stage1, max_online_samples=35)
     run_stand_in_actor(second)
     return second
 

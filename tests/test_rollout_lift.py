@@ -32,9 +32,9 @@ from safetensors.torch import load_file
 
 from lerobot_lift.data.recorder import episode_info
 from lerobot_lift.online.checkpoints import CheckpointChannel
-from lerobot_lift.policy.processor_lift import LIFTWrenchFromStateStep
 from lerobot_lift.rollout import LIFTDAggerStrategy, LIFTDAggerStrategyConfig
 from lerobot_lift.rollout.corrections import CorrectionDataset
+from lerobot_lift.wrench_state import LIFTWrenchFromStateStep
 
 
 # ----- the processor step -----------------------------------------------------------------------------
@@ -238,9 +238,10 @@ def test_lerobot_rollout_records_corrections_into_df_and_swaps_in_a_published_ch
     )
     assert torch.equal(normalizer.state_dict()["observation.state.q99"], torch.full((7,), 2.0))
 
-    # Poll i is tick i: corrections at ticks 5-11 and 17-21 (one tick of PAUSED on the way in and out).
+    # Poll i is tick i, and the phase follows the switch on the tick it changes: corrections at ticks 4-11
+    # and 16-21.
     df = LeRobotDataset("local/df", root=tmp_path / "df")
-    assert df.meta.total_episodes == 2 and df.meta.total_frames == 7 + 5
+    assert df.meta.total_episodes == 2 and df.meta.total_frames == 8 + 6
     assert [episode_info(df, e)["checkpoint_step"] for e in (0, 1)] == [0, 7]
     assert df.meta.features["observation.state"]["names"] == list(STATE_NAMES)
     assert df.meta.features["action"]["names"] == list(ACTION_NAMES)
@@ -249,8 +250,9 @@ def test_lerobot_rollout_records_corrections_into_df_and_swaps_in_a_published_ch
 
     arm = ARMS["arm"]
     teleop = ctx.hardware.teleop
-    reported = arm.reported[1:]  # the first is rollout's start-up capture; then one per tick
-    ticks = [*range(5, 12), *range(17, 22)]
+    # The first two are rollout's start-up capture and lift_dagger's dry-run probe; then one per tick.
+    reported = arm.reported[2:]
+    ticks = [*range(4, 12), *range(16, 22)]
     for f, tick, given in zip(frames, ticks, teleop.given, strict=True):
         obs = reported[tick]
         np.testing.assert_array_equal(

@@ -52,7 +52,12 @@ def test_non_positive_episode_length_is_refused_by_name(steps):
 def test_sim_settings_name_the_state_action_and_instruction():
     settings = LiftEnvConfig(task="book_insertion").sim_settings()
     assert settings["task"] == "book_insertion" and settings["control_mode"] == "delta"
-    assert settings["state_names"] == ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening")
+    # The wrench rides in LeRobot's state as a robot's F/T features do (its env preprocessor takes it out).
+    assert settings["state_names"] == (
+        *("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening"),
+        *("fx", "fy", "fz", "tx", "ty", "tz"),
+    )
+    assert settings["kwargs"]["gym_kwargs"]["state_with_wrench"] is True
     assert settings["action_names"] == ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
     assert settings["kwargs"]["instruction"] == "insert the book into the shelf slot"
     assert settings["kwargs"]["gym_id"] == "lerobot_lift/BookInsertion-v0"
@@ -68,15 +73,17 @@ def test_the_wrench_arrives_in_the_policy_batch_as_observation_wrench():
     descriptor = vec.descriptor
     assert descriptor.action_feature.names == ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
     state = next(f for f in descriptor.features if f.name == "observation.state")
-    assert state.names == ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening")
+    names = ("x", "y", "z", "roll", "pitch", "yaw", "gripper_opening", "fx", "fy", "fz", "tx", "ty", "tz")
+    assert state.names == names and "observation.wrench" not in {f.name for f in descriptor.features}
     obs, _ = vec.reset(seed=[0, 1])
     obs, *_ = vec.step(np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32), (2, 1)))
-    # The vector env already speaks LeRobot's keys.
-    assert obs["observation.wrench"].shape == (2, 6)
+    # The vector env speaks LeRobot's keys, the wrench inside the state as a robot reports it.
+    assert obs["observation.state"].shape == (2, 13)
     env_pre, _ = make_env_pre_post_processors(cfg, policy_cfg=None)
     batch = env_pre(prepare_canonical_observation(obs))
     assert batch["observation.wrench"].shape == (2, 6) and batch["observation.wrench"].dtype == torch.float32
-    np.testing.assert_allclose(batch["observation.wrench"].numpy(), obs["observation.wrench"])
+    np.testing.assert_allclose(batch["observation.wrench"].numpy(), obs["observation.state"][:, 7:])
+    np.testing.assert_allclose(batch["observation.state"].numpy(), obs["observation.state"][:, :7])
     assert batch["observation.state"].shape == (2, 7)
     assert batch["observation.images.wrist"].shape == (2, 3, 32, 32)
     assert batch["observation.images.front"].shape == (2, 3, 32, 32)

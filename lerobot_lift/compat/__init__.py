@@ -11,7 +11,9 @@ LeRobot has no extension point yet for what these do, so each module here replac
 - :mod:`~lerobot_lift.compat.train_loop`: the names ``lift-train`` swaps in ``lerobot_train`` for one
   run, and the learner's checkpoint publisher (scoped, not installed here);
 - :mod:`~lerobot_lift.compat.video`: the project's commands pick the video decoder once and drop LeRobot's
-  repeated pyav-fallback warning (called by each command, not installed here).
+  repeated pyav-fallback warning (called by each command, not installed here);
+- :mod:`~lerobot_lift.compat.sim_robot`: what ``lift_dagger`` reads of LeRobot's sim robot (its gymnasium env)
+  and a cycle timer that does not pace a sim (nothing replaced: read only).
 
 :func:`install` (called by ``import lerobot_lift`` with LIFT's batch keys) applies the first three; it is
 idempotent. This package imports LeRobot only: what it installs for LIFT is passed in.

@@ -1,16 +1,16 @@
-"""Correctors: who may take control from the policy during an online rollout, and when to hand it back.
+"""The sim's corrector: when the scripted operator takes control from the policy, and when it hands it back.
 
 The paper's operator intervenes when the policy stalls, when force exceeds a safety threshold, or when
 execution leaves what a competent operator would do. In sim the scripted expert plays the operator
-(:class:`ScriptedCorrector`); on a robot a LeRobot ``Teleoperator`` does (:class:`TeleopCorrector`, with
-the operator's intervention switch). Both return a :class:`Decision` per control step.
+(:class:`ScriptedCorrector`, behind LeRobot's teleoperator interface as ``--teleop.type=lift_sim_operator``,
+:mod:`lerobot_lift.rollout.sim_operator`); on a robot a person at a LeRobot ``Teleoperator`` does. It returns
+a :class:`Decision` per control step.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -33,7 +33,7 @@ class Decision:
 class Corrector(Protocol):
     def reset(self) -> None: ...
 
-    def step(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> Decision: ...
+    def step(self, env: Any, observation: dict, policy_action: np.ndarray | None, info: dict) -> Decision: ...
 
 
 @dataclass
@@ -144,11 +144,14 @@ class ScriptedCorrector:
                 return "stall"
         return None
 
-    def step(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> Decision:
+    def step(self, env: Any, observation: dict, policy_action: np.ndarray | None, info: dict) -> Decision:
+        """This step's decision. ``policy_action`` is the policy's proposal for the step; while in control it
+        may be None (a policy served remotely is not queried during a correction): control is then handed
+        back after ``min_takeover_steps``, the plan having been followed."""
         cfg = self.config
         if self.in_control:
             self._held += 1
-            close = self.expert.deviation(env, policy_action) <= cfg.handback_tol
+            close = policy_action is None or self.expert.deviation(env, policy_action) <= cfg.handback_tol
             if self._held >= cfg.max_takeover_steps or (self._held >= cfg.min_takeover_steps and close):
                 self.in_control = False
                 self._deviating = 0
@@ -170,51 +173,3 @@ def _resists(wrench: np.ndarray, action: np.ndarray) -> float:
     if norm < 0.1:  # holding still: nothing is being pushed into
         return 0.0
     return float(-(wrench[:3] @ move) / norm)
-
-
-class TeleopCorrector:
-    """A human operator through a LeRobot ``Teleoperator`` (e.g. a bilateral force-feedback leader arm).
-
-    Control switches on the operator's ``TeleopEvents.IS_INTERVENTION`` event when the teleoperator
-    reports events, else on ``is_intervention()`` if given. ``to_action`` maps the teleoperator's action
-    dict to the policy's action vector (e.g. leader end-effector delta + gripper); ``feedback`` (optional)
-    maps the observation to what ``send_feedback`` needs, such as the measured wrench for force feedback.
-    """
-
-    def __init__(
-        self,
-        teleop,
-        to_action: Callable[[dict], np.ndarray],
-        is_intervention: Callable[[], bool] | None = None,
-        feedback: Callable[[dict], dict] | None = None,
-    ):
-        self.teleop = teleop
-        self.to_action = to_action
-        self.is_intervention = is_intervention
-        self.feedback = feedback
-        self.in_control = False
-
-    def reset(self) -> None:
-        self.in_control = False
-
-    def _operator_wants_control(self) -> bool:
-        if self.is_intervention is not None:
-            return bool(self.is_intervention())
-        from lerobot.teleoperators.utils import TeleopEvents
-
-        events = self.teleop.get_teleop_events() if hasattr(self.teleop, "get_teleop_events") else {}
-        return bool(events.get(TeleopEvents.IS_INTERVENTION, False))
-
-    def step(self, env: Any, observation: dict, policy_action: np.ndarray, info: dict) -> Decision:
-        if self.feedback is not None:
-            self.teleop.send_feedback(self.feedback(observation))
-        wants = self._operator_wants_control()
-        taken = wants and not self.in_control
-        self.in_control = wants
-        if not wants:
-            return Decision(False)
-        return Decision(
-            True,
-            np.asarray(self.to_action(self.teleop.get_action()), np.float32),
-            "operator" if taken else None,
-        )

@@ -86,7 +86,7 @@ def commands(cfg: DAggerConfig, config_path: Path) -> dict[str, list[str]]:
             "--config",
             str(config_path),
         ]
-    actor = [sys.executable, "-m", "lerobot_lift.online.actor", "--config", str(config_path)]
+    actor = [sys.executable, "-m", "lerobot_lift.rollout.actor", "--config", str(config_path)]
     return {"learner": learner, "actor": actor}
 
 
@@ -207,8 +207,8 @@ def _run_locked(
     finally:
         for name, p in procs.items():
             if p.poll() is None:
-                # The actor gets SIGTERM: after a Ctrl-C, which the terminal also sent it as SIGINT, a
-                # second SIGINT would abort it before it saves its open segment (see stop_on_signals).
+                # The actor (LeRobot's rollout) stops on the first of SIGINT / SIGTERM and exits at once on a
+                # second, saving its open correction either way; the learner saves on KeyboardInterrupt.
                 p.send_signal(signal.SIGTERM if name == "actor" else signal.SIGINT)
         for p in procs.values():
             try:

@@ -105,18 +105,18 @@ class RolloutFilm:
 # ----- trackio ---------------------------------------------------------------------------------------
 class ActorTracker:
     """Each rollout's numbers to trackio, in LeRobot's project (``TrackioConfig().project``), as a run of
-    its own beside the learner's; local unless trackio's own environment names a Space."""
+    its own beside the learner's (``<name>-actor``); local unless trackio's own environment names a Space."""
 
-    def __init__(self, cfg: DAggerConfig) -> None:
+    def __init__(self, name: str, config: dict[str, Any] | None = None) -> None:
         import trackio
         from lerobot.configs import TrackioConfig
 
         self._trackio = trackio
         self._run = trackio.init(
             project=TrackioConfig().project,
-            name=f"{cfg.name}-actor",
-            group=f"lift_dagger:{cfg.name}",
-            config=cfg.to_dict(),
+            name=f"{name}-actor",
+            group=f"lift_dagger:{name}",
+            config=config or {},
             resume="allow",  # a restarted actor continues its run
         )
 

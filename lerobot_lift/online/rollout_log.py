@@ -3,14 +3,25 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
+import time
 from pathlib import Path
 from typing import Any
 
+from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
 from lerobot_lift.data import fsutil
+from lerobot_lift.data.recorder import episode_info
+
+logger = logging.getLogger(__name__)
 
 ROLLOUT_LOG = "rollouts.jsonl"
 BUDGET_REASON = "sample_budget"  # a rollout the actor ended because D_f reached its sample budget
+# The end reasons of rollouts that did not run to their end.
+INTERRUPTED = "interrupted"  # stopped by a signal: the open segment was saved
+KILLED = "killed"  # the process died: logged on restart from the segments it had saved
+SENSOR_FAULT = "sensor_fault"  # the wrench read non-finite too long, or the observation was malformed
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -61,3 +72,51 @@ class RolloutLog:
             f.write(json.dumps(record) + "\n")
             f.flush()
             os.fsync(f.fileno())
+
+
+def resume_index(log: RolloutLog, meta: LeRobotDatasetMetadata) -> int:
+    """The rollout after the last one that left any trace: a log line or a saved D_f segment."""
+    last = log.last_rollout()
+    for ep in range(meta.total_episodes):
+        last = max(last, int(episode_info(meta, ep).get("rollout", -1)))
+    return last + 1
+
+
+def log_killed_rollouts(log: RolloutLog, meta: LeRobotDatasetMetadata) -> list[dict]:
+    """Log the rollouts whose segments are in D_f but which have no log line (the process was killed).
+
+    So that every D_f episode is named by exactly one line of the log. Returns the records appended.
+    """
+    logged = log.last_rollout()
+    orphans: dict[int, list[int]] = {}
+    for ep in range(meta.total_episodes):
+        rollout = int(episode_info(meta, ep).get("rollout", -1))
+        if rollout > logged:
+            orphans.setdefault(rollout, []).append(ep)
+    records = []
+    for rollout, episodes in sorted(orphans.items()):
+        infos = [episode_info(meta, ep) for ep in episodes]
+        record = {
+            "rollout": rollout,
+            "checkpoint_step": infos[-1].get("checkpoint_step"),
+            "reason": KILLED,
+            "interrupted": True,
+            "score": None,  # the rollout's end was never seen
+            "is_success": False,
+            "steps": None,
+            "interventions": int(sum(meta.episodes[ep]["length"] for ep in episodes)),
+            "triggers": [],
+            "episodes": episodes,
+            "online_samples": int(meta.episodes[episodes[-1]]["dataset_to_index"]),
+            "duration_s": None,
+            "time": time.time(),
+        }
+        log.append(record)
+        records.append(record)
+        logger.warning(
+            "actor: rollout %d was killed after saving D_f episodes %s; logged with reason %r",
+            rollout,
+            episodes,
+            KILLED,
+        )
+    return records

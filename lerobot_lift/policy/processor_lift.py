@@ -8,14 +8,14 @@ pipelines. For a pi0.5 checkpoint being grafted (``--policy.type=lift --policy.p
 it loads pi0.5's pipelines (their stats, renames and device) and adds LIFT's two steps to them.
 
 Where a robot's force/torque components arrive inside ``observation.state`` (LeRobot's rollout puts every
-float a ``Robot`` reports there), :class:`LIFTWrenchFromStateStep` takes them out into
-``observation.wrench`` first (:func:`insert_wrench_from_state`; the rollout strategy adds it).
+float a ``Robot`` reports there), :class:`lerobot_lift.wrench_state.LIFTWrenchFromStateStep` takes them out
+into ``observation.wrench`` first.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,20 +33,18 @@ from lerobot.processor import (
     ProcessorStep,
     ProcessorStepRegistry,
     RelativeActionsProcessorStep,
-    RenameObservationsProcessorStep,
     TokenizerProcessorStep,
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
 from lerobot.processor.factory import load_pretrained_policy_processors
 from lerobot.utils.constants import (
-    OBS_STATE,
     POLICY_POSTPROCESSOR_DEFAULT_NAME,
     POLICY_PREPROCESSOR_DEFAULT_NAME,
 )
 
 from lerobot_lift.compat.processor import register_complementary_keys
-from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM, WRENCH_NAMES
+from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 from lerobot_lift.policy.configuration_lift import REFRESHING_MODES, LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.processor_safety import checked_loading
@@ -142,95 +140,6 @@ class LIFTForceInputStep(ProcessorStep):
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
     ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
         return features
-
-
-@ProcessorStepRegistry.register(name="lift_wrench_from_state")
-@dataclass
-class LIFTWrenchFromStateStep(ProcessorStep):
-    """Take a robot's named wrench components out of ``observation.state`` into ``observation.wrench``.
-
-    LeRobot puts every float a ``Robot`` reports into one state vector (``build_dataset_frame``), so a
-    force/torque sensor's ``fx .. tz`` arrive inside it. ``state_names`` names the incoming state's
-    components in order; ``wrench_names`` the robot's wrench components, in LIFT's order (fx fy fz tx ty
-    tz). The state keeps the other components, in their order.
-    """
-
-    state_names: list[str]
-    wrench_names: list[str] = field(default_factory=lambda: list(WRENCH_NAMES))
-    state_key: str = OBS_STATE
-    force_key: str = OBS_WRENCH
-
-    def __post_init__(self):
-        if len(self.wrench_names) != len(WRENCH_NAMES):
-            raise ValueError(
-                f"wrench_names must name {len(WRENCH_NAMES)} components (fx fy fz tx ty tz order), "
-                f"got {list(self.wrench_names)}"
-            )
-        missing = [n for n in self.wrench_names if n not in self.state_names]
-        if missing:
-            raise ValueError(
-                f"The robot's state has no wrench component(s) {missing}: {self.state_key} has "
-                f"{list(self.state_names)}. Name the robot's force/torque features with wrench_names"
-            )
-        self._wrench_index = [self.state_names.index(n) for n in self.wrench_names]
-        self._state_index = [i for i, n in enumerate(self.state_names) if n not in self.wrench_names]
-
-    @property
-    def kept_names(self) -> list[str]:
-        """The components the state keeps, in order."""
-        return [self.state_names[i] for i in self._state_index]
-
-    def split(self, state: Any) -> tuple[Any, Any]:
-        """(state without the wrench, wrench) for a state (..., len(state_names)), tensor or array."""
-        if state.shape[-1] != len(self.state_names):
-            raise ValueError(
-                f"'{self.state_key}' has shape {tuple(state.shape)}; expected (..., {len(self.state_names)}) "
-                f"for its components {list(self.state_names)}"
-            )
-        return state[..., self._state_index], state[..., self._wrench_index]
-
-    def __call__(self, transition: EnvTransition) -> EnvTransition:
-        observation = transition.get(TransitionKey.OBSERVATION) or {}
-        if self.state_key not in observation:
-            raise ValueError(
-                f"'{self.state_key}' is missing; its components should be {list(self.state_names)}"
-            )
-        if self.force_key in observation:
-            raise ValueError(
-                f"'{self.force_key}' is already in the observation and would be replaced by the wrench in "
-                f"'{self.state_key}'; drop the {type(self).__name__} step or the separate key"
-            )
-        state, wrench = self.split(observation[self.state_key])
-        transition = transition.copy()
-        transition[TransitionKey.OBSERVATION] = {**observation, self.state_key: state, self.force_key: wrench}
-        return transition
-
-    def get_config(self) -> dict[str, Any]:
-        return {
-            "state_names": list(self.state_names),
-            "wrench_names": list(self.wrench_names),
-            "state_key": self.state_key,
-            "force_key": self.force_key,
-        }
-
-    def transform_features(
-        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
-    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
-        observation = dict(features.get(PipelineFeatureType.OBSERVATION, {}))
-        state = observation.get(self.state_key)
-        if state is not None:
-            observation[self.state_key] = PolicyFeature(state.type, (len(self.kept_names),))
-            observation[self.force_key] = PolicyFeature(state.type, (len(self._wrench_index),))
-        return {**features, PipelineFeatureType.OBSERVATION: observation}
-
-
-def insert_wrench_from_state(
-    pipeline: PolicyProcessorPipeline, step: LIFTWrenchFromStateStep
-) -> PolicyProcessorPipeline:
-    """Put ``step`` into a policy preprocessor in place: after its rename step, before anything reads state."""
-    renames = [i for i, s in enumerate(pipeline.steps) if isinstance(s, RenameObservationsProcessorStep)]
-    pipeline.steps.insert(renames[0] + 1 if renames else 0, step)
-    return pipeline
 
 
 @ProcessorStepRegistry.register(name="lift_tokenizer_processor")

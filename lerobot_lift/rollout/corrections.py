@@ -23,7 +23,7 @@ from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.validation import LiftDatasetError
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, INTERVENTION
-from lerobot_lift.policy.processor_lift import LIFTWrenchFromStateStep
+from lerobot_lift.wrench_state import LIFTWrenchFromStateStep
 
 
 def correction_features(
@@ -144,10 +144,12 @@ class CorrectionDataset:
         out.update(force_fields(wrench, has_force=bool(np.isfinite(wrench).all()), intervention=intervention))
         self.recorder.add_frame(out)
 
-    def save_episode(self) -> None:
-        """Commit the correction recorded since the last save; nothing to do when there is none."""
-        if self.recorder.pending_frames:
-            self.recorder.save_episode(self.episode_info())
+    def save_episode(self, info: dict[str, Any] | None = None) -> int | None:
+        """Commit the correction recorded since the last save, with ``info`` (default: ``episode_info()``);
+        its episode index, or None when there is nothing to save."""
+        if not self.recorder.pending_frames:
+            return None
+        return self.recorder.save_episode(self.episode_info() if info is None else info)
 
     def finalize(self) -> None:
         self.recorder.finalize()

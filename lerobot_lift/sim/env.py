@@ -11,7 +11,14 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_lift.keys import ENV_AGENT_POS, ENV_PIXELS, ENV_SCORE, ENV_WRENCH, ENV_WRENCH_STREAM
+from lerobot_lift.keys import (
+    ENV_AGENT_POS,
+    ENV_METRICS,
+    ENV_PIXELS,
+    ENV_SCORE,
+    ENV_WRENCH,
+    ENV_WRENCH_STREAM,
+)
 from lerobot_lift.sim.ending import end_info
 from lerobot_lift.sim.ft_sensor import WristFTSensor
 from lerobot_lift.sim.layout import (
@@ -57,6 +64,9 @@ class LiftEnv(gym.Env):
             handheld device: its own camera pose and lens, no force sensor, so ``wrench`` reads zeros).
         wrench_stream: also observe ``wrench_stream``, the period's physics-rate F/T samples ``(substeps, 6)``:
             ``(50, 6)`` on the rigid tasks' 2 ms step, ``(25, 6)`` on the towel's 4 ms.
+        state_with_wrench: observe the wrench inside ``agent_pos``, after the arm's state (13 values), and no
+            separate ``wrench``: the layout of a robot whose F/T sensor reports float features, which is how
+            LeRobot's sim robot and ``lerobot-eval`` see the env (:mod:`lerobot_lift.wrench_state`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
@@ -80,6 +90,7 @@ class LiftEnv(gym.Env):
         action_scaling: ActionScaling | None = None,
         embodiment: str = "robot",
         wrench_stream: bool = False,
+        state_with_wrench: bool = False,
     ) -> None:
         if task not in TASKS:
             raise ValueError(f"Unknown task {task!r}; expected one of {sorted(TASKS)}.")
@@ -121,6 +132,7 @@ class LiftEnv(gym.Env):
             raise ValueError(f"embodiment must be one of {sorted(EMBODIMENTS)}, got {embodiment!r}.")
         self.embodiment = EMBODIMENTS[embodiment]
         self.wrench_stream = bool(wrench_stream)
+        self.state_with_wrench = bool(state_with_wrench)
 
         self.lift_task: LiftTask = TASKS[task](self.flags)
         self.timestep = self.lift_task.timestep
@@ -150,9 +162,17 @@ class LiftEnv(gym.Env):
             obs[ENV_PIXELS] = spaces.Dict(
                 {cam: spaces.Box(0, 255, shape=(*self.image_hw, 3), dtype=np.uint8) for cam in cameras}
             )
-        obs[ENV_AGENT_POS] = spaces.Box(*self.robot.state_bounds(), dtype=np.float32)
         limit = np.array([WRENCH_RANGE[0]] * 3 + [WRENCH_RANGE[1]] * 3, dtype=np.float32)
-        obs[ENV_WRENCH] = spaces.Box(-limit, limit, dtype=np.float32)
+        low, high = self.robot.state_bounds()
+        if self.state_with_wrench:
+            obs[ENV_AGENT_POS] = spaces.Box(
+                np.concatenate([low, -limit]).astype(np.float32),
+                np.concatenate([high, limit]).astype(np.float32),
+                dtype=np.float32,
+            )
+        else:
+            obs[ENV_AGENT_POS] = spaces.Box(low, high, dtype=np.float32)
+            obs[ENV_WRENCH] = spaces.Box(-limit, limit, dtype=np.float32)
         if self.wrench_stream:
             obs[ENV_WRENCH_STREAM] = spaces.Box(
                 np.tile(-limit, (self.n_substeps, 1)), np.tile(limit, (self.n_substeps, 1)), dtype=np.float32
@@ -217,7 +237,13 @@ class LiftEnv(gym.Env):
 
         previous = self.score
         self.score = max(self.score, float(status.score))
-        info: dict[str, Any] = {"is_success": bool(status.success), ENV_SCORE: self.score}
+        # The score also in LeRobot's float ``metrics``: its vector envs keep only those (the last value of an
+        # episode is its graded score, in lerobot-eval's eval_info.json and a sim robot's ``latest``).
+        info: dict[str, Any] = {
+            "is_success": bool(status.success),
+            ENV_SCORE: self.score,
+            ENV_METRICS: {ENV_SCORE: self.score},
+        }
         terminated, truncated, reason = False, False, None
         if status.success:
             terminated, reason = True, "success"
@@ -280,8 +306,11 @@ class LiftEnv(gym.Env):
         obs: dict[str, Any] = {}
         if self.obs_type == "pixels_agent_pos":
             obs[ENV_PIXELS] = {cam: self._render(cam, self.image_hw) for cam in self.cameras}
-        obs[ENV_AGENT_POS] = self.robot.agent_pos()
-        obs[ENV_WRENCH] = self._obs_wrench.copy()
+        if self.state_with_wrench:
+            obs[ENV_AGENT_POS] = np.concatenate([self.robot.agent_pos(), self._obs_wrench]).astype(np.float32)
+        else:
+            obs[ENV_AGENT_POS] = self.robot.agent_pos()
+            obs[ENV_WRENCH] = self._obs_wrench.copy()
         if self.wrench_stream:  # at reset: the one instantaneous sample, repeated
             obs[ENV_WRENCH_STREAM] = self._stream.copy()
         return obs

@@ -1,16 +1,18 @@
 """LeRobot integration: the ``lift`` env type (``--env.type=lift --env.task=book_insertion``).
 
-``make_env`` builds the envs from :meth:`LiftEnvConfig.sim_settings` (LeRobot's gym integration), whose
-observations map ``pixels/<cam>`` to ``observation.images.<cam>``, ``agent_pos`` to ``observation.state``
-and any other array key to ``observation.<key>``, so ``wrench`` reaches the policy batch as
-``observation.wrench`` (float32, (n_envs, 6)) with no env processor. The settings name the state and
-action components; LeRobot 0.7's env descriptor names no other observation's (the wrench's are
-``lerobot_lift.keys.WRENCH_NAMES``, as in the datasets).
+``make_env`` builds the envs from :meth:`LiftEnvConfig.sim_settings` (LeRobot's gym integration). LeRobot's
+view of the env is a robot's: the wrench rides inside ``observation.state`` as six more named components
+(``x .. gripper_opening, fx .. tz``), as a real robot's F/T sensor does, so LeRobot's sim robot
+(``--robot.type=sim --robot.env.type=lift``) reports it like any robot float feature. The env's own
+preprocessor (:meth:`LiftEnvConfig.get_env_processors`, which ``lerobot-eval`` and the sim robot's rollout run
+before the policy's) takes it back out into ``observation.wrench`` (float32, (n_envs, 6)), so a policy sees the
+state (7) and the wrench (6) as in the datasets; ``features`` describe that policy side.
 
 The env's reward is the increment of the graded score, so in ``lerobot-eval``'s ``eval_info.json`` the
-``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate. Each episode's end
-reason is one-hot in its ``metrics`` there (``per_task[i].metrics.per_episode[j].metrics``, e.g.
-``{"end_side_collision": 1.0}``; read it with :func:`lerobot_lift.sim.ending.end_reason`).
+``avg_sum_reward`` is the paper's mean graded score and ``pc_success`` its success rate. Each episode's graded
+score is its ``score`` metric and its end reason is one-hot in its ``metrics`` there
+(``per_task[i].metrics.per_episode[j].metrics``, e.g. ``{"score": 0.4, "end_side_collision": 1.0}``; read it
+with :func:`lerobot_lift.sim.ending.end_reason`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig, _gym_settings
+from lerobot.processor import PolicyProcessorPipeline
 from lerobot.sim.integrations.utils import parse_camera_names
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
@@ -30,6 +33,7 @@ from lerobot_lift.keys import (
     OBS_WRENCH,
     OBS_WRENCH_STREAM,
     WRENCH_DIM,
+    WRENCH_NAMES,
 )
 from lerobot_lift.sim.layout import (
     ACTION_DIM,
@@ -41,6 +45,10 @@ from lerobot_lift.sim.layout import (
     STATE_NAMES,
 )
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS
+from lerobot_lift.wrench_state import LIFTWrenchFromStateStep
+
+# LeRobot's observation.state: the arm's state, then the wrench (what a robot with a wrist F/T sensor reports).
+LEROBOT_STATE_NAMES: tuple[str, ...] = (*STATE_NAMES, *WRENCH_NAMES)
 
 
 @EnvConfig.register_subclass("lift")
@@ -124,8 +132,13 @@ class LiftEnvConfig(EnvConfig):
         from lerobot_lift.sim.tasks import TASKS
 
         instruction = self.instruction or TASKS[self.task].description
-        settings = _gym_settings(self, "delta", STATE_NAMES, ACTION_NAMES, instruction)
+        settings = _gym_settings(self, "delta", LEROBOT_STATE_NAMES, ACTION_NAMES, instruction)
         return {**settings, "robot_type": ROBOT_TYPE}
+
+    def get_env_processors(self) -> tuple[PolicyProcessorPipeline, PolicyProcessorPipeline]:
+        """The wrench out of LeRobot's state into ``observation.wrench``, before the policy's preprocessor."""
+        split = LIFTWrenchFromStateStep(state_names=list(LEROBOT_STATE_NAMES))
+        return PolicyProcessorPipeline(steps=[split]), PolicyProcessorPipeline(steps=[])
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
@@ -144,4 +157,5 @@ class LiftEnvConfig(EnvConfig):
             "embodiment": self.embodiment,
             "wrench_stream": self.wrench_stream,
             "max_episode_steps": self.episode_length,
+            "state_with_wrench": True,
         }
