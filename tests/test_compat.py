@@ -374,3 +374,20 @@ def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path):
         runs[mode] = proc.stdout + proc.stderr
     assert "Svt[info]" in runs["plain"]  # the banner the commands silence is really there
     assert "Svt" not in runs["quiet"]
+
+
+def test_the_policy_servers_runner_is_wrapped_where_it_predicts_and_batches():
+    """``compat.serving``: LeRobot's server calls ``predict_chunk`` (by its name in ``policy_runner``) with the
+    policy first, and builds each request's batch in ``PolicyRunner._batch``; a LIFT policy wraps both."""
+    from lerobot.inference import policy_runner, prediction
+
+    from lerobot_lift import LIFTPolicy
+    from lerobot_lift.policy.tiny import tiny_lift_config
+
+    assert params(prediction.predict_chunk)[:3] == ["policy", "postprocessor", "prepared"]
+    assert looks_up(policy_runner.PolicyRunner.predict, "predict_chunk")
+    assert looks_up(policy_runner.PolicyRunner.predict, "_batch")
+    assert params(policy_runner.PolicyRunner._batch) == ["self", "observation"]
+    LIFTPolicy(tiny_lift_config())
+    assert policy_runner.predict_chunk.__wrapped__ is prediction.predict_chunk
+    assert getattr(policy_runner.PolicyRunner._batch, "__lift_serving__", False)

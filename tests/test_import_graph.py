@@ -18,13 +18,23 @@ ALLOWED: dict[str, set[str]] = {
     "keys": set(),
     "wrench_state": {"keys"},
     "compat": set(),
-    "policy": {"compat", "keys"},
+    "policy": {"compat", "keys", "wrench_state"},
     "data": {"compat", "keys"},
     "sim": {"keys", "wrench_state"},
     "online": {"compat", "keys", "policy", "data", "sim"},
     "rollout": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online"},
-    "scripts": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online"},
-    "experiments": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online", "rollout", "scripts"},
+    "scripts": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online", "rollout"},
+    "experiments": {
+        "compat",
+        "keys",
+        "wrench_state",
+        "policy",
+        "data",
+        "sim",
+        "online",
+        "rollout",
+        "scripts",
+    },
 }
 
 

@@ -29,14 +29,56 @@ def test_only_the_vision_only_mode_advertises_rtc(policies):
     assert [policies[m].supports_rtc() for m in ("reactive", "single_frame", "none")] == [False, False, True]
 
 
-def test_chunk_serving_is_refused_for_reactive_lift_and_offered_otherwise(policies):
+def test_a_refreshing_mode_is_served_one_refreshed_action_per_request_and_the_others_by_chunk(policies):
     for mode in ("reactive", "newest_frame"):  # both refresh every action inside select_action
-        with pytest.raises(ValueError, match=rf"force_mode='{mode}'.*select_action"):
-            policies[mode].chunk_inference_spec()
+        spec = policies[mode].chunk_inference_spec()
+        assert (spec.execution_steps, spec.prediction_steps, spec.modes) == (1, 10, (ExecutionMode.CHUNK,))
+        assert spec.retains_session_state and policies[mode].serves_steps
     single = policies["single_frame"].chunk_inference_spec()
     assert single.modes == (ExecutionMode.CHUNK,) and single.prediction_steps == 10
+    assert not policies["single_frame"].serves_steps
     none = policies["none"].chunk_inference_spec()
     assert ExecutionMode.RTC_GUIDED in none.modes
+
+
+def test_a_served_step_is_select_actions_action_and_the_served_state_may_carry_the_wrench(policies):
+    """``serve_step`` is the next refreshed action (the chunk repeats it); a served state named with the wrench's
+    components is admitted and split before the preprocessor, as the sim robot and a robot report it."""
+    from lerobot.inference import FeatureSpec
+
+    policy = policies["reactive"]
+    batch = random_batch(policy.config, 1)
+    step = {**batch, "observation.wrench": batch["observation.wrench"][:, 0]}
+    policy.reset()
+    torch.manual_seed(3)
+    served = policy.serve_step(step)
+    policy.reset()
+    torch.manual_seed(3)
+    assert served.shape == (1, 10, 7) and torch.equal(served[:, 0], policy.select_action(step))
+    assert torch.equal(served[:, 0], served[:, -1])
+
+    state_dim = policy.config.input_features["observation.state"].shape[0]
+    names = (*(f"j{i}" for i in range(state_dim)), "fx", "fy", "fz", "tx", "ty", "tz")
+
+    def spec(name, ft):
+        if ft.type.value == "VISUAL":  # served channel last, as a camera gives it
+            return FeatureSpec(name, (*ft.shape[1:], ft.shape[0]), "uint8", kind="rgb", semantics="t")
+        return FeatureSpec(name, tuple(ft.shape), "float32", semantics="t")
+
+    cameras = [
+        spec(n, ft) for n, ft in policy.config.input_features.items() if n.startswith("observation.images")
+    ]
+    features = (
+        *cameras,
+        FeatureSpec("observation.state", (len(names),), "float32", names=names, semantics="t"),
+    )
+    policy.validate_chunk_input_features(features)
+    wire = {"observation.state": torch.arange(len(names), dtype=torch.float32)[None]}
+    split = policy.served_batch(wire)
+    assert torch.equal(split["observation.state"], wire["observation.state"][:, :state_dim])
+    assert torch.equal(split["observation.wrench"], wire["observation.state"][:, state_dim:])
+    with pytest.raises(ValueError, match="must exactly match policy input_features"):
+        policy.validate_chunk_input_features(features[:-1])  # no state at all: LeRobot's own refusal
 
 
 @pytest.mark.parametrize("mode", ["reactive", "single_frame"])

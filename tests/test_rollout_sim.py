@@ -270,3 +270,28 @@ def test_lerobot_rollout_runs_lift_dagger_on_the_sim_robot_of_each_task(tmp_path
     assert frame["observation.state"].shape == (7,) and frame["observation.wrench"].shape == (6,)
     assert tuple(df.meta.features["observation.images.wrist"]["shape"]) == (32, 32, 3)
     assert episode_info(df.meta, 0)["checkpoint_step"] == 5
+
+
+def test_the_actor_is_the_lerobot_rollout_command_it_prints(tmp_path, book_stage_one, monkeypatch):
+    """``lift-dagger --dry-run`` prints the actor as a lerobot-rollout command line: parsed by LeRobot's own
+    parser, it is the rollout config the actor runs."""
+    import shlex
+    import sys
+
+    import draccus
+    from lerobot.configs import parser
+    from lerobot.rollout.configs import RolloutConfig
+
+    from lerobot_lift.rollout.actor import command, rollout_config
+
+    cfg = dagger_config(tmp_path, book_stage_one, max_online_samples=50, max_steps=40, film_every=3)
+    cfg.policy_overrides = {"force_mode": "newest_frame"}
+    cfg.actor.corrector.stall_steps = 12
+
+    def identity(config):
+        return config
+
+    identity.__annotations__["config"] = RolloutConfig  # draccus reads the type (no string annotations)
+    parse = parser.wrap()(identity)
+    monkeypatch.setattr(sys, "argv", shlex.split(command(cfg)))
+    assert draccus.encode(parse()) == draccus.encode(rollout_config(cfg))

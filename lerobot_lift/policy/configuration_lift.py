@@ -117,6 +117,10 @@ class LIFTConfig(PI05Config):
     # "sync": action i is computed when observation i arrives (sim, lerobot-eval). "async": the refresh
     # that reads force up to frame k runs while earlier actions execute; its action is used at step k + L.
     execution: str = "sync"
+    # Seed of the inference noise. Set, each chunk's noise comes from a generator seeded at reset, so the same
+    # observations give the same actions in any process (served by lerobot-policy-server or in process,
+    # common random numbers across checkpoints); None: torch's global generator, as pi0.5.
+    inference_seed: int | None = None
 
     # The tokenizer is pi0.5's `text_tokenizer_name`: PaliGemma's by name (gated, needs the hub) or a local
     # directory; "lift-tiny" is the small offline tokenizer this package builds (tests and the sim).
@@ -154,6 +158,14 @@ class LIFTConfig(PI05Config):
         ):
             if value not in allowed:
                 raise ValueError(f"Invalid {name}: {value!r}; expected one of {list(allowed)}")
+        if self.inference_seed is not None and (
+            isinstance(self.inference_seed, bool)
+            or not isinstance(self.inference_seed, int)
+            or not 0 <= self.inference_seed < 2**63
+        ):
+            raise ValueError(
+                f"inference_seed must be an int in [0, 2**63) or None, got {self.inference_seed!r}"
+            )
         if not (math.isfinite(self.force_scale) and self.force_scale > 0):
             raise ValueError(f"force_scale must be positive and finite, got {self.force_scale}")
         if not (math.isfinite(self.force_lr_scale) and self.force_lr_scale > 0):

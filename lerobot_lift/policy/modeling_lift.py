@@ -12,6 +12,7 @@ pi0.5's parameter names are kept, so its checkpoints load; the new modules live 
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
@@ -26,11 +27,12 @@ from lerobot.policies.common.vla_utils import (
 )
 from lerobot.policies.pi05.modeling_pi05 import PI05Policy, PI05Pytorch, _reduce_training_rtc_loss
 from lerobot.policies.pi_gemma import PiGemmaForCausalLM
-from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
+from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS, OBS_STATE
 from torch import Tensor, nn
 from torch.nn.functional import mse_loss, silu
 
-from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE
+from lerobot_lift.compat import serving
+from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask, newest_frame_mask
 from lerobot_lift.policy.grafting import FORCE_PATH_PREFIXES, LIFT_ONLY_PREFIXES, graft, load_pretrained
@@ -47,6 +49,7 @@ from lerobot_lift.policy.streams import (
     joint_forward,
     rotary,
 )
+from lerobot_lift.wrench_state import LIFTWrenchFromStateStep
 
 
 def _normed(hidden: Tensor | None) -> Tensor:
@@ -429,10 +432,13 @@ class LIFTPolicy(PI05Policy):
     _runtime: ReactiveRuntime | None = (
         None  # built on first use; a class default so pi0.5's __init__ can reset()
     )
+    _noise: torch.Generator | None = None  # config.inference_seed's generator, reseeded at reset()
+    _served_split: LIFTWrenchFromStateStep | None = None  # a served state that carries the wrench
 
     def __init__(self, config: LIFTConfig, **kwargs: Any):
         # LeRobot's make_policy passes the dataset's metadata when the policy is made from a dataset.
         check_dataset_has_force(config, kwargs.get("dataset_meta"))
+        serving.install()  # where LeRobot's policy server will run it: one refreshed action per request
         super().__init__(config, **kwargs)
 
     # ----- loading ------------------------------------------------------------------------------------
@@ -455,6 +461,8 @@ class LIFTPolicy(PI05Policy):
         """Clear action queues and reactive chunk state; ``env_indices`` resets only those batch entries."""
         if env_indices is None:
             super().reset()
+            if self.config.inference_seed is not None:
+                self._noise = torch.Generator().manual_seed(self.config.inference_seed)
         if self._runtime is not None:
             self._runtime.reset(env_indices)
 
@@ -487,16 +495,64 @@ class LIFTPolicy(PI05Policy):
         return not self.config.uses_force
 
     def chunk_inference_spec(self) -> ChunkPolicySpec:
-        """Chunk serving (``lerobot-policy-server``) for ``single_frame`` and ``none``; the modes that
-        refresh within the chunk refuse."""
+        """What ``lerobot-policy-server`` serves. ``single_frame`` and ``none``: whole chunks, as pi0.5. The modes
+        that refresh within the chunk: one refreshed action executed per request (``execution_steps = 1``),
+        the session keeping the cached prefix and the force memory, so each control tick's request carries
+        the newest wrench and gets back ``select_action``'s action for it (:meth:`serve_step`, through
+        :mod:`lerobot_lift.compat.serving`). Run its client with ``--inference.chunk_merge=append``."""
         if self.config.refreshes_within_chunk:
-            raise ValueError(
-                f"force_mode={self.config.force_mode!r} refreshes every action from the newest wrench inside select_action; "
-                "a chunk server would execute whole chunks open loop. Run it where select_action is called "
-                "every control step (lerobot-eval, the sync inference engine), or serve "
-                "force_mode='single_frame' or 'none'"
+            return ChunkPolicySpec(
+                prediction_steps=self.config.chunk_size, execution_steps=1, retains_session_state=True
             )
         return super().chunk_inference_spec()
+
+    @property
+    def serves_steps(self) -> bool:
+        """Whether a chunk server asks this policy for one refreshed action per request."""
+        return self.config.refreshes_within_chunk
+
+    @torch.no_grad()
+    def serve_step(self, batch: dict[str, Tensor]) -> Tensor:
+        """A served request: ``select_action`` for its observation, first of a chunk (B, H, A) that repeats it.
+
+        Only that first action is executed (``execution_steps = 1``): the next request refreshes it from the
+        next wrench. The chunk is H long because LeRobot's client asks for up to its measured turnaround in
+        steps of overlap (which only a chunk as long as the policy's horizon admits)."""
+        action = self.select_action(batch)
+        return action[:, None].expand(-1, self.config.chunk_size, -1).contiguous()
+
+    def validate_chunk_input_features(self, features: tuple[Any, ...]) -> None:
+        """LeRobot's serving contract, also admitting a served ``observation.state`` that carries the wrench as
+        named components (a robot's F/T features, LeRobot's sim robot): it is split before the preprocessor
+        (:meth:`served_batch`)."""
+        self._served_split = None
+        state = next((f for f in features if f.name == OBS_STATE), None)
+        names = list(getattr(state, "names", None) or [])
+        expected = self.config.input_features or {}
+        carried = (
+            state is not None
+            and self.config.force_key in expected
+            and all(f.name != self.config.force_key for f in features)
+            and all(n in names for n in WRENCH_NAMES)
+        )
+        if carried:
+            self._served_split = LIFTWrenchFromStateStep(state_names=names, force_key=self.config.force_key)
+            kept = tuple(self._served_split.kept_names)
+            features = (
+                *(f for f in features if f.name != OBS_STATE),
+                dataclasses.replace(state, shape=(len(kept),), names=kept),
+                dataclasses.replace(
+                    state, name=self.config.force_key, shape=(len(WRENCH_NAMES),), names=WRENCH_NAMES
+                ),
+            )
+        super().validate_chunk_input_features(features)
+
+    def served_batch(self, batch: dict[str, Any]) -> dict[str, Any]:
+        """A served request's batch in the policy's layout: the wrench out of the state where it rides there."""
+        if self._served_split is None:
+            return batch
+        state, wrench = self._served_split.split(batch[OBS_STATE])
+        return {**batch, OBS_STATE: state, self.config.force_key: wrench}
 
     # ----- inference ----------------------------------------------------------------------------------
     def prefix_inputs(self, batch: Mapping[str, Any]) -> tuple[list[Tensor], list[Tensor], Tensor, Tensor]:
@@ -514,11 +570,19 @@ class LIFTPolicy(PI05Policy):
         """Both streams' initial noise; given tensors are kept, the reactive one follows ``reactive_noise``."""
         shape = (bsz, self.config.chunk_size, self.config.max_action_dim)
         if noise is None:
-            noise = self.model.sample_noise(shape, device)
+            noise = self.sample_inference_noise(shape, device)
         if reactive_noise is None:
             shared = self.config.reactive_noise == "shared"
-            reactive_noise = noise if shared else self.model.sample_noise(shape, device)
+            reactive_noise = noise if shared else self.sample_inference_noise(shape, device)
         return noise, reactive_noise
+
+    def sample_inference_noise(self, shape: tuple[int, ...], device: torch.device) -> Tensor:
+        """N(0, 1) noise of ``shape``: pi0.5's draw, or from ``config.inference_seed``'s generator if set."""
+        if self.config.inference_seed is None:
+            return self.model.sample_noise(shape, device)
+        if self._noise is None:
+            self._noise = torch.Generator().manual_seed(self.config.inference_seed)
+        return torch.normal(0.0, 1.0, size=shape, generator=self._noise, dtype=torch.float32).to(device)
 
     def chunk_force_memory(self, batch: Mapping[str, Any], first_index: int = 0) -> ForceMemory:
         """Force memory for the reactive tokens from ``batch[force_key]`` (validated)."""
@@ -551,6 +615,10 @@ class LIFTPolicy(PI05Policy):
                 f"{self.config.force_mode!r} (supports_rtc() is False); only force_mode='none' takes them"
             )
         if not self.config.uses_force:
+            if noise is None and self.config.inference_seed is not None:
+                tokens = batch[OBS_LANGUAGE_TOKENS]
+                shape = (tokens.shape[0], self.config.chunk_size, self.config.max_action_dim)
+                noise = self.sample_inference_noise(shape, tokens.device)
             if noise is None:
                 return super().predict_action_chunk(batch, **kwargs)
             return self.unpad(self.model.sample_actions(*self.prefix_inputs(batch), noise=noise, **kwargs))

@@ -119,7 +119,7 @@ def command(cfg: DAggerConfig) -> str:
     args.append(f"--policy.path={cfg.initial_policy}")
     args += [f"--policy.{k}={_value(v)}" for k, v in sorted(cfg.policy_overrides.items())]
     args += [f"--fps={rc.fps:g}", f"--task={rc.task}", f"--device={rc.device}", "--play_sounds=false"]
-    args += ["--return_to_initial_position=false"]
+    args += ["--return_to_initial_position=false", f"--status_interval_s={rc.status_interval_s:g}"]
     return " ".join(shlex.quote(a) for a in args)
 
 

@@ -74,6 +74,7 @@ from lerobot_lift.wrench_state import (
 logger = logging.getLogger(__name__)
 
 STRATEGY_TYPE = "lift_dagger"
+INFERENCE_FAULT = "inference_fault"  # the engine faulted (e.g. the policy server went away): the run stops
 INPUT_DEVICES = ("keyboard", "pedal", "teleop")
 SUMMARY_FILE = "actor_summary.json"
 
@@ -221,7 +222,13 @@ class LIFTDAggerStrategy(DAggerStrategy):
             )
         robot = ctx.hardware.robot_wrapper
         self._sim = isinstance(robot.inner, SimRobot)
-        self._realtime = (not self._sim) if self.config.realtime is None else self.config.realtime
+        paced = self._remote or not self._sim  # a served policy answers in wall-clock time
+        self._realtime = paced if self.config.realtime is None else self.config.realtime
+        if self._remote and not self._realtime:
+            raise ValueError(
+                "lift_dagger over --inference.type=remote runs at --fps (the server's replies arrive in wall-clock "
+                "time): drop --strategy.realtime=false"
+            )
         self._teleop = self._require_teleop(ctx.hardware)
         if self.config.input_device == "teleop" and not callable(
             getattr(self._teleop, "get_teleop_events", None)
@@ -252,6 +259,14 @@ class LIFTDAggerStrategy(DAggerStrategy):
                 raise ValueError(
                     "lift_dagger cannot swap checkpoints into a policy served by lerobot-policy-server: drop "
                     "--strategy.channel_root, and restart the server on the newer checkpoint"
+                )
+            engine = ctx.policy.inference
+            steps = engine.client.capabilities.prediction_steps
+            merge = engine.client.chunk_settings.get("chunk_merge")
+            if steps == 1 and merge != "append":
+                raise ValueError(
+                    "The served policy answers each request with one refreshed action (a reactive LIFT): pass "
+                    f"--inference.chunk_merge=append (got {merge!r}), or each reply is trimmed to nothing"
                 )
         else:
             policy = ctx.policy.policy
@@ -418,7 +433,8 @@ class LIFTDAggerStrategy(DAggerStrategy):
                 return
             while True:
                 if self._shutdown(ctx):
-                    self.stop_reason = INTERRUPTED
+                    # A faulted engine (a lost policy server) asks for the stop itself.
+                    self.stop_reason = reason = INFERENCE_FAULT if engine.failed else INTERRUPTED
                     break
                 if self.corrections >= self.config.num_episodes:
                     self.stop_reason = reason = "num_episodes"

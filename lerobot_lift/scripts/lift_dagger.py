@@ -165,6 +165,13 @@ def main(argv: list[str] | None = None) -> None:
             sys.exit(2)
     if args.dry_run:
         print(plan(cfg, config_path))
+        if cfg.mode == "online" and (Path(cfg.initial_policy) / "config.json").is_file():
+            from lerobot_lift.rollout.actor import command
+
+            try:
+                print(f"  the actor, as the lerobot-rollout command it runs in process:\n    {command(cfg)}")
+            except DAggerConfigError as e:
+                print(f"  the actor cannot run this config: {e}")
         if args.tiny:
             print(
                 f"  --tiny: D_v ({TINY_EPISODES} scripted episodes) and an untrained tiny LIFT are made at the "
