@@ -249,11 +249,48 @@ def test_recorder_rejects_missing_key_and_bad_schema(tmp_path):
         ForceEpisodeRecorder.create("t/x", tmp_path / "tiny", 10, lift_schema({"c": (16, 16, 3)}, 4, 3))
 
 
-def test_lock_lives_outside_the_dataset(tmp_path):
-    with create(tmp_path / "d_f"):
-        assert (tmp_path / ".d_f.lift-writer.lock").is_file()
-        assert not any(p.name.endswith(".lock") for p in (tmp_path / "d_f").rglob("*"))
-    assert os.path.exists(tmp_path / ".d_f.lift-writer.lock")  # harmless when released
+def test_the_lock_lives_inside_the_dataset_where_hub_uploads_never_look(tmp_path):
+    from huggingface_hub.utils import filter_repo_objects
+    from huggingface_hub.utils._paths import DEFAULT_IGNORE_PATTERNS
+
+    with create(tmp_path / "d_f") as rec:
+        lock = tmp_path / "d_f" / ".cache" / "huggingface" / "lift-writer.lock"
+        assert lock.is_file() and rec._lock.path == lock
+        files = [str(p.relative_to(tmp_path / "d_f")) for p in (tmp_path / "d_f").rglob("*") if p.is_file()]
+        uploaded = list(filter_repo_objects(files, ignore_patterns=DEFAULT_IGNORE_PATTERNS))
+        assert str(lock.relative_to(tmp_path / "d_f")) in files and not any("lock" in f for f in uploaded)
+
+
+def _second_path(tmp_path, root):
+    """Another path to ``root``: a bind mount of it where this process may mount, else a symlink."""
+    import subprocess
+
+    other = tmp_path / "mounted"
+    other.mkdir()
+    if subprocess.run(["mount", "--bind", str(root), str(other)], capture_output=True).returncode == 0:
+        return other, lambda: subprocess.run(["umount", str(other)], check=True)
+    other.rmdir()
+    other.symlink_to(root)
+    return other, lambda: None
+
+
+def test_a_second_writer_through_another_path_to_the_dataset_is_refused_and_nothing_is_overwritten(tmp_path):
+    """A container's bind mount of D_f's root (or a symlink): both paths lock the same file."""
+    root = tmp_path / "d_f"
+    with create(root) as rec:
+        rec.add_frame({**frame_values(SEED, 0, 0, CAMS), "task": "x"})
+        rec.save_episode()
+    other, unmount = _second_path(tmp_path, root)
+    try:
+        with ForceEpisodeRecorder.open(root) as first:
+            with pytest.raises(RuntimeError, match="Another process is already recording"):
+                ForceEpisodeRecorder.open(other)
+            first.add_frame({**frame_values(SEED, 1, 0, CAMS), "task": "x"})
+            first.save_episode()
+        with ForceEpisodeRecorder.open(other) as second:  # released: the other path may write now
+            assert second.num_episodes == 2
+    finally:
+        unmount()
 
 
 def smooth_frame(i: int, size: int = 32) -> np.ndarray:

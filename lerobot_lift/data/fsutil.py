@@ -173,16 +173,22 @@ def exclusive(path: Path, on_wait: Callable[[str], None] | None = None) -> Itera
         os.close(fd)
 
 
+# Inside the dataset, where huggingface_hub's uploads never look (DEFAULT_IGNORE_PATTERNS).
+LOCK_FILE = Path(".cache") / "huggingface" / "lift-writer.lock"
+
+
 class WriterLock:
     """An exclusive, non-blocking lock that says "a recorder is writing this dataset".
 
-    It is an ``flock`` on a file next to the dataset (not inside it, so it is never pushed to the hub).
-    The kernel drops it when the holder dies, so a killed recorder never blocks its restart.
+    It is an ``flock`` on a file inside the dataset, ``.cache/huggingface/lift-writer.lock`` (a folder the hub's
+    uploads skip), so every path to the dataset (a bind mount of its root, a symlink, another container's
+    mount) locks the same file. The kernel drops it when the holder dies, so a killed recorder never blocks
+    its restart.
     """
 
     def __init__(self, root: Path):
-        root = Path(root).resolve()
-        self.path = root.parent / f".{root.name}.lift-writer.lock"
+        self.root = Path(root)
+        self.path = self.root / LOCK_FILE
         self._fd: int | None = None
 
     def acquire(self) -> None:

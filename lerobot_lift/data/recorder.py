@@ -172,20 +172,21 @@ class ForceEpisodeRecorder:
         root = Path(root)
         if root.exists() and any(root.iterdir()):
             raise FileExistsError(f"{root} already exists and is not empty; use ForceEpisodeRecorder.open()")
+        if root.exists():
+            root.rmdir()
+        # LeRobot makes the directory (exist_ok=False: of two creators one wins), then its lock is taken.
+        meta = LeRobotDatasetMetadata.create(
+            repo_id=repo_id,
+            fps=fps,
+            features=features,
+            robot_type=robot_type,
+            root=root,
+            use_videos=use_videos,
+            chunks_size=chunks_size,
+        )
         lock = fsutil.WriterLock(root)
         lock.acquire()
         try:
-            if root.exists():
-                root.rmdir()
-            meta = LeRobotDatasetMetadata.create(
-                repo_id=repo_id,
-                fps=fps,
-                features=features,
-                robot_type=robot_type,
-                root=root,
-                use_videos=use_videos,
-                chunks_size=chunks_size,
-            )
             # Rewrite atomically: LeRobot's create() writes info.json in place.
             fsutil.write_json(root, root / INFO_PATH, meta.info.to_dict(), durable)
         except BaseException:

@@ -27,7 +27,10 @@ from typing import Any
 
 import torch
 from lerobot.configs import DatasetConfig, PreTrainedConfig, TrackioConfig
+from lerobot.configs.train import TRAIN_CONFIG_NAME
+from lerobot.utils.constants import LAST_CHECKPOINT_LINK, TRAINING_STEP
 from lerobot.utils.import_utils import register_third_party_plugins
+from safetensors import SafetensorError, safe_open
 
 from lerobot_lift.compat.train_loop import after_last_checkpoint
 from lerobot_lift.compat.video import quiet_video_backend
@@ -41,9 +44,35 @@ logger = logging.getLogger(__name__)
 
 
 def resume_config(cfg: DAggerConfig) -> Path | None:
-    """The learner's own last LeRobot checkpoint config, if a previous run left one."""
-    path = cfg.learner_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-    return path if path.exists() else None
+    """The learner's own last LeRobot checkpoint config, if a previous run left one: ``last``'s, or where that
+    link is missing (a kill between LeRobot's checkpoint write and its link update) the newest whole one."""
+    path = cfg.learner_dir / "checkpoints" / LAST_CHECKPOINT_LINK / "pretrained_model" / TRAIN_CONFIG_NAME
+    if path.exists():
+        return path
+    whole = whole_checkpoints(cfg)
+    return whole[-1] / "pretrained_model" / TRAIN_CONFIG_NAME if whole else None
+
+
+def whole_checkpoints(cfg: DAggerConfig) -> list[Path]:
+    """The learner's checkpoint directories that LeRobot finished writing, oldest first: the train config,
+    readable weights and the training state's step file (written last)."""
+    found = []
+    for path in sorted((cfg.learner_dir / "checkpoints").glob("[0-9]*")):
+        if path.is_symlink() or not path.is_dir() or not path.name.isdigit():
+            continue
+        model = path / "pretrained_model"
+        try:
+            json.loads((model / TRAIN_CONFIG_NAME).read_text())
+            json.loads((path / "training_state" / TRAINING_STEP).read_text())
+            weights = next(
+                f for f in (model / "model.safetensors", model / "adapter_model.safetensors") if f.is_file()
+            )
+            with safe_open(str(weights), framework="pt"):
+                pass
+        except (OSError, ValueError, StopIteration, SafetensorError):
+            continue
+        found.append(path)
+    return found
 
 
 def policy_config(path: str | Path, overrides: Mapping[str, Any]) -> PreTrainedConfig:
@@ -100,19 +129,48 @@ def install_publisher(channel: CheckpointChannel, keep: int = 5) -> None:
     after_last_checkpoint(publish)
 
 
-def prepare_restart(cfg: DAggerConfig) -> None:
-    """Make a restarted learner consistent with the checkpoint it resumes from.
+def prepare_restart(cfg: DAggerConfig, channel: CheckpointChannel | None = None) -> None:
+    """Make a restarted learner consistent with the checkpoint it resumes from, saying what it did.
 
-    Without a checkpoint nothing was kept, so a stale output directory (which LeRobot refuses) is
-    removed; with one, trace lines past its step (work the kill threw away) are dropped.
+    - no whole checkpoint: nothing was kept, so a stale output directory (which LeRobot refuses) and the
+      trace are removed, and the learner starts at step 0;
+    - ``last`` missing (a kill between LeRobot's checkpoint write and its link update): it is pointed at the
+      newest whole checkpoint, and a half-written newer one is removed;
+    - trace lines past the resumed step (work the kill threw away) are dropped;
+    - the resumed checkpoint is published again if the channel lacks it (a kill mid-publish), so the actor
+      does not wait for the next push.
     """
+    checkpoints = cfg.learner_dir / "checkpoints"
+    link = checkpoints / LAST_CHECKPOINT_LINK
+    whole = whole_checkpoints(cfg)
+    if not link.exists() and whole:
+        newest = whole[-1]
+        if link.is_symlink():
+            link.unlink()
+        link.symlink_to(newest.name)
+        logger.warning(
+            "learner: its checkpoint link %s was missing (killed between a checkpoint and its link); resuming "
+            "from the newest whole checkpoint, step %d",
+            link,
+            int(newest.name),
+        )
     resume = resume_config(cfg)
     if resume is None:
+        if cfg.learner_dir.exists() or cfg.learner_trace.exists():
+            logger.warning(
+                "learner: no whole checkpoint in %s; starting from step 0 (its output and trace removed)",
+                checkpoints,
+            )
         if cfg.learner_dir.exists():
             shutil.rmtree(cfg.learner_dir)
         cfg.learner_trace.unlink(missing_ok=True)
         return
-    step = int(resume.resolve().parent.parent.name)
+    resumed = resume.resolve().parent.parent
+    step = int(resumed.name)
+    for path in checkpoints.glob("[0-9]*"):
+        if path.name.isdigit() and int(path.name) > step and not path.is_symlink():
+            logger.warning("learner: removing %s, a checkpoint LeRobot did not finish writing", path)
+            shutil.rmtree(path, ignore_errors=True)
     if cfg.learner_trace.exists():
         kept = [
             line
@@ -120,6 +178,13 @@ def prepare_restart(cfg: DAggerConfig) -> None:
             if line.strip() and _trace_step(line) is not None and _trace_step(line) <= step
         ]
         fsutil.write_text_beside(cfg.learner_trace, "".join(line + "\n" for line in kept), durable=True)
+    latest = channel.latest() if channel is not None else None
+    if (
+        channel is not None
+        and (latest is None or latest.step < step)
+        and channel.publish(resumed / "pretrained_model", step, keep=cfg.learner.keep_checkpoints)
+    ):
+        logger.warning("learner: republished step %d, which the channel lacked (a kill mid-publish)", step)
 
 
 def _trace_step(line: str) -> int | None:
@@ -136,8 +201,9 @@ def main(argv: list[str] | None = None) -> None:
     quiet_video_backend()
     cfg = DAggerConfig.load(args.config)
     torch.set_num_threads(cfg.threads())
-    prepare_restart(cfg)
-    install_publisher(CheckpointChannel(cfg.channel_root), keep=cfg.learner.keep_checkpoints)
+    channel = CheckpointChannel(cfg.channel_root)
+    prepare_restart(cfg, channel)
+    install_publisher(channel, keep=cfg.learner.keep_checkpoints)
     register_third_party_plugins()
     run(train_config(cfg))
 
