@@ -179,3 +179,38 @@ def test_one_frame_episodes_mix_with_longer_ones(tmp_path):
     assert_nothing_lost_or_duplicated(mixed.online, [3, 1, 4])
     reopened = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
     assert_nothing_lost_or_duplicated(reopened, [3, 1, 4])
+
+
+def test_a_running_reader_takes_episodes_after_an_old_writers_integer_stats(tmp_path, monkeypatch):
+    """A D_f written before the one-frame fix holds int64 stats for a one-frame episode: a reader already
+    open when newer (float) episodes arrive reads them too, as a fresh open does."""
+    from lerobot_lift.data import recorder as recorder_module
+
+    real = recorder_module.episode_stats
+
+    def old_writer(buffer, features):  # LeRobot's types, as the recorder stored them before the fix
+        stats = real(buffer, features)
+        if len(np.asarray(buffer["index"]).reshape(-1)) == 1:
+            return {
+                k: {
+                    n: (
+                        v.astype(np.int64)
+                        if n in ("min", "max") and k in ("index", "episode_index", "frame_index")
+                        else v
+                    )
+                    for n, v in f.items()
+                }
+                for k, f in stats.items()
+            }
+        return stats
+
+    mixed = make_mixed(tmp_path)
+    monkeypatch.setattr(recorder_module, "episode_stats", old_writer)
+    with ForceEpisodeRecorder.open(tmp_path / "df") as rec:
+        record_force_episode(rec, 1, 1, cameras=CAMS)
+    assert mixed.refresh_online() == 1
+    monkeypatch.setattr(recorder_module, "episode_stats", real)
+    with ForceEpisodeRecorder.open(tmp_path / "df") as rec:
+        record_force_episode(rec, 2, 4, cameras=CAMS)
+    assert mixed.refresh_online() == 1
+    assert_nothing_lost_or_duplicated(mixed.online, [3, 1, 4])

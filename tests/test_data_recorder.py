@@ -418,7 +418,6 @@ def test_a_record_is_created_once_whole_also_where_the_filesystem_has_no_hard_li
     tmp_path, monkeypatch, links
 ):
     import errno
-    import os
 
     from lerobot_lift.data import fsutil
 

@@ -215,10 +215,12 @@ def test_push_to_hub_uploads_exactly_the_dataset(roots, monkeypatch):
         for p in sorted(upload["folder_path"].rglob("*"))
         if p.is_file()
     ]
+    # What HfApi.upload_folder adds to the caller's ignore patterns (the recorder's lock lives under one).
+    from huggingface_hub.utils._paths import DEFAULT_IGNORE_PATTERNS
+
+    ignored = [*(upload["ignore_patterns"] or []), *DEFAULT_IGNORE_PATTERNS]
     uploaded = set(
-        filter_repo_objects(
-            files, allow_patterns=upload["allow_patterns"], ignore_patterns=upload["ignore_patterns"]
-        )
+        filter_repo_objects(files, allow_patterns=upload["allow_patterns"], ignore_patterns=ignored)
     )
     expected = {"meta/info.json", "meta/stats.json", "meta/tasks.parquet"} | {
         f"{kind}/chunk-000/file-00{i}.parquet" for kind in ("data", "meta/episodes") for i in range(len(DF))

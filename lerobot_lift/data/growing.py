@@ -33,6 +33,7 @@ from lerobot.datasets.io_utils import hf_transform_to_torch, load_info, load_tas
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.utils import DEFAULT_EPISODES_PATH, INFO_PATH, update_chunk_file_indices
 
+from lerobot_lift.data.integrity import DamagedDatasetError, check_readable, salvage_command
 from lerobot_lift.data.validation import LiftDatasetError, data_problems
 
 logger = logging.getLogger(__name__)
@@ -41,6 +42,41 @@ logger = logging.getLogger(__name__)
 def _typed(table: pa.Table, features: datasets.Features) -> datasets.Dataset:
     table = table.select(list(features)).cast(features.arrow_schema)
     return datasets.Dataset(InMemoryTable(table), info=datasets.DatasetInfo(features=features))
+
+
+def _as_float(feature: Any) -> Any:
+    """``feature`` with its integer leaves made float64 (a stats column written as int by an older writer)."""
+    if isinstance(feature, datasets.Value):
+        return datasets.Value("float64") if pa.types.is_integer(feature.pa_type) else feature
+    if isinstance(feature, (datasets.List, datasets.LargeList)):
+        return type(feature)(_as_float(feature.feature), length=getattr(feature, "length", -1))
+    if isinstance(feature, datasets.Sequence):
+        return datasets.Sequence(_as_float(feature.feature), length=feature.length)
+    return feature
+
+
+def _unify_stats(features: datasets.Features, rows: pa.Table) -> datasets.Features:
+    """Episodes-metadata features that also hold ``rows``: a ``stats/`` column that one side stored as
+    integers and the other as floats (a one-frame episode of a D_f written before that fix) is float64."""
+    unified = dict(features)
+    for name, feature in features.items():
+        if not name.startswith("stats/") or name not in rows.column_names:
+            continue
+        have = datasets.Features({name: feature}).arrow_schema.field(name).type
+        if have != rows.schema.field(name).type:
+            unified[name] = _as_float(feature)
+    return datasets.Features(unified)
+
+
+def _read(root: Path, path: Path, first: int, end: int) -> pa.Table:
+    """Rows of episodes [first, end) of a committed parquet file of ``root``; an unreadable file is named."""
+    try:
+        return pq.read_table(path, filters=[("episode_index", ">=", first), ("episode_index", "<", end)])
+    except (OSError, pa.ArrowException) as e:
+        raise DamagedDatasetError(
+            f"{path} cannot be read ({e!r}): the growing dataset stops at the episodes before it; "
+            f"keep the readable ones with: {salvage_command(root)}"
+        ) from e
 
 
 def _bounds(episodes: pa.Table) -> tuple[np.ndarray, np.ndarray]:
@@ -181,7 +217,11 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
         return target - have
 
     def _load_first(self, target: int) -> tuple[np.ndarray, np.ndarray]:
-        ds = LeRobotDataset(self.repo_id, root=self.root, **self._ds_kwargs)
+        try:
+            ds = LeRobotDataset(self.repo_id, root=self.root, **self._ds_kwargs)
+        except Exception as e:  # LeRobot's and datasets' errors name no file: say which one is damaged
+            check_readable(self.root)
+            raise LiftDatasetError(f"{self.root}: LeRobot cannot open this dataset: {e!r}") from e
         meta = ds.meta
         # The writer may have committed more, or staged the next episode's files, since we read info.json.
         if meta.total_episodes < target:
@@ -216,13 +256,12 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
                 raise LiftDatasetError(
                     f"{self.root}: info.json counts {target} episodes but {path} is missing"
                 )
-            table = pq.read_table(
-                path, filters=[("episode_index", ">=", have), ("episode_index", "<", target)]
-            )
+            table = _read(self.root, path, have, target)
             tables.append(table)
             found += len(table)
             chunk, file = update_chunk_file_indices(chunk, file, meta.chunks_size)
-        return pa.concat_tables(tables, promote_options="default").sort_by("episode_index")
+        # "permissive": an older writer stored a one-frame episode's integer stats as int64, the others float64.
+        return pa.concat_tables(tables, promote_options="permissive").sort_by("episode_index")
 
     def _append(self, have: int, target: int) -> tuple[np.ndarray, np.ndarray]:
         ds = self._dataset
@@ -230,7 +269,12 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
         rows = self._new_episode_rows(have, target)
         if rows.column("episode_index").to_pylist() != list(range(have, target)):
             raise LiftDatasetError(f"{self.root}: episodes {have}..{target - 1} are not stored contiguously")
-        new_episodes = _typed(rows, meta.episodes.features)
+        try:
+            new_episodes = _typed(rows, meta.episodes.features)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+            features = _unify_stats(meta.episodes.features, rows)
+            meta.episodes = meta.episodes.cast(features)
+            new_episodes = _typed(rows, features)
 
         data_files = dict.fromkeys(
             zip(
@@ -240,10 +284,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             )
         )
         tables = [
-            pq.read_table(
-                self.root / meta.data_path.format(chunk_index=c, file_index=f),
-                filters=[("episode_index", ">=", have), ("episode_index", "<", target)],
-            )
+            _read(self.root, self.root / meta.data_path.format(chunk_index=c, file_index=f), have, target)
             for c, f in data_files
         ]
         new_frames = _typed(pa.concat_tables(tables), self._hf_features)

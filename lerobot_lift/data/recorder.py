@@ -50,6 +50,7 @@ from lerobot.datasets.video_utils import get_video_duration_in_s, get_video_info
 from lerobot.utils.utils import SuppressProgressBars, flatten_dict
 
 from lerobot_lift.data import fsutil
+from lerobot_lift.data.integrity import check_readable
 from lerobot_lift.data.recovery import INTENT_FILE, recover
 from lerobot_lift.data.schema import feature_problems, with_wrench_info
 from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
@@ -223,6 +224,7 @@ class ForceEpisodeRecorder:
         lock = fsutil.WriterLock(root)
         lock.acquire()
         try:
+            check_readable(root)  # appending after a damaged committed file would bury it
             recover(root, durable=durable)
             meta = LeRobotDatasetMetadata(repo_id or root.name, root=root)
             problems = feature_problems(meta.features)
@@ -407,9 +409,13 @@ class ForceEpisodeRecorder:
         if self._size == 0:
             raise ValueError("No frames to save: call add_frame() before save_episode()")
         try:
-            info_json = json.dumps(dict(info or {}), sort_keys=True)
+            info_json = json.dumps(dict(info or {}), sort_keys=True, allow_nan=False)
         except TypeError as e:
             raise TypeError(f"save_episode(info=...) must be JSON-serialisable: {e}") from e
+        except ValueError as e:  # NaN or Inf: JSON has no such number, and no reader would parse it
+            raise ValueError(
+                f"save_episode(info=...) holds a non-finite number ({e}): {dict(info or {})}"
+            ) from e
         self._wait_images()
         episode = self._stage_episode()
         # Until info.json counts the episode, recover() removes whatever of it reached the disk.
