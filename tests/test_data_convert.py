@@ -3,6 +3,7 @@
 import filecmp
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -113,6 +114,11 @@ def test_never_in_place_and_no_double_conversion(source, converted, tmp_path):
         convert_vision_dataset(source, converted.root)
     with pytest.raises(ValueError, match="never writes in place"):
         convert_vision_dataset(source, source.root)
+    with pytest.raises(ValueError, match="inside it or around it"):
+        convert_vision_dataset(source, Path(source.root) / "lift")  # into the source root
+    with pytest.raises(ValueError, match=r"output_repo_id '\.\./\.\./evil' is not a dataset id"):
+        convert_vision_dataset(source, tmp_path / "elsewhere", repo_id="../../evil")
+    assert not (tmp_path / "elsewhere").exists()
     with pytest.raises(LiftDatasetError, match="already has"):
         convert_vision_dataset(converted, tmp_path / "again")
 

@@ -111,3 +111,38 @@ def test_non_finite_episode_info_is_refused_by_name(tmp_path):
         with pytest.raises(ValueError, match="non-finite number"):
             record_force_episode(rec, 1, 2, cameras=CAMS, info={"score": float("nan")})
         assert episode_info(LeRobotDataset("synthetic/d_f", root=root).meta, 0) == {}
+
+
+def test_an_empty_task_and_a_path_as_repo_id_are_refused_by_name(tmp_path):
+    from lerobot_lift.data.schema import lift_schema
+    from lerobot_lift.data.synthetic import frame_values
+
+    with pytest.raises(ValueError, match=r"repo_id '\.\./\.\./evil' is not a dataset id"):
+        ForceEpisodeRecorder.create("../../evil", tmp_path / "x", 10, lift_schema(CAMS, 4, 3))
+    assert not (tmp_path / "x").exists()
+    root = make_force_dataset(tmp_path / "df", (2,), cameras=CAMS)
+    with ForceEpisodeRecorder.open(root) as rec, pytest.raises(ValueError, match="'task' is empty"):
+        rec.add_frame({**frame_values(1, 1, 0, CAMS), "task": "  "})
+
+
+def test_a_missing_data_file_and_an_edited_info_json_are_named_where_the_project_opens_the_dataset(tmp_path):
+    """Instead of LeRobot's hub lookup ("Cannot reach huggingface.co") or datasets' DatasetGenerationError."""
+    from lerobot_lift.data.convert import convert_vision_dataset
+
+    root = make_force_dataset(tmp_path / "df", (3, 2), cameras=CAMS)
+    missing = _file_of(root, 1)
+    missing.unlink()
+    for open_it in (
+        lambda: GrowingLeRobotDataset("synthetic/d_f", root, video_backend="pyav"),
+        lambda: ForceEpisodeRecorder.open(root),
+        lambda: convert_vision_dataset("synthetic/d_f", tmp_path / "converted", root=root),
+    ):
+        with pytest.raises(DamagedDatasetError, match=rf"{missing.name} \(episodes \[1\]\): missing"):
+            open_it()
+
+    edited = make_force_dataset(tmp_path / "edited", (3,), cameras=CAMS)
+    info = json.loads((edited / "meta" / "info.json").read_text())
+    info["features"]["observation.state"]["shape"] = [9]  # no longer what the data files hold
+    (edited / "meta" / "info.json").write_text(json.dumps(info))
+    with pytest.raises(Exception, match=str(edited)):
+        GrowingLeRobotDataset("synthetic/d_f", edited, video_backend="pyav")

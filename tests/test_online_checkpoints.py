@@ -125,6 +125,25 @@ def test_a_latest_pointing_outside_the_channel_is_refused(tmp_path, caplog):
     assert "not a step_<9 digits> directory" in caplog.text
 
 
+def test_a_step_directory_or_file_that_links_out_of_the_channel_is_refused(tmp_path, caplog):
+    channel = _two_steps(tmp_path)
+    outside = tmp_path / "elsewhere" / "step_000000300"
+    outside.parent.mkdir()
+    shutil.copytree(channel.root / channel.dirname(200), outside)  # a valid checkpoint, outside
+    (channel.root / "step_000000300").symlink_to(outside)
+    (channel.root / "LATEST").write_text("step_000000300")
+    latest = channel.latest()
+    assert latest.step == 200 and latest.path.parent.parent == channel.root
+    assert "step_000000300: a link out of the channel" in caplog.text
+    # A file of a published checkpoint swapped for a link to a copy elsewhere: refused too.
+    model = channel.root / channel.dirname(200) / "pretrained_model" / "part0.bin"
+    copy = tmp_path / "part0.bin"
+    shutil.copy(model, copy)
+    model.unlink()
+    model.symlink_to(copy)
+    assert channel.latest().step == 100 and "part0.bin is a link" in caplog.text
+
+
 def test_an_empty_manifest_is_refused(tmp_path, caplog):
     channel = _two_steps(tmp_path)
     manifest = channel.root / channel.dirname(200) / "manifest.json"

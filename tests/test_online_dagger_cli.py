@@ -255,3 +255,5 @@ def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path
     (scored,) = [json.loads(line) for line in (workdir / "evaluation.jsonl").read_text().splitlines()]
     assert scored["step"] == 0 and scored["rollouts"] == 1
     assert "evaluation: step 0 (0 samples)" in proc.stdout
+    # The actor's log holds its INFO lines (LeRobot's rollout logging): the checkpoints it ran.
+    assert "lift_dagger: running checkpoint step" in (workdir / "actor.log").read_text()

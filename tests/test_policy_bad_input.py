@@ -141,16 +141,34 @@ def test_wrench_batch_size_differing_from_the_action_batch_blames_the_wrench(pol
         policy.predict_action_chunk(batch)
 
 
-def test_float64_wrench_beyond_float32_range_is_refused(policy, batch):
-    # 1e300 is finite in float64 but Inf in the float32 model: NaN actions.
-    batch["observation.wrench"] = batch["observation.wrench"].double()
-    batch["observation.wrench"][1, 3, 0] = 1e300
+@pytest.mark.parametrize("value, dtype", [(1e300, torch.float64), (1e36, torch.float32)])
+def test_a_wrench_beyond_any_sensors_range_is_refused(policy, batch, value, dtype):
+    # 1e300 is finite in float64 but Inf in the float32 model; 1e36 is finite in float32 but NaN in the loss.
+    batch["observation.wrench"] = batch["observation.wrench"].to(dtype)
+    batch["observation.wrench"][1, 3, 0] = value
     with pytest.raises(
-        ForceInputError, match=r"'observation\.wrench' has values beyond float32's range.*sample 1"
+        ForceInputError, match=r"'observation\.wrench' has values beyond any sensor's range.*sample 1"
     ):
         policy.forward(batch)
     batch["has_force"] = torch.tensor([1.0, 0.0])  # never read where no force is claimed
     assert torch.isfinite(policy.forward(batch)[0])
+
+
+@pytest.mark.parametrize("dtype", [torch.bool, torch.complex64])
+def test_a_wrench_of_bool_or_complex_dtype_is_refused(policy, batch, dtype):
+    batch["observation.wrench"] = batch["observation.wrench"].to(dtype)
+    with pytest.raises(ForceInputError, match=rf"'observation\.wrench' has dtype {dtype}"):
+        policy.forward(batch)
+
+
+def test_a_fractional_pad_mask_and_an_unknown_source_are_refused(policy, batch):
+    batch["observation.wrench_is_pad"] = torch.full(batch["observation.wrench"].shape[:2], 0.5)
+    with pytest.raises(ForceInputError, match=r"'observation\.wrench_is_pad' must be boolean.*0\.5"):
+        policy.forward(batch)
+    del batch["observation.wrench_is_pad"]
+    batch["source"] = torch.tensor([0, 7])  # counted in neither per-source loss
+    with pytest.raises(ForceInputError, match=r"'source' must be 0 \(D_v\) or 1 \(D_f\), found 7"):
+        policy.forward(batch)
 
 
 def test_zero_force_frames_are_refused_by_name(policy, batch):

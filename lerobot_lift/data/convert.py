@@ -32,7 +32,8 @@ from lerobot.datasets.utils import EPISODES_DIR
 from lerobot.utils.utils import flatten_dict
 
 from lerobot_lift.data import fsutil
-from lerobot_lift.data.schema import feature_problems, force_features
+from lerobot_lift.data.integrity import check_local
+from lerobot_lift.data.schema import check_repo_id, feature_problems, force_features
 from lerobot_lift.data.stats import identity_stats
 from lerobot_lift.data.validation import LiftDatasetError
 from lerobot_lift.keys import (
@@ -112,10 +113,17 @@ def convert_vision_dataset(
             matches the force dataset this one will be mixed with.
     """
     if isinstance(source, str):
+        check_local(root)  # a damaged or incomplete local source is named, not looked for on the hub
         source = LeRobotDataset(source, root=root, revision=revision)
     output_dir = Path(output_dir)
-    if output_dir.resolve() == Path(source.root).resolve():
-        raise ValueError("output_dir is the source dataset; conversion never writes in place")
+    out, src = output_dir.resolve(), Path(source.root).resolve()
+    if out == src or src in out.parents or out in src.parents:
+        raise ValueError(
+            f"output_dir {output_dir} is the source dataset {source.root}, inside it or around it; conversion "
+            "never writes in place: give it a directory of its own"
+        )
+    if repo_id is not None:
+        check_repo_id(repo_id, "output_repo_id")
     if output_dir.exists():
         raise FileExistsError(f"{output_dir} already exists; conversion always writes a new dataset")
 

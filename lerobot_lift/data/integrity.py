@@ -40,6 +40,8 @@ def damaged_files(root: str | Path) -> list[DamagedFile]:
     """Every committed file of the dataset at ``root`` that cannot be read, with the episodes it holds."""
     root = Path(root)
     found: list[DamagedFile] = []
+    if not (root / INFO_PATH).is_file():
+        return [DamagedFile(root / INFO_PATH, "missing: no LeRobot dataset here", None)]
     for rel in (INFO_PATH, STATS_PATH):
         path = root / rel
         if path.exists():
@@ -73,6 +75,9 @@ def damaged_files(root: str | Path) -> list[DamagedFile]:
         by_file.setdefault(data, []).append(row)
     for path, rows in sorted(by_file.items()):
         held = tuple(int(r["episode_index"]) for r in rows)
+        if not path.is_file():  # LeRobot would look for it on the hub ("Cannot reach huggingface.co")
+            found.append(DamagedFile(path, "missing", held))
+            continue
         try:
             metadata = pq.read_metadata(path)
         except Exception as e:
@@ -92,7 +97,7 @@ def damaged_files(root: str | Path) -> list[DamagedFile]:
             path = root / video_path.format(video_key=key, chunk_index=chunk, file_index=file)
             videos.setdefault(path, []).append(int(row["episode_index"]))
         for path, held in sorted(videos.items()):
-            problem = _video_problem(path)
+            problem = "missing" if not path.is_file() else _video_problem(path)
             if problem:
                 found.append(DamagedFile(path, problem, tuple(held)))
     return found
@@ -133,3 +138,9 @@ def check_readable(root: str | Path) -> None:
         + f"\nKeep every episode whose files are whole with: {salvage_command(root)} (then move it into place), "
         "or restore the file from a copy."
     )
+
+
+def check_local(root: str | Path | None) -> None:
+    """:func:`check_readable` for a dataset given by a local root (a hub id without one is left to LeRobot)."""
+    if root is not None and Path(root).is_dir():
+        check_readable(root)

@@ -52,7 +52,7 @@ from lerobot.utils.utils import SuppressProgressBars, flatten_dict
 from lerobot_lift.data import fsutil
 from lerobot_lift.data.integrity import check_readable
 from lerobot_lift.data.recovery import INTENT_FILE, recover
-from lerobot_lift.data.schema import feature_problems, with_wrench_info
+from lerobot_lift.data.schema import check_repo_id, feature_problems, with_wrench_info
 from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
 from lerobot_lift.data.validation import (
     LiftDatasetError,
@@ -161,6 +161,7 @@ class ForceEpisodeRecorder:
             image_writer_threads: threads writing camera frames in the background (0: synchronous).
             durable: fsync every file before it is published (survives power loss, not only crashes).
         """
+        check_repo_id(repo_id)
         problems = feature_problems(features)
         if problems:
             raise LiftDatasetError("Cannot record: " + "; ".join(problems))
@@ -352,6 +353,10 @@ class ForceEpisodeRecorder:
         task = frame.pop("task")
         if not isinstance(task, str):
             raise ValueError(f"'task' must be a string, got {type(task).__name__}")
+        if not task.strip():  # the policy's prompt: an empty one trains on no instruction
+            raise ValueError(
+                "'task' is empty; every frame needs the task's instruction, e.g. 'insert the book'"
+            )
         where = f"frame {self._size} of episode {self.meta.total_episodes}"
         problems = nonfinite_problems(frame, self.meta.features)
         problems += flag_problems(HAS_FORCE, frame[HAS_FORCE]) + flag_problems(

@@ -34,6 +34,20 @@ from lerobot_lift.keys import (
 REQUIRED_KEYS: tuple[str, ...] = (OBS_STATE, ACTION, *FORCE_KEYS)
 
 
+def check_repo_id(repo_id: str, name: str = "repo_id") -> str:
+    """``repo_id`` if the hub would take it as a dataset id (``name`` or ``namespace/name``), else a
+    ``ValueError`` naming the field: an id such as ``../../evil`` becomes a path in LeRobot's cache."""
+    from huggingface_hub.utils import HFValidationError, validate_repo_id
+
+    try:
+        validate_repo_id(repo_id)
+    except HFValidationError as e:
+        raise ValueError(
+            f"{name} {repo_id!r} is not a dataset id ('name' or 'namespace/name'): {e}"
+        ) from None
+    return repo_id
+
+
 def camera_key(name: str) -> str:
     """``"wrist"`` -> ``"observation.images.wrist"``; full keys are returned unchanged."""
     return name if name.startswith(OBS_IMAGES + ".") else f"{OBS_IMAGES}.{name}"

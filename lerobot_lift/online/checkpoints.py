@@ -111,11 +111,15 @@ class CheckpointChannel:
     def verify(self, ckpt_dir: str | Path) -> PublishedCheckpoint | None:
         """The checkpoint if its manifest is present and every file matches it, else None.
 
-        Also None for a quarantined checkpoint, and (logged once) for a manifest that lists no config,
-        names a file outside the directory, or is for another step than the directory's name.
+        Also None for a quarantined checkpoint, and (logged once) for a directory or a file that is a link
+        (out of the channel, perhaps), and for a manifest that lists no config, names a file outside the
+        directory, or is for another step than the directory's name.
         """
         ckpt_dir = Path(ckpt_dir)
         if (ckpt_dir / QUARANTINE).exists():
+            return None
+        if ckpt_dir.is_symlink() or ckpt_dir.resolve().parent != self.root.resolve():
+            self._refuse(f"{ckpt_dir.name}: a link out of the channel, not a checkpoint of it; refused")
             return None
         try:
             manifest = json.loads((ckpt_dir / MANIFEST).read_text())
@@ -133,6 +137,9 @@ class CheckpointChannel:
                     self._refuse(f"{ckpt_dir.name}: its manifest names {rel!r}, outside it; refused")
                     return None
                 path = ckpt_dir / rel
+                if any(p.is_symlink() for p in (path, *path.parents) if ckpt_dir in (p, *p.parents)):
+                    self._refuse(f"{ckpt_dir.name}: {rel} is a link; refused")
+                    return None
                 if path.stat().st_size != meta["size"] or _sha256(path) != meta["sha256"]:
                     return None
             return PublishedCheckpoint(step, ckpt_dir / "pretrained_model", manifest["published_at"])

@@ -46,6 +46,7 @@ from lerobot_lift.compat import datasets as compat_datasets
 from lerobot_lift.compat import train_loop
 from lerobot_lift.data import feedback, fsutil
 from lerobot_lift.data.growing import GrowingLeRobotDataset
+from lerobot_lift.data.integrity import check_local
 from lerobot_lift.data.mixing import LiftMixedDataset
 from lerobot_lift.data.samplers import (
     AdaptiveMixSampler,
@@ -166,6 +167,9 @@ class LiftTrainingHooks:
     # ----- Datasets -----------------------------------------------------------------------------------
 
     def make_train_eval_datasets(self, cfg: TrainPipelineConfig):
+        # LeRobot's and datasets' errors about a damaged or incomplete local dataset name no file.
+        check_local(cfg.dataset.root)
+        check_local(self.cfg.online.root)
         offline, eval_dataset = self._orig["make_train_eval_datasets"](cfg)
         online_cfg = self.cfg.online
         online_meta = LeRobotDatasetMetadata(online_cfg.repo_id, root=online_cfg.root)

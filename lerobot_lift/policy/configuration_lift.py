@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -14,6 +15,7 @@ from draccus.utils import DecodingError, ParsingError
 from lerobot.configs import PreTrainedConfig
 from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
 from lerobot_lift.compat import variants
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
@@ -53,6 +55,10 @@ def config_file_errors(path: str | Path) -> Iterator[None]:
     check_checkpoint_path(path)
     try:
         yield
+    except json.JSONDecodeError as e:  # names no file
+        raise ValueError(
+            f"{Path(path) / 'config.json'} is not valid JSON ({e}): a cut or hand-edited file"
+        ) from e
     except ParsingError as e:
         cause = e.__cause__
         if isinstance(cause, (TypeError, ValueError)):
@@ -180,6 +186,16 @@ class LIFTConfig(PI05Config):
         if self.num_inference_steps <= 0:
             # Zero flow-matching steps would return the initial noise as the action chunk.
             raise ValueError(f"num_inference_steps must be positive, got {self.num_inference_steps}")
+        for name in ("latency_offset", "force_dim", "chunk_size", "n_action_steps", "num_inference_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+        reserved = {OBS_STATE, ACTION, self.has_force_key}
+        if self.force_key in reserved or self.force_key.startswith(OBS_IMAGES):
+            raise ValueError(
+                f"force_key {self.force_key!r} names another input (the state, an image, the action or has_force); "
+                f"the wrench needs its own key, e.g. {OBS_WRENCH!r}"
+            )
         if not 0 <= self.latency_offset < self.chunk_size:
             raise ValueError(
                 f"latency_offset L={self.latency_offset} must be in [0, chunk_size={self.chunk_size}): "

@@ -20,6 +20,7 @@ from lerobot.policies.factory import PEFT_ADAPTER_CONFIG_NAME
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 from lerobot.policies.utils import rename_legacy_vision_model_keys
+from safetensors import SafetensorError
 from safetensors.torch import load_file
 from torch import Tensor
 
@@ -201,7 +202,11 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
         saved = PreTrainedConfig.from_pretrained(path, revision=revision, **hub_kwargs)
     if Path(path).is_dir():  # its processors are loaded next, by whoever loads this policy
         check_processor_configs(path)
-    weights = load_file(resolve_weights_file(path, revision=revision, **hub_kwargs))
+    weights_file = resolve_weights_file(path, revision=revision, **hub_kwargs)
+    try:
+        weights = load_file(weights_file)
+    except SafetensorError as e:  # names no file
+        raise ValueError(f"{weights_file} cannot be read as safetensors ({e}): a cut or damaged file") from e
     if saved.type == "pi05":
         if config is None:
             config = lift_config_from_pi05(saved)

@@ -13,10 +13,11 @@ import torch
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
-from lerobot_lift.keys import SOURCE
+from lerobot_lift.keys import SOURCE, SOURCE_OFFLINE, SOURCE_ONLINE
 
-# The model runs in float32 (or bf16, whose range is the same): a wider wrench must fit in it.
-_FLOAT32_MAX = torch.finfo(torch.float32).max
+# A reading beyond this (N, N m) is no sensor's: 1e36 is finite even in float32, yet squared inside the
+# normaliser and the GRU it turns the loss into NaN. Real wrist F/T sensors read at most a few 10^3 N.
+MAX_WRENCH = 1e6
 
 
 class ForceInputError(ValueError):
@@ -41,6 +42,8 @@ def check_wrench(
     needs the chunk's H frames; otherwise it reads the chunk's first frame only.
     """
     wrench = _as_tensor(key, wrench)
+    if wrench.dtype == torch.bool or wrench.is_complex():
+        raise ForceInputError(f"'{key}' has dtype {wrench.dtype}; expected real numbers (float) in N and N m")
     if per_step and training:
         expected = f"(B, {horizon}, {force_dim}) (the chunk's frames t..t+H-1)"
     elif per_step:
@@ -125,18 +128,22 @@ def force_inputs(batch: Mapping[str, Any], config, training: bool) -> tuple[Tens
             f"{config.has_force_key}=1 (first at sample {int(bad.nonzero()[0, 0])}); "
             "force must be finite where it is claimed"
         )
-    if wrench.dtype == torch.float64:
-        # Finite in float64 yet Inf once cast to float32 (1e300), which turns every action NaN.
-        huge = (wrench.abs() > _FLOAT32_MAX).any(dim=-1) & valid[:, None]
-        if huge.any():
-            raise ForceInputError(
-                f"'{key}' has values beyond float32's range (|x| > {_FLOAT32_MAX:.3g}) in "
-                f"{int(huge.sum())} frame(s) (first at sample {int(huge.nonzero()[0, 0])}); "
-                "they would become Inf in the model"
-            )
+    huge = (wrench.abs() > MAX_WRENCH).any(dim=-1) & valid[:, None]
+    if huge.any():
+        raise ForceInputError(
+            f"'{key}' has values beyond any sensor's range (|x| > {MAX_WRENCH:g} N or N m) in "
+            f"{int(huge.sum())} frame(s) (first at sample {int(huge.nonzero()[0, 0])}); they would overflow the model"
+        )
     pad = batch.get(f"{key}_is_pad")
     if pad is not None and config.refreshes_within_chunk:
-        pad = _as_tensor(f"{key}_is_pad", pad).to(wrench.device).bool()
+        pad = _as_tensor(f"{key}_is_pad", pad).to(wrench.device)
+        if pad.dtype != torch.bool:
+            bad = ~((pad == 0) | (pad == 1))
+            if bad.any():
+                raise ForceInputError(
+                    f"'{key}_is_pad' must be boolean (0 or 1), found {pad[bad][0].item():g} in {int(bad.sum())} frame(s)"
+                )
+            pad = pad == 1
         if pad.shape != wrench.shape[:2]:
             raise ForceInputError(
                 f"'{key}_is_pad' has shape {tuple(pad.shape)}; expected {tuple(wrench.shape[:2])} like '{key}'"
@@ -153,4 +160,10 @@ def source_ids(batch: Mapping[str, Any], bsz: int) -> Tensor | None:
     source = _as_tensor(SOURCE, batch[SOURCE]).reshape(-1)
     if source.shape[0] != bsz:
         raise ForceInputError(f"'{SOURCE}' has shape {tuple(source.shape)}; expected ({bsz},)")
+    known = (source == SOURCE_OFFLINE) | (source == SOURCE_ONLINE)
+    if not known.all():  # it would be counted in neither per-source loss
+        raise ForceInputError(
+            f"'{SOURCE}' must be {SOURCE_OFFLINE} (D_v) or {SOURCE_ONLINE} (D_f), found "
+            f"{source[~known][0].item()!r} in {int((~known).sum())} sample(s)"
+        )
     return source.long()

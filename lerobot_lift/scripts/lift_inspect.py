@@ -18,6 +18,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.utils import init_logging
 
 from lerobot_lift.compat.video import quiet_video_backend
+from lerobot_lift.data.integrity import check_local
 from lerobot_lift.data.recorder import episode_info
 from lerobot_lift.data.schema import camera_key
 from lerobot_lift.data.validation import LiftDatasetError
@@ -160,6 +161,7 @@ def save_figure(trace: EpisodeTrace, path: str | Path) -> Path:
 def inspect_episode(cfg: InspectConfig) -> Path:
     root = Path(cfg.root)
     repo_id = cfg.repo_id or f"local/{root.name}"
+    check_local(root)  # a damaged or incomplete local dataset is named, not looked for on the hub
     ds = LeRobotDataset(repo_id, root=root, video_backend=quiet_video_backend())
     trace = read_episode(ds, cfg.episode, cfg.camera, cfg.num_frames)
     out = save_figure(trace, cfg.out or root / "inspect" / f"episode_{cfg.episode}.png")
