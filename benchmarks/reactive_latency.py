@@ -164,7 +164,10 @@ def _to_device(batch: dict, device: str) -> dict:
 def _measure_pi05(pi05_kwargs: dict[str, Any], batch: dict, repeats: int) -> dict[str, float]:
     from lerobot.policies.pi05 import PI05Config, PI05Policy
 
-    pi05 = build_low_memory(lambda: PI05Policy(PI05Config(**pi05_kwargs))).eval()
+    from lerobot_lift.compat.pi05 import variant_sizes
+
+    with variant_sizes():  # pi0.5 at a cut-depth size
+        pi05 = build_low_memory(lambda: PI05Policy(PI05Config(**pi05_kwargs))).eval()
     with torch.no_grad():
         return {"pi05_full_chunk_s": median_time(lambda: pi05.predict_action_chunk(batch), repeats)}
 
@@ -382,7 +385,10 @@ def measure(config_kwargs: dict[str, Any], repeats: int, label: str) -> dict[str
     pi05_kwargs["input_features"] = {
         k: v for k, v in config_kwargs["input_features"].items() if k != OBS_WRENCH
     }
-    probe = PI05Config(**pi05_kwargs)
+    from lerobot_lift.compat.pi05 import variant_sizes
+
+    with variant_sizes():
+        probe = PI05Config(**pi05_kwargs)
     batch = _to_device(random_batch(probe, batch_size=1, prompt_len=probe.tokenizer_max_length // 2), device)
     batch[OBS_WRENCH] = torch.randn(1, probe.chunk_size, WRENCH_DIM, device=device)
     torch.manual_seed(0)

@@ -75,7 +75,10 @@ def _build(kind: str, kwargs: dict[str, Any]):
         return LIFTPolicy(LIFTConfig(**kwargs))
     pi05_kwargs = {k: v for k, v in kwargs.items() if k != "custom_variants"}
     pi05_kwargs["input_features"] = {k: v for k, v in kwargs["input_features"].items() if k != OBS_WRENCH}
-    return PI05Policy(PI05Config(**pi05_kwargs))
+    from lerobot_lift.compat.pi05 import variant_sizes
+
+    with variant_sizes():  # pi0.5 at the dummy (or a cut-depth) size
+        return PI05Policy(PI05Config(**pi05_kwargs))
 
 
 def _batch(policy, bsz: int, device: str) -> dict:

@@ -25,8 +25,6 @@ from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.processor import converters
 from lerobot.scripts import lerobot_train
 
-import lerobot_lift
-from lerobot_lift import compat
 from lerobot_lift.compat import datasets, pi05, train_loop, variants
 from lerobot_lift.keys import LIFT_BATCH_KEYS
 
@@ -43,27 +41,84 @@ def looks_up(fn, name: str) -> bool:
     return name in inspect.unwrap(fn).__code__.co_names
 
 
-def test_install_is_idempotent_and_done_by_importing_the_package():
+def test_importing_the_plugin_changes_no_lerobot_name_and_a_non_lift_flow_sees_lerobots_originals():
+    """In a fresh interpreter: LeRobot's plugin discovery imports lerobot_lift (as in every LeRobot command),
+    and every name a patch of lerobot_lift.compat touches is still LeRobot's; an ACT flow (its processors,
+    its frame offsets) runs on them. Once a LIFT policy is built, ACT still sees the same behaviour, and pi0.5
+    and the processor loader are LeRobot's own again."""
+    code = """
+import json
+from lerobot.datasets import factory
+from lerobot.inference import policy_runner
+from lerobot.policies.pi05 import modeling_pi05
+from lerobot.policies.pi05.configuration_pi05 import PI05Config
+from lerobot.processor import converters
+from lerobot.processor.pipeline import DataProcessorPipeline
+names = lambda: {
+    "resolve_delta_timestamps": factory.resolve_delta_timestamps,
+    "predict_chunk": policy_runner.predict_chunk,
+    "_batch": policy_runner.PolicyRunner._batch,
+    "PI05Config.__post_init__": PI05Config.__post_init__,
+    "get_gemma_config": modeling_pi05.get_gemma_config,
+    "PaliGemma": modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma,
+    "PiGemma": modeling_pi05.PiGemmaForCausalLM,
+    "_load_config": DataProcessorPipeline.__dict__["_load_config"],
+    "_COMPLEMENTARY_KEYS": converters._COMPLEMENTARY_KEYS,
+}
+lerobot = names()
+from lerobot.utils.import_utils import register_third_party_plugins
+register_third_party_plugins()
+import sys
+assert "lerobot_lift" in sys.modules
+changed = [k for k, v in names().items() if v is not lerobot[k]]
+# An ACT flow: its config, processors, frame offsets.
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+from lerobot.policies.act.configuration_act import ACTConfig
+from lerobot.policies.factory import make_pre_post_processors
+act = ACTConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (3,))},
+                output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))}, chunk_size=4, n_action_steps=4)
+pre, _ = make_pre_post_processors(act)
+assert pre.to_transition is converters.batch_to_transition
+class Meta:
+    fps = 10
+    features = {"observation.state": {}, "action": {}}
+offsets = factory.resolve_delta_timestamps(act, Meta())
+changed_flow = [k for k, v in names().items() if v is not lerobot[k]]
+# Now a LIFT policy (installs what LIFT needs), then ACT's flow again.
+from lerobot_lift import LIFTPolicy
+from lerobot_lift.policy.tiny import tiny_lift_config
+LIFTPolicy(tiny_lift_config())
+after = [k for k, v in names().items() if v is not lerobot[k]]
+assert factory.resolve_delta_timestamps(act, Meta()) == offsets
+print(json.dumps({"changed": changed, "changed_flow": changed_flow, "after": after}))
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["changed"] == [] and result["changed_flow"] == []
+    # What a built LIFT policy leaves: two wrappers that serve every other policy as LeRobot's would.
+    assert sorted(result["after"]) == ["_batch", "predict_chunk", "resolve_delta_timestamps"]
+
+
+def test_lift_pipelines_carry_lifts_batch_keys_without_changing_lerobots_converter():
+    from lerobot_lift.policy.processor_lift import make_lift_pre_post_processors
+    from lerobot_lift.policy.tiny import tiny_lift_config
+
     before = converters._COMPLEMENTARY_KEYS
-    compat.install()
-    compat.install()
-    assert before == converters._COMPLEMENTARY_KEYS
-    assert lerobot_lift.compat is compat
-    assert dataset_factory.resolve_delta_timestamps is datasets.resolve_delta_timestamps
-    assert modeling_pi05.get_gemma_config is variants.get_gemma_config
-
-
-def test_processor_complementary_keys():
-    assert isinstance(converters._COMPLEMENTARY_KEYS, tuple)
-    assert params(converters._extract_complementary_data) == ["batch"]
-    assert looks_up(converters._extract_complementary_data, "_COMPLEMENTARY_KEYS")
-    assert set(LIFT_BATCH_KEYS) <= set(converters._COMPLEMENTARY_KEYS)
+    assert isinstance(before, tuple) and looks_up(
+        converters._extract_complementary_data, "_COMPLEMENTARY_KEYS"
+    )
+    pre, _ = make_lift_pre_post_processors(tiny_lift_config())
     keys = {"has_force": 1.0, "source": 0, "intervention": 1.0}
-    batch = converters.transition_to_batch(converters.batch_to_transition(keys))
-    assert {k: batch.get(k) for k in keys} == keys
+    batch = pre.to_output(pre.to_transition(keys))
+    assert {k: batch.get(k) for k in keys} == keys and set(LIFT_BATCH_KEYS) == set(keys)
+    assert converters._COMPLEMENTARY_KEYS is before and not set(LIFT_BATCH_KEYS) & set(before)
+    lerobot = converters.transition_to_batch(converters.batch_to_transition(keys))
+    assert not set(keys) & set(lerobot)  # LeRobot's own converter still drops them
 
 
-def test_processor_config_loading_is_wrapped_where_lerobot_parses_and_then_builds():
+def test_processor_config_loading_is_wrapped_while_lift_checks_and_lerobots_after():
     from lerobot.processor.pipeline import DataProcessorPipeline
 
     from lerobot_lift.compat import processor
@@ -73,21 +128,15 @@ def test_processor_config_loading_is_wrapped_where_lerobot_parses_and_then_build
     assert params(original.__func__) == ["cls", "model_id", "config_filename", "hub_download_kwargs"]
     # from_pretrained looks the classmethod up at call time, then builds the steps from what it returned.
     assert looks_up(DataProcessorPipeline.from_pretrained, "_load_config")
-    assert DataProcessorPipeline.__dict__["_load_config"].__func__ is processor._load_config
+    assert DataProcessorPipeline.__dict__["_load_config"] is original
     seen = []
     with processor.checked_configs(lambda config, where: seen.append((sorted(config), where))):
+        assert DataProcessorPipeline.__dict__["_load_config"].__func__ is processor._load_config
+        with processor.checked_configs(lambda config, where: None):  # re-entrant
+            pass
         DataProcessorPipeline._load_config.__func__(DataProcessorPipeline, str(FIXTURE), PRE_JSON, {})
     assert seen == [(sorted(json.loads((FIXTURE / PRE_JSON).read_text())), str(FIXTURE / PRE_JSON))]
-
-
-def test_processor_config_check_fails_closed_if_the_wrapper_was_replaced(monkeypatch):
-    from lerobot.processor.pipeline import DataProcessorPipeline
-
-    from lerobot_lift.compat import processor
-
-    monkeypatch.setattr(DataProcessorPipeline, "_load_config", processor._LEROBOT_LOAD_CONFIG)
-    with pytest.raises(RuntimeError, match="refusing to load a processor config unchecked"):
-        processor.checked_configs(lambda config, where: None).__enter__()
+    assert DataProcessorPipeline.__dict__["_load_config"] is original
 
 
 def test_datasets_resolve_delta_timestamps():
@@ -99,10 +148,9 @@ def test_datasets_resolve_delta_timestamps():
     assert params(datasets.resolve_delta_timestamps) == params(original)
 
 
-def test_pi05_variant_patches():
+def test_pi05_takes_the_extra_sizes_only_inside_variant_sizes():
     assert params(pi05.LEROBOT_PI05_POST_INIT) == ["self"]
     assert pi05.LEROBOT_PI05_POST_INIT.__qualname__ == "PI05Config.__post_init__"
-    assert PI05Config.__post_init__ is pi05._pi05_post_init
     assert params(variants._original_get_gemma_config) == ["variant"]
     assert variants._original_get_gemma_config.__module__ == modeling_pi05.__name__
     assert looks_up(modeling_pi05.PI05Pytorch.__init__, "get_gemma_config")
@@ -111,8 +159,19 @@ def test_pi05_variant_patches():
         assert looks_up(expert_init, name), name
     assert params(pi_gemma.PaliGemmaForConditionalGenerationWithPiGemma.__init__) == ["self", "config"]
     assert params(pi_gemma.PiGemmaForCausalLM.__init__) == ["self", "config", "kwargs"]
-    assert modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma is pi05.VariantPaliGemma
-    assert modeling_pi05.PiGemmaForCausalLM is pi05.VariantPiGemmaForCausalLM
+    lerobot = (PI05Config.__post_init__, modeling_pi05.get_gemma_config, modeling_pi05.PiGemmaForCausalLM)
+    with pi05.variant_sizes(), pi05.variant_sizes():
+        assert PI05Config.__post_init__ is pi05.pi05_post_init
+        assert modeling_pi05.get_gemma_config is variants.get_gemma_config
+        assert modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma is pi05.VariantPaliGemma
+        assert modeling_pi05.PiGemmaForCausalLM is pi05.VariantPiGemmaForCausalLM
+    assert (
+        PI05Config.__post_init__,
+        modeling_pi05.get_gemma_config,
+        modeling_pi05.PiGemmaForCausalLM,
+    ) == lerobot
+    with pytest.raises(ValueError):  # outside: LeRobot's pi0.5 takes only its own sizes
+        PI05Config(paligemma_variant="dummy", action_expert_variant="dummy")
 
 
 def test_train_config_resolves_its_command_line_in_one_method():

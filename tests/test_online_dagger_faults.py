@@ -1,5 +1,5 @@
-"""Issue 12: the full loop under faults. ``lift-dagger`` on the sim; its learner and then its actor are
-killed with SIGKILL at seeded points; the run is restarted; every online frame and rollout is counted
+"""Issues 12 and 37: the full loop under faults. ``lift-dagger`` on the sim, its learner, its actor or both
+killed with SIGKILL at seeded points, ten times, and restarted; every online frame and rollout is counted
 against what the actor logged: none lost, none duplicated."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow
 
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
 SEED = 12
-ROLLOUTS = 6
+ROLLOUTS = 12
 TIMEOUT = 1200  # per wait: a guard against hangs; on a busy machine a process start can take minutes
 
 
@@ -43,12 +43,6 @@ def _children(pid: int) -> dict[int, str]:
     return found
 
 
-def _child(pid: int, module: str) -> int:
-    found = [p for p, cmd in _children(pid).items() if module in cmd]
-    assert found, f"lift-dagger ({pid}) runs no {module}"
-    return found[0]
-
-
 def _wait_for(predicate, what: str, proc: subprocess.Popen | None = None) -> None:
     deadline = time.time() + TIMEOUT
     while not predicate():
@@ -57,14 +51,6 @@ def _wait_for(predicate, what: str, proc: subprocess.Popen | None = None) -> Non
         if time.time() > deadline:
             raise TimeoutError(f"{what}: not reached in {TIMEOUT} s")
         time.sleep(0.2)
-
-
-def _saved_episodes(cfg: DAggerConfig) -> int:
-    """D_f's committed episodes (its info.json is the commit point)."""
-    try:
-        return json.loads((cfg.online_root / "meta" / "info.json").read_text())["total_episodes"]
-    except (OSError, ValueError):
-        return 0
 
 
 @pytest.fixture(scope="module")
@@ -79,73 +65,89 @@ def config(tmp_path_factory) -> Path:
         initial_policy=str(stage1),
         env={"image_size": 32},
     )
-    data["learner"].update(steps=24, batch_size=2, push_every=5, max_restarts=2)
+    data["learner"].update(steps=40, batch_size=2, push_every=5, max_restarts=2)
     # A free-running actor (no DAgger rounds): its progress does not wait on the learner's.
     data["actor"].update(
-        max_rollouts=ROLLOUTS, max_online_samples=None, max_steps=30, samples_per_checkpoint=None
+        max_rollouts=ROLLOUTS, max_online_samples=None, max_steps=20, samples_per_checkpoint=None
     )
     path = root / "run.json"
     path.write_text(json.dumps(data))
     return path
 
 
-def test_learner_and_actor_killed_at_seeded_points_lose_and_duplicate_no_frame_or_rollout(config):
+def _learner_step(cfg: DAggerConfig) -> int:
+    last = cfg.learner_dir / "checkpoints" / "last"
+    return int(last.resolve().name) if last.exists() else 0
+
+
+def test_ten_rounds_of_seeded_kills_lose_and_duplicate_no_frame_or_rollout(config):
+    """``lift-dagger`` on the sim, killed (SIGKILL) ten times at seeded points: its learner, its actor, or both
+    with lift-dagger itself, then restarted; a last run finishes the budget. Every committed frame reads back,
+    none twice; every rollout is logged once; the learner's steps and checkpoints never go back."""
     rng = random.Random(SEED)
-    # Past its first checkpoint (step 5), so it resumes; well before its last (24), so it is still running.
-    kill_learner_at_step = rng.randint(6, 10)
-    kill_actor_after_rollouts = rng.randint(1, 3)
     cfg = DAggerConfig.load(config)
     exe = Path(sys.executable).parent / "lift-dagger"
-    out = config.parent / "first_run.out"
-    with open(out, "w") as stdout:
-        run = subprocess.Popen(
-            [str(exe), f"--config={config}", "--interval=0.5"],
-            env=ENV,
-            stdout=stdout,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    try:
-        trace, log = cfg.learner_trace, cfg.actor_dir / "rollouts.jsonl"
-        _wait_for(
-            lambda: any(r["step"] >= kill_learner_at_step for r in read_jsonl(trace)), "learner step", run
-        )
-        os.kill(_child(run.pid, "lerobot_lift.online.learner"), signal.SIGKILL)
-        _wait_for(lambda: "restarting it (1/2)" in out.read_text(), "learner restart", run)
-        _wait_for(lambda: len(read_jsonl(log)) >= kill_actor_after_rollouts, "actor rollouts", run)
-        # Killed once a segment of the running rollout is saved (it then has no log line), or two
-        # rollouts later if none is; both must lose and repeat nothing.
-        _wait_for(
-            lambda: (
-                _saved_episodes(cfg) > sum(len(r["episodes"]) for r in read_jsonl(log))
-                or len(read_jsonl(log)) >= kill_actor_after_rollouts + 2
-            ),
-            "actor kill point",
-            run,
-        )
-        os.kill(_child(run.pid, "lerobot_lift.rollout.actor"), signal.SIGKILL)
-        assert run.wait(timeout=TIMEOUT) == 1  # an actor failure stops the run (the learner by SIGINT)
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
-    logged_before = read_jsonl(log)
+    trace, log = cfg.learner_trace, cfg.actor_dir / "rollouts.jsonl"
+    checkpoint_steps, logged_before = [], []
+    for round_ in range(10):
+        victim = rng.choice(["learner", "actor", "both"])
+        out = config.parent / f"round_{round_}.out"
+        steps0, rollouts0 = len(read_jsonl(trace)), len(read_jsonl(log))
+        with open(out, "w") as stdout:
+            run = subprocess.Popen(
+                [str(exe), f"--config={config}", "--interval=0.5"],
+                env=ENV,
+                stdout=stdout,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        try:
+            # A seeded point: some progress of the one to kill, then a seeded delay.
+            progress = (log, rollouts0) if victim == "actor" else (trace, steps0)
+            _wait_for(
+                lambda run=run, path=progress[0], n=progress[1]: (
+                    len(read_jsonl(path)) > n or run.poll() is not None
+                ),
+                "progress",
+            )
+            time.sleep(rng.uniform(0.0, 1.5))
+            if run.poll() is None:
+                if victim == "both":
+                    os.killpg(run.pid, signal.SIGKILL)
+                else:
+                    children = _children(run.pid)
+                    module = f"lerobot_lift.{'online.learner' if victim == 'learner' else 'rollout.actor'}"
+                    for pid in (p for p, cmd in children.items() if module in cmd):
+                        os.kill(pid, signal.SIGKILL)
+                    time.sleep(rng.uniform(0.0, 1.0))
+        finally:
+            if run.poll() is None:
+                os.killpg(run.pid, signal.SIGKILL)
+            run.wait(timeout=TIMEOUT)
+        records = read_jsonl(log)
+        assert records[: len(logged_before)] == logged_before  # the log is only appended to
+        logged_before = records
+        checkpoint_steps.append(_learner_step(cfg))
 
-    second = subprocess.run(
+    final = subprocess.run(
         [str(exe), f"--config={config}", "--interval=0.5"],
         env=ENV,
         capture_output=True,
         text=True,
-        timeout=2 * TIMEOUT,
+        timeout=4 * TIMEOUT,
     )
-    assert second.returncode == 0, second.stdout[-3000:] + second.stderr[-3000:]
+    assert final.returncode == 0, final.stdout[-3000:] + final.stderr[-3000:]
+    checkpoint_steps.append(_learner_step(cfg))
+    assert checkpoint_steps == sorted(checkpoint_steps)  # the learner's checkpoints never went back
 
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_lift.data.recorder import episode_info
 
     records = read_jsonl(log)
-    assert records[: len(logged_before)] == logged_before  # the log is only appended to
-    assert [r["rollout"] for r in records] == list(range(ROLLOUTS))  # each rollout logged once, none skipped
+    assert records[: len(logged_before)] == logged_before
+    assert [r["rollout"] for r in records] == list(range(len(records)))  # each rollout once, none skipped
+    assert len(records) >= ROLLOUTS
     ds = LeRobotDataset("local/x", root=cfg.online_root)
     keys = [
         (episode_info(ds.meta, e)["rollout"], episode_info(ds.meta, e)["segment"])
@@ -158,6 +160,8 @@ def test_learner_and_actor_killed_at_seeded_points_lose_and_duplicate_no_frame_o
         assert all(episode_info(ds.meta, e)["rollout"] == r["rollout"] for e in r["episodes"])
     lengths = list(ds.meta.episodes["length"])
     assert ds.num_frames == sum(lengths) == len(ds.hf_dataset)  # frames: none lost, none duplicated
+    for i in range(ds.num_frames):  # every committed frame reads back
+        assert ds[i]["intervention"].item() == 1.0
     assert records[-1]["online_samples"] == ds.num_frames
     steps = [r["step"] for r in read_jsonl(cfg.learner_trace)]
     assert steps == list(range(1, len(steps) + 1))  # the learner's steps, each once across its restarts

@@ -2,10 +2,9 @@
 
 import pytest
 import torch
-from lerobot.policies.pi05 import PI05Policy
 
 from lerobot_lift import LIFTPolicy
-from lerobot_lift.policy.tiny import random_batch, tiny_pi05_config
+from lerobot_lift.policy.tiny import random_batch, tiny_pi05, tiny_pi05_config
 
 TOL = 1e-5
 
@@ -13,7 +12,7 @@ TOL = 1e-5
 @pytest.fixture(scope="module")
 def pair():
     torch.manual_seed(0)
-    pi05 = PI05Policy(tiny_pi05_config())
+    pi05 = tiny_pi05(tiny_pi05_config())
     lift = LIFTPolicy.from_pi05(pi05)
     return pi05, lift
 

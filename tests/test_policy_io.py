@@ -12,15 +12,16 @@ import pytest
 import torch
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.factory import make_pre_post_processors
-from lerobot.policies.pi05 import PI05Policy, modeling_pi05
+from lerobot.policies.pi05 import modeling_pi05
 from safetensors.torch import load_file, save_file
 
 from lerobot_lift import LIFTConfig, LIFTPolicy
 from lerobot_lift.compat import variants
 from lerobot_lift.compat.datasets import resolve_delta_timestamps
+from lerobot_lift.compat.pi05 import variant_sizes
 from lerobot_lift.policy.grafting import CheckpointKeyError
 from lerobot_lift.policy.processor_safety import UnsafeProcessorConfigError, check_processor_configs
-from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05, tiny_pi05_config
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME, TokenizerUnavailableError, load_tokenizer
 
 REPO = Path(__file__).resolve().parents[1]
@@ -121,7 +122,7 @@ def test_strict_loading_names_missing_unexpected_and_mismatched_keys(tmp_path, t
 
 def test_graft_from_a_pi05_checkpoint_directory(tmp_path):
     torch.manual_seed(0)
-    pi05 = PI05Policy(tiny_pi05_config())
+    pi05 = tiny_pi05(tiny_pi05_config())
     pi05.save_pretrained(tmp_path)
     batch = random_batch(tiny_lift_config(), 2)
     from_dir = LIFTPolicy.from_pi05(tmp_path, paligemma_variant="dummy", action_expert_variant="dummy")
@@ -138,7 +139,7 @@ def test_grafting_takes_the_checkpoints_sizes_onto_the_callers_config(tmp_path):
     """lerobot-train builds the processors from, and saves, the config it passed in: it must hold the sizes
     the weights were grafted at."""
     torch.manual_seed(0)
-    PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)  # 32 px
+    tiny_pi05(tiny_pi05_config()).save_pretrained(tmp_path)  # 32 px
     config = tiny_lift_config(image_resolution=(48, 48))
     policy = LIFTPolicy.from_pretrained(tmp_path, config=config)
     assert policy.config is config and config.image_resolution == (32, 32)
@@ -146,7 +147,7 @@ def test_grafting_takes_the_checkpoints_sizes_onto_the_callers_config(tmp_path):
 
 def test_graft_with_a_missing_pi05_weight_is_an_error(tmp_path):
     torch.manual_seed(0)
-    PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)
+    tiny_pi05(tiny_pi05_config()).save_pretrained(tmp_path)
     weights = load_file(tmp_path / "model.safetensors")
     gone = "model.paligemma_with_expert.gemma_expert.model.layers.2.mlp.up_proj.weight"
     weights.pop(gone)
@@ -157,7 +158,7 @@ def test_graft_with_a_missing_pi05_weight_is_an_error(tmp_path):
 
 def test_graft_reads_sizes_from_the_instance_not_its_config():
     torch.manual_seed(0)
-    pi05 = PI05Policy(tiny_pi05_config())
+    pi05 = tiny_pi05(tiny_pi05_config())
     pi05.config.paligemma_variant = "gemma_2b"  # a config that lies about the model it describes
     pi05.config.action_expert_variant = "gemma_300m"
     lift = LIFTPolicy.from_pi05(pi05)
@@ -191,14 +192,16 @@ def test_variant_generalisation_matches_lerobot_for_its_own_variants():
     before = cfg.to_dict()
     variants.apply_variant_to_paligemma_config(cfg)
     assert cfg.to_dict() == before
-    assert modeling_pi05.get_gemma_config is variants.get_gemma_config  # installed into LeRobot's pi0.5
+    with variant_sizes():  # installed into LeRobot's pi0.5 where LIFT builds it, and only there
+        assert modeling_pi05.get_gemma_config is variants.get_gemma_config
+    assert modeling_pi05.get_gemma_config is variants._original_get_gemma_config
 
 
 def test_joint_layer_matches_lerobots_two_expert_layer():
     from lerobot_lift.policy.streams import Stream, joint_layer, rotary
 
     torch.manual_seed(0)
-    pwe = PI05Policy(tiny_pi05_config()).model.paligemma_with_expert
+    pwe = tiny_pi05(tiny_pi05_config()).model.paligemma_with_expert
     layers = (pwe.paligemma.model.language_model.layers[1], pwe.gemma_expert.model.layers[1])
     embs = [torch.randn(2, 7, 64), torch.randn(2, 5, 64)]
     conds = [None, torch.randn(2, 64)]
@@ -356,7 +359,7 @@ def test_grafting_a_pi05_checkpoint_builds_lifts_processors(tmp_path):
     torch.manual_seed(0)
     pi05_config = tiny_pi05_config(text_tokenizer_name=str(tmp_path / "tok"))
     ckpt = tmp_path / "pi05"
-    PI05Policy(pi05_config).save_pretrained(ckpt)
+    tiny_pi05(pi05_config).save_pretrained(ckpt)
     stats = {
         "observation.state": {"q01": -2 * torch.ones(8), "q99": 2 * torch.ones(8)},
         "action": {"q01": -torch.ones(7), "q99": torch.ones(7)},
@@ -449,7 +452,7 @@ def test_a_custom_variant_from_a_config_file_is_checked_by_name(spec, message):
 def test_grafting_into_a_deeper_config_rechecks_its_layers_against_the_checkpoint(tmp_path):
     """The expert's size follows the pi05 weights; a force layer only the config's size has is named."""
     torch.manual_seed(0)
-    PI05Policy(tiny_pi05_config()).save_pretrained(tmp_path)  # the dummy expert: 4 layers
+    tiny_pi05(tiny_pi05_config()).save_pretrained(tmp_path)  # the dummy expert: 4 layers
     deeper = tiny_lift_config(
         action_expert_variant="dummy_depth6",
         custom_variants={"dummy_depth6": {**DUMMY_GEMMA, "depth": 6}},

@@ -12,13 +12,12 @@ from lerobot.common.train_utils import save_peft_adapter
 from lerobot.configs import PreTrainedConfig
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.policies.factory import make_policy
-from lerobot.policies.pi05 import PI05Policy
 from lift_test_utils import make_wrench_action_dataset, run_cli
 
 from lerobot_lift import LIFTPolicy
 from lerobot_lift.compat import variants
 from lerobot_lift.policy.grafting import LIFT_ONLY_PREFIXES
-from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05, tiny_pi05_config
 
 RANK = 4
 TOL = 1e-5
@@ -67,7 +66,7 @@ def wrapped(policy: LIFTPolicy, path: str = "base") -> torch.nn.Module:
 @pytest.fixture(scope="module")
 def pair():
     torch.manual_seed(0)
-    pi05 = PI05Policy(tiny_pi05_config())
+    pi05 = tiny_pi05(tiny_pi05_config())
     return pi05, wrapped(LIFTPolicy.from_pi05(pi05))
 
 

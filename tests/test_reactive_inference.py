@@ -2,12 +2,11 @@
 
 import pytest
 import torch
-from lerobot.policies.pi05 import PI05Policy
 from lift_test_utils import force_reading_policy
 
 from lerobot_lift import LIFTPolicy
 from lerobot_lift.policy.inputs import ForceInputError
-from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05_config
+from lerobot_lift.policy.tiny import random_batch, tiny_lift_config, tiny_pi05, tiny_pi05_config
 
 H, L, D = 10, 3, 8
 
@@ -210,7 +209,7 @@ def test_missing_wrench_in_the_observation_is_a_clear_error(setup):
 
 def test_force_mode_none_is_exactly_pi05_select_action(monkeypatch):
     torch.manual_seed(0)
-    pi05 = PI05Policy(tiny_pi05_config())
+    pi05 = tiny_pi05(tiny_pi05_config())
     lift = LIFTPolicy.from_pi05(pi05, force_mode="none")
     batch = random_batch(lift.config, batch_size=2, with_force=False)
     noise = torch.randn(2, H, D)

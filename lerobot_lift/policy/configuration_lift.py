@@ -17,7 +17,8 @@ from lerobot.optim import AdamWConfig
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
-from lerobot_lift.compat import variants
+from lerobot_lift.compat import datasets as compat_datasets
+from lerobot_lift.compat import pi05, variants
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 
 FORCE_MODES = ("reactive", "newest_frame", "single_frame", "none")
@@ -153,7 +154,9 @@ class LIFTConfig(PI05Config):
             )
         if self.tokenizer_name is not None:
             self.text_tokenizer_name, self.tokenizer_name = self.tokenizer_name, None
-        super().__post_init__()  # pi0.5's checks; lerobot_lift.compat lets it accept the extra sizes
+        pi05.pi05_post_init(self)  # pi0.5's checks, accepting the extra sizes (no LeRobot name changes)
+        # lerobot-train resolves a LIFT config's frame offsets per key (the wrench chunk, one image).
+        compat_datasets.install()
         self._refuse_unsupported_pi05_options()
         for name, value, allowed in (
             ("force_mode", self.force_mode, FORCE_MODES),

@@ -24,6 +24,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file
 from torch import Tensor
 
+from lerobot_lift.compat import pi05 as compat_pi05
 from lerobot_lift.compat import variants
 from lerobot_lift.policy.configuration_lift import LIFTConfig, config_file_errors, with_overrides
 from lerobot_lift.policy.processor_safety import check_processor_configs
@@ -160,7 +161,8 @@ def variants_of_instance(pi05: PI05Policy) -> dict[str, Any]:
 def graft(cls, pi05: PI05Policy | str | Path, **overrides: Any):
     """``LIFTPolicy.from_pi05``: a pi0.5 instance, a local checkpoint directory or a hub id."""
     if isinstance(pi05, (str, Path)):
-        pi05_config = PreTrainedConfig.from_pretrained(pi05)
+        with compat_pi05.variant_sizes():  # a pi0.5 checkpoint may be of an extra size
+            pi05_config = PreTrainedConfig.from_pretrained(pi05)
         if pi05_config.type != "pi05":
             raise ValueError(f"'{pi05}' is a '{pi05_config.type}' checkpoint, not a pi05 one")
         policy = cls(lift_config_from_pi05(pi05_config, **overrides))
@@ -198,7 +200,7 @@ def load_pretrained(cls, path: str | Path, config: LIFTConfig | None = None, **k
     """``LIFTPolicy.from_pretrained``: a ``lift`` checkpoint strictly, or a ``pi05`` one grafted."""
     revision = kwargs.get("revision")
     hub_kwargs = {k: kwargs[k] for k in ("cache_dir", "force_download", "token") if k in kwargs}
-    with config_file_errors(path):
+    with config_file_errors(path), compat_pi05.variant_sizes():  # a pi0.5 checkpoint may be of an extra size
         saved = PreTrainedConfig.from_pretrained(path, revision=revision, **hub_kwargs)
     if Path(path).is_dir():  # its processors are loaded next, by whoever loads this policy
         check_processor_configs(path)

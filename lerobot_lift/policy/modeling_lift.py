@@ -31,6 +31,7 @@ from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LAN
 from torch import Tensor, nn
 from torch.nn.functional import mse_loss, silu
 
+from lerobot_lift.compat import pi05 as compat_pi05
 from lerobot_lift.compat import serving
 from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import LIFTConfig
@@ -63,7 +64,8 @@ class LIFTPytorch(PI05Pytorch):
     """pi0.5's model plus the reactive expert, its projections and the force path."""
 
     def __init__(self, config: LIFTConfig, rtc_processor=None):
-        super().__init__(config, rtc_processor=rtc_processor)
+        with compat_pi05.variant_sizes():  # pi0.5's model at LIFT's size, LeRobot's names restored after
+            super().__init__(config, rtc_processor=rtc_processor)
         self.config = config
         if not config.uses_force:
             return

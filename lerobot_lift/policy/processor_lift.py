@@ -37,14 +37,15 @@ from lerobot.processor import (
     make_default_policy_processor_steps,
     make_policy_processor_pipelines,
 )
+from lerobot.processor.converters import batch_to_transition
 from lerobot.processor.factory import load_pretrained_policy_processors
 from lerobot.utils.constants import (
     POLICY_POSTPROCESSOR_DEFAULT_NAME,
     POLICY_PREPROCESSOR_DEFAULT_NAME,
 )
 
-from lerobot_lift.compat.processor import register_complementary_keys
-from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
+from lerobot_lift.compat import pi05 as compat_pi05
+from lerobot_lift.keys import HAS_FORCE, LIFT_BATCH_KEYS, OBS_WRENCH, WRENCH_DIM
 from lerobot_lift.policy.configuration_lift import REFRESHING_MODES, LIFTConfig
 from lerobot_lift.policy.inputs import force_inputs
 from lerobot_lift.policy.processor_safety import checked_loading
@@ -156,9 +157,35 @@ class LIFTTokenizerProcessorStep(TokenizerProcessorStep):
             super().__post_init__()
 
 
+@dataclass(frozen=True)
+class LIFTBatchToTransition:
+    """LeRobot's ``batch_to_transition`` that also carries LIFT's per-sample keys (the force mask, the D_v / D_f
+    source, the intervention flag) as complementary data, so they reach ``policy.forward``.
+
+    LeRobot keeps only ``observation.*``, ``action``, ``*_is_pad`` and a fixed tuple of metadata keys; LIFT's
+    own pipelines convert with this instead, so no LeRobot name changes (upstream: a per-pipeline list of
+    complementary keys would do)."""
+
+    keys: tuple[str, ...]
+
+    def __call__(self, batch: dict[str, Any]) -> EnvTransition:
+        transition = batch_to_transition(batch)
+        extra = {k: batch[k] for k in self.keys if k in batch}
+        if extra:
+            transition[TransitionKey.COMPLEMENTARY_DATA] = {
+                **(transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}),
+                **extra,
+            }
+        return transition
+
+
+def lift_to_transition(config: LIFTConfig) -> LIFTBatchToTransition:
+    """The preprocessor's converter for ``config``: LIFT's batch keys, with its (maybe renamed) has_force key."""
+    keys = dict.fromkeys((*LIFT_BATCH_KEYS, config.has_force_key))
+    return LIFTBatchToTransition(tuple(keys))
+
+
 def _force_input_step(config: LIFTConfig) -> LIFTForceInputStep:
-    # A renamed has_force key must survive batch_to_transition like the default one.
-    register_complementary_keys(config.has_force_key)
     return LIFTForceInputStep(
         force_key=config.force_key,
         has_force_key=config.has_force_key,
@@ -207,14 +234,17 @@ def make_lift_pre_post_processors(
         AbsoluteActionsProcessorStep(enabled=config.use_relative_actions, relative_step=relative_step),
         steps.to_cpu,
     ]
-    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)
+    pre, post = make_policy_processor_pipelines(input_steps=input_steps, output_steps=output_steps)
+    pre.to_transition = lift_to_transition(config)
+    return pre, post
 
 
 def _saved_policy_type(path: str | Path, revision: str | None) -> str | None:
     """The policy type of a checkpoint; None for a directory of processors without a policy config."""
     if Path(path).is_dir() and not (Path(path) / CONFIG_NAME).is_file():
         return None
-    return PreTrainedConfig.from_pretrained(path, revision=revision).type
+    with compat_pi05.variant_sizes():  # a pi0.5 checkpoint may be of an extra size
+        return PreTrainedConfig.from_pretrained(path, revision=revision).type
 
 
 def make_lift_pre_post_processors_from_pretrained(
@@ -236,7 +266,6 @@ def make_lift_pre_post_processors_from_pretrained(
     Called by LeRobot's ``make_pre_post_processors`` for a ``lift`` config (``dataset_stats`` are not
     used: the saved normaliser, or the caller's ``normalizer_processor`` override, holds the stats).
     """
-    register_complementary_keys(config.has_force_key)
     preprocessor_overrides = dict(preprocessor_overrides or {})
     postprocessor_overrides = dict(postprocessor_overrides or {})
     # lerobot-train passes the dataset's stats here when fine-tuning from a checkpoint.
@@ -267,6 +296,7 @@ def make_lift_pre_post_processors_from_pretrained(
             postprocessor_config_filename=postprocessor_config_filename,
             trust_remote_code=config.trust_remote_code,
         )
+    pre.to_transition = lift_to_transition(config)
     if not grafting:
         return pre, post
     steps: list[ProcessorStep] = []
@@ -279,6 +309,6 @@ def make_lift_pre_post_processors_from_pretrained(
             f"The pi05 preprocessor of '{pretrained_path}' has no normalizer step to insert LIFT's before"
         )
     lift_pre = PolicyProcessorPipeline(
-        steps=steps, name=pre.name, to_transition=pre.to_transition, to_output=pre.to_output
+        steps=steps, name=pre.name, to_transition=lift_to_transition(config), to_output=pre.to_output
     )
     return lift_pre, post

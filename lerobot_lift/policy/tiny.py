@@ -11,6 +11,7 @@ from typing import Any
 import torch
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
+from lerobot.policies.pi05.modeling_pi05 import PI05Policy
 from lerobot.utils.constants import (
     ACTION,
     OBS_IMAGES,
@@ -19,6 +20,7 @@ from lerobot.utils.constants import (
     OBS_STATE,
 )
 
+from lerobot_lift.compat.pi05 import variant_sizes
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.tokenizer import TINY_TOKENIZER_NAME
@@ -59,14 +61,21 @@ def tiny_lift_config(state_dim: int = 8, action_dim: int = 7, **overrides: Any) 
 def tiny_pi05_config(
     state_dim: int = 8, action_dim: int = 7, chunk_size: int = 10, **overrides: Any
 ) -> PI05Config:
-    """LeRobot's own PI05Config at the dummy size."""
+    """LeRobot's own PI05Config at the dummy size (checked inside :func:`~lerobot_lift.compat.pi05.variant_sizes`)."""
     inputs, outputs = tiny_features(state_dim, action_dim)
     inputs.pop(OBS_WRENCH)
-    return PI05Config(
-        **{**TINY_SETTINGS, "chunk_size": chunk_size, "n_action_steps": chunk_size, **overrides},
-        input_features=inputs,
-        output_features=outputs,
-    )
+    with variant_sizes():
+        return PI05Config(
+            **{**TINY_SETTINGS, "chunk_size": chunk_size, "n_action_steps": chunk_size, **overrides},
+            input_features=inputs,
+            output_features=outputs,
+        )
+
+
+def tiny_pi05(config: PI05Config | None = None, **overrides: Any) -> PI05Policy:
+    """LeRobot's own PI05Policy at the dummy size (built inside :func:`~lerobot_lift.compat.pi05.variant_sizes`)."""
+    with variant_sizes():
+        return PI05Policy(config if config is not None else tiny_pi05_config(**overrides))
 
 
 def random_batch(
