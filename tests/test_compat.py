@@ -222,6 +222,7 @@ def test_train_loop_names_lift_train_swaps():
             "seed",
             "absolute_to_relative_idx",
         ],
+        "make_pre_post_processors": ["policy_cfg", "pretrained_path", "pretrained_revision", "kwargs"],
     }
     assert set(expected) == set(train_loop.HOOKABLE)
     for name, names in expected.items():
@@ -229,7 +230,13 @@ def test_train_loop_names_lift_train_swaps():
         got = params(target.__init__)[1:] if isinstance(target, type) else params(target)
         assert got == names, name
     # Where the loop calls them: train itself, and make_dataloaders for the sampler and its state.
-    for name in ("make_train_eval_datasets", "save_checkpoint", "update_policy", "update_last_checkpoint"):
+    for name in (
+        "make_train_eval_datasets",
+        "save_checkpoint",
+        "update_policy",
+        "update_last_checkpoint",
+        "make_pre_post_processors",
+    ):
         assert looks_up(train, name), name
     for name in ("EpisodeAwareSampler", "compute_sampler_state"):
         assert looks_up(lerobot_train.make_dataloaders, name), name

@@ -17,9 +17,10 @@ PACKAGE = Path(__file__).resolve().parents[1] / "lerobot_lift"
 ALLOWED: dict[str, set[str]] = {
     "keys": set(),
     "wrench_state": {"keys"},
+    "force_stats": {"keys"},
     "compat": set(),
-    "policy": {"compat", "keys", "wrench_state"},
-    "data": {"compat", "keys"},
+    "policy": {"compat", "keys", "wrench_state", "force_stats"},
+    "data": {"compat", "keys", "force_stats"},
     "sim": {"keys", "wrench_state"},
     "online": {"compat", "keys", "policy", "data", "sim"},
     "rollout": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online"},

@@ -26,6 +26,7 @@ HOOKABLE: tuple[str, ...] = (
     "compute_sampler_state",
     "save_checkpoint",
     "update_policy",
+    "make_pre_post_processors",
 )
 
 

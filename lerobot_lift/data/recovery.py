@@ -89,14 +89,14 @@ def recover(root: str | Path, durable: bool = True) -> list[Path]:
             shutil.rmtree(root / "images" / key, ignore_errors=True)
 
     if interrupted or removed:
-        _rewrite_stats(root, committed, durable)
+        rewrite_stats(root, committed, durable)
     shutil.rmtree(root / fsutil.STAGING_DIR, ignore_errors=True)
     if removed:
         logger.warning(f"Recovered {root}: removed {len(removed)} file(s) of an interrupted episode commit.")
     return removed
 
 
-def _rewrite_stats(root: Path, committed: int, durable: bool) -> None:
+def rewrite_stats(root: Path, committed: int, durable: bool) -> None:
     """stats.json from the committed episodes' own stats (a crash may have left it one episode ahead)."""
     per_episode = []
     for path in _files(root / "meta/episodes", ".parquet"):
@@ -113,4 +113,4 @@ def _rewrite_stats(root: Path, committed: int, durable: bool) -> None:
         (root / STATS_PATH).unlink()
 
 
-__all__ = ["INTENT_FILE", "recover"]
+__all__ = ["INTENT_FILE", "recover", "rewrite_stats"]

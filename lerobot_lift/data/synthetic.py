@@ -56,6 +56,7 @@ def make_vision_dataset(
     use_videos: bool = False,
     seed: int = 0,
     task: str = "vision task",
+    robot_type: str = "synthetic",
 ) -> LeRobotDataset:
     """A vision-only LeRobot dataset written with LeRobot's own ``create`` / ``add_frame`` API."""
     features = {
@@ -68,6 +69,7 @@ def make_vision_dataset(
         fps=fps,
         features=features,
         root=root,
+        robot_type=robot_type,
         use_videos=use_videos,
         rgb_encoder=RGBEncoderConfig(vcodec="h264") if use_videos else None,
     )

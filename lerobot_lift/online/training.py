@@ -7,7 +7,7 @@
   ``--sampler.window``, ``--sampler.alpha``, ``--sampler.w_min``, ``--sampler.w_max``, ...).
 
 It runs LeRobot's unmodified ``lerobot.scripts.lerobot_train.train``. :class:`LiftTrainingHooks`
-swaps, for the duration of the run, five names that loop looks up in its module
+swaps, for the duration of the run, six names that loop looks up in its module
 (:func:`lerobot_lift.compat.train_loop.hooked`):
 
 ========================== ============================================================================
@@ -18,6 +18,7 @@ swaps, for the duration of the run, five names that loop looks up in its module
 ``save_checkpoint``        also saves the sampler state in ``training_state/lift_sampler.json`` (main process)
 ``update_policy``          after each optimiser step: publishes per-source losses, polls D_f (multi-GPU:
                            rank 0's view is broadcast), logs ``w_on`` / ``frac_online`` / D_f size
+``make_pre_post_processors`` carries the mix's per-sample keys through a non-LIFT policy's preprocessor
 ========================== ============================================================================
 
 Checkpointing, ``--resume``, ``accelerate launch``, trackio and the console log are LeRobot's. Without
@@ -39,6 +40,7 @@ import torch
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.distributed import is_main_process
+from lerobot.processor.converters import batch_to_transition
 from lerobot.transforms import ImageTransforms
 from lerobot.utils.constants import TRAINING_STATE_DIR
 
@@ -55,7 +57,15 @@ from lerobot_lift.data.samplers import (
     SymmetricMixSampler,
     make_mix_sampler,
 )
-from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE, SOURCE_LOSS_KEYS, SOURCE_ONLINE
+from lerobot_lift.keys import (
+    LIFT_BATCH_KEYS,
+    LOSS_OFFLINE,
+    LOSS_ONLINE,
+    SOURCE,
+    SOURCE_LOSS_KEYS,
+    SOURCE_ONLINE,
+)
+from lerobot_lift.policy.processor_lift import LIFTBatchToTransition
 
 logger = logging.getLogger(__name__)
 
@@ -149,7 +159,7 @@ class LiftTrainingHooks:
 
     @contextlib.contextmanager
     def installed(self) -> Iterator["LiftTrainingHooks"]:
-        replacements = {"update_policy": self.update_policy}
+        replacements = {"update_policy": self.update_policy, "make_pre_post_processors": self.make_processors}
         if self.cfg.online is not None:
             replacements.update(
                 make_train_eval_datasets=self.make_train_eval_datasets,
@@ -163,6 +173,14 @@ class LiftTrainingHooks:
         finally:
             if isinstance(self.sampler, AdaptiveMixSampler):
                 self.sampler.close()
+
+    def make_processors(self, *args: Any, **kwargs: Any):
+        """LeRobot's processors; the mix's per-sample keys (``source``, ``has_force``, ...) carried through a
+        non-LIFT policy's preprocessor too (LeRobot's converter drops them), for the per-source bookkeeping."""
+        preprocessor, postprocessor = self._orig["make_pre_post_processors"](*args, **kwargs)
+        if preprocessor.to_transition is batch_to_transition:
+            preprocessor.to_transition = LIFTBatchToTransition(LIFT_BATCH_KEYS)
+        return preprocessor, postprocessor
 
     # ----- Datasets -----------------------------------------------------------------------------------
 

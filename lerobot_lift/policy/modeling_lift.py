@@ -33,6 +33,7 @@ from torch.nn.functional import mse_loss, silu
 
 from lerobot_lift.compat import pi05 as compat_pi05
 from lerobot_lift.compat import serving
+from lerobot_lift.force_stats import placeholder_episodes, wrench_stats_differences
 from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_OFFLINE, SOURCE_ONLINE, WRENCH_NAMES
 from lerobot_lift.policy.configuration_lift import LIFTConfig
 from lerobot_lift.policy.force import ForceCrossAttention, ForceEncoder, latency_mask, newest_frame_mask
@@ -795,12 +796,44 @@ def check_dataset_has_force(config: LIFTConfig, dataset_meta: Any) -> None:
     features = getattr(dataset_meta, "features", None)
     if not config.uses_force or features is None:
         return
-    if config.force_key in features or config.force_key in (config.input_features or {}):
-        return
     name = getattr(dataset_meta, "repo_id", "the dataset")
+    if config.force_key in features:
+        check_dataset_force_stats(config, dataset_meta)
+        return
+    if config.force_key in (config.input_features or {}):
+        return
     raise ForceInputError(
         f"LIFT with force_mode={config.force_mode!r} reads a wrench '{config.force_key}', which {name} does "
         f"not have (its features: {sorted(features)}). Convert a vision-only dataset with "
         "`lift-convert-vision --repo_id=... --output_dir=...` (a zero wrench with has_force=0), or train "
         "vision-only with --policy.force_mode=none."
     )
+
+
+def check_dataset_force_stats(config: LIFTConfig, dataset_meta: Any) -> None:
+    """Refuse a dataset whose wrench would be normalised by other statistics than its force frames', or whose
+    force mask was removed: a LeRobot edit (``lerobot-edit-dataset merge`` of a D_v and a D_f, its
+    ``recompute_stats``) averages the zero placeholders in; ``remove_feature`` can drop ``has_force``. The policy
+    would train on a wrench scaled wrongly, silently."""
+    name = getattr(dataset_meta, "repo_id", "the dataset")
+    root = getattr(dataset_meta, "root", None)
+    if config.has_force_key not in dataset_meta.features:
+        # Without the mask every frame counts as measured (a force-only dataset); refused where some
+        # episodes hold the vision-only placeholder (the mask was removed, e.g. by remove_feature).
+        placeholders = placeholder_episodes(root, config.force_key)
+        if placeholders:
+            raise ForceInputError(
+                f"{name} has no '{config.has_force_key}', so every frame's '{config.force_key}' would count as "
+                f"measured, but episodes {placeholders[:10]}{' ...' if len(placeholders) > 10 else ''} hold the "
+                "vision-only zero placeholder (the mask was removed?). Restore the feature, or convert the "
+                "vision-only episodes again with lift-convert-vision"
+            )
+        return
+    problems = wrench_stats_differences(getattr(dataset_meta, "stats", None), root, config.force_key)
+    if problems:
+        raise ForceInputError(
+            f"{name}: its '{config.force_key}' statistics (meta/stats.json) are not those of its force frames: "
+            + "; ".join(problems)
+            + ". A tool averaged the vision-only frames' zero placeholders in (lerobot-edit-dataset merge or "
+            f"recompute_stats). Repair them with: python -m lerobot_lift.data.repair --root={root}"
+        )
