@@ -190,3 +190,22 @@ def test_removing_has_force_is_refused_where_placeholders_remain(merged, sources
         LeRobotDataset("synthetic/df", root=sources / "df"), HAS_FORCE, tmp_path / "forceonly", "x/fo"
     )
     assert "observation.wrench" in make_lift(tmp_path / "forceonly", "x/fo").config.input_features
+
+
+def test_lift_trains_mix_is_not_refused_its_stats_come_from_the_frames(merged, sources):
+    """lift-train's mix of an unrepaired merged D_v and a D_f: its wrench stats are the frames' own."""
+    from lerobot_lift.data.growing import GrowingLeRobotDataset
+    from lerobot_lift.data.mixing import LiftMixedDataset
+
+    mix = LiftMixedDataset(
+        LeRobotDataset("synthetic/merged", root=merged), GrowingLeRobotDataset("synthetic/df", sources / "df")
+    )
+    measured = [frames(merged), frames(sources / "df")]
+    both = np.concatenate(
+        [np.stack(f.loc[np.stack(f[HAS_FORCE]).ravel() == 1.0, OBS_WRENCH]) for f in measured]
+    )
+    np.testing.assert_allclose(mix.meta.stats[OBS_WRENCH]["mean"], both.mean(0), rtol=1e-5, atol=1e-6)
+    assert (
+        "observation.wrench"
+        in make_policy(LIFTConfig(**TINY_SETTINGS), ds_meta=mix.meta).config.input_features
+    )

@@ -85,6 +85,10 @@ class MixedDatasetMetadata(LeRobotDatasetMetadata):
     ``episodes``) is D_v's. It is never written to disk.
     """
 
+    # Its wrench stats are computed from both sources' force frames (mixed_stats), not read from a file a tool
+    # may have aggregated: the policy's check of a dataset's wrench stats (check_dataset_force_stats) skips it.
+    wrench_stats_from_frames = True
+
     def __init__(
         self, offline_meta: LeRobotDatasetMetadata, online_meta: LeRobotDatasetMetadata, features, stats
     ):

@@ -829,6 +829,8 @@ def check_dataset_force_stats(config: LIFTConfig, dataset_meta: Any) -> None:
                 "vision-only episodes again with lift-convert-vision"
             )
         return
+    if getattr(dataset_meta, "wrench_stats_from_frames", False):
+        return  # stats computed from the frames themselves (lift-train's mix)
     problems = wrench_stats_differences(getattr(dataset_meta, "stats", None), root, config.force_key)
     if problems:
         raise ForceInputError(
