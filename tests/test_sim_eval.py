@@ -105,38 +105,6 @@ def test_the_declared_wrench_stream_has_the_shape_the_env_returns(task, samples)
     env.close()
 
 
-@pytest.fixture(scope="module")
-def trivial_policy(tmp_path_factory) -> Path:
-    """A tiny randomly initialised ACT policy (no pretrained backbone, nothing downloaded), saved to disk."""
-    from lerobot.policies.act.configuration_act import ACTConfig
-    from lerobot.policies.factory import make_policy, make_pre_post_processors
-
-    out = tmp_path_factory.mktemp("act_policy")
-    env_cfg = LiftEnvConfig(task="hanoi_ring", image_size=64)
-    features = env_to_policy_features(env_cfg)
-    cfg = ACTConfig(
-        input_features={k: v for k, v in features.items() if v.type is not FeatureType.ACTION},
-        output_features={"action": features["action"]},
-        pretrained_backbone_weights=None,
-        dim_model=32,
-        n_heads=2,
-        dim_feedforward=64,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        chunk_size=4,
-        n_action_steps=4,
-        use_vae=False,
-        device="cpu",
-    )
-    torch.manual_seed(0)
-    policy = make_policy(cfg, env_cfg=env_cfg)
-    policy.save_pretrained(out)
-    pre, post = make_pre_post_processors(cfg, dataset_stats=None)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
 def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):

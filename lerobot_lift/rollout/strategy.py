@@ -722,8 +722,8 @@ class LIFTDAggerStrategy(DAggerStrategy):
         self._save_correction(reason)
         if self.rollouts is not None and self.rollouts.open is not None:
             robot = ctx.hardware.robot_wrapper.inner
-            score = float(getattr(self._env.unwrapped, "score", 0.0)) if self._env is not None else None
-            success = bool(robot.latest is not None and np.asarray(robot.latest.is_success).reshape(-1)[0])
+            latest = getattr(robot, "latest", None)  # a sim robot's last step, local or on the env server
+            _, score, success = sim_outcome(latest) if latest is not None else (reason, None, False)
             self.rollouts.finish(reason, score, success, self._online_samples(ctx), self.checkpoint_step)
 
     # ----- teardown -----------------------------------------------------------------------------------
