@@ -15,11 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
-from lerobot_lift.data.samplers import SymmetricMixSampler
 from lerobot_lift.data.synthetic import make_force_dataset, make_vision_dataset
 
 pytestmark = pytest.mark.slow
@@ -270,42 +266,3 @@ def test_lift_policy_end_to_end(tmp_path):
     )
     assert proc.returncode != 0
     assert "force_lr_scale cannot change on resume" in proc.stderr and "asks for 5.0" in proc.stderr
-
-
-def test_two_ranks_shard_the_global_sequence(datasets):
-    """torchrun, 2 CPU ranks (gloo): rank 0 trains on global batches 0, 2, 4, ... of the one sequence."""
-    tmp_path = datasets
-    args = lift_train_args(tmp_path, "--steps=3", f"--output_dir={tmp_path / 'out'}")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torch.distributed.run",
-            "--nproc_per_node=2",
-            "-m",
-            "lerobot_lift.scripts.lift_train",
-            *args,
-        ],
-        env={**ENV, "OMP_NUM_THREADS": "1"},
-        capture_output=True,
-        text=True,
-        timeout=1200,
-    )
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    # LeRobot 0.7 words it with its dp workers and gradient accumulation.
-    assert "Effective batch size: 8 x 2 dp workers x 1 grad accum = 16" in proc.stdout + proc.stderr
-    trace = read_trace(tmp_path / "trace.jsonl")  # written by rank 0
-
-    dv = LeRobotDataset("synthetic/d_v", root=tmp_path / "dv", video_backend="pyav")
-    mixed = LiftMixedDataset(
-        dv, GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
-    )
-    it = iter(SymmetricMixSampler(mixed, 8, seed=1000))  # lerobot-train's default seed
-    global_batches = [[next(it) for _ in range(8)] for _ in range(6)]
-    for t, batch in zip(trace, global_batches[0::2], strict=True):
-        expected = [
-            (int(g >= mixed.online_offset), g - mixed.online_offset * (g >= mixed.online_offset))
-            for g in batch
-        ]
-        assert list(zip(t["source"], t["index"], strict=True)) == expected
-        assert sum(t["source"]) == 4

@@ -21,7 +21,7 @@ swaps, for the duration of the run, six names that loop looks up in its module
 ``make_pre_post_processors`` carries the mix's per-sample keys through a non-LIFT policy's preprocessor
 ========================== ============================================================================
 
-Checkpointing, ``--resume``, ``accelerate launch``, trackio and the console log are LeRobot's. Without
+Checkpointing, ``--resume``, ``torchrun`` (LeRobot's distributed runtime), trackio and the console log are LeRobot's. Without
 ``--online``, :func:`run` is ``lerobot-train``. The command is :mod:`lerobot_lift.scripts.lift_train`; the
 DAgger learner (:mod:`lerobot_lift.online.learner`) builds the config in process and calls :func:`run`.
 """
@@ -89,6 +89,7 @@ class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
     def validate(self) -> None:
         super().validate()
         self._check_force_lr_scale()
+        self._follow_world_size()
         if self.online is None:
             return
         if self.online.root is None:
@@ -99,6 +100,18 @@ class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
             )
         if self.job.is_remote:
             raise ValueError("lift-train runs locally; remote HF jobs would run plain lerobot-train")
+
+    def _follow_world_size(self) -> None:
+        """A resumed DDP run takes the world it is launched on: LeRobot saves the resolved degree
+        (``dp_replicate=2``) and refuses any other world size, so a checkpoint of 2 processes would not
+        resume on 1. The global batch sequence continues either way (the sampler state counts batches)."""
+        from lerobot.configs import world_size_from_env
+
+        par = self.parallelism
+        world = world_size_from_env()
+        if self.resume and not par.is_sharded and par.dp_replicate not in (1, world):
+            logger.warning(f"Resuming a checkpoint of {par.dp_replicate} DDP processes on {world}")
+            par.dp_replicate = 1  # filled with the world size when the accelerator is made
 
     def _check_force_lr_scale(self) -> None:
         """``force_lr_scale`` lives in the optimiser's parameter groups: refuse where it would be ignored."""
@@ -152,6 +165,9 @@ class LiftTrainingHooks:
         self.sampler: MixSampler | None = None
         # Optimiser steps done, counting those before a resume (set by compute_sampler_state).
         self.steps = 0
+        # (loop step, global batches consumed) where this run started: a resume on another number of
+        # processes continues the global batch count, not step * num_processes.
+        self._start = (0, 0)
         self._distributed = False
         self._orig: dict[str, Any] = {}
 
@@ -257,7 +273,9 @@ class LiftTrainingHooks:
         checkpoint_dir = Path(bound.arguments["checkpoint_dir"])
         accelerator = bound.arguments["accelerator"]
         num_processes = accelerator.num_processes if accelerator is not None else 1
-        state = self.sampler.state_dict(consumed_batches=int(bound.arguments["step"]) * num_processes)
+        state = self.sampler.state_dict(
+            consumed_batches=self.consumed(int(bound.arguments["step"]), num_processes)
+        )
         fsutil.write_json_beside(checkpoint_dir / TRAINING_STATE_DIR / SAMPLER_STATE_FILE, state)
 
     def compute_sampler_state(self, step: int, num_frames: int, batch_size: int, num_processes: int) -> dict:
@@ -268,11 +286,17 @@ class LiftTrainingHooks:
         else:
             logger.warning(f"{path} not found: resuming the data order approximately")
             state = self._approximate_state(step * num_processes)
+        self._start = (step, int(state["next_batch"]))
         # lerobot-train logs these two.
         state["epoch"], state["start_index"] = divmod(
             int(state["offline_cursor"]), self.sampler.offline_frames
         )
         return state
+
+    def consumed(self, step: int, num_processes: int) -> int:
+        """Global batches trained on before loop step ``step`` (every step takes one per process)."""
+        start_step, start_batches = self._start
+        return start_batches + (step - start_step) * num_processes
 
     def _approximate_state(self, consumed: int) -> dict:
         sampler = self.sampler
@@ -326,7 +350,7 @@ class LiftTrainingHooks:
             self.sampler.refresh(max_episodes=int(broadcast(committed).item()))
 
         # The w_on this batch was drawn with (its batch index on this rank, as BatchSamplerShard assigns).
-        consumed = self.steps * accelerator.num_processes + accelerator.process_index
+        consumed = self.consumed(self.steps, accelerator.num_processes) + accelerator.process_index
         record = self.sampler.batch_record(consumed)
         metrics = {
             "frac_online": n_on / n_total if n_total else 0.0,
@@ -335,16 +359,26 @@ class LiftTrainingHooks:
             "online_frames": float(self.sampler.online_frames),
         }
         train_metrics.update_metrics(metrics)
-        if self.cfg.sampler.trace_path and accelerator.is_main_process and source is not None:
+        if self.cfg.sampler.trace_path and source is not None:
             entry = {
                 "step": self.steps + 1,
+                "batch": consumed,  # its index in the one global sequence
                 SOURCE: source.tolist(),
                 "index": batch["index"].tolist() if "index" in batch else None,
+                "loss": float(train_metrics.metrics["loss"].val),  # this rank's
+                "rank_losses": {k: float(output[k]) for k in (LOSS_OFFLINE, LOSS_ONLINE) if k in output},
                 **metrics,
                 **reduced,
             }
-            with open(self.cfg.sampler.trace_path, "a") as f:
+            with open(rank_trace_path(self.cfg.sampler.trace_path, accelerator.process_index), "a") as f:
                 f.write(json.dumps(entry) + "\n")
+
+
+def rank_trace_path(path: str | Path, rank: int) -> Path:
+    """Where rank ``rank`` writes its ``--sampler.trace_path`` lines: the path itself on rank 0,
+    ``<stem>.rank<r><suffix>`` on the others."""
+    path = Path(path)
+    return path if rank == 0 else path.with_name(f"{path.stem}.rank{rank}{path.suffix}")
 
 
 def run(cfg: LiftTrainPipelineConfig) -> None:
