@@ -39,7 +39,8 @@ def _job(base: Path, task: str, mode: str, seed: int, reasons: list[str], **sett
 
 def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     # reactive: 0.75, 0.50, 1.00; none: 0.25, 0.25, 0.50 -> paired gaps 0.50, 0.25, 0.50:
-    # mean 5/12, sd = sqrt(((1/12)^2 * 2 + (2/12)^2) / 2) = sqrt(1/48), half width 4.303 * sd / sqrt(3).
+    # mean 5/12, sd = sqrt(((1/12)^2 * 2 + (2/12)^2) / 2) = sqrt(1/48), half width t(2) * sd / sqrt(3), where
+    # t(2) = 4.302653 (Student t, two-sided 95%, df 2).
     s, f, c = "success", "excessive_force", "side_collision"
     pc.claim_settings(tmp_path, dataclasses.replace(pc.DEFAULT_BUDGET, evals=4), pc.PolicySettings())
     for seed, (r, n) in enumerate(
@@ -61,7 +62,7 @@ def test_summary_pairs_modes_by_seed_with_a_t_interval(tmp_path):
     assert gap["mean"] == pytest.approx(5 / 12)
     sd = math.sqrt(1 / 48)
     assert gap["sd"] == pytest.approx(sd)
-    half = 4.303 * sd / math.sqrt(3)
+    half = 4.302653 * sd / math.sqrt(3)
     assert gap["ci95"] == pytest.approx([5 / 12 - half, 5 / 12 + half])
     # Graded score: 1 for a success, 0.5 otherwise, so each seed's score gap is half its success gap.
     assert gap["score"]["diffs"] == pytest.approx([0.25, 0.125, 0.25])

@@ -104,8 +104,9 @@ def test_success_pairs_match_rollouts_by_seed_checkpoint_and_episode():
 
 
 def test_t_quantiles_against_published_values():
-    # Student t, two-sided 95%: df 1 12.706, df 4 2.776, df 9 2.262, df 19 2.093, df 29 2.045; normal beyond.
-    assert [reports.t95(n) for n in (2, 5, 10, 20, 30, 31)] == [12.706, 2.776, 2.262, 2.093, 2.045, 1.96]
+    # Student t, two-sided 95%: df 1 12.706, df 4 2.776, df 9 2.262, df 19 2.093, df 29 2.045, df 30 2.042.
+    quantiles = [round(reports.t95(n), 3) for n in (2, 5, 10, 20, 30, 31)]
+    assert quantiles == [12.706, 2.776, 2.262, 2.093, 2.045, 2.042]
 
 
 def test_aggregate_without_results_names_what_is_missing(tmp_path):

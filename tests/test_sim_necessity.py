@@ -5,9 +5,8 @@ Each test prints its table (``pytest -s`` shows it); ``python -m lerobot_lift.si
 seeds (docs/sim.md has those numbers).
 """
 
-import math
-
 import pytest
+from scipy import stats
 
 from lerobot_lift.sim.necessity import evaluate, format_table, wilson_interval
 
@@ -24,13 +23,8 @@ MAX_BLIND_SUCCESSES = {"book_insertion": 10, "hanoi_ring": 4, "towel_fold": 2}
 def fisher_one_sided(a_success: int, a_n: int, b_success: int, b_n: int) -> float:
     """P(the first group has at least ``a_success`` successes | both groups' totals), Fisher's exact test:
     how likely the first group's lead is if both succeed equally often."""
-    total = a_success + b_success
-    n = a_n + b_n
-
-    def prob(k: int) -> float:
-        return math.comb(a_n, k) * math.comb(b_n, total - k) / math.comb(n, total)
-
-    return sum(prob(k) for k in range(a_success, min(a_n, total) + 1))
+    table = [[a_success, a_n - a_success], [b_success, b_n - b_success]]
+    return float(stats.fisher_exact(table, alternative="greater").pvalue)
 
 
 def test_fisher_test_matches_a_hand_worked_case():

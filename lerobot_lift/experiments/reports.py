@@ -278,16 +278,18 @@ def pooled_seeds(
 
 
 def t95(n: int) -> float:
-    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (n = 2..30; normal beyond)."""
-    table = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160)
-    table += (2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056)
-    table += (2.052, 2.048, 2.045)  # df = 1..29
-    return table[n - 2] if 2 <= n <= 30 else 1.96
+    """Two-sided 95% Student t quantile for n - 1 degrees of freedom (nan for n < 2: no spread to scale)."""
+    if n < 2:
+        return float("nan")
+    from scipy import stats  # scipy is slow to import; only a report needs it
+
+    return float(stats.t.ppf(0.975, n - 1))
 
 
 def t_interval(diffs: Sequence[float]) -> tuple[float, float, list[float]]:
-    """The mean of per-seed ``diffs``, their sd and the mean's 95% t interval over seeds (nan from one)."""
-    mean = statistics.fmean(diffs)
+    """The mean of per-seed ``diffs``, their sd and the mean's 95% t interval over seeds (the sd and the
+    interval nan from one seed, everything nan from none)."""
+    mean = statistics.fmean(diffs) if diffs else float("nan")
     if len(diffs) < 2:
         return mean, float("nan"), [float("nan"), float("nan")]
     sd = statistics.stdev(diffs)
@@ -297,11 +299,11 @@ def t_interval(diffs: Sequence[float]) -> tuple[float, float, list[float]]:
 
 def sign_test(wins: int, losses: int) -> float:
     """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
-    n = wins + losses
-    if n == 0:
+    if wins + losses == 0:
         return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(wins, losses) + 1)) / 2**n
-    return min(1.0, 2 * tail)
+    from scipy import stats
+
+    return float(stats.binomtest(wins, wins + losses, 0.5).pvalue)
 
 
 def success_pairs(
