@@ -93,6 +93,10 @@ def test_kill_mid_episode_keeps_saved_episodes_and_resumes(tmp_path):
         """,
     )
     wait_ready(proc)
+    with pytest.raises(
+        RuntimeError, match=rf"Another process is already recording .* held by pid {proc.pid}\)"
+    ):
+        ForceEpisodeRecorder.open(root)  # the live writer is named
     proc.send_signal(signal.SIGKILL)
     assert proc.wait() == -signal.SIGKILL
     assert (root / "images/observation.images.wrist/episode-000002").is_dir()  # the lost episode's frames

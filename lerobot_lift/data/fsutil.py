@@ -18,6 +18,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import filelock
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -180,39 +181,59 @@ LOCK_FILE = Path(".cache") / "huggingface" / "lift-writer.lock"
 class WriterLock:
     """An exclusive, non-blocking lock that says "a recorder is writing this dataset".
 
-    It is an ``flock`` on a file inside the dataset, ``.cache/huggingface/lift-writer.lock`` (a folder the hub's
-    uploads skip), so every path to the dataset (a bind mount of its root, a symlink, another container's
-    mount) locks the same file. The kernel drops it when the holder dies, so a killed recorder never blocks
-    its restart.
+    It is an ``flock`` (``filelock.FileLock``, timeout 0) on a file inside the dataset,
+    ``.cache/huggingface/lift-writer.lock`` (a folder the hub's uploads skip), so every path to the dataset (a bind
+    mount of its root, a symlink, another container's mount) locks the same file. The kernel drops it when the
+    holder dies, so a killed recorder never blocks its restart. The holder writes its pid into the file, for the
+    refusal's message. No soft-lock fallback where the filesystem has no ``flock``: a marker file would outlive a
+    killed recorder, so the lock fails there instead.
     """
 
     def __init__(self, root: Path):
         self.root = Path(root)
         self.path = self.root / LOCK_FILE
-        self._fd: int | None = None
+        self._lock = filelock.FileLock(
+            self.path,
+            timeout=0,
+            thread_local=False,  # a recorder may be finalized from another thread than the one that opened it
+            fallback_to_soft=False,
+            on_acquired=_write_pid,
+        )
 
     def acquire(self) -> None:
-        fd, locked = try_flock(self.path)
-        if not locked:
-            os.close(fd)
-            raise RuntimeError(
-                f"Another process is already recording into this dataset (lock {self.path} is held). "
-                "Only one ForceEpisodeRecorder may write a dataset at a time."
-            )
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
-        self._fd = fd
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self._lock.is_locked:  # filelock's locks are reentrant: a second acquire here is refused too
+            with contextlib.suppress(filelock.Timeout):
+                self._lock.acquire()
+                return
+        holder = _read_pid(self.path)
+        held = f"is held by pid {holder}" if holder is not None else "is held"
+        raise RuntimeError(
+            f"Another process is already recording into this dataset (lock {self.path} {held}). "
+            "Only one ForceEpisodeRecorder may write a dataset at a time."
+        )
 
     def release(self) -> None:
-        if self._fd is not None:
-            with contextlib.suppress(OSError):
-                fcntl.flock(self._fd, fcntl.LOCK_UN)
-                os.close(self._fd)
-            self._fd = None
+        with contextlib.suppress(OSError):
+            self._lock.release(force=True)
 
     @property
     def held(self) -> bool:
-        return self._fd is not None
+        return self._lock.is_locked
+
+
+def _write_pid(fd: int) -> None:
+    """The new holder's pid into the lock file, through the locked descriptor."""
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+
+
+def _read_pid(path: Path) -> int | None:
+    try:
+        text = path.read_text().strip()
+        return int(text) if text else None
+    except (OSError, ValueError):
+        return None
 
 
 class ImageWriteError(OSError):

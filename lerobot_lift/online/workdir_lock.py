@@ -39,6 +39,12 @@ class WorkdirLock:
     kernel drops the ``flock`` when every holder is gone (the run's actor and learner inherit it), so a
     killed run never blocks its restart: its lock is stale and is taken over with a log line. One lock
     per role, so that ``--only actor`` and ``--only learner`` can still run side by side.
+
+    Raw ``flock`` on purpose, not ``filelock`` (which the dataset's :class:`~lerobot_lift.data.fsutil.WriterLock`
+    uses): the locked descriptor :attr:`fd` is handed to the spawned actor and learner (``subprocess.Popen``'s
+    ``pass_fds`` in :func:`lerobot_lift.online.dagger.run`), so the lock outlives a killed ``lift-dagger`` for as
+    long as its children run. ``filelock`` keeps its descriptor private and closes it on release or garbage
+    collection; it has no descriptor to pass down.
     """
 
     def __init__(self, root: Path, role: str):
