@@ -89,6 +89,29 @@ def test_dry_run_refuses_bad_budgets_and_push_every_by_name(tmp_path, capsys, ov
     assert not (tmp_path / "run").exists()  # refused before anything is written
 
 
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "learner.stepz=3",
+            r"--set learner\.stepz=3: learner has no field 'stepz' \(its fields: steps, batch_size, ",
+        ),
+        ("nope=1", r"--set nope=1: the run config has no field 'nope' \(its fields: name, task, "),
+        ("actor.corrector.foo=1", r"--set actor\.corrector\.foo=1: actor\.corrector has no field 'foo'"),
+        ("env.image_size=4", r"--set env\.image_size=4: env takes no subkeys \(set it whole, a dict as JSON"),
+        ("learner.steps", r"argument --learner\.steps: expected one argument \(--set KEY=VALUE\)"),
+    ],
+)
+def test_an_unknown_key_is_refused_naming_it_without_draccus_usage(tmp_path, capsys, override, message):
+    with pytest.raises(SystemExit) as exit_info:
+        dry_run(tmp_path, override)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert re.search(r"error: Invalid run config .*lift\.json: " + message, err)
+    assert "--actor.corrector.handback_tol" not in err  # one error line, not draccus's usage of every field
+    assert not (tmp_path / "run").exists()
+
+
 def test_dry_run_of_a_valid_config_prints_the_plan(tmp_path, capsys):
     dry_run(tmp_path, "actor.max_online_samples=500", "actor.max_rollouts=null")
     out = capsys.readouterr().out

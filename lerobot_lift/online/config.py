@@ -10,8 +10,11 @@ learner's sampler is the data layer's :class:`~lerobot_lift.data.samplers.MixSam
 
 # No `from __future__ import annotations`: draccus reads these dataclasses' field types at run time.
 
+import argparse
+import dataclasses
 import json
 import os
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +34,27 @@ MODES = ("online", "offline")
 
 class DAggerConfigError(ValueError):
     """A run config (file or ``--set`` override) that ``lift-dagger`` cannot run; the message names the field."""
+
+
+UNRECOGNIZED = "unrecognized arguments: "  # draccus's (argparse's) message for an option it has no field for
+
+
+def unknown_key(config: type, key: str) -> str | None:
+    """Why the dataclass ``config`` has no field ``key`` (dotted): the first part that is no field, with the
+    fields there are, or the field that takes no subkeys (a dict or a value: set it whole). None: it has."""
+    owner: Any = config
+    parts = key.split(".")
+    for depth, part in enumerate(parts):
+        where = ".".join(parts[:depth]) or "the run config"
+        if not dataclasses.is_dataclass(owner):
+            return f"{where} takes no subkeys (set it whole, a dict as JSON: --set '{where}={{...}}')"
+        fields = {f.name: f.type for f in dataclasses.fields(owner)}
+        if part not in fields:
+            return f"{where} has no field {part!r} (its fields: {', '.join(fields)})"
+        # An optional section (`X | None`) has X's fields.
+        kinds = [t for t in typing.get_args(fields[part]) if dataclasses.is_dataclass(t)]
+        owner = kinds[0] if kinds else fields[part]
+    return None
 
 
 def _positive(owner: str, name: str, value: Any, optional: bool = False) -> None:
@@ -231,14 +255,26 @@ class DAggerConfig:
     # ----- io -----------------------------------------------------------------------------------------
     @classmethod
     def load(cls, path: str | Path, overrides: Sequence[str] = ()) -> "DAggerConfig":
-        """Parse a run config file; ``overrides`` are ``key.subkey=value`` strings (``lift-dagger --set``)."""
+        """Parse a run config file; ``overrides`` are ``key.subkey=value`` strings (``lift-dagger --set``),
+        draccus's ``--key.subkey=value`` arguments. A key that is no field is refused by name."""
         try:
             with draccus.config_type("json"):
-                return draccus.parse(cls, str(path), args=[f"--{item}" for item in overrides])
+                # exit_on_error=False: draccus raises instead of printing its whole usage and exiting.
+                return draccus.parse(
+                    cls, str(path), args=[f"--{item}" for item in overrides], exit_on_error=False
+                )
         except DraccusException as e:
+            if str(e).startswith(UNRECOGNIZED):
+                reasons = {item: unknown_key(cls, item.partition("=")[0]) for item in overrides}
+                named = "; ".join(f"--set {item}: {why}" for item, why in reasons.items() if why)
+                raise DAggerConfigError(f"Invalid run config {path}: {named or e}") from e
             # draccus reports a failed check as "Couldn't instantiate class ..."; the check is its cause.
             cause = e.__cause__ if isinstance(e.__cause__, (TypeError, ValueError)) else e
             raise DAggerConfigError(f"Invalid run config {path}: {cause}") from e
+        except argparse.ArgumentError as e:  # e.g. "--set learner.steps" with no value
+            raise DAggerConfigError(f"Invalid run config {path}: {e} (--set KEY=VALUE)") from e
+        except OSError as e:
+            raise DAggerConfigError(f"Cannot read the run config {path}: {e}") from e
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "DAggerConfig":
