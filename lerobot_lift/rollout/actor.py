@@ -89,37 +89,48 @@ def strategy_config(cfg: DAggerConfig) -> LIFTDAggerStrategyConfig:
     )
 
 
-def rollout_config(cfg: DAggerConfig) -> RolloutConfig:
-    """The ``lerobot-rollout`` run of the actor of ``cfg``."""
+def _rollout_settings(cfg: DAggerConfig) -> dict:
+    """Every ``RolloutConfig`` field of the actor but the policy (which needs the checkpoint read)."""
     env = env_config(cfg)
     calibration = cfg.actor_dir / "calibration"  # LeRobot's devices want one; the sim needs none
+    return {
+        "robot": SimRobotConfig(env=env, id=ROBOT_ID, calibration_dir=calibration),
+        "teleop": LiftSimOperatorConfig(
+            corrector=cfg.actor.corrector, id=ROBOT_ID, calibration_dir=calibration
+        ),
+        "strategy": strategy_config(cfg),
+        "inference": SyncInferenceConfig(),
+        "fps": CONTROL_HZ,
+        "task": env.instruction or TASKS[cfg.task].description,
+        "device": cfg.device,
+        "play_sounds": False,
+        "return_to_initial_position": False,
+        "status_interval_s": 0.0,
+    }
+
+
+def rollout_config(cfg: DAggerConfig) -> RolloutConfig:
+    """The ``lerobot-rollout`` run of the actor of ``cfg``."""
     policy = with_overrides(PreTrainedConfig.from_pretrained(cfg.initial_policy), dict(cfg.policy_overrides))
     policy.pretrained_path = cfg.initial_policy
-    return RolloutConfig(
-        robot=SimRobotConfig(env=env, id=ROBOT_ID, calibration_dir=calibration),
-        teleop=LiftSimOperatorConfig(corrector=cfg.actor.corrector, id=ROBOT_ID, calibration_dir=calibration),
-        policy=policy,
-        strategy=strategy_config(cfg),
-        inference=SyncInferenceConfig(),
-        fps=CONTROL_HZ,
-        task=env.instruction or TASKS[cfg.task].description,
-        device=cfg.device,
-        play_sounds=False,
-        return_to_initial_position=False,
-        status_interval_s=0.0,
-    )
+    return RolloutConfig(policy=policy, **_rollout_settings(cfg))
 
 
 def command(cfg: DAggerConfig) -> str:
     """The actor as the ``lerobot-rollout`` command line a user would type (``--policy.*`` overrides included)."""
-    rc = rollout_config(cfg)
+    rc = _rollout_settings(cfg)  # the checkpoint is named, not read: a dry run prints it before any exists
     args = ["lerobot-rollout"]
-    for prefix, obj in (("strategy", rc.strategy), ("robot", rc.robot), ("teleop", rc.teleop)):
-        args += _flags(prefix, obj)
+    for prefix in ("strategy", "robot", "teleop"):
+        args += _flags(prefix, rc[prefix])
     args.append(f"--policy.path={cfg.initial_policy}")
     args += [f"--policy.{k}={_value(v)}" for k, v in sorted(cfg.policy_overrides.items())]
-    args += [f"--fps={rc.fps:g}", f"--task={rc.task}", f"--device={rc.device}", "--play_sounds=false"]
-    args += ["--return_to_initial_position=false", f"--status_interval_s={rc.status_interval_s:g}"]
+    args += [
+        f"--fps={rc['fps']:g}",
+        f"--task={rc['task']}",
+        f"--device={rc['device']}",
+        "--play_sounds=false",
+    ]
+    args += ["--return_to_initial_position=false", f"--status_interval_s={rc['status_interval_s']:g}"]
     return " ".join(shlex.quote(a) for a in args)
 
 
