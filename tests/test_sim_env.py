@@ -65,15 +65,16 @@ def test_time_limit_is_reported_as_the_reason():
     results = [env.step(hold) for _ in range(3)]
     assert [r[3] for r in results] == [False, False, True] and not results[-1][2]
     info = results[-1][4]
-    assert info["reason"] == "time_limit" and info["metrics"] == {"end_time_limit": 1.0}
-    assert all("metrics" not in r[4] for r in results[:-1])
+    assert info["reason"] == "time_limit" and info["metrics"] == {"score": 0.0, "end_time_limit": 1.0}
+    # Every step carries the running score (LeRobot's vector envs keep only float metrics); no end flag.
+    assert all(r[4]["metrics"] == {"score": 0.0} for r in results[:-1])
     env.close()
     # The env's own limit (not gymnasium's TimeLimit) reports the same.
     env = LiftEnv("book_insertion", obs_type="state", max_episode_steps=2)
     env.reset(seed=0)
     env.step(hold)
     info = env.step(hold)[4]
-    assert info["reason"] == "time_limit" and info["metrics"] == {"end_time_limit": 1.0}
+    assert info["reason"] == "time_limit" and info["metrics"] == {"score": 0.0, "end_time_limit": 1.0}
 
 
 @pytest.mark.parametrize("task", TASKS)
