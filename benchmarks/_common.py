@@ -80,21 +80,24 @@ def depth_variants(layers: int | None) -> dict[str, Any]:
     return {"paligemma_variant": names[0], "action_expert_variant": names[1], "custom_variants": custom}
 
 
-def setup_threads(threads: int | None) -> None:
-    """Pin torch's CPU threads, and warn when other processes already load the machine.
+def setup_threads(threads: int | None) -> int:
+    """Pin torch's CPU threads by the project's rule (:mod:`lerobot_lift.threads`: ``--threads`` if given,
+    else ``$OMP_NUM_THREADS``, else the free cores), and warn when other processes already load the machine.
 
     OpenMP threads that find their cores busy slow small matmuls by 10x or more here (2 cores), which
     would make the ratios meaningless; run benchmarks on an otherwise idle machine.
     """
     import os
 
-    if threads:
-        torch.set_num_threads(threads)
+    from lerobot_lift.threads import pin_threads
+
+    n = pin_threads(threads, explicit_name="--threads")
     load = os.getloadavg()[0]
     if load > 0.5:
         print(
             f"WARNING: load average {load:.2f} before starting: timings will be noisy, ratios less reliable"
         )
+    return n
 
 
 def save_results(name: str, payload: dict[str, Any]) -> Path:

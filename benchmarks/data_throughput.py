@@ -34,6 +34,7 @@ from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.samplers import SymmetricMixSampler
 from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.synthetic import frame_values, make_vision_dataset, record_force_episode
+from lerobot_lift.threads import Threads, apply_threads
 
 FPS = 10
 
@@ -177,7 +178,7 @@ def main() -> None:
     args = p.parse_args()
 
     storages = ["image", "video"] if args.storage == "both" else [args.storage]
-    torch.set_num_threads(1)
+    apply_threads(Threads(1, "data_throughput times its loaders at one thread"))
     av.logging.set_level(av.logging.ERROR)  # encoder statistics would bury the results
     for storage in storages:
         root = Path(tempfile.mkdtemp(prefix="lift_bench_"))

@@ -23,6 +23,8 @@ from pathlib import Path
 
 from _common import device_name, print_table, save_results, setup_threads
 
+from lerobot_lift.threads import child_env
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -33,7 +35,7 @@ def _run(args: list[str], ranks: int, threads: int) -> float:
         if ranks > 1
         else [sys.executable]
     )
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": str(threads)}
+    env = child_env(threads, {**os.environ, "HF_HUB_OFFLINE": "1"})  # torchrun keeps it for each rank
     proc = subprocess.run(
         [*launcher, "-m", "lerobot_lift.scripts.lift_train", *args], env=env, capture_output=True, text=True
     )

@@ -28,6 +28,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 from _common import device_name, print_table, save_results, setup_threads
 
+from lerobot_lift.threads import child_env
+
 
 def _endpoint() -> str:
     with socket.socket() as s:
@@ -47,7 +49,7 @@ def _serve(env_cfg, root: Path, threads: int) -> tuple[subprocess.Popen, str]:
             [str(Path(sys.executable).parent / "lerobot-env-server"), f"--config_path={config}"],
             stdout=log,
             stderr=subprocess.STDOUT,
-            env={**os.environ, "OMP_NUM_THREADS": str(threads)},
+            env=child_env(threads),
         )
     while "Serving gym task" not in log_path.read_text():
         if proc.poll() is not None:

@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 import torch._inductor.config as inductor_config
-from _common import interleaved_times
+from _common import interleaved_times, setup_threads
 from reactive_latency import gemv_kernels as floor_gemvs
 from torch import Tensor, nn
 
@@ -135,7 +135,7 @@ def main() -> None:
     args = parser.parse_args()
     if not packed.available():
         raise SystemExit("this CPU or torch build has no oneDNN packed bf16 linear: nothing to compare")
-    torch.set_num_threads(args.threads)
+    setup_threads(args.threads)
     torch.manual_seed(0)
     print(f"torch {torch.__version__}, {args.threads} threads, {args.mib:g} MiB of weights a shape")
     hand, why = build_hand_kernel()

@@ -512,7 +512,9 @@ def main() -> None:
     parser.add_argument("--skip-real", action="store_true")
     parser.add_argument("--layers", type=int, default=None, help="cut both transformers to this depth")
     parser.add_argument("--dtype", default=None, help="real-shape dtype (default bfloat16)")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: lerobot_lift.threads' rule)"
+    )
     args = parser.parse_args()
     setup_threads(args.threads)
     print(f"torch threads {torch.get_num_threads()}; load average {os.getloadavg()}", flush=True)

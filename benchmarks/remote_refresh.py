@@ -31,6 +31,8 @@ import numpy as np
 import torch
 from _common import device_name, print_table, save_results, setup_threads
 
+from lerobot_lift.threads import child_env
+
 TASK = "book_insertion"
 
 
@@ -98,7 +100,7 @@ def main() -> None:
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     config = sim_server_config(TASK, str(ckpt), endpoint, image_size=32)
     (root / "server.json").write_text(json.dumps(config))
-    env = {**os.environ, "OMP_NUM_THREADS": str(args.threads)}
+    env = child_env(args.threads)
     log = (root / "server.log").open("w")
     server = subprocess.Popen(
         [str(Path(sys.executable).parent / "lerobot-policy-server"), f"--config_path={root / 'server.json'}"],

@@ -320,7 +320,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--layers", type=int, default=None)
     parser.add_argument("--skip-real", action="store_true")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="torch CPU threads (default: lerobot_lift.threads' rule)"
+    )
     parser.add_argument(
         "--memory-only",
         action="store_true",

@@ -20,20 +20,14 @@ study's mode with another's (the same seeds and evaluation episodes) from their 
 from __future__ import annotations
 
 import argparse
-import os
 import re
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from lerobot_lift import threads
 from lerobot_lift.experiments import positive_control as pc
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _limit_threads(n: int) -> None:
-    import torch
-
-    torch.set_num_threads(n)
 
 
 def main() -> None:
@@ -47,7 +41,8 @@ def main() -> None:
         "--jobs",
         type=int,
         default=1,
-        help="jobs at once (each gets $OMP_NUM_THREADS or cores / jobs threads)",
+        help="jobs at once (each gets its share of $OMP_NUM_THREADS, else of the free cores: "
+        "lerobot_lift.threads)",
     )
     parser.add_argument("--latency_offset", type=int, default=0)
     parser.add_argument(
@@ -129,6 +124,11 @@ def main() -> None:
         # The default report (results/positive_control.*) is the default study's.
         parser.error(f"{', '.join(given)} make another study: give it a --name")
     if not args.aggregate:
+        # A job's torch threads: this run's count divided among the jobs at once (a busy machine's OpenMP
+        # threads spin at their barriers while their core runs something else, several times slower than
+        # one). Decided before this process pins its own (the data, the expert references).
+        per_job = threads.decide(share=args.jobs)
+        threads.pin_threads()
         try:
             b = pc.budget(args.quick, args.episodes, args.steps)
             # Refused now, not hours later at the report (and before the work directory is claimed):
@@ -141,11 +141,8 @@ def main() -> None:
             pc.collect_data(task, base, b)
             pc.expert_reference(task, base, args.quick)
         jobs = [(t, m, s) for t in args.task for s in args.seeds for m in args.modes]
-        # A thread count the caller set is kept: on a busy machine two OpenMP threads per job spin at
-        # their barriers while the other is descheduled, several times slower than one.
-        threads = int(os.environ.get("OMP_NUM_THREADS") or max(1, (os.cpu_count() or 1) // args.jobs))
-        os.environ["OMP_NUM_THREADS"] = str(threads)  # the lift-train subprocesses inherit it
-        with ProcessPoolExecutor(args.jobs, initializer=_limit_threads, initargs=(threads,)) as pool:
+        # Each job process pins its share; its lift-train subprocesses get the same (steps.run_logged).
+        with ProcessPoolExecutor(args.jobs, initializer=threads.apply_threads, initargs=(per_job,)) as pool:
             futures = [
                 pool.submit(pc.run_job, t, m, s, base, args.quick, REPO / "configs", policy, b)
                 for t, m, s in jobs

@@ -33,6 +33,7 @@ import argparse
 from pathlib import Path
 
 from lerobot_lift.experiments.sim_comparison import QUICK_VARIANTS, SHIFTS, VARIANTS, aggregate, reproduce
+from lerobot_lift.threads import pin_threads
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -57,6 +58,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed}")
+    # The rule of lerobot_lift.threads; each step's subprocess (lift-collect, lift-train, lift-dagger, which
+    # divides it among its processes) is given the same count.
+    pin_threads()
     budget_tag = args.task + ("_quick" if args.quick else "")
     if args.aggregate:
         aggregate(budget_tag, Path(args.results))

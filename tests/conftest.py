@@ -59,3 +59,26 @@ def trivial_policy(tmp_path_factory) -> Path:
     pre.save_pretrained(out)
     post.save_pretrained(out)
     return out
+
+
+@pytest.fixture(autouse=True)
+def _thread_state_restored():
+    """An entry point's ``main()`` run in process pins this process's torch threads and sets
+    ``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` (``lerobot_lift.threads``): put back after each test, so that
+    no test (nor a subprocess it starts) runs at the count another test left."""
+    import sys
+
+    saved = {var: os.environ.get(var) for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else None
+    yield
+    for var, value in saved.items():
+        if value is None:
+            os.environ.pop(var, None)
+        else:
+            os.environ[var] = value
+    rule = sys.modules.get("lerobot_lift.threads")
+    if rule is not None and rule._pinned is not None:
+        rule._pinned = None
+        if before is not None:
+            torch.set_num_threads(before)

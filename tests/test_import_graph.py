@@ -12,19 +12,21 @@ from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parents[1] / "lerobot_lift"
 
-# Part -> the parts it may import (besides itself). "keys" and "wrench_state" are modules, the others are
-# subpackages.
+# Part -> the parts it may import (besides itself). "keys", "wrench_state", "force_stats" and "threads" are
+# modules, the others are subpackages. The thread rule is for entry points: the policy (built in every
+# LeRobot process that trains or runs a LIFT) and compat do not import it.
 ALLOWED: dict[str, set[str]] = {
     "keys": set(),
     "wrench_state": {"keys"},
     "force_stats": {"keys"},
+    "threads": set(),
     "compat": set(),
     "policy": {"compat", "keys", "wrench_state", "force_stats"},
-    "data": {"compat", "keys", "force_stats"},
-    "sim": {"keys", "wrench_state"},
-    "online": {"compat", "keys", "policy", "data", "sim"},
-    "rollout": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online"},
-    "scripts": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online", "rollout"},
+    "data": {"compat", "keys", "force_stats", "threads"},
+    "sim": {"keys", "wrench_state", "threads"},
+    "online": {"compat", "keys", "policy", "data", "sim", "threads"},
+    "rollout": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online", "threads"},
+    "scripts": {"compat", "keys", "wrench_state", "policy", "data", "sim", "online", "rollout", "threads"},
     "experiments": {
         "compat",
         "keys",
@@ -35,6 +37,7 @@ ALLOWED: dict[str, set[str]] = {
         "online",
         "rollout",
         "scripts",
+        "threads",
     },
 }
 

@@ -33,6 +33,7 @@ from lerobot_lift.data import fsutil
 from lerobot_lift.data.integrity import check_local
 from lerobot_lift.force_stats import masked_wrench_stats, wrench_stats_differences
 from lerobot_lift.keys import HAS_FORCE, OBS_WRENCH, WRENCH_DIM
+from lerobot_lift.threads import pin_threads
 
 _EPISODES_FILE = re.compile(r"chunk-(\d+)/file-(\d+)\.parquet$")
 _META_CHUNK, _META_FILE = "meta/episodes/chunk_index", "meta/episodes/file_index"
@@ -122,6 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--root", required=True, help="the dataset's local directory")
     args = parser.parse_args(argv)
+    pin_threads()
     try:
         done = repair(args.root)
     except RepairError as err:

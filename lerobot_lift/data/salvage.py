@@ -21,6 +21,7 @@ import numpy as np
 from lerobot_lift.data.integrity import damaged_files
 from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
 from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.threads import pin_threads
 
 # Columns LeRobot adds to every frame; the recorder writes them itself.
 _DEFAULT_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", required=True, help="where the salvaged dataset is written (must not exist)")
     parser.add_argument("--repo_id", default=None)
     args = parser.parse_args(argv)
+    pin_threads()
     try:
         kept, lost = salvage(args.root, args.out, args.repo_id)
     except (LiftDatasetError, FileExistsError) as e:

@@ -20,6 +20,7 @@ from typing import Any
 from lerobot_lift.data import fsutil
 from lerobot_lift.online.evaluate import evaluate_checkpoint
 from lerobot_lift.online.rollout_log import read_jsonl
+from lerobot_lift.threads import child_env, pinned
 
 IMAGE_SIZE = 64  # px, the wrist camera of the sim experiments: a 3-4 mm offset is a pixel or two at 32
 MAX_STEPS = 200  # control steps per rollout (the scripted experts finish well inside it)
@@ -35,9 +36,14 @@ def console_script(name: str) -> str:
 
 
 def run_logged(cmd: Sequence[str], logfile: Path) -> None:
-    """Run ``cmd`` offline with its output appended to ``logfile``; exit with the log's tail if it fails."""
+    """Run ``cmd`` offline with its output appended to ``logfile``; exit with the log's tail if it fails.
+
+    The command runs at this process's torch threads where it pinned them (:mod:`lerobot_lift.threads`):
+    a job given one thread starts its ``lift-train`` with one."""
     log(" ".join(cmd[:3]) + " ... (log: " + str(logfile) + ")")
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
+    if (threads := pinned()) is not None:
+        env = child_env(threads, env)
     with open(logfile, "a") as f:
         rc = subprocess.run(list(cmd), stdout=f, stderr=subprocess.STDOUT, env=env).returncode
     if rc != 0:

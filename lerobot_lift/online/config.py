@@ -13,7 +13,6 @@ learner's sampler is the data layer's :class:`~lerobot_lift.data.samplers.MixSam
 import argparse
 import dataclasses
 import json
-import os
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -179,8 +178,9 @@ class DAggerConfig:
     actor: ActorConfig = field(default_factory=ActorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     device: str = "cpu"
-    # Torch CPU threads per process. Actor and learner share the machine: oversubscribed OpenMP threads
-    # slow small matmuls by an order of magnitude, so each gets half the cores by default.
+    # Torch CPU threads of each process (actor, learner, lift-dagger's evaluation). Unset: lift-dagger
+    # divides its own count (lerobot_lift.threads: $OMP_NUM_THREADS, else the free cores) among them, as
+    # oversubscribed OpenMP threads slow small matmuls by an order of magnitude.
     torch_threads: int | None = None
 
     def __post_init__(self) -> None:
@@ -217,9 +217,6 @@ class DAggerConfig:
                 f"env.image_size is {height}x{width}; lift-collect and the tiny policy record square images"
             )
         return height
-
-    def threads(self) -> int:
-        return self.torch_threads or max(1, (os.cpu_count() or 2) // 2)
 
     # ----- paths --------------------------------------------------------------------------------------
     @property

@@ -30,6 +30,7 @@ from lerobot_lift.online.status import run_status, summary_lines
 from lerobot_lift.online.workdir_lock import WorkdirLock, WorkdirLockedError, workdir_locks
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.layout import ACTION_NAMES, ROBOT_TYPE, STATE_NAMES
+from lerobot_lift.threads import Threads, child_env, decide
 
 RESOLVED_CONFIG = "dagger_config.json"
 
@@ -41,6 +42,7 @@ __all__ = [
     "ensure_online_dataset",
     "plan",
     "run",
+    "run_threads",
 ]
 
 
@@ -90,6 +92,21 @@ def commands(cfg: DAggerConfig, config_path: Path) -> dict[str, list[str]]:
     return {"learner": learner, "actor": actor}
 
 
+def _roles(cfg: DAggerConfig, only: str | None) -> list[str]:
+    """The processes the run starts: both, or ``only`` one (the learner alone offline)."""
+    if cfg.mode == "offline":
+        only = "learner"
+    return [name for name in ("learner", "actor") if only in (None, name)]
+
+
+def run_threads(cfg: DAggerConfig, only: str | None = None) -> Threads:
+    """The torch threads of each process of the run: the actor, the learner and ``lift-dagger``'s own (it
+    scores checkpoints in a thread while they run). ``cfg.torch_threads`` if set, for each; else the
+    rule's count (:mod:`lerobot_lift.threads`) divided among the processes that run at once."""
+    evaluates = cfg.mode == "online" and bool(cfg.evaluation.every)
+    return decide(cfg.torch_threads, share=len(_roles(cfg, only)) + evaluates, explicit_name="torch_threads")
+
+
 def plan(cfg: DAggerConfig, config_path: Path) -> str:
     """What :func:`run` would do, in words: paths, budgets, the two processes."""
     a, lc = cfg.actor, cfg.learner
@@ -124,24 +141,36 @@ def _tail(path: Path, n: int = 40) -> str:
     return "\n".join(path.read_text(errors="replace").splitlines()[-n:]) if path.exists() else ""
 
 
-def run(cfg: DAggerConfig, config_path: Path, only: str | None = None, interval: float = 5.0) -> int:
+def run(
+    cfg: DAggerConfig,
+    config_path: Path,
+    only: str | None = None,
+    interval: float = 5.0,
+    threads: int | None = None,
+) -> int:
     """Start the run's processes and follow them; refused (:class:`WorkdirLockedError`) while another
-    run drives the same process in this workdir. Writes the resolved config to ``config_path`` first."""
-    if cfg.mode == "offline":
-        only = "learner"
-    roles = [name for name in commands(cfg, config_path) if only in (None, name)]
+    run drives the same process in this workdir. Writes the resolved config to ``config_path`` first.
+    ``threads``: each process's torch threads (default :func:`run_threads`'s)."""
+    roles = _roles(cfg, only)
     # Locked before anything in the workdir is written: a refused run changes nothing.
     with workdir_locks(cfg.root, roles) as locks:
         cfg.save(config_path)
         if cfg.mode == "online":
             ensure_online_dataset(cfg)
-        return _run_locked(cfg, config_path, roles, interval, [lock.fd for lock in locks])
+        return _run_locked(cfg, config_path, roles, interval, [lock.fd for lock in locks], threads)
 
 
 def _run_locked(
-    cfg: DAggerConfig, config_path: Path, roles: list[str], interval: float, lock_fds: list[int | None]
+    cfg: DAggerConfig,
+    config_path: Path,
+    roles: list[str],
+    interval: float,
+    lock_fds: list[int | None],
+    threads: int | None = None,
 ) -> int:
     only = roles[0] if len(roles) == 1 else None
+    if threads is None:
+        threads = run_threads(cfg, only).n
     cmds = commands(cfg, config_path)
     logs = {name: cfg.root / f"{name}.log" for name in roles}
 
@@ -152,7 +181,7 @@ def _run_locked(
                 cmds[name],
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                env=child_env(threads, {**os.environ, "PYTHONUNBUFFERED": "1"}),  # its share of the cores
                 pass_fds=[fd for fd in lock_fds if fd is not None],
             )
 

@@ -25,7 +25,6 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import torch
 from lerobot.configs import DatasetConfig, PreTrainedConfig, TrackioConfig
 from lerobot.configs.train import TRAIN_CONFIG_NAME
 from lerobot.utils.constants import LAST_CHECKPOINT_LINK, TRAINING_STEP
@@ -39,6 +38,7 @@ from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.training import LiftTrainPipelineConfig, OnlineDatasetConfig, run
 from lerobot_lift.policy.configuration_lift import with_overrides
+from lerobot_lift.threads import pin_threads
 
 logger = logging.getLogger(__name__)
 
@@ -200,7 +200,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     quiet_video_backend()
     cfg = DAggerConfig.load(args.config)
-    torch.set_num_threads(cfg.threads())
+    # The config's torch_threads if set, else the share lift-dagger gave this process (OMP_NUM_THREADS).
+    pin_threads(cfg.torch_threads, explicit_name="torch_threads")
     channel = CheckpointChannel(cfg.channel_root)
     prepare_restart(cfg, channel)
     install_publisher(channel, keep=cfg.learner.keep_checkpoints)

@@ -9,7 +9,8 @@ actor's metrics in LeRobot's tracker (trackio), each off unless its config field
   ``<workdir>/evaluation.jsonl`` and redraws ``<workdir>/evaluation.png`` (score against the online samples
   the checkpoint was trained on). It runs in a thread of ``lift-dagger``'s own process
   (:class:`BackgroundEvaluation`), so the run keeps watching its processes while it scores (its
-  rollouts render off the main thread: fine with EGL or OSMesa, not with GLFW on macOS).
+  rollouts render off the main thread: fine with EGL or OSMesa, not with GLFW on macOS), at the process's
+  torch threads (``lift-dagger`` pins its share, :func:`~lerobot_lift.online.dagger.run_threads`).
 - ``actor.trackio = true``: each rollout's record is logged to trackio, in LeRobot's project (the
   learner's ``learner.trackio`` turns on LeRobot's own tracking of the training loop).
 
@@ -31,6 +32,7 @@ from lerobot_lift.keys import ENV_WRENCH, WRENCH_NAMES
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.rollout_log import read_jsonl
+from lerobot_lift.threads import pinned
 
 logger = logging.getLogger(__name__)
 
@@ -245,6 +247,10 @@ class BackgroundEvaluation:
         return self._done.pop() if self._done else None
 
     def _score(self) -> None:
+        if (n := pinned()) is not None:  # the process's count, whatever torch gives a new thread by default
+            import torch
+
+            torch.set_num_threads(n)
         try:
             self._done.append(self.evaluator.maybe_run())
         except Exception:  # maybe_run already survives an unscorable checkpoint; this is anything else

@@ -35,6 +35,7 @@ from lerobot_lift.rollout.strategy import LIFTDAggerStrategyConfig
 from lerobot_lift.sim.lerobot_env import LiftEnvConfig
 from lerobot_lift.sim.scene import CONTROL_HZ
 from lerobot_lift.sim.tasks import TASKS
+from lerobot_lift.threads import pin_threads
 
 logger = logging.getLogger(__name__)
 
@@ -166,9 +167,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     quiet_video_backend()
     cfg = DAggerConfig.load(args.config)
-    import torch
-
-    torch.set_num_threads(cfg.threads())
+    # The config's torch_threads if set, else the share lift-dagger gave this process (OMP_NUM_THREADS).
+    pin_threads(cfg.torch_threads, explicit_name="torch_threads")
     from lerobot.scripts.lerobot_rollout import rollout
 
     rc = rollout_config(cfg)

@@ -35,6 +35,7 @@ from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.layout import ACTION_DIM, ACTION_NAMES, EMBODIMENTS, ROBOT_TYPE, STATE_DIM, STATE_NAMES
 from lerobot_lift.sim.registration import GYM_IDS, MAX_EPISODE_STEPS, make_env
 from lerobot_lift.sim.tasks import TASKS
+from lerobot_lift.threads import pin_threads
 
 logger = logging.getLogger(__name__)
 
@@ -213,6 +214,7 @@ def collect_cli(cfg: CollectConfig) -> dict[str, float]:
 
 def main() -> None:
     init_logging()
+    pin_threads()
     quiet_video_backend()
     try:
         collect_cli()

@@ -17,6 +17,7 @@ from lerobot.utils.utils import init_logging
 from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.convert import convert_vision_dataset
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME
+from lerobot_lift.threads import pin_threads
 
 logger = logging.getLogger(__name__)
 
@@ -56,6 +57,7 @@ def convert(cfg: ConvertVisionConfig) -> LeRobotDataset:
 
 def main() -> None:
     init_logging()
+    pin_threads()
     quiet_video_backend()
     convert()
 

@@ -23,8 +23,9 @@ from pathlib import Path
 
 from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.config import DAggerConfig, DAggerConfigError, force_data_embodiment
-from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLockedError, plan, run
+from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLockedError, plan, run, run_threads
 from lerobot_lift.online.learner import resume_config
+from lerobot_lift.threads import apply_threads
 
 # --tiny: budgets of a smoke run (two DAgger rounds, two checkpoint pushes); --set overrides any of them.
 TINY_SETS = [
@@ -179,10 +180,11 @@ def main(argv: list[str] | None = None) -> None:
             )
         return
     quiet_video_backend()  # detected once here; the learner and the actor inherit the answer
+    threads = apply_threads(run_threads(cfg, args.only))  # this process's (its evaluation), each child's
     if args.tiny:
         build_tiny_inputs(cfg)
     try:
-        code = run(cfg, config_path, args.only, args.interval)
+        code = run(cfg, config_path, args.only, args.interval, threads)
     except WorkdirLockedError as e:
         print(f"lift-dagger: {e}", file=sys.stderr)
         code = 3

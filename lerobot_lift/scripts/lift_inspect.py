@@ -23,6 +23,7 @@ from lerobot_lift.data.recorder import episode_info
 from lerobot_lift.data.schema import camera_key
 from lerobot_lift.data.validation import LiftDatasetError
 from lerobot_lift.keys import ENV_REASON, FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_NAMES
+from lerobot_lift.threads import pin_threads
 
 logger = logging.getLogger(__name__)
 
@@ -176,6 +177,7 @@ def inspect_cli(cfg: InspectConfig) -> Path:
 
 def main() -> None:
     init_logging()
+    pin_threads()
     try:
         inspect_cli()
     except LiftDatasetError as e:  # the dataset, not the code: one line

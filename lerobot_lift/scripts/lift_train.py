@@ -13,6 +13,7 @@ from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.training import LiftTrainPipelineConfig, run
+from lerobot_lift.threads import pin_threads
 
 
 @parser.wrap()
@@ -21,6 +22,7 @@ def train(cfg: LiftTrainPipelineConfig) -> None:
 
 
 def main() -> None:
+    pin_threads()  # under torchrun, its OMP_NUM_THREADS (1 per rank unless set)
     quiet_video_backend()
     register_third_party_plugins()
     train()

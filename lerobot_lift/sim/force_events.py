@@ -26,6 +26,7 @@ import numpy as np
 
 from lerobot_lift.keys import ENV_PIXELS, ENV_WRENCH
 from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.threads import pin_threads
 
 IMAGE_SIZE = 96
 
@@ -200,6 +201,7 @@ def main() -> None:
     parser.add_argument("--out", default="docs/figures", help="output directory for force_pair_<task>.png")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    pin_threads()
     for task in ("towel_fold", "book_insertion", "hanoi_ring"):
         pair = record_pair(task, seed=args.seed)
         path = plot(pair, Path(args.out) / f"force_pair_{task}.png")

@@ -15,6 +15,7 @@ from lerobot_lift.keys import ENV_PIXELS
 from lerobot_lift.sim.env import LiftEnv
 from lerobot_lift.sim.layout import EMBODIMENTS
 from lerobot_lift.sim.registration import TASK_NAMES
+from lerobot_lift.threads import pin_threads
 
 
 def embodiment_views(size: int = 96, seed: int = 0) -> dict[str, dict[str, np.ndarray]]:
@@ -56,6 +57,7 @@ def main() -> None:
     parser.add_argument("--out", default="docs/figures")
     parser.add_argument("--size", type=int, default=96)
     args = parser.parse_args()
+    pin_threads()
     print(save_grid(embodiment_views(args.size), Path(args.out) / "embodiments.png"))
 
 

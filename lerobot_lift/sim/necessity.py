@@ -291,6 +291,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--stall_steps", type=int, default=STALL_STEPS)
     args = parser.parse_args(argv)
+    from lerobot_lift.threads import pin_threads
+
+    pin_threads()
     results = []
     for task in args.tasks:
         for controller in CONTROLLERS:

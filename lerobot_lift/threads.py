@@ -1,0 +1,162 @@
+"""One thread policy for every process LIFT starts: how many torch intra-op threads, and why.
+
+On a small CPU machine with other work running, torch's default (one OpenMP thread per core) makes small
+training steps 10-20x slower: the threads spin at their barriers while a busy core runs something else.
+Every entry point of the project calls :func:`pin_threads` once at its start; the rule
+(:func:`decide`), first match wins:
+
+1. an explicit count (``--torch_threads``, a benchmark's ``--threads``, a DAgger config's ``torch_threads``);
+2. the caller's ``OMP_NUM_THREADS``, if set in the environment;
+3. the cores this process is given (``os.sched_getaffinity``), never more than the free cores (the machine's
+   cores less the 1-minute load average, rounded), at least 1.
+
+A process that runs ``k`` workers at once (``lift-dagger``: actor, learner and its own evaluation; an
+experiment runner's ``--jobs k``) gives each ``share=k`` of rules 2 and 3: their count divided by ``k``, at
+least 1 (an explicit count is per process and is not divided). :func:`apply_threads` sets torch's count and
+``OMP_NUM_THREADS`` / ``MKL_NUM_THREADS`` for child processes, and says in one line what it chose and which
+rule fired; :func:`child_env` is the environment that makes the rule give a child exactly its share.
+
+A bottom module: the standard library and torch only, nothing else of the package. LeRobot's own commands
+(``lerobot-train --policy.type=lift``) are not pinned: importing the plugin changes nothing for them
+(docs/architecture.md, "Threads").
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Mapping
+from typing import NamedTuple
+
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+LOG_PREFIX = "lerobot_lift.threads:"
+_UNSET = object()
+
+_pinned: tuple[int, int] | None = None  # (pid, threads) of the last apply_threads in this process
+
+
+class Threads(NamedTuple):
+    """A thread count and the rule that gave it, in words."""
+
+    n: int
+    reason: str
+
+
+def given_cores() -> int:
+    """The cores this process may run on (its CPU affinity; all of the machine's where that is unknown)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def _load_average() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except (AttributeError, OSError):
+        return None
+
+
+def _positive(value: object, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{what} must be a positive int, got {value!r}")
+    return value
+
+
+def _env_threads(value: str | None) -> int | None:
+    """``OMP_NUM_THREADS`` as a count (its first level: OpenMP allows ``4,2``); None if unset or not one."""
+    if value is None or not value.strip():
+        return None
+    try:
+        n = int(value.split(",")[0].strip())
+    except ValueError:
+        return None
+    return n if n >= 1 else None
+
+
+def decide(
+    explicit: int | None = None,
+    cores: int | None = None,
+    *,
+    share: int = 1,
+    environ: Mapping[str, str] | None = None,
+    load: float | object | None = _UNSET,
+    cpu_count: int | None = None,
+    explicit_name: str = "--torch_threads",
+) -> Threads:
+    """The rule (module docstring), pure but for what it reads when not given: ``environ`` (default
+    ``os.environ``), ``cores`` (this process's, :func:`given_cores`), ``load`` (the 1-minute load average;
+    None: unknown, no cap) and ``cpu_count`` (the machine's cores, for the free cores). ``share``: the
+    processes that divide rules 2 and 3's count."""
+    share = _positive(share, "share")
+    per = f", divided among {share} processes" if share > 1 else ""
+    if explicit is not None:
+        return Threads(_positive(explicit, explicit_name), f"{explicit_name}={explicit}")
+    environ = os.environ if environ is None else environ
+    raw = environ.get("OMP_NUM_THREADS")
+    omp = _env_threads(raw)
+    if omp is not None:
+        return Threads(max(1, omp // share), f"OMP_NUM_THREADS={raw} in the environment{per}")
+    ignored = f"; OMP_NUM_THREADS={raw!r} ignored, not a positive count" if raw and raw.strip() else ""
+    given = _positive(cores if cores is not None else given_cores(), "cores")
+    load = _load_average() if load is _UNSET else load
+    cores_given = f"{given} core{'s' if given > 1 else ''} given to this process"
+    if load is None:
+        n, why = given, f"{cores_given} (load unknown)"
+    else:
+        machine = cpu_count or os.cpu_count() or given
+        free = max(1, int(machine - float(load) + 0.5))
+        n = min(given, free)
+        why = f"{cores_given}, {free} free of {machine} (load {float(load):.2f})"
+    return Threads(max(1, n // share), why + per + ignored)
+
+
+def decide_threads(explicit: int | None = None, cores: int | None = None, **kwargs) -> int:
+    """:func:`decide`'s count alone."""
+    return decide(explicit, cores, **kwargs).n
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def apply_threads(threads: Threads | int, log: Callable[[str], None] | None = None) -> int:
+    """Run this process's torch at ``threads`` and give its children the same (``OMP_NUM_THREADS``,
+    ``MKL_NUM_THREADS``); returns the count. Says so in one line (``log``, default stderr) the first time in
+    a process, and again only if a later call changes the count."""
+    import torch
+
+    global _pinned
+    n, reason = threads if isinstance(threads, Threads) else (threads, "given by the caller")
+    n = _positive(n, "threads")
+    torch.set_num_threads(n)
+    for var in THREAD_VARS:
+        os.environ[var] = str(n)
+    before, _pinned = _pinned, (os.getpid(), n)
+    if before is None or before[0] != os.getpid() or before[1] != n:  # a fork's first call logs too
+        (log or _stderr)(f"{LOG_PREFIX} {n} torch thread{'s' if n > 1 else ''} ({reason})")
+    return n
+
+
+def pin_threads(
+    explicit: int | None = None,
+    cores: int | None = None,
+    *,
+    share: int = 1,
+    log: Callable[[str], None] | None = None,
+    explicit_name: str = "--torch_threads",
+) -> int:
+    """:func:`decide` then :func:`apply_threads`: what each entry point calls once at its start."""
+    return apply_threads(decide(explicit, cores, share=share, explicit_name=explicit_name), log)
+
+
+def pinned() -> int | None:
+    """The count :func:`apply_threads` set in this process (None: never called here)."""
+    return _pinned[1] if _pinned is not None and _pinned[0] == os.getpid() else None
+
+
+def child_env(threads: int, env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``env`` (default ``os.environ``) with the variables that make the rule give a child process exactly
+    ``threads`` (rule 2; the child's own explicit count, if it has one, still wins)."""
+    n = _positive(threads, "threads")
+    return {**(os.environ if env is None else env), **dict.fromkeys(THREAD_VARS, str(n))}
