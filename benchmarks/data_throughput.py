@@ -29,7 +29,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.sampler import EpisodeAwareSampler
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.samplers import SymmetricMixSampler
 from lerobot_lift.data.schema import lift_schema
@@ -103,8 +103,8 @@ def bench_loader(root: Path, size: int, storage: str, episodes: int, length: int
 
     dv = LeRobotDataset("synthetic/d_v", root=root / "dv", video_backend="pyav")
     df = LeRobotDataset("bench/d_f", root=root / "df", video_backend="pyav")
-    mixed = LiftMixedDataset(dv, GrowingLeRobotDataset("bench/d_f", root / "df", video_backend="pyav"))
-    mixed_grown = LiftMixedDataset(dv, grown)
+    mixed = LIFTMixedDataset(dv, GrowingLeRobotDataset("bench/d_f", root / "df", video_backend="pyav"))
+    mixed_grown = LIFTMixedDataset(dv, grown)
 
     b, w = args.batch_size, args.num_workers
     timed = {

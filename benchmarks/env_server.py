@@ -72,11 +72,11 @@ def measure(task: str, n_envs: int, steps: int, image_size: int, root: Path, thr
     from lerobot.envs.configs import EnvClientConfig
     from lerobot.envs.factory import make_task_env
 
-    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
     def cfg(**kw):
         # Long episodes, so that no env ends inside the timed steps (a finished env does no work).
-        return LiftEnvConfig(task=task, image_size=image_size, episode_length=10 * steps, **kw)
+        return LIFTEnvConfig(task=task, image_size=image_size, episode_length=10 * steps, **kw)
 
     proc, endpoint = _serve(cfg(), root, threads)
     try:

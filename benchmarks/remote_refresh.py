@@ -90,7 +90,7 @@ def main() -> None:
 
     from lerobot_lift import LIFTPolicy
     from lerobot_lift.rollout.serving import sim_server_config
-    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
     from lerobot_lift.sim.tasks import TASKS
 
     root = Path(tempfile.mkdtemp(prefix="remote_refresh_"))
@@ -137,7 +137,7 @@ def main() -> None:
             action_interval=0.1,
             mode="chunk",
         )
-        env_cfg = LiftEnvConfig(task=TASK, image_size=32, episode_length=args.ticks)
+        env_cfg = LIFTEnvConfig(task=TASK, image_size=32, episode_length=args.ticks)
         policy = LIFTPolicy.from_pretrained(ckpt).eval()
         pre, post = make_pre_post_processors(policy.config, pretrained_path=str(ckpt))
         pre.steps = [*make_env_pre_post_processors(env_cfg, policy.config)[0].steps, *pre.steps]

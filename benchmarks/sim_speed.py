@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 
 from lerobot_lift.data.fsutil import write_text_beside
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.registration import TASK_NAMES
 
@@ -38,7 +38,7 @@ STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 
 def expert_actions(task: str, steps: int, seed: int) -> list[np.ndarray]:
     """The expert's actions for one episode (replayed from the start when it ends early)."""
-    env = LiftEnv(task, obs_type="state")
+    env = LIFTEnv(task, obs_type="state")
     expert = make_expert(task)
     env.reset(seed=seed)
     expert.reset()
@@ -55,7 +55,7 @@ def expert_actions(task: str, steps: int, seed: int) -> list[np.ndarray]:
 
 
 def rtf_with_rendering(task: str, actions: list[np.ndarray], image_size: int, seed: int) -> float:
-    env = LiftEnv(task, image_size=image_size, cameras=("wrist",))
+    env = LIFTEnv(task, image_size=image_size, cameras=("wrist",))
     env.reset(seed=seed)
     wall = 0.0
     for action in actions:
@@ -73,7 +73,7 @@ def env_overhead(task: str, actions: list[np.ndarray], seed: int) -> tuple[float
 
     Both are timed back to back on every step, and medians shrug off bursts from other processes.
     """
-    env = LiftEnv(task, obs_type="state")
+    env = LIFTEnv(task, obs_type="state")
     env.reset(seed=seed)
     m, d = env.model, env.data
     size = mujoco.mj_stateSize(m, STATE_SPEC)

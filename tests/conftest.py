@@ -33,10 +33,10 @@ def trivial_policy(tmp_path_factory) -> Path:
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
-    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
     out = tmp_path_factory.mktemp("act_policy")
-    env_cfg = LiftEnvConfig(task="hanoi_ring", image_size=64)
+    env_cfg = LIFTEnvConfig(task="hanoi_ring", image_size=64)
     features = env_to_policy_features(env_cfg)
     cfg = ACTConfig(
         input_features={k: v for k, v in features.items() if v.type is not FeatureType.ACTION},

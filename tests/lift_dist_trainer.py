@@ -9,7 +9,7 @@ import sys
 from lerobot_lift.online import training
 
 APPEND_AT = int(sys.argv[1])
-_after_step = training.LiftTrainingHooks._after_step
+_after_step = training.LIFTTrainingHooks._after_step
 
 
 def _after_step_then_append(self, train_metrics, batch, output, accelerator):
@@ -26,7 +26,7 @@ def _after_step_then_append(self, train_metrics, batch, output, accelerator):
         print(f"APPENDED episode {episode} after step {APPEND_AT}", flush=True)
 
 
-training.LiftTrainingHooks._after_step = _after_step_then_append
+training.LIFTTrainingHooks._after_step = _after_step_then_append
 
 if __name__ == "__main__":
     from lerobot_lift.scripts.lift_train import main

@@ -317,17 +317,17 @@ def test_sim_robot_internals_the_sim_operator_and_the_films_read(tmp_path):
     from lerobot.robots.sim_robot import SimRobot, SimRobotConfig
 
     from lerobot_lift.compat.sim_robot import local_gym_env
-    from lerobot_lift.sim.env import LiftEnv
-    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+    from lerobot_lift.sim.env import LIFTEnv
+    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
     assert "seed" in params(SimRobot.start_episode)
     robot = SimRobot(
-        SimRobotConfig(env=LiftEnvConfig(task="book_insertion", image_size=16), calibration_dir=tmp_path)
+        SimRobotConfig(env=LIFTEnvConfig(task="book_insertion", image_size=16), calibration_dir=tmp_path)
     )
     try:
         robot.connect()
         env = local_gym_env(robot)
-        assert isinstance(env.unwrapped, LiftEnv)
+        assert isinstance(env.unwrapped, LIFTEnv)
         robot.start_episode(seed=3)
         robot.send_action(dict.fromkeys(robot.action_features, 0.0))
         assert env.unwrapped.elapsed_steps == 1

@@ -13,7 +13,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data import convert as convert_module
 from lerobot_lift.data.convert import convert_vision_dataset
-from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+from lerobot_lift.data.validation import LIFTDatasetError, validate_lift_dataset
 from lerobot_lift.scripts.lift_convert_vision import convert
 
 LENGTHS = (5, 7)
@@ -119,7 +119,7 @@ def test_never_in_place_and_no_double_conversion(source, converted, tmp_path):
     with pytest.raises(ValueError, match=r"output_repo_id '\.\./\.\./evil' is not a dataset id"):
         convert_vision_dataset(source, tmp_path / "elsewhere", repo_id="../../evil")
     assert not (tmp_path / "elsewhere").exists()
-    with pytest.raises(LiftDatasetError, match="already has"):
+    with pytest.raises(LIFTDatasetError, match="already has"):
         convert_vision_dataset(converted, tmp_path / "again")
 
 

@@ -195,9 +195,9 @@ def test_removing_has_force_is_refused_where_placeholders_remain(merged, sources
 def test_lift_trains_mix_is_not_refused_its_stats_come_from_the_frames(merged, sources):
     """lift-train's mix of an unrepaired merged D_v and a D_f: its wrench stats are the frames' own."""
     from lerobot_lift.data.growing import GrowingLeRobotDataset
-    from lerobot_lift.data.mixing import LiftMixedDataset
+    from lerobot_lift.data.mixing import LIFTMixedDataset
 
-    mix = LiftMixedDataset(
+    mix = LIFTMixedDataset(
         LeRobotDataset("synthetic/merged", root=merged), GrowingLeRobotDataset("synthetic/df", sources / "df")
     )
     measured = [frames(merged), frames(sources / "df")]

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.samplers import SymmetricMixSampler
 from lerobot_lift.data.synthetic import (
@@ -19,7 +19,7 @@ from lerobot_lift.data.synthetic import (
     make_vision_dataset,
     record_force_episode,
 )
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 
 CAMS = {"wrist": (8, 8, 3)}
 # Episode 0 exists at start; the appender adds 1 and 2 on request. Long new episodes make "a new frame
@@ -61,7 +61,7 @@ def make_mixed(tmp_path):
     dv = make_vision_dataset(tmp_path / "dv", (12, 8), cameras=CAMS)
     make_force_dataset(tmp_path / "df", INITIAL, cameras=CAMS)
     df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
-    return LiftMixedDataset(dv, df)
+    return LIFTMixedDataset(dv, df)
 
 
 def online_frames(batch):
@@ -149,7 +149,7 @@ def test_an_episode_whose_frames_are_missing_from_its_data_file_is_named(tmp_pat
     data = tmp_path / "df/data/chunk-000/file-001.parquet"
     pq.write_table(pq.read_table(data).slice(0, 2), data)  # cut short from outside
     with pytest.raises(
-        LiftDatasetError,
+        LIFTDatasetError,
         match=r"frames missing or extra in .*file-001.parquet.* \(episode 1: 5 by meta/episodes, 2 in the data\)",
     ):
         mixed.refresh_online()

@@ -7,7 +7,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data.synthetic import make_force_dataset, make_vision_dataset
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 from lerobot_lift.scripts.lift_inspect import main, read_episode
 
 
@@ -27,9 +27,9 @@ def test_reads_the_episode_wrench_masks_and_frames(force_root):
     assert trace.frame_steps == [0, 2, 5] and trace.camera == "observation.images.wrist"
     assert all(f.shape == (32, 32, 3) and f.dtype == np.uint8 for f in trace.frames)
     np.testing.assert_allclose(trace.seconds, np.arange(6) / 10)
-    with pytest.raises(LiftDatasetError, match=r"episodes 0\.\.1, not 2"):
+    with pytest.raises(LIFTDatasetError, match=r"episodes 0\.\.1, not 2"):
         read_episode(ds, 2)
-    with pytest.raises(LiftDatasetError, match="no camera 'front'"):
+    with pytest.raises(LIFTDatasetError, match="no camera 'front'"):
         read_episode(ds, 0, camera="front")
 
 

@@ -10,7 +10,7 @@ from accelerate.data_loader import BatchSamplerShard
 
 from lerobot_lift.data import feedback
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.samplers import (
     AdaptiveMixSampler,
@@ -30,7 +30,7 @@ def mixed(tmp_path_factory):
     root = tmp_path_factory.mktemp("samplers")
     dv = make_vision_dataset(root / "dv", DV_LENGTHS, cameras=CAMS)
     make_force_dataset(root / "df", DF_LENGTHS, cameras=CAMS)
-    return LiftMixedDataset(dv, GrowingLeRobotDataset("synthetic/d_f", root / "df", video_backend="pyav"))
+    return LIFTMixedDataset(dv, GrowingLeRobotDataset("synthetic/d_f", root / "df", video_backend="pyav"))
 
 
 def batches(sampler, batch_size, n):
@@ -234,7 +234,7 @@ def test_sharded_ranks_split_the_global_sequence(mixed):
 def test_empty_online_dataset_then_first_episode(tmp_path):
     dv = make_vision_dataset(tmp_path / "dv", (6,), cameras=CAMS)
     make_force_dataset(tmp_path / "df", (), cameras=CAMS)
-    mixed = LiftMixedDataset(
+    mixed = LIFTMixedDataset(
         dv, GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
     )
     sampler = SymmetricMixSampler(mixed, 4, seed=0)

@@ -10,7 +10,7 @@ from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.synthetic import frame_values, make_force_dataset, make_vision_dataset
 from lerobot_lift.keys import WRENCH_NAMES
@@ -112,7 +112,7 @@ def mixed(roots):
     dv = LeRobotDataset("synthetic/d_v", root=roots / "dv", video_backend="pyav")
     delta = {"observation.wrench": [i / 10 for i in range(H)]}
     df = GrowingLeRobotDataset("synthetic/d_f", roots / "df", delta_timestamps=delta, video_backend="pyav")
-    return LiftMixedDataset(dv, df)
+    return LIFTMixedDataset(dv, df)
 
 
 def test_mixed_items_shapes_flags_source_and_values(mixed):

@@ -10,10 +10,10 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_lift.data.convert import convert_vision_dataset
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.schema import lift_schema
 from lerobot_lift.data.synthetic import make_force_dataset, make_vision_dataset
-from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+from lerobot_lift.data.validation import LIFTDatasetError, validate_lift_dataset
 from lerobot_lift.keys import FORCE_KEYS
 
 CAMS = {"wrist": (8, 8, 3)}
@@ -56,7 +56,7 @@ def test_missing_key(tmp_path):
     frame = good_frame()
     del frame["intervention"]
     ds = write(tmp_path / "bad", features, [frame])
-    with pytest.raises(LiftDatasetError, match="missing key 'intervention'"):
+    with pytest.raises(LIFTDatasetError, match="missing key 'intervention'"):
         validate_lift_dataset(ds)
 
 
@@ -65,7 +65,7 @@ def test_wrong_shape(tmp_path):
     features["observation.wrench"] = {"dtype": "float32", "shape": (3,), "names": None}
     ds = write(tmp_path / "bad", features, [good_frame(wrench_dim=3)])
     with pytest.raises(
-        LiftDatasetError,
+        LIFTDatasetError,
         match=r"key 'observation.wrench' has dtype 'float32' and shape \(3,\); expected .* \(6,\)",
     ):
         validate_lift_dataset(ds)
@@ -76,7 +76,7 @@ def test_nan_or_inf_wrench_where_force_is_claimed(tmp_path):
     frames = [good_frame(), good_frame([0, np.nan, 0, 0, 0, 0]), good_frame([np.inf, 0, 0, 0, 0, 0])]
     ds = write(tmp_path / "bad", lift_schema(CAMS, 4, 3, use_videos=False), frames)
     with pytest.raises(
-        LiftDatasetError,
+        LIFTDatasetError,
         match=r"'observation.wrench' is NaN or Inf in 2 frame\(s\) with 'has_force' = 1 \(first at episode 0, frame 1\)",
     ):
         validate_lift_dataset(ds)
@@ -90,7 +90,7 @@ def test_nonfinite_stats_are_refused_naming_the_key(tmp_path, key, value):
     bad[key] = bad[key].copy()
     bad[key][0] = value
     ds = write(tmp_path / "bad", lift_schema(CAMS, 4, 3, use_videos=False), [good_frame(), bad])
-    with pytest.raises(LiftDatasetError, match=rf"stats of key '{key}' are NaN or Inf \(.*max.*\)"):
+    with pytest.raises(LIFTDatasetError, match=rf"stats of key '{key}' are NaN or Inf \(.*max.*\)"):
         validate_lift_dataset(ds)
 
 
@@ -102,7 +102,7 @@ def test_nonzero_wrench_where_no_force(tmp_path):
     ]
     ds = write(tmp_path / "bad", lift_schema(CAMS, 4, 3, use_videos=False), frames)
     with pytest.raises(
-        LiftDatasetError,
+        LIFTDatasetError,
         match=r"'observation.wrench' is not the zero placeholder in 1 frame\(s\) with 'has_force' = 0 \(first at episode 0, frame 2\)",
     ):
         validate_lift_dataset(ds)
@@ -114,7 +114,7 @@ def test_flags_must_be_binary(tmp_path):
         lift_schema(CAMS, 4, 3, use_videos=False),
         [good_frame(has_force=1.0, intervention=0.5)],
     )
-    with pytest.raises(LiftDatasetError, match="'intervention' must be 0 or 1"):
+    with pytest.raises(LIFTDatasetError, match="'intervention' must be 0 or 1"):
         validate_lift_dataset(ds)
 
 
@@ -122,17 +122,17 @@ def test_fps_mismatch_between_dv_and_df(tmp_path):
     dv = make_vision_dataset(tmp_path / "dv", (4,), cameras=CAMS, fps=10)
     make_force_dataset(tmp_path / "df", (4,), cameras=CAMS, fps=20)
     df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
-    with pytest.raises(LiftDatasetError, match="fps mismatch: D_v has fps 10 but D_f has fps 20"):
+    with pytest.raises(LIFTDatasetError, match="fps mismatch: D_v has fps 10 but D_f has fps 20"):
         validate_lift_dataset(dv, other=df, allow_missing_force_keys=True)
-    with pytest.raises(LiftDatasetError, match="fps mismatch"):
-        LiftMixedDataset(dv, df)
+    with pytest.raises(LIFTDatasetError, match="fps mismatch"):
+        LIFTMixedDataset(dv, df)
 
 
 def test_shape_mismatch_and_unfillable_key_between_sources(tmp_path):
     dv = make_vision_dataset(tmp_path / "dv", (4,), cameras={"front": (8, 8, 3)}, state_dim=5)
     make_force_dataset(tmp_path / "df", (4,), cameras=CAMS)
     df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
-    with pytest.raises(LiftDatasetError) as err:
+    with pytest.raises(LIFTDatasetError) as err:
         validate_lift_dataset(dv, other=df, allow_missing_force_keys=True)
     message = str(err.value)
     assert "key 'observation.state' has shape (5,) in D_v but (4,) in D_f" in message
@@ -143,7 +143,7 @@ def test_shape_mismatch_and_unfillable_key_between_sources(tmp_path):
 def test_vision_dataset_without_force_keys_is_only_accepted_when_asked(tmp_path):
     dv = make_vision_dataset(tmp_path / "dv", (4,), cameras=CAMS)
     validate_lift_dataset(dv, allow_missing_force_keys=True)
-    with pytest.raises(LiftDatasetError, match=r"missing key 'observation\.wrench'"):
+    with pytest.raises(LIFTDatasetError, match=r"missing key 'observation\.wrench'"):
         validate_lift_dataset(dv)
 
 
@@ -173,12 +173,12 @@ def test_mixing_refuses_partial_force_schema_saying_how_to_fix(tmp_path, keep, f
     df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
     missing = "observation.wrench" if keep == "has_force" else "has_force"
     message = rf"partial force schema: key '{keep}' is present but '{missing}' is missing.*{fix}"
-    with pytest.raises(LiftDatasetError, match=message):
+    with pytest.raises(LIFTDatasetError, match=message):
         validate_lift_dataset(dv, allow_missing_force_keys=True)
-    with pytest.raises(LiftDatasetError, match=message):
-        LiftMixedDataset(dv, df)
-    with pytest.raises(LiftDatasetError, match=message):
-        LiftMixedDataset(dv, df, validate=False)
+    with pytest.raises(LIFTDatasetError, match=message):
+        LIFTMixedDataset(dv, df)
+    with pytest.raises(LIFTDatasetError, match=message):
+        LIFTMixedDataset(dv, df, validate=False)
 
 
 def test_partial_force_schema_fixed_as_advised_mixes(tmp_path):
@@ -187,5 +187,5 @@ def test_partial_force_schema_fixed_as_advised_mixes(tmp_path):
     fixed = convert_vision_dataset(removed, tmp_path / "dv_lift")
     make_force_dataset(tmp_path / "df", (4,), cameras=CAMS)
     df = GrowingLeRobotDataset("synthetic/d_f", tmp_path / "df", video_backend="pyav")
-    mixed = LiftMixedDataset(fixed, df)
+    mixed = LIFTMixedDataset(fixed, df)
     assert mixed[0]["has_force"].item() == 0.0 and not mixed[0]["observation.wrench"].any()

@@ -18,7 +18,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from safetensors.torch import load_file
 
 from lerobot_lift.data.growing import GrowingLeRobotDataset
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.samplers import SymmetricMixSampler
 from lerobot_lift.data.synthetic import make_force_dataset, make_vision_dataset
 from lerobot_lift.online.training import rank_trace_path
@@ -140,7 +140,7 @@ def act_runs(tmp_path_factory):
 
 def global_sequence(tmp: Path, n: int) -> list[list[tuple[int, int]]]:
     """The first ``n`` batches of the one sequence, as (source, index within its dataset)."""
-    mixed = LiftMixedDataset(
+    mixed = LIFTMixedDataset(
         LeRobotDataset("synthetic/d_v", root=tmp / "dv", video_backend="pyav"),
         GrowingLeRobotDataset("synthetic/d_f", tmp / "df", video_backend="pyav"),
     )

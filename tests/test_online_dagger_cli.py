@@ -165,7 +165,7 @@ def test_offline_preset_without_its_force_data_is_refused_naming_it_and_its_embo
 
 
 def test_a_non_square_camera_runs_but_a_tiny_run_of_it_is_refused_by_name(tmp_path, capsys):
-    dry_run(tmp_path, 'env={"image_size": [48, 64]}')  # LiftEnv's (height, width)
+    dry_run(tmp_path, 'env={"image_size": [48, 64]}')  # LIFTEnv's (height, width)
     assert "online samples" in capsys.readouterr().out
     argv = ["--config", str(PRESET), "--dry-run", "--tiny", "--set", f"workdir={tmp_path / 'tiny'}"]
     with pytest.raises(SystemExit) as exit_info:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from lerobot_lift import LIFTPolicy
-from lerobot_lift.online.training import LiftTrainPipelineConfig
+from lerobot_lift.online.training import LIFTTrainPipelineConfig
 from lerobot_lift.policy.tiny import random_batch, tiny_lift_config
 
 H, L = 10, 3
@@ -166,7 +166,7 @@ def test_force_lr_scale_one_keeps_a_single_parameter_group():
 
 
 def test_lift_train_refuses_a_force_lr_scale_it_would_ignore(tmp_path):
-    check = LiftTrainPipelineConfig._check_force_lr_scale
+    check = LIFTTrainPipelineConfig._check_force_lr_scale
     run = SimpleNamespace(
         policy=tiny_lift_config(force_lr_scale=2.0), use_policy_training_preset=False, resume=False
     )

@@ -148,12 +148,12 @@ class InProcess:
         from lerobot.policies.factory import make_pre_post_processors
 
         from lerobot_lift import LIFTPolicy
-        from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+        from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
         self.policy = LIFTPolicy.from_pretrained(ckpt).eval()
         self.policy.reset()
         self.pre, self.post = make_pre_post_processors(self.policy.config, pretrained_path=str(ckpt))
-        env_pre, _ = make_env_pre_post_processors(LiftEnvConfig(task=TASK, image_size=32), self.policy.config)
+        env_pre, _ = make_env_pre_post_processors(LIFTEnvConfig(task=TASK, image_size=32), self.policy.config)
         self.pre.steps = [*env_pre.steps, *self.pre.steps]
 
     @torch.inference_mode()
@@ -170,9 +170,9 @@ def _sim_robot(tmp_path: Path, episode_length: int = 12):
     from lerobot.robots.sim_robot import SimRobot, SimRobotConfig
     from lerobot.utils.feature_utils import hw_to_dataset_features
 
-    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
-    env = LiftEnvConfig(task=TASK, image_size=32, episode_length=episode_length)
+    env = LIFTEnvConfig(task=TASK, image_size=32, episode_length=episode_length)
     robot = SimRobot(SimRobotConfig(env=env, calibration_dir=tmp_path / "calibration"))
     robot.connect()
     return robot, hw_to_dataset_features(robot.observation_features, "observation")

@@ -9,7 +9,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from lerobot_lift.sim import GYM_IDS, MAX_EPISODE_STEPS, make_env
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.robot import ActionScaling
 
 TASKS = list(GYM_IDS)
@@ -70,7 +70,7 @@ def test_time_limit_is_reported_as_the_reason():
     assert all(r[4]["metrics"] == {"score": 0.0} for r in results[:-1])
     env.close()
     # The env's own limit (not gymnasium's TimeLimit) reports the same.
-    env = LiftEnv("book_insertion", obs_type="state", max_episode_steps=2)
+    env = LIFTEnv("book_insertion", obs_type="state", max_episode_steps=2)
     env.reset(seed=0)
     env.step(hold)
     info = env.step(hold)[4]
@@ -106,7 +106,7 @@ def test_different_seeds_give_different_starts(task):
 @pytest.mark.parametrize("task", TASKS)
 def test_the_world_changes_with_the_seed_not_only_the_start(task):
     """Object placement and the quantities the contact decisions hinge on differ between episodes."""
-    env = LiftEnv(task, obs_type="state")
+    env = LIFTEnv(task, obs_type="state")
     worlds = []
     for seed in range(6):
         env.reset(seed=seed)
@@ -126,7 +126,7 @@ def _flat(values: dict) -> list[float]:
 def test_initial_state_and_world_stay_within_the_documented_ranges():
     from lerobot_lift.sim.tasks import book, hanoi, towel
 
-    env = LiftEnv("hanoi_ring", obs_type="state")
+    env = LIFTEnv("hanoi_ring", obs_type="state")
     for seed in range(8):
         env.reset(seed=seed)
         t, w = env.lift_task, env.lift_task.world
@@ -143,7 +143,7 @@ def test_initial_state_and_world_stay_within_the_documented_ranges():
         assert hanoi.START_HEIGHT[0] - 6e-3 < t.ring_bottom() - t.pole_top < hanoi.START_HEIGHT[1] + 6e-3
         assert np.abs(env.robot.rpy[:2]).max() <= hanoi.START_TILT + 1e-3
         assert t.ring_in_hand()
-    env = LiftEnv("book_insertion", obs_type="state")
+    env = LIFTEnv("book_insertion", obs_type="state")
     for seed in range(8):
         env.reset(seed=seed)
         t, w = env.lift_task, env.lift_task.world
@@ -160,7 +160,7 @@ def test_initial_state_and_world_stay_within_the_documented_ranges():
         top = float(t.book_corners()[:, 2].max())
         assert top - env.robot.tcp_pos[2] == pytest.approx(w.grip_depth, abs=2e-3)
         assert t.book_held()
-    env = LiftEnv("towel_fold", obs_type="state")
+    env = LIFTEnv("towel_fold", obs_type="state")
     for seed in range(3):
         env.reset(seed=seed)
         w = env.lift_task.world
@@ -185,7 +185,7 @@ def test_initial_state_and_world_stay_within_the_documented_ranges():
     ],
 )
 def test_bad_actions_raise_and_never_step(action, match):
-    env = LiftEnv("hanoi_ring", obs_type="state")
+    env = LIFTEnv("hanoi_ring", obs_type="state")
     env.reset(seed=0)
     before = env.data.qpos.copy(), env.data.time, env.elapsed_steps
     with pytest.raises(ValueError, match=match):
@@ -198,27 +198,27 @@ def test_unknown_task_names_the_valid_ones():
     with pytest.raises(ValueError, match=r"towel_fold.*book_insertion.*hanoi_ring"):
         make_env("tower_of_hanoi")
     with pytest.raises(ValueError, match="Unknown task 'towel'"):
-        LiftEnv("towel")
+        LIFTEnv("towel")
 
 
 def test_bad_constructor_arguments_are_named():
     with pytest.raises(ValueError, match="image_size"):
-        LiftEnv("hanoi_ring", image_size=(64, 64, 3))
+        LIFTEnv("hanoi_ring", image_size=(64, 64, 3))
     with pytest.raises(ValueError, match="cameras"):
-        LiftEnv("hanoi_ring", cameras=("top",))
+        LIFTEnv("hanoi_ring", cameras=("top",))
     with pytest.raises(ValueError, match="wrench_noise_std"):
-        LiftEnv("hanoi_ring", wrench_noise_std=-1.0)
+        LIFTEnv("hanoi_ring", wrench_noise_std=-1.0)
     with pytest.raises(ValueError, match="safety_wrench_threshold"):
-        LiftEnv("hanoi_ring", safety_wrench_threshold=0.0)
+        LIFTEnv("hanoi_ring", safety_wrench_threshold=0.0)
     with pytest.raises(ValueError, match=r"embodiment must be one of \['handheld', 'robot'\]"):
-        LiftEnv("hanoi_ring", embodiment="humanoid")
+        LIFTEnv("hanoi_ring", embodiment="humanoid")
 
 
 @pytest.mark.parametrize("steps", [0, -1, 2.5])
 def test_non_positive_max_episode_steps_is_refused_by_name(steps):
     # 0 would end every episode at its first step with reason "time_limit".
     with pytest.raises(ValueError, match=r"max_episode_steps must be a positive int or None"):
-        LiftEnv("hanoi_ring", obs_type="state", max_episode_steps=steps)
+        LIFTEnv("hanoi_ring", obs_type="state", max_episode_steps=steps)
 
 
 @pytest.mark.parametrize(
@@ -240,14 +240,14 @@ def test_non_finite_or_non_positive_action_scaling_is_refused_by_name(kwargs, na
 @pytest.mark.parametrize("std", [(-0.5, 0.02), (0.5, float("nan")), (0.5, float("inf")), (0.5,)])
 def test_negative_or_non_finite_wrench_offset_std_is_refused_by_name(std):
     with pytest.raises(ValueError, match=r"wrench_offset_std must be .*non-negative and finite"):
-        LiftEnv("hanoi_ring", obs_type="state", wrench_offset_std=std)
+        LIFTEnv("hanoi_ring", obs_type="state", wrench_offset_std=std)
 
 
 def test_the_handheld_device_has_its_own_camera_and_no_wrench():
     """The stage-one data's embodiment gap: another camera pose and lens, and no force sensor."""
     views, wrenches = {}, {}
     for embodiment in ("robot", "handheld"):
-        env = LiftEnv("book_insertion", image_size=48, embodiment=embodiment, wrench_noise_std=0.05)
+        env = LIFTEnv("book_insertion", image_size=48, embodiment=embodiment, wrench_noise_std=0.05)
         obs, _ = env.reset(seed=4)
         hold = np.array([0, 0, 0, 0, 0, 0, 1.0], np.float32)
         for _ in range(3):
@@ -269,7 +269,7 @@ def test_the_handheld_device_has_its_own_camera_and_no_wrench():
 
 
 def test_the_high_rate_stream_is_the_period_and_its_mean_is_the_reading():
-    env = LiftEnv("book_insertion", obs_type="state", wrench_stream=True)
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_stream=True)
     obs, _ = env.reset(seed=0)
     assert obs["wrench_stream"].shape == (env.n_substeps, 6) == (50, 6)
     assert env.observation_space["wrench_stream"].contains(obs["wrench_stream"])
@@ -278,7 +278,7 @@ def test_the_high_rate_stream_is_the_period_and_its_mean_is_the_reading():
     assert obs["wrench_stream"].std(axis=0)[2] > 0.0  # it is a stream, not a repeated value
 
 
-def _geometry(env: LiftEnv) -> tuple[np.ndarray, ...]:
+def _geometry(env: LIFTEnv) -> tuple[np.ndarray, ...]:
     m = env.model
     return m.geom_size.copy(), m.geom_pos.copy(), m.body_pos.copy(), env.data.qpos.copy()
 
@@ -295,7 +295,7 @@ def _geometry(env: LiftEnv) -> tuple[np.ndarray, ...]:
 def test_shift_flags_change_appearance_only(task, flag):
     images, geometry = [], []
     for on in (False, True):
-        env = LiftEnv(task, image_size=48, cameras=("wrist", "front"), **{flag: on})
+        env = LIFTEnv(task, image_size=48, cameras=("wrist", "front"), **{flag: on})
         obs, _ = env.reset(seed=2)
         images.append(obs["pixels"])
         geometry.append(_geometry(env))
@@ -307,8 +307,8 @@ def test_shift_flags_change_appearance_only(task, flag):
 
 
 def test_the_purple_light_is_an_extra_light():
-    plain = LiftEnv("book_insertion", obs_type="state").model.nlight
-    shifted = LiftEnv("book_insertion", obs_type="state", purple_light=True)
+    plain = LIFTEnv("book_insertion", obs_type="state").model.nlight
+    shifted = LIFTEnv("book_insertion", obs_type="state", purple_light=True)
     assert shifted.model.nlight == plain + 1
     assert mujoco.mj_name2id(shifted.model, mujoco.mjtObj.mjOBJ_LIGHT, "purple") >= 0
 

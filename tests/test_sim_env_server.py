@@ -17,7 +17,7 @@ import yaml
 
 from lerobot_lift.sim import GYM_IDS
 from lerobot_lift.sim.ending import end_reason
-from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 from lerobot_lift.sim.server_config import dump, server_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,8 +25,8 @@ TASKS = list(GYM_IDS)
 STEPS = 30  # every episode below ends by then: the time limit, if nothing else
 
 
-def env_config(task: str, **kw) -> LiftEnvConfig:
-    return LiftEnvConfig(task=task, image_size=32, render_size=32, episode_length=STEPS, **kw)
+def env_config(task: str, **kw) -> LIFTEnvConfig:
+    return LIFTEnvConfig(task=task, image_size=32, render_size=32, episode_length=STEPS, **kw)
 
 
 def free_endpoint() -> str:
@@ -45,7 +45,7 @@ def client(endpoint: str):
 class Server:
     """``lerobot-env-server`` in its own process, ready once it logs that it serves."""
 
-    def __init__(self, env: LiftEnvConfig, tmp: Path, name: str):
+    def __init__(self, env: LIFTEnvConfig, tmp: Path, name: str):
         self.endpoint = free_endpoint()
         config = tmp / f"{name}.yaml"
         config.write_text(dump(server_config(env, endpoint=self.endpoint)))
@@ -93,7 +93,7 @@ def test_the_committed_server_configs_are_the_env_configs():
 
     for task in TASKS:
         committed = yaml.safe_load((ROOT / "configs/env/server" / f"{task}.yaml").read_text())
-        assert committed == yaml.safe_load(dump(server_config(LiftEnvConfig(task=task)))), task
+        assert committed == yaml.safe_load(dump(server_config(LIFTEnvConfig(task=task)))), task
         # as lerobot-env-server parses it (its own checks run in __post_init__)
         cfg = draccus.parse(
             EnvServerLaunchConfig, config_path=ROOT / "configs/env/server" / f"{task}.yaml", args=[]
@@ -171,7 +171,7 @@ def _eval(policy: Path, task: str, out: Path, *server: str) -> dict:
 def test_lerobot_eval_through_the_env_server_gives_the_local_episodes(trivial_policy, tmp_path):
     # lerobot-eval describes its env with the policy's image size: a server of its own, at 64 px
     task = "book_insertion"
-    env = LiftEnvConfig(task=task, image_size=64, render_size=32, episode_length=STEPS)
+    env = LIFTEnvConfig(task=task, image_size=64, render_size=32, episode_length=STEPS)
     server = Server(env, tmp_path, "eval").wait()
     try:
         remote = _eval(trivial_policy, task, tmp_path / "remote", f"--env.server.endpoint={server.endpoint}")
@@ -232,7 +232,7 @@ def test_the_scripted_operator_refuses_a_sim_it_cannot_see(servers):
     """The sim operator reads the scene's privileged state; on the env server there is none here."""
     from lerobot.robots.sim_robot import SimRobot, SimRobotConfig
 
-    from lerobot_lift.rollout.sim_operator import LiftSimOperator, LiftSimOperatorConfig
+    from lerobot_lift.rollout.sim_operator import LIFTSimOperator, LIFTSimOperatorConfig
 
     robot = SimRobot(
         SimRobotConfig(
@@ -242,6 +242,6 @@ def test_the_scripted_operator_refuses_a_sim_it_cannot_see(servers):
     robot.connect()
     try:
         with pytest.raises(ValueError, match="not on lerobot-env-server"):
-            LiftSimOperator(LiftSimOperatorConfig()).attach(robot)
+            LIFTSimOperator(LIFTSimOperatorConfig()).attach(robot)
     finally:
         robot.disconnect()

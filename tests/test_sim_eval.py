@@ -18,14 +18,14 @@ from lerobot.envs.utils import env_to_policy_features, prepare_canonical_observa
 import lerobot_lift  # noqa: F401  # registers the env type
 from lerobot_lift.sim import GYM_IDS
 from lerobot_lift.sim.ending import end_reason
-from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
 TASKS = list(GYM_IDS)
 
 
 def test_env_type_lift_is_registered_with_the_policy_features():
     cfg = EnvConfig.get_choice_class("lift")(task="book_insertion", image_size=64)
-    assert isinstance(cfg, LiftEnvConfig) and cfg.type == "lift"
+    assert isinstance(cfg, LIFTEnvConfig) and cfg.type == "lift"
     assert cfg.gym_id == "lerobot_lift/BookInsertion-v0" and cfg.gym_kwargs["max_episode_steps"] == 1200
     features = env_to_policy_features(cfg)
     assert features["observation.images.wrist"].type is FeatureType.VISUAL
@@ -38,19 +38,19 @@ def test_env_type_lift_is_registered_with_the_policy_features():
 
 def test_bad_env_config_is_rejected_by_name():
     with pytest.raises(ValueError, match="Unknown lift task 'folding'"):
-        LiftEnvConfig(task="folding")
+        LIFTEnvConfig(task="folding")
     with pytest.raises(ValueError, match="camera"):
-        LiftEnvConfig(cameras="wrist,top")
+        LIFTEnvConfig(cameras="wrist,top")
 
 
 @pytest.mark.parametrize("steps", [0, -5])
 def test_non_positive_episode_length_is_refused_by_name(steps):
     with pytest.raises(ValueError, match=f"episode_length must be a positive number of steps, got {steps}"):
-        LiftEnvConfig(episode_length=steps)
+        LIFTEnvConfig(episode_length=steps)
 
 
 def test_sim_settings_name_the_state_action_and_instruction():
-    settings = LiftEnvConfig(task="book_insertion").sim_settings()
+    settings = LIFTEnvConfig(task="book_insertion").sim_settings()
     assert settings["task"] == "book_insertion" and settings["control_mode"] == "delta"
     # The wrench rides in LeRobot's state as a robot's F/T features do (its env preprocessor takes it out).
     assert settings["state_names"] == (
@@ -62,12 +62,12 @@ def test_sim_settings_name_the_state_action_and_instruction():
     assert settings["kwargs"]["instruction"] == "insert the book into the shelf slot"
     assert settings["kwargs"]["gym_id"] == "lerobot_lift/BookInsertion-v0"
     assert settings["robot_type"] == "lift_sim"
-    own = LiftEnvConfig(task="book_insertion", instruction="push the book home").sim_settings()
+    own = LIFTEnvConfig(task="book_insertion", instruction="push the book home").sim_settings()
     assert own["kwargs"]["instruction"] == "push the book home"
 
 
 def test_the_wrench_arrives_in_the_policy_batch_as_observation_wrench():
-    cfg = LiftEnvConfig(task="hanoi_ring", image_size=32, cameras="wrist,front")
+    cfg = LIFTEnvConfig(task="hanoi_ring", image_size=32, cameras="wrist,front")
     envs = make_env(cfg, n_envs=2)
     vec = envs["hanoi_ring"][0]  # LeRobot 0.7: {task: {task_id: vector env}}
     descriptor = vec.descriptor
@@ -96,7 +96,7 @@ def test_the_wrench_arrives_in_the_policy_batch_as_observation_wrench():
 # One control period (0.1 s) of physics steps: 2 ms on the rigid tasks, 4 ms on the towel's cloth.
 @pytest.mark.parametrize("task, samples", [("book_insertion", 50), ("hanoi_ring", 50), ("towel_fold", 25)])
 def test_the_declared_wrench_stream_has_the_shape_the_env_returns(task, samples):
-    cfg = LiftEnvConfig(task=task, obs_type="state", wrench_stream=True)
+    cfg = LIFTEnvConfig(task=task, obs_type="state", wrench_stream=True)
     assert cfg.features["wrench_stream"].shape == (samples, 6)
     assert cfg.features_map["wrench_stream"] == "observation.wrench_stream"
     env = gym.make(cfg.gym_id, **cfg.gym_kwargs)
@@ -138,7 +138,7 @@ def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):
     assert len(episodes) == 2 and all(end_reason(ep["metrics"]) is not None for ep in episodes)
 
 
-def _eval_in_process(policy_dir: Path, env_cfg: LiftEnvConfig, n_episodes: int) -> dict:
+def _eval_in_process(policy_dir: Path, env_cfg: LIFTEnvConfig, n_episodes: int) -> dict:
     """LeRobot's own ``eval_policy`` on the lift vector env, as ``lerobot-eval`` runs it, in this process."""
     from lerobot.configs import PreTrainedConfig
     from lerobot.policies.factory import make_policy, make_pre_post_processors
@@ -159,14 +159,14 @@ def _eval_in_process(policy_dir: Path, env_cfg: LiftEnvConfig, n_episodes: int) 
 
 
 def test_eval_info_carries_each_episodes_end_reason(trivial_policy):
-    timed_out = LiftEnvConfig(task="hanoi_ring", image_size=64, episode_length=3)
+    timed_out = LIFTEnvConfig(task="hanoi_ring", image_size=64, episode_length=3)
     info = _eval_in_process(trivial_policy, timed_out, n_episodes=2)
     # The random policy may open the gripper and drop the ring before the limit: one reason per episode.
     for ep in info["per_episode"]:
         assert end_reason(ep["metrics"]) in {"time_limit", "ring_dropped"}
         assert sorted(ep["metrics"].values())[-1:] == [1.0] and sum(ep["metrics"].values()) == 1.0
     # The ring's weight (about 0.3 N) trips a 1 mN safety stop on the first step.
-    stopped = LiftEnvConfig(task="hanoi_ring", image_size=64, episode_length=3, safety_wrench_threshold=1e-3)
+    stopped = LIFTEnvConfig(task="hanoi_ring", image_size=64, episode_length=3, safety_wrench_threshold=1e-3)
     info = _eval_in_process(trivial_policy, stopped, n_episodes=2)
     assert [end_reason(ep["metrics"]) for ep in info["per_episode"]] == ["safety_wrench"] * 2
     assert not any(ep["success"] for ep in info["per_episode"])
@@ -185,6 +185,6 @@ def test_protocol_configs_are_10_rollouts_of_at_most_2_minutes(task):
     cfg = json.loads(path.read_text())
     env = dict(cfg["env"])
     assert env.pop("type") == "lift" and env["task"] == task
-    env_cfg = LiftEnvConfig(**env)
+    env_cfg = LIFTEnvConfig(**env)
     assert env_cfg.episode_length / env_cfg.fps == 120.0
     assert cfg["eval"]["n_episodes"] == 10

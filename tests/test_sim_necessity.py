@@ -1,23 +1,25 @@
 """The benchmark's own proof that force is necessary, per task: the force-using expert succeeds, its force-blind
-twin (same perception noise, wrench ignored) does measurably worse, and a state-only script fails.
+twin (same perception noise, wrench ignored) does measurably worse, and every red-team script (state only,
+written to win without force) fails; the one that senses contact from the arm's lag, a force sensor of its own,
+stays clearly below the force-using expert.
 
-Each test prints its table (``pytest -s`` shows it); ``python -m lerobot_lift.sim.necessity`` prints it for more
+Each test prints its table (``pytest -s`` shows it); ``python -m lerobot_lift.sim.necessity`` prints it on 30
 seeds (docs/sim.md has those numbers).
 """
 
+import numpy as np
 import pytest
 from scipy import stats
 
-from lerobot_lift.sim.necessity import evaluate, format_table, wilson_interval
+from lerobot_lift.keys import ENV_AGENT_POS
+from lerobot_lift.sim import red_team
+from lerobot_lift.sim.necessity import FIRST_SEED, RED_TEAM_MAX, evaluate, format_table, wilson_interval
 
-# Episodes per controller: the state-only script on 20 seeds everywhere; the experts on 20 seeds for the rigid
-# tasks and 10 for the cloth (its physics is the slow one).
+# Episodes per controller, from FIRST_SEED: 20 for the rigid tasks, 10 for the cloth (its physics is the slow one).
 SEEDS = {"book_insertion": 20, "hanoi_ring": 20, "towel_fold": 10}
 STALL = {"book_insertion": 300, "hanoi_ring": 300, "towel_fold": 150}
-# The blind twin's successes on these seeds as calibrated (MuJoCo 4.0-4.1: book 8/20, Hanoi 2/20, towel 1/10;
-# the towel's rate over more episodes is about 0.4, docs/sim.md), plus a little slack. MuJoCo 4.2.0's cloth
-# contacts flipped 3 towel seeds, which the gap and the Fisher test below still let through.
-MAX_BLIND_SUCCESSES = {"book_insertion": 10, "hanoi_ring": 4, "towel_fold": 2}
+# The blind twin's successes on these seeds as calibrated (book 4/20, Hanoi 5/20, towel 3/10), plus slack.
+MAX_BLIND_SUCCESSES = {"book_insertion": 6, "hanoi_ring": 7, "towel_fold": 4}
 
 
 def fisher_one_sided(a_success: int, a_n: int, b_success: int, b_n: int) -> float:
@@ -38,16 +40,37 @@ def test_wilson_interval_matches_a_hand_worked_case():
     assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
 
 
+def test_every_task_has_the_four_red_team_scripts():
+    assert set(red_team.RED_TEAM) == {"drop", "blind_push", "stall_search", "mean_demo"}
+    for task, scripts in red_team.SCRIPTS.items():
+        assert set(scripts) | {"mean_demo"} == set(red_team.RED_TEAM), task
+
+
+def test_a_script_acts_on_the_arms_pose_alone():
+    """A red-team script is given a dict holding ``agent_pos`` only, and acts on it (the harness passes no
+    more); the same pose gives the same first action, whatever else is in the world."""
+    pose = np.array([0.35, 0.0, 0.25, np.pi, 0.0, 0.0, 0.1], np.float32)
+    for task, scripts in red_team.SCRIPTS.items():
+        for name, make in scripts.items():
+            first = [make().act({ENV_AGENT_POS: pose}) for _ in range(2)]
+            assert first[0].shape == (7,) and np.array_equal(first[0], first[1]), (task, name)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("task", list(SEEDS))
 def test_force_is_necessary(task):
     n = SEEDS[task]
-    force = evaluate(task, "force", range(n), STALL[task])
-    blind = evaluate(task, "blind", range(n), STALL[task])
-    state = evaluate(task, "state_only", range(20), STALL[task])
-    print("\n" + format_table([force, blind, state]))
+    seeds = range(FIRST_SEED, FIRST_SEED + n)
+    force = evaluate(task, "force", seeds, STALL[task])
+    blind = evaluate(task, "blind", seeds, STALL[task])
+    team = {name: evaluate(task, name, seeds, STALL[task]) for name in red_team.RED_TEAM}
+    print("\n" + format_table([force, blind, *team.values()]))
     assert force.success_rate >= 0.9, "the force-using expert must solve the task"
     assert blind.success_rate <= force.success_rate - 0.3, "force-blind must do clearly worse"
     assert fisher_one_sided(force.successes, n, blind.successes, n) < 0.01
     assert blind.successes <= MAX_BLIND_SUCCESSES[task], "the blind twin does better than calibrated"
-    assert state.success_rate <= 0.2, "the arm's own position and the nominal layout must not solve it"
+    for name, result in team.items():
+        if name in red_team.PROPRIOCEPTIVE:  # a force sensor made of the arm's lag: below the expert
+            assert result.successes <= force.successes - 0.2 * n, f"{name} recovers what force gives"
+        else:
+            assert result.success_rate <= RED_TEAM_MAX, f"{name} wins {task} without force"

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lerobot_lift.sim import make_env
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.experts import make_expert
 from lerobot_lift.sim.rotations import euler_to_ee
 from lerobot_lift.sim.tasks import book, towel
@@ -67,7 +67,7 @@ def test_hanoi_is_binary_and_scores_only_a_released_ring_resting_on_the_base():
 
 
 def test_hanoi_a_seated_ring_still_held_is_not_a_success():
-    env = LiftEnv("hanoi_ring", obs_type="state")
+    env = LIFTEnv("hanoi_ring", obs_type="state")
     env.reset(seed=2)
     expert = make_expert(env, perception_scale=0.0)  # perfect perception: straight down the pole
     t = env.lift_task
@@ -115,7 +115,7 @@ def test_towel_levels_are_reached_in_order_and_the_final_geometry_is_scored():
 def test_a_folded_towel_still_meets_the_corner_criterion_3_s_after_the_episode():
     """Scored 1.0 means folded: 3 s after the episode (hand away), >= 90% of expert episodes still meet the 5 cm
     corner criterion."""
-    env = LiftEnv("towel_fold", obs_type="state")
+    env = LIFTEnv("towel_fold", obs_type="state")
     expert = make_expert("towel_fold")
     held = scored = 0
     for seed in range(10):
@@ -133,7 +133,7 @@ def test_a_folded_towel_still_meets_the_corner_criterion_3_s_after_the_episode()
 
 
 def test_towel_closing_in_the_air_is_an_empty_grasp():
-    env = LiftEnv("towel_fold", obs_type="state")
+    env = LIFTEnv("towel_fold", obs_type="state")
     env.reset(seed=0)
     for _ in range(3):  # close above the corner
         _, _, _, _, info = env.step(HOLD_CLOSED)
@@ -147,7 +147,7 @@ def test_towel_closing_in_the_air_is_an_empty_grasp():
 
 def _close_on_the_corner(press: float) -> tuple[bool, float]:
     """Come down on the first corner with open jaws, press ``press`` metres past touching, close."""
-    env = LiftEnv("towel_fold", obs_type="state", safety_wrench_threshold=None)
+    env = LIFTEnv("towel_fold", obs_type="state", safety_wrench_threshold=None)
     env.reset(seed=0)
     t = env.lift_task
     corner = t.corner_positions()[np.argmin(t.corner_positions()[:, 0])]
@@ -167,19 +167,19 @@ def test_the_towel_pinches_only_between_touching_it_and_pressing_it_down_hard():
     assert hard_force > 15.0 and not hard
 
 
-def _centre_over_slot(env: LiftEnv) -> None:
+def _centre_over_slot(env: LIFTEnv) -> None:
     t = env.lift_task
     env.step(np.array([0, -(t.slot_y - t.book_pose()[0][1]) / 0.02, 0, 0, 0, 0, 1.0]))
 
 
-def _lower_into_slot(env: LiftEnv, depth: float) -> None:
+def _lower_into_slot(env: LIFTEnv, depth: float) -> None:
     t = env.lift_task
     while t.book_bottom() > t.neighbour_top - depth:
         env.step(np.array([0, 0, 0.5, 0, 0, 0, 1.0]))
 
 
 def test_book_side_collision_ends_the_episode():
-    env = LiftEnv("book_insertion", obs_type="state")
+    env = LIFTEnv("book_insertion", obs_type="state")
     env.reset(seed=0)
     _centre_over_slot(env)
     _lower_into_slot(env, 0.03)
@@ -195,7 +195,7 @@ def test_book_side_collision_ends_the_episode():
 
 def test_book_brushing_a_neighbour_can_be_corrected():
     """A light touch (a few N, a few steps) is not a collision: back to the slot's middle and carry on."""
-    env = LiftEnv("book_insertion", obs_type="state")
+    env = LIFTEnv("book_insertion", obs_type="state")
     env.reset(seed=0)
     _centre_over_slot(env)
     _lower_into_slot(env, 0.03)
@@ -217,28 +217,58 @@ def test_book_brushing_a_neighbour_can_be_corrected():
     assert t.contact_force(t.book_geom, t.side_geoms) < book.SIDE_FORCE_TOUCH
 
 
-def test_book_released_in_mid_air_falls_through_physics():
-    """No rule ends the episode at the release: the book drops, and where it lands decides."""
-    env = LiftEnv("book_insertion", obs_type="state")
+def test_book_released_in_mid_air_is_dropped():
+    """Opening the fingers with the book above the board is a drop (the paper's mid-air release), scored 0 however
+    it lands: the slot would otherwise take a dropped book."""
+    env = LIFTEnv("book_insertion", obs_type="state")
     env.reset(seed=0)
     t = env.lift_task
     _centre_over_slot(env)
     _lower_into_slot(env, 0.02)
-    height = t.book_bottom() - t.floor_z
-    assert height > 0.1
-    _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
-    assert not terminated and not t.book_held()
-    for _ in range(15):
-        _, _, terminated, _, info = env.step(np.array([0, 0, -0.5, 0, 0, 0, -1.0]))  # hand away, upwards
+    assert t.book_bottom() - t.floor_z > book.DROP_HEIGHT
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         if terminated:
             break
-    assert t.book_bottom() - t.floor_z < 0.01  # it fell
-    # Guided down the slot by the neighbours, it lands standing: placed, as a real book dropped there would be.
-    assert info["score"] == 0.5 or info.get("reason") == "book_fell"
+    assert terminated and info["reason"] == "book_dropped" and info["score"] == 0.0
+
+
+def test_book_set_down_on_the_board_is_not_a_drop():
+    """Lowered until the board carries it, then released: not a drop (the episode goes on, the book placed)."""
+    env = LIFTEnv("book_insertion", obs_type="state", safety_wrench_threshold=None)
+    env.reset(seed=0)
+    t = env.lift_task
+    _centre_over_slot(env)
+    while t.book_bottom() - t.floor_z > 0.002:
+        _, _, terminated, _, info = env.step(np.array([0, 0, 0.1, 0, 0, 0, 1.0]))
+        assert not terminated
+    for _ in range(5):
+        _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+        assert not terminated, info.get("reason")
+    assert not t.book_held() and info["score"] == 0.5
+
+
+def test_book_joint_friction_moves_the_arm_not_the_wrist_sensor():
+    """The arm's joint friction (a force on the slides, upstream of the wrist) makes the still arm wander off
+    its command by about JOINT_FRICTION_STD / TRANS_KP, while the wrist sensor, downstream, reads no force."""
+    from lerobot_lift.sim.robot import TRANS_KP
+
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_noise_std=0.0)
+    env.reset(seed=3)
+    commanded = env.robot.target.pos.copy()
+    lags, wrenches = [], []
+    for _ in range(100):
+        env.step(np.array([0, 0, 0, 0, 0, 0, 1.0]))  # hold still, the book in the hand
+        lags.append(env.robot.agent_pos()[:3] - commanded)
+        wrenches.append(env.wrench[:3].copy())
+    expected = book.JOINT_FRICTION_STD / TRANS_KP
+    assert 0.4 * expected < np.asarray(lags).std(axis=0).mean() < 2.0 * expected
+    # The sensor reads the held book's weight, steady: what varies is the arm's own inertia, far below the friction.
+    assert np.asarray(wrenches).std(axis=0).max() < 0.1 * book.JOINT_FRICTION_STD
 
 
 def test_book_pushing_on_after_bottoming_out_is_excessive_force():
-    env = LiftEnv("book_insertion", obs_type="state", safety_wrench_threshold=None)
+    env = LIFTEnv("book_insertion", obs_type="state", safety_wrench_threshold=None)
     env.reset(seed=0)
     t = env.lift_task
     _centre_over_slot(env)
@@ -253,7 +283,7 @@ def test_book_pushing_on_after_bottoming_out_is_excessive_force():
 
 
 def test_hanoi_dropping_the_ring_off_the_pole_ends_the_episode():
-    env = LiftEnv("hanoi_ring", obs_type="state")
+    env = LIFTEnv("hanoi_ring", obs_type="state")
     env.reset(seed=0)
     for _ in range(5):  # 10 cm sideways, off the base
         env.step(np.array([0, 1.0, 0, 0, 0, 0, 1.0]))
@@ -265,7 +295,7 @@ def test_hanoi_dropping_the_ring_off_the_pole_ends_the_episode():
 
 
 def test_hanoi_pushing_on_a_jammed_ring_trips_the_safety_stop():
-    env = LiftEnv("hanoi_ring", obs_type="state", safety_wrench_threshold=20.0)
+    env = LIFTEnv("hanoi_ring", obs_type="state", safety_wrench_threshold=20.0)
     env.reset(seed=0)
     t = env.lift_task
     # Put the ring's body (not its hole) over the pole, 5 mm off axis, then push down regardless.

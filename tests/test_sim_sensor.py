@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.rotations import euler_to_ee
 
 G = 9.81
@@ -13,11 +13,11 @@ HOLD = np.array([0, 0, 0, 0, 0, 0, 1.0])  # keep still, jaws closed
 STILL_OPEN = np.array([0, 0, 0, 0, 0, 0, -1.0])
 
 
-def _hold(env: LiftEnv, steps: int, action: np.ndarray) -> list[np.ndarray]:
+def _hold(env: LIFTEnv, steps: int, action: np.ndarray) -> list[np.ndarray]:
     return [env.step(action)[0]["wrench"] for _ in range(steps)]
 
 
-def _step_summing_contacts(env: LiftEnv, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _step_summing_contacts(env: LIFTEnv, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One control step as the env runs it, with the hand's contact wrench summed independently at every physics
     step (``mj_contactForce`` over the hand's contacts). Returns the sensor's reading and that sum's stream."""
     act = np.clip(np.asarray(action, float), -1.0, 1.0)
@@ -44,7 +44,7 @@ def _step_summing_contacts(env: LiftEnv, action: np.ndarray) -> tuple[np.ndarray
 def test_free_space_wrench_is_zero_after_tare_within_noise():
     noise = 0.05
     # A large per-episode sensor offset, which only the tare at reset can remove.
-    env = LiftEnv("towel_fold", obs_type="state", wrench_noise_std=noise, wrench_offset_std=(2.0, 0.1))
+    env = LIFTEnv("towel_fold", obs_type="state", wrench_noise_std=noise, wrench_offset_std=(2.0, 0.1))
     env.reset(seed=4)
     raw_error = env.ft.raw() - env.ft.gravity_wrench()
     assert np.linalg.norm(raw_error[:3]) > 0.5  # the offset really is there before the tare's correction
@@ -55,7 +55,7 @@ def test_free_space_wrench_is_zero_after_tare_within_noise():
 
 
 def test_gravity_compensation_follows_the_hand_orientation():
-    env = LiftEnv("towel_fold", obs_type="state", wrench_noise_std=0.0, wrench_offset_std=(1.0, 0.05))
+    env = LIFTEnv("towel_fold", obs_type="state", wrench_noise_std=0.0, wrench_offset_std=(1.0, 0.05))
     env.reset(seed=0)
     # Tilt and turn the empty hand 0.3 rad about every axis, well clear of the towel, then let it settle.
     action = np.array([0, 0, -0.5, 0.5, 0.5, 0.5, -1.0])
@@ -72,7 +72,7 @@ def test_gravity_compensation_follows_the_hand_orientation():
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_the_empty_hand_at_full_speed_reads_under_0_3_newton(axis):
     """Commands are interpolated within the period, so free motion at constant speed is not read as force."""
-    env = LiftEnv("towel_fold", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=None)
+    env = LIFTEnv("towel_fold", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=None)
     env.reset(seed=0)
     for _ in range(6):  # up, clear of the towel
         env.step(np.array([0, 0, -1.0, 0, 0, 0, -1.0]))
@@ -88,7 +88,7 @@ def test_the_empty_hand_at_full_speed_reads_under_0_3_newton(axis):
 
 def test_the_reading_is_the_period_mean_of_the_contacts_while_holding_the_book():
     """A held object's weight, read within 10% of the hand's contact force summed over the period."""
-    env = LiftEnv("book_insertion", obs_type="state", wrench_noise_std=0.0)
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_noise_std=0.0)
     env.reset(seed=0)
     for _ in range(5):
         _step_summing_contacts(env, HOLD)
@@ -102,7 +102,7 @@ def test_the_reading_is_the_period_mean_of_the_contacts_while_holding_the_book()
 def test_a_bottoming_spike_is_read_as_its_period_mean_and_its_peak():
     """Lowering the book fast onto the board: a contact transient within the period, read as the mean over the
     whole period (not a 10 ms window) within 10%, and its peak available to the safety stop."""
-    env = LiftEnv("book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=None)
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=None)
     env.reset(seed=0)
     t = env.lift_task
     lateral = t.slot_y - t.book_pose()[0][1]
@@ -129,7 +129,7 @@ def test_a_bottoming_spike_is_read_as_its_period_mean_and_its_peak():
 
 
 def test_pressing_onto_the_table_raises_the_normal_force_above_5_newton():
-    env = LiftEnv("towel_fold", obs_type="state", wrench_noise_std=0.0)
+    env = LIFTEnv("towel_fold", obs_type="state", wrench_noise_std=0.0)
     env.reset(seed=0)
     table_z = env.lift_task.world.table_z
     # Move beside the towel and press the closed fingertips 5 mm into the table (10 N of servo spring).
@@ -144,8 +144,12 @@ def test_pressing_onto_the_table_raises_the_normal_force_above_5_newton():
     assert -wrench[2] == pytest.approx(truth, rel=0.05)
 
 
-def test_the_book_bottoming_out_raises_the_normal_force_above_3_newton():
-    env = LiftEnv("book_insertion", obs_type="state", wrench_noise_std=0.0)
+def test_the_book_bottoming_out_raises_the_normal_force_above_3_newton(monkeypatch):
+    from lerobot_lift.sim.tasks import book
+
+    # The arm's joint friction moves how hard the servo presses after a given overshoot; the sensor is the subject.
+    monkeypatch.setattr(book, "JOINT_FRICTION_STD", 0.0)
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_noise_std=0.0)
     env.reset(seed=0)
     t = env.lift_task
     weight = float(env.model.body_mass[env.model.body("book").id]) * G
@@ -167,7 +171,7 @@ def test_the_book_bottoming_out_raises_the_normal_force_above_3_newton():
 
 def test_the_contact_sum_used_for_cloth_reproduces_the_sensor_on_rigid_contacts():
     """MuJoCo's F/T sensor misses flex contacts, so the env adds them with this sum; check the sum on rigid ones."""
-    env = LiftEnv("hanoi_ring", obs_type="state", wrench_noise_std=0.0, wrench_offset_std=(0, 0))
+    env = LIFTEnv("hanoi_ring", obs_type="state", wrench_noise_std=0.0, wrench_offset_std=(0, 0))
     env.reset(seed=0)
     env.data.qpos[env.lift_task.ring_qpos][:3] = [1.5, 1.5, 0.5]  # take the ring out of the way
     base = env.lift_task.world.base_top
@@ -185,7 +189,7 @@ def test_the_contact_sum_used_for_cloth_reproduces_the_sensor_on_rigid_contacts(
 
 
 def test_safety_stop_ends_the_episode_with_its_reason():
-    env = LiftEnv("book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=15.0)
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=15.0)
     env.reset(seed=0)
     t = env.lift_task
     lateral = t.slot_y - t.book_pose()[0][1]
@@ -200,7 +204,7 @@ def test_safety_stop_ends_the_episode_with_its_reason():
 
 def test_the_safety_stop_sees_a_spike_that_the_period_mean_hides():
     """A short impact: its peak over the period trips the stop although the period's mean stays below it."""
-    env = LiftEnv("book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=None)
+    env = LIFTEnv("book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=None)
     env.reset(seed=0)
     t = env.lift_task
     lateral = t.slot_y - t.book_pose()[0][1]
@@ -216,7 +220,7 @@ def test_the_safety_stop_sees_a_spike_that_the_period_mean_hides():
     assert peaks[k] > 1.5 * means[k]
     threshold = 0.5 * (peaks[k] + means[k])  # between the hidden mean and the spike
     # The same run with the stop set there ends at that step, on the peak, whatever the mean read.
-    stopped = LiftEnv(
+    stopped = LIFTEnv(
         "book_insertion", obs_type="state", wrench_noise_std=0.0, safety_wrench_threshold=threshold
     )
     stopped.reset(seed=0)

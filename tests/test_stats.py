@@ -91,3 +91,23 @@ def test_wilson_interval_takes_another_confidence_level():
     ci = stats.binomtest(3, 8).proportion_ci(confidence_level=0.9, method="wilson")
     assert wilson_interval(3, 8, confidence_level=0.9) == (pytest.approx(ci.low), pytest.approx(ci.high))
     assert statistics.fmean(wilson_interval(4, 8)) == pytest.approx(0.5)  # symmetric at p = 1/2
+
+
+def test_holm_matches_a_hand_worked_family():
+    from lerobot_lift.experiments.reports import holm
+
+    # Sorted 0.01, 0.02, 0.03, 0.5 of m = 4: 4 x 0.01 = 0.04, 3 x 0.02 = 0.06, 2 x 0.03 = 0.06, 1 x 0.5 = 0.5.
+    got = holm({"a": 0.03, "b": 0.01, "c": 0.5, "d": 0.02})
+    assert got == pytest.approx({"b": 0.04, "d": 0.06, "a": 0.06, "c": 0.5})
+    # Monotone: a larger raw p never gets a smaller adjusted one (0.011 x 3 = 0.033 < 0.02 x 2 = 0.04).
+    assert holm({"x": 0.02, "y": 0.011, "z": 0.0101}) == pytest.approx(
+        {"z": 0.0303, "y": 0.0303, "x": 0.0303}
+    )
+
+
+def test_t_test_p_is_scipys_one_sample_test():
+    from lerobot_lift.experiments.reports import t_test_p
+
+    diffs = [0.18, 0.08, 0.13, 0.11, -0.04, 0.04, 0.14]
+    assert t_test_p(diffs) == pytest.approx(stats.ttest_1samp(diffs, 0.0).pvalue)
+    assert t_test_p([0.0, 0.0]) == 1.0 and math.isnan(t_test_p([0.3]))

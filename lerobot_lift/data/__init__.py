@@ -6,7 +6,7 @@
 - :mod:`~lerobot_lift.data.recovery`: :func:`recover`, what an interrupted writer left removed;
 - :mod:`~lerobot_lift.data.convert`: any LeRobotDataset to a vision-only LIFT one (``lift-convert-vision``);
 - :mod:`~lerobot_lift.data.growing`: :class:`GrowingLeRobotDataset`, D_f read while it grows;
-- :mod:`~lerobot_lift.data.mixing`: :class:`LiftMixedDataset` over D_v and D_f;
+- :mod:`~lerobot_lift.data.mixing`: :class:`LIFTMixedDataset` over D_v and D_f;
 - :mod:`~lerobot_lift.data.samplers`: symmetric (RLPD) and adaptive (SOP) batch samplers, their config;
 - :mod:`~lerobot_lift.data.feedback`: the per-source loss feed from the training loop to the sampler;
 - :mod:`~lerobot_lift.data.frames`: an env observation as a dataset frame and as a policy batch.
@@ -24,12 +24,12 @@ from typing import Any
 _EXPORTS = {
     "lift_schema": "schema",
     "validate_lift_dataset": "validation",
-    "LiftDatasetError": "validation",
+    "LIFTDatasetError": "validation",
     "ForceEpisodeRecorder": "recorder",
     "episode_info": "recorder",
     "convert_vision_dataset": "convert",
     "GrowingLeRobotDataset": "growing",
-    "LiftMixedDataset": "mixing",
+    "LIFTMixedDataset": "mixing",
     "SymmetricMixSampler": "samplers",
     "AdaptiveMixSampler": "samplers",
     "MixSamplerConfig": "samplers",

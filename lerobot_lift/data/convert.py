@@ -35,7 +35,7 @@ from lerobot_lift.data import fsutil
 from lerobot_lift.data.integrity import check_local
 from lerobot_lift.data.schema import check_repo_id, feature_problems, force_features
 from lerobot_lift.data.stats import identity_stats
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 from lerobot_lift.keys import (
     DEFAULT_WRENCH_FRAME,
     FORCE_KEYS,
@@ -129,13 +129,13 @@ def convert_vision_dataset(
 
     present = [k for k in FORCE_KEYS if k in source.meta.features]
     if present:
-        raise LiftDatasetError(
+        raise LIFTDatasetError(
             f"{source.repo_id} already has {present}; it is not a vision-only dataset to convert"
         )
     new_features = force_features(wrench_frame, sensor_rate_hz)
     problems = feature_problems({**source.meta.features, **new_features})
     if problems:
-        raise LiftDatasetError(f"Cannot convert {source.repo_id}: " + "; ".join(problems))
+        raise LIFTDatasetError(f"Cannot convert {source.repo_id}: " + "; ".join(problems))
 
     n = source.meta.total_frames
     values = {

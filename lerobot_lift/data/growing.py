@@ -34,7 +34,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.datasets.utils import DEFAULT_EPISODES_PATH, INFO_PATH, update_chunk_file_indices
 
 from lerobot_lift.data.integrity import DamagedDatasetError, check_readable, salvage_command
-from lerobot_lift.data.validation import LiftDatasetError, data_problems
+from lerobot_lift.data.validation import LIFTDatasetError, data_problems
 
 logger = logging.getLogger(__name__)
 
@@ -221,7 +221,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             ds = LeRobotDataset(self.repo_id, root=self.root, **self._ds_kwargs)
         except Exception as e:  # LeRobot's and datasets' errors name no file: say which one is damaged
             check_readable(self.root)
-            raise LiftDatasetError(f"{self.root}: LeRobot cannot open this dataset: {e!r}") from e
+            raise LIFTDatasetError(f"{self.root}: LeRobot cannot open this dataset: {e!r}") from e
         meta = ds.meta
         # The writer may have committed more, or staged the next episode's files, since we read info.json.
         if meta.total_episodes < target:
@@ -235,7 +235,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             ds.reader.hf_dataset = hf.select(range(frames))
         index = ds.hf_dataset.with_format("arrow", columns=["index"])[:].column("index").to_numpy()
         if not np.array_equal(index, np.arange(frames)):
-            raise LiftDatasetError(
+            raise LIFTDatasetError(
                 f"{self.root}: frames are not stored in index order; cannot grow this dataset"
             )
         self._dataset = ds
@@ -253,7 +253,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
         while found < target - have:
             path = self.root / DEFAULT_EPISODES_PATH.format(chunk_index=chunk, file_index=file)
             if not path.is_file():
-                raise LiftDatasetError(
+                raise LIFTDatasetError(
                     f"{self.root}: info.json counts {target} episodes but {path} is missing"
                 )
             table = _read(self.root, path, have, target)
@@ -268,7 +268,7 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
         meta = ds.meta
         rows = self._new_episode_rows(have, target)
         if rows.column("episode_index").to_pylist() != list(range(have, target)):
-            raise LiftDatasetError(f"{self.root}: episodes {have}..{target - 1} are not stored contiguously")
+            raise LIFTDatasetError(f"{self.root}: episodes {have}..{target - 1} are not stored contiguously")
         try:
             new_episodes = _typed(rows, meta.episodes.features)
         except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
@@ -306,12 +306,12 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             detail = ", ".join(
                 f"episode {ep}: {n} by meta/episodes, {h} in the data" for ep, (n, h) in wrong.items()
             )
-            raise LiftDatasetError(f"{self.root}: frames missing or extra in {files} ({detail})")
+            raise LIFTDatasetError(f"{self.root}: frames missing or extra in {files} ({detail})")
         self._check(new_frames)
         expected_start = meta.total_frames
         first_index = new_frames.with_format("arrow", columns=["index"])[:1].column("index")[0].as_py()
         if first_index != expected_start:
-            raise LiftDatasetError(
+            raise LIFTDatasetError(
                 f"{self.root}: episode {have} starts at frame {first_index}, expected {expected_start}"
             )
 
@@ -334,6 +334,6 @@ class GrowingLeRobotDataset(torch.utils.data.Dataset):
             return
         problems = data_problems(hf)
         if problems:
-            raise LiftDatasetError(
+            raise LIFTDatasetError(
                 f"{self.root}: new episodes break the LIFT schema:\n  - " + "\n  - ".join(problems)
             )

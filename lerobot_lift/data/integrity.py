@@ -18,10 +18,10 @@ from pathlib import Path
 import pyarrow.parquet as pq
 from lerobot.datasets.utils import DEFAULT_DATA_PATH, DEFAULT_VIDEO_PATH, INFO_PATH, STATS_PATH
 
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 
 
-class DamagedDatasetError(LiftDatasetError):
+class DamagedDatasetError(LIFTDatasetError):
     """A committed dataset file that cannot be read; the message names it, its episodes and the remedy."""
 
 

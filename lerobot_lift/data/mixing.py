@@ -1,12 +1,12 @@
 """One dataset over D_v (offline, vision-only) and D_f (online, force, growing).
 
 LeRobot's ``MultiLeRobotDataset`` keeps only the keys every dataset shares, so mixing a vision dataset
-with a force dataset would silently drop the wrench. :class:`LiftMixedDataset` keeps the union: a D_v
+with a force dataset would silently drop the wrench. :class:`LIFTMixedDataset` keeps the union: a D_v
 without the force keys gets the schema's placeholders (zero wrench, ``has_force`` = 0,
 ``intervention`` = 0), and every item says where it came from in ``"source"`` (0 = D_v, 1 = D_f).
 
 Index space: ``[0, len(D_v))`` is D_v (its own relative indices), ``len(D_v) + i`` is D_f's frame ``i``.
-D_f only grows, so indices stay valid; :meth:`LiftMixedDataset.refresh_online` loads new episodes.
+D_f only grows, so indices stay valid; :meth:`LIFTMixedDataset.refresh_online` loads new episodes.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from lerobot.utils.constants import IMAGENET_STATS
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.schema import partial_force_problems, placeholder
 from lerobot_lift.data.stats import masked_wrench_stats
-from lerobot_lift.data.validation import LiftDatasetError, validate_lift_dataset
+from lerobot_lift.data.validation import LIFTDatasetError, validate_lift_dataset
 from lerobot_lift.keys import (
     FORCE_KEYS,
     HAS_FORCE,
@@ -113,7 +113,7 @@ class MixedDatasetMetadata(LeRobotDatasetMetadata):
         self._finalized = True
 
 
-class LiftMixedDataset(torch.utils.data.Dataset):
+class LIFTMixedDataset(torch.utils.data.Dataset):
     """D_v and a growing D_f as one map-style dataset; see the module docstring.
 
     Args:
@@ -136,7 +136,7 @@ class LiftMixedDataset(torch.utils.data.Dataset):
         # Even unvalidated: filling half a force schema silently corrupts the force labels.
         partial = partial_force_problems(offline.meta.features)
         if partial:
-            raise LiftDatasetError(f"Cannot mix {offline.repo_id}: " + "; ".join(partial))
+            raise LIFTDatasetError(f"Cannot mix {offline.repo_id}: " + "; ".join(partial))
         self.offline = offline
         self.online = online
         off_ft, on_ft = offline.meta.features, online.meta.features

@@ -55,7 +55,7 @@ from lerobot_lift.data.recovery import INTENT_FILE, recover
 from lerobot_lift.data.schema import check_repo_id, feature_problems, with_wrench_info
 from lerobot_lift.data.stats import aggregate_episode_stats, episode_stats
 from lerobot_lift.data.validation import (
-    LiftDatasetError,
+    LIFTDatasetError,
     flag_problems,
     nonfinite_problems,
     wrench_problems,
@@ -164,7 +164,7 @@ class ForceEpisodeRecorder:
         check_repo_id(repo_id)
         problems = feature_problems(features)
         if problems:
-            raise LiftDatasetError("Cannot record: " + "; ".join(problems))
+            raise LIFTDatasetError("Cannot record: " + "; ".join(problems))
         features = with_wrench_info(features, wrench_frame, sensor_rate_hz)
         if use_videos is None:
             use_videos = any(ft["dtype"] == "video" for ft in features.values())
@@ -230,7 +230,7 @@ class ForceEpisodeRecorder:
             meta = LeRobotDatasetMetadata(repo_id or root.name, root=root)
             problems = feature_problems(meta.features)
             if problems:
-                raise LiftDatasetError(f"Cannot record into {root}: " + "; ".join(problems))
+                raise LIFTDatasetError(f"Cannot record into {root}: " + "; ".join(problems))
         except BaseException:
             lock.release()
             raise

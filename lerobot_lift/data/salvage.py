@@ -20,7 +20,7 @@ import numpy as np
 
 from lerobot_lift.data.integrity import damaged_files
 from lerobot_lift.data.recorder import ForceEpisodeRecorder, episode_info
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 from lerobot_lift.threads import pin_threads
 
 # Columns LeRobot adds to every frame; the recorder writes them itself.
@@ -41,7 +41,7 @@ def salvage(root: str | Path, out: str | Path, repo_id: str | None = None) -> tu
     damaged = damaged_files(root)
     unknown = [d for d in damaged if d.episodes is None]
     if unknown:
-        raise LiftDatasetError(
+        raise LIFTDatasetError(
             f"Cannot salvage {root}: its metadata cannot be read ({', '.join(str(d.path) for d in unknown)}); "
             "restore it from a copy"
         )
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> None:
     pin_threads()
     try:
         kept, lost = salvage(args.root, args.out, args.repo_id)
-    except (LiftDatasetError, FileExistsError) as e:
+    except (LIFTDatasetError, FileExistsError) as e:
         print(f"salvage: {e}", file=sys.stderr)
         sys.exit(2)
     print(

@@ -1,4 +1,4 @@
-"""Batch samplers over a :class:`~lerobot_lift.data.mixing.LiftMixedDataset`: symmetric and adaptive.
+"""Batch samplers over a :class:`~lerobot_lift.data.mixing.LIFTMixedDataset`: symmetric and adaptive.
 
 Both yield flat indices in blocks of ``batch_size`` (the DataLoader's ``batch_size``), so each batch's
 offline/online composition is decided as a whole:
@@ -45,7 +45,7 @@ import torch
 from lerobot.datasets.sampler import EpisodeAwareSampler
 
 from lerobot_lift.data import feedback
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.keys import LOSS_OFFLINE, LOSS_ONLINE, SOURCE_LOSS_KEYS
 
 logger = logging.getLogger(__name__)
@@ -220,7 +220,7 @@ class MixSampler(torch.utils.data.Sampler[int]):
 
     def __init__(
         self,
-        dataset: LiftMixedDataset,
+        dataset: LIFTMixedDataset,
         batch_size: int,
         *,
         seed: int = 0,
@@ -410,7 +410,7 @@ class SymmetricMixSampler(MixSampler):
 
     kind = "symmetric"
 
-    def __init__(self, dataset: LiftMixedDataset, batch_size: int, *, online_ratio: float = 0.5, **kwargs):
+    def __init__(self, dataset: LIFTMixedDataset, batch_size: int, *, online_ratio: float = 0.5, **kwargs):
         if not 0.0 <= online_ratio <= 1.0:
             raise ValueError(f"online_ratio must be in [0, 1], got {online_ratio}")
         self.online_ratio = float(online_ratio)
@@ -437,7 +437,7 @@ class AdaptiveMixSampler(MixSampler):
 
     def __init__(
         self,
-        dataset: LiftMixedDataset,
+        dataset: LIFTMixedDataset,
         batch_size: int,
         *,
         window: int = 200,
@@ -532,7 +532,7 @@ class MixSamplerConfig:
 
 
 def make_mix_sampler(
-    config: MixSamplerConfig, dataset: LiftMixedDataset, batch_size: int, **kwargs: Any
+    config: MixSamplerConfig, dataset: LIFTMixedDataset, batch_size: int, **kwargs: Any
 ) -> MixSampler:
     """The sampler ``config`` names over ``dataset``; ``kwargs`` go to :class:`MixSampler` (seed, drops, ...)."""
     if config.kind == "symmetric":

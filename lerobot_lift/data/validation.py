@@ -16,7 +16,7 @@ from lerobot_lift.data.schema import feature_problems
 from lerobot_lift.keys import FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_DIM
 
 
-class LiftDatasetError(ValueError):
+class LIFTDatasetError(ValueError):
     """A dataset does not follow the LIFT schema; the message names the key(s)."""
 
 
@@ -166,7 +166,7 @@ def _describe(ds) -> str:
 
 
 def validate_lift_dataset(ds, other=None, *, allow_missing_force_keys: bool = False) -> None:
-    """Raise :class:`LiftDatasetError` if ``ds`` (a loaded ``LeRobotDataset``) breaks the LIFT schema.
+    """Raise :class:`LIFTDatasetError` if ``ds`` (a loaded ``LeRobotDataset``) breaks the LIFT schema.
 
     Checks: every required key is present with the schema's dtype and shape; ``has_force`` and
     ``intervention`` are 0/1; the wrench is finite where ``has_force`` = 1 and exactly the zero
@@ -191,7 +191,7 @@ def validate_lift_dataset(ds, other=None, *, allow_missing_force_keys: bool = Fa
             problems += [f"{_describe(other)}: {p}" for p in other_problems]
         problems += compatibility_problems(ds.meta.features, ds.meta.fps, other.meta.features, other.meta.fps)
     if problems:
-        raise LiftDatasetError("Invalid LIFT dataset:\n  - " + "\n  - ".join(problems))
+        raise LIFTDatasetError("Invalid LIFT dataset:\n  - " + "\n  - ".join(problems))
 
 
 def _loaded_hf(ds):

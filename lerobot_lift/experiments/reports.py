@@ -297,6 +297,29 @@ def t_interval(diffs: Sequence[float]) -> tuple[float, float, list[float]]:
     return mean, sd, [mean - half, mean + half]
 
 
+def t_test_p(diffs: Sequence[float]) -> float:
+    """Two-sided one-sample t test of per-seed ``diffs`` against 0 (nan below 2 seeds; 1 for all-zero diffs)."""
+    if len(diffs) < 2:
+        return float("nan")
+    if not any(diffs):
+        return 1.0
+    from scipy import stats
+
+    return float(stats.ttest_1samp(list(diffs), 0.0).pvalue)
+
+
+def holm(pvalues: Mapping[str, float]) -> dict[str, float]:
+    """Holm's step-down adjusted p-values of a family of claims (family-wise error control): the k-th
+    smallest of m is multiplied by m - k + 1, kept monotone, capped at 1. A claim survives at level a when
+    its adjusted p is <= a."""
+    order = sorted(pvalues, key=pvalues.get)
+    m, running, out = len(order), 0.0, {}
+    for k, name in enumerate(order):
+        running = max(running, min(1.0, (m - k) * pvalues[name]))
+        out[name] = running
+    return out
+
+
 def sign_test(wins: int, losses: int) -> float:
     """Exact two-sided binomial p of ``wins`` against ``losses`` discordant pairs (McNemar's exact test)."""
     if wins + losses == 0:

@@ -286,7 +286,7 @@ class ScoreCache:
     def score(
         self, key: str, checkpoint: Path, task: str, overrides: Mapping[str, Any], n: int, **env: Any
     ) -> dict[str, Any]:
-        """``n`` evaluation rollouts of ``checkpoint`` (``overrides`` on its config, ``env`` LiftEnv kwargs).
+        """``n`` evaluation rollouts of ``checkpoint`` (``overrides`` on its config, ``env`` LIFTEnv kwargs).
 
         The same checkpoint, overrides, env and ``n`` under another key (the stage-one point of every
         variant that shares a force mode) is copied, not rolled out again: the episodes are the same.

@@ -171,7 +171,7 @@ class DAggerConfig:
     mode: str = "online"
     offline_force_data: DatasetRef | None = None
     online_repo_id: str = "local/lift_online"  # D_f lives in <workdir>/online
-    env: dict[str, Any] = field(default_factory=dict)  # LiftEnv kwargs, e.g. {"image_size": 64}
+    env: dict[str, Any] = field(default_factory=dict)  # LIFTEnv kwargs, e.g. {"image_size": 64}
     # Policy config overrides for the actor's and the learner's policy, e.g. {"force_mode": "none"}.
     policy_overrides: dict[str, Any] = field(default_factory=dict)
     learner: LearnerConfig = field(default_factory=LearnerConfig)

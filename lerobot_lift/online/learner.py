@@ -36,7 +36,7 @@ from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data import fsutil
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
-from lerobot_lift.online.training import LiftTrainPipelineConfig, OnlineDatasetConfig, run
+from lerobot_lift.online.training import LIFTTrainPipelineConfig, OnlineDatasetConfig, run
 from lerobot_lift.policy.configuration_lift import with_overrides
 from lerobot_lift.threads import pin_threads
 
@@ -82,20 +82,20 @@ def policy_config(path: str | Path, overrides: Mapping[str, Any]) -> PreTrainedC
     return updated
 
 
-def train_config(cfg: DAggerConfig) -> LiftTrainPipelineConfig:
+def train_config(cfg: DAggerConfig) -> LIFTTrainPipelineConfig:
     """This run's ``lift-train`` config: LeRobot's resume of the learner's own last checkpoint if there is
     one, else a fresh start from the stage-one policy on D_v mixed with :meth:`DAggerConfig.second_dataset`."""
     lc = cfg.learner
     resume = resume_config(cfg)
     if resume is not None:
-        train = LiftTrainPipelineConfig.from_pretrained(resume)
+        train = LIFTTrainPipelineConfig.from_pretrained(resume)
         train.resume = True
         train.steps = lc.steps
         train.checkpoint_path = resume.parent.parent  # what LeRobot resolves --config_path=<resume> to
         return train
     overrides = {**cfg.policy_overrides, **lc.policy_overrides, "device": cfg.device, "push_to_hub": False}
     second = cfg.second_dataset()
-    return LiftTrainPipelineConfig(
+    return LIFTTrainPipelineConfig(
         dataset=DatasetConfig(repo_id=cfg.offline.repo_id, root=cfg.offline.root, video_backend="pyav"),
         policy=policy_config(cfg.initial_policy, overrides),
         # Without a second dataset: D_v alone (the offline handheld baseline), lerobot-train as is.

@@ -1,18 +1,18 @@
 """LeRobot's training loop on D_v + a growing D_f, through a small hook in it (``lift-train``, the learner).
 
-:class:`LiftTrainPipelineConfig` is ``lerobot-train``'s config plus:
+:class:`LIFTTrainPipelineConfig` is ``lerobot-train``'s config plus:
 
 - ``--online.repo_id`` / ``--online.root``: D_f, a local dataset that may grow while training runs;
 - ``--sampler.kind=symmetric|adaptive`` and its parameters (``--sampler.online_ratio``,
   ``--sampler.window``, ``--sampler.alpha``, ``--sampler.w_min``, ``--sampler.w_max``, ...).
 
-It runs LeRobot's unmodified ``lerobot.scripts.lerobot_train.train``. :class:`LiftTrainingHooks`
+It runs LeRobot's unmodified ``lerobot.scripts.lerobot_train.train``. :class:`LIFTTrainingHooks`
 swaps, for the duration of the run, six names that loop looks up in its module
 (:func:`lerobot_lift.compat.train_loop.hooked`):
 
 ========================== ============================================================================
 ``make_train_eval_datasets`` builds D_v as LeRobot does, D_f as a :class:`GrowingLeRobotDataset`, and
-                           returns their :class:`LiftMixedDataset` (mixed stats feed the normaliser)
+                           returns their :class:`LIFTMixedDataset` (mixed stats feed the normaliser)
 ``EpisodeAwareSampler``    returns the symmetric or adaptive :mod:`~lerobot_lift.data.samplers` sampler
 ``compute_sampler_state``  returns the sampler state saved with the checkpoint (exact resume)
 ``save_checkpoint``        also saves the sampler state in ``training_state/lift_sampler.json`` (main process)
@@ -49,7 +49,7 @@ from lerobot_lift.compat import train_loop
 from lerobot_lift.data import feedback, fsutil
 from lerobot_lift.data.growing import GrowingLeRobotDataset
 from lerobot_lift.data.integrity import check_local
-from lerobot_lift.data.mixing import LiftMixedDataset
+from lerobot_lift.data.mixing import LIFTMixedDataset
 from lerobot_lift.data.samplers import (
     AdaptiveMixSampler,
     MixSampler,
@@ -82,7 +82,7 @@ class OnlineDatasetConfig:
 
 
 @dataclass
-class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
+class LIFTTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
     online: OnlineDatasetConfig | None = None
     sampler: MixSamplerConfig = field(default_factory=MixSamplerConfig)
 
@@ -139,7 +139,7 @@ class LiftTrainPipelineConfig(train_loop.BuiltInProcess, TrainPipelineConfig):
 class _OfflineView(torch.utils.data.Dataset):
     """D_v items with the mix's placeholders and ``source`` = 0 (the held-out eval split)."""
 
-    def __init__(self, dataset, mixed: LiftMixedDataset):
+    def __init__(self, dataset, mixed: LIFTMixedDataset):
         self._dataset = dataset
         self._mixed = mixed
 
@@ -156,12 +156,12 @@ class _OfflineView(torch.utils.data.Dataset):
         return getattr(self._dataset, name)
 
 
-class LiftTrainingHooks:
+class LIFTTrainingHooks:
     """The five replacements described in the module docstring, installed with :meth:`installed`."""
 
-    def __init__(self, cfg: LiftTrainPipelineConfig):
+    def __init__(self, cfg: LIFTTrainPipelineConfig):
         self.cfg = cfg
-        self.dataset: LiftMixedDataset | None = None
+        self.dataset: LIFTMixedDataset | None = None
         self.sampler: MixSampler | None = None
         # Optimiser steps done, counting those before a resume (set by compute_sampler_state).
         self.steps = 0
@@ -174,7 +174,7 @@ class LiftTrainingHooks:
     # ----- Installation -------------------------------------------------------------------------------
 
     @contextlib.contextmanager
-    def installed(self) -> Iterator["LiftTrainingHooks"]:
+    def installed(self) -> Iterator["LIFTTrainingHooks"]:
         replacements = {"update_policy": self.update_policy, "make_pre_post_processors": self.make_processors}
         if self.cfg.online is not None:
             replacements.update(
@@ -222,7 +222,7 @@ class LiftTrainingHooks:
             tolerance_s=cfg.tolerance_s,
             validate=online_cfg.validate,
         )
-        self.dataset = LiftMixedDataset(
+        self.dataset = LIFTMixedDataset(
             offline, online, use_imagenet_stats=cfg.dataset.use_imagenet_stats, validate=online_cfg.validate
         )
         logger.info(f"Mixed dataset: {self.dataset}")
@@ -381,10 +381,10 @@ def rank_trace_path(path: str | Path, rank: int) -> Path:
     return path if rank == 0 else path.with_name(f"{path.stem}.rank{rank}{path.suffix}")
 
 
-def run(cfg: LiftTrainPipelineConfig) -> None:
+def run(cfg: LIFTTrainPipelineConfig) -> None:
     """Train with ``cfg`` (LeRobot's loop, LIFT hooks installed)."""
-    with LiftTrainingHooks(cfg).installed():
+    with LIFTTrainingHooks(cfg).installed():
         train_loop.run(cfg)
 
 
-__all__ = ["LiftTrainPipelineConfig", "LiftTrainingHooks", "OnlineDatasetConfig", "run"]
+__all__ = ["LIFTTrainPipelineConfig", "LIFTTrainingHooks", "OnlineDatasetConfig", "run"]

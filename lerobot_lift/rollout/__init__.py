@@ -5,13 +5,13 @@ LeRobot's plugin discovery imports it through the ``lerobot_policy_lift`` module
 """
 
 from lerobot_lift.rollout.corrections import CorrectionDataset
-from lerobot_lift.rollout.sim_operator import LiftSimOperator, LiftSimOperatorConfig
+from lerobot_lift.rollout.sim_operator import LIFTSimOperator, LIFTSimOperatorConfig
 from lerobot_lift.rollout.strategy import LIFTDAggerStrategy, LIFTDAggerStrategyConfig
 
 __all__ = [
     "CorrectionDataset",
     "LIFTDAggerStrategy",
     "LIFTDAggerStrategyConfig",
-    "LiftSimOperator",
-    "LiftSimOperatorConfig",
+    "LIFTSimOperator",
+    "LIFTSimOperatorConfig",
 ]

@@ -30,9 +30,9 @@ from lerobot.rollout.configs import RolloutConfig
 from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.config import DAggerConfig, DAggerConfigError
 from lerobot_lift.policy.configuration_lift import with_overrides
-from lerobot_lift.rollout.sim_operator import LiftSimOperatorConfig
+from lerobot_lift.rollout.sim_operator import LIFTSimOperatorConfig
 from lerobot_lift.rollout.strategy import LIFTDAggerStrategyConfig
-from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 from lerobot_lift.sim.scene import CONTROL_HZ
 from lerobot_lift.sim.tasks import TASKS
 from lerobot_lift.threads import pin_threads
@@ -40,13 +40,13 @@ from lerobot_lift.threads import pin_threads
 logger = logging.getLogger(__name__)
 
 ROBOT_ID = "lift_sim"
-# LiftEnv keyword -> the lift env type's field (--robot.env.<field>), where the names differ.
+# LIFTEnv keyword -> the lift env type's field (--robot.env.<field>), where the names differ.
 _ENV_FIELDS = {"max_episode_steps": "episode_length"}
 
 
-def env_config(cfg: DAggerConfig) -> LiftEnvConfig:
-    """The sim robot's env (``--robot.env.*``) from the run's ``env`` (LiftEnv keywords) and actor settings."""
-    fields = {f.name for f in dataclasses.fields(LiftEnvConfig)} - {"features", "features_map", "server"}
+def env_config(cfg: DAggerConfig) -> LIFTEnvConfig:
+    """The sim robot's env (``--robot.env.*``) from the run's ``env`` (LIFTEnv keywords) and actor settings."""
+    fields = {f.name for f in dataclasses.fields(LIFTEnvConfig)} - {"features", "features_map", "server"}
     values: dict[str, Any] = {"task": cfg.task}
     for key, value in cfg.env.items():
         name = _ENV_FIELDS.get(key, key)
@@ -67,7 +67,7 @@ def env_config(cfg: DAggerConfig) -> LiftEnvConfig:
         values[name] = value
     if cfg.actor.max_steps is not None:
         values["episode_length"] = cfg.actor.max_steps
-    return LiftEnvConfig(**values)
+    return LIFTEnvConfig(**values)
 
 
 def strategy_config(cfg: DAggerConfig) -> LIFTDAggerStrategyConfig:
@@ -96,7 +96,7 @@ def _rollout_settings(cfg: DAggerConfig) -> dict:
     calibration = cfg.actor_dir / "calibration"  # LeRobot's devices want one; the sim needs none
     return {
         "robot": SimRobotConfig(env=env, id=ROBOT_ID, calibration_dir=calibration),
-        "teleop": LiftSimOperatorConfig(
+        "teleop": LIFTSimOperatorConfig(
             corrector=cfg.actor.corrector, id=ROBOT_ID, calibration_dir=calibration
         ),
         "strategy": strategy_config(cfg),

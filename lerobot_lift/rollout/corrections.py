@@ -21,7 +21,7 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 from lerobot_lift.data.frames import force_fields
 from lerobot_lift.data.recorder import ForceEpisodeRecorder
 from lerobot_lift.data.schema import lift_schema
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 from lerobot_lift.keys import DEFAULT_WRENCH_FRAME, INTERVENTION
 from lerobot_lift.wrench_state import LIFTWrenchFromStateStep
 
@@ -110,7 +110,7 @@ class CorrectionDataset:
                 problems.append(f"it records at {recorder.fps} fps, the rollout at {fps:g}")
             if problems:
                 recorder.finalize()
-                raise LiftDatasetError(
+                raise LIFTDatasetError(
                     f"Cannot append corrections to the D_f at {root}: " + "; ".join(problems)
                 )
         else:

@@ -49,9 +49,9 @@ def sim_server_config(
     robot of the lift env's ``task``: the features and action of its descriptor, built without a simulator."""
     from lerobot.envs.factory import make_task_env
 
-    from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
-    env = make_task_env(LiftEnvConfig(task=task, image_size=image_size), None, None)
+    env = make_task_env(LIFTEnvConfig(task=task, image_size=image_size), None, None)
     try:
         descriptor = env.descriptor
     finally:

@@ -10,7 +10,7 @@ it follows a gamepad's, so a correction reaches D_f through the same path as on 
 
 The corrector also judges the policy's proposal for the step (a deviation from the plan, a gripper about to
 drop what it holds, a push into a resisting contact) and hands back once the proposal is close to the plan:
-``lift_dagger`` shows it each tick's proposal through :meth:`LiftSimOperator.review` before it acts.
+``lift_dagger`` shows it each tick's proposal through :meth:`LIFTSimOperator.review` before it acts.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ TELEOP_TYPE = "lift_sim_operator"
 
 @TeleoperatorConfig.register_subclass(TELEOP_TYPE)
 @dataclass(kw_only=True)
-class LiftSimOperatorConfig(TeleoperatorConfig):
+class LIFTSimOperatorConfig(TeleoperatorConfig):
     """The corrector's rules (``--teleop.corrector.stall_steps=25`` ...); see ``CorrectorConfig``."""
 
     corrector: CorrectorConfig = field(default_factory=CorrectorConfig)
@@ -47,13 +47,13 @@ def env_observation(observation: dict[str, Any]) -> dict[str, np.ndarray]:
     }
 
 
-class LiftSimOperator(Teleoperator):
+class LIFTSimOperator(Teleoperator):
     """The task's scripted expert taking over from the policy by the corrector's rules."""
 
-    config_class = LiftSimOperatorConfig
+    config_class = LIFTSimOperatorConfig
     name = TELEOP_TYPE
 
-    def __init__(self, config: LiftSimOperatorConfig):
+    def __init__(self, config: LIFTSimOperatorConfig):
         super().__init__(config)
         self.config = config
         self._connected = False

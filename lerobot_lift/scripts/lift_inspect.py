@@ -21,7 +21,7 @@ from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.data.integrity import check_local
 from lerobot_lift.data.recorder import episode_info
 from lerobot_lift.data.schema import camera_key
-from lerobot_lift.data.validation import LiftDatasetError
+from lerobot_lift.data.validation import LIFTDatasetError
 from lerobot_lift.keys import ENV_REASON, FORCE_KEYS, HAS_FORCE, INTERVENTION, OBS_WRENCH, WRENCH_NAMES
 from lerobot_lift.threads import pin_threads
 
@@ -67,11 +67,11 @@ class EpisodeTrace:
 def _camera(ds: LeRobotDataset, name: str | None) -> str:
     cameras = list(ds.meta.camera_keys)
     if not cameras:
-        raise LiftDatasetError(f"{ds.repo_id} has no camera")
+        raise LIFTDatasetError(f"{ds.repo_id} has no camera")
     if name is None:
         return camera_key("wrist") if camera_key("wrist") in cameras else cameras[0]
     if camera_key(name) not in cameras:
-        raise LiftDatasetError(f"{ds.repo_id} has no camera {name!r}; it has {cameras}")
+        raise LIFTDatasetError(f"{ds.repo_id} has no camera {name!r}; it has {cameras}")
     return camera_key(name)
 
 
@@ -90,11 +90,11 @@ def read_episode(
     """The wrench, masks and ``num_frames`` camera frames of ``episode``; a dataset without force is refused."""
     missing = [k for k in FORCE_KEYS if k not in ds.meta.features]
     if missing:
-        raise LiftDatasetError(
+        raise LIFTDatasetError(
             f"{ds.repo_id} is not a force dataset: it has no {missing} (lift-convert-vision adds the placeholders)"
         )
     if not 0 <= episode < ds.meta.total_episodes:
-        raise LiftDatasetError(f"{ds.repo_id} has episodes 0..{ds.meta.total_episodes - 1}, not {episode}")
+        raise LIFTDatasetError(f"{ds.repo_id} has episodes 0..{ds.meta.total_episodes - 1}, not {episode}")
     cam = _camera(ds, camera)
     row = ds.meta.episodes[episode]
     start, stop = int(row["dataset_from_index"]), int(row["dataset_to_index"])
@@ -180,7 +180,7 @@ def main() -> None:
     pin_threads()
     try:
         inspect_cli()
-    except LiftDatasetError as e:  # the dataset, not the code: one line
+    except LIFTDatasetError as e:  # the dataset, not the code: one line
         raise SystemExit(f"lift-inspect: {e}") from None
 
 

@@ -12,12 +12,12 @@ from lerobot.configs import parser
 from lerobot.utils.import_utils import register_third_party_plugins
 
 from lerobot_lift.compat.video import quiet_video_backend
-from lerobot_lift.online.training import LiftTrainPipelineConfig, run
+from lerobot_lift.online.training import LIFTTrainPipelineConfig, run
 from lerobot_lift.threads import pin_threads
 
 
 @parser.wrap()
-def train(cfg: LiftTrainPipelineConfig) -> None:
+def train(cfg: LIFTTrainPipelineConfig) -> None:
     run(cfg)
 
 

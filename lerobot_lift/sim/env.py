@@ -1,4 +1,4 @@
-"""``LiftEnv``: the gymnasium env shared by the three tasks (control loop, observations, safety, rendering)."""
+"""``LIFTEnv``: the gymnasium env shared by the three tasks (control loop, observations, safety, rendering)."""
 
 from __future__ import annotations
 
@@ -32,16 +32,16 @@ from lerobot_lift.sim.layout import (
 from lerobot_lift.sim.mjcf import to_string
 from lerobot_lift.sim.robot import EMBODIMENTS, ActionScaling, Robot, add_robot
 from lerobot_lift.sim.scene import CONTROL_HZ, ShiftFlags, new_scene
-from lerobot_lift.sim.tasks import TASKS, LiftTask
+from lerobot_lift.sim.tasks import TASKS, LIFTTask
 from lerobot_lift.sim.tasks.base import Sim
 
-__all__ = ["LiftEnv", "validate_action"]
+__all__ = ["LIFTEnv", "validate_action"]
 
 WRENCH_RANGE = (500.0, 50.0)  # N, N m: the simulated sensor saturates here, like a real one
 _LIMIT = np.repeat(WRENCH_RANGE, 3)
 
 
-class LiftEnv(gym.Env):
+class LIFTEnv(gym.Env):
     """MuJoCo sim of one of the paper's three tasks, at 10 Hz over a 2 ms physics step.
 
     Args:
@@ -134,7 +134,7 @@ class LiftEnv(gym.Env):
         self.wrench_stream = bool(wrench_stream)
         self.state_with_wrench = bool(state_with_wrench)
 
-        self.lift_task: LiftTask = TASKS[task](self.flags)
+        self.lift_task: LIFTTask = TASKS[task](self.flags)
         self.timestep = self.lift_task.timestep
         self.n_substeps = self.lift_task.control_substeps()
         self.task = task

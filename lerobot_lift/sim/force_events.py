@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_lift.keys import ENV_PIXELS, ENV_WRENCH
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.threads import pin_threads
 
 IMAGE_SIZE = 96
@@ -98,7 +98,7 @@ def record_pair(task: str, seed: int = 0, max_steps: int = 200) -> ForcePair:
     """Run the expert in the episode's world until its contact decision, then the same actions in the other world."""
     from lerobot_lift.sim.experts import HanoiExpert, make_expert
 
-    env = LiftEnv(task, image_size=IMAGE_SIZE, wrench_noise_std=0.05)
+    env = LIFTEnv(task, image_size=IMAGE_SIZE, wrench_noise_std=0.05)
     if task == "hanoi_ring":
         # Perfect perception plus a deliberate 3 mm aiming error: the first descent lands on the pole top.
         expert = HanoiExpert(approach_error=(0.003, 0.0), perception_scale=0.0)
@@ -142,7 +142,7 @@ def record_pair(task: str, seed: int = 0, max_steps: int = 200) -> ForcePair:
     return ForcePair(task, *labels[task], step, touching, free)
 
 
-def _append(run: Run, env: LiftEnv, obs: dict) -> None:
+def _append(run: Run, env: LIFTEnv, obs: dict) -> None:
     run.force.append(np.asarray(obs[ENV_WRENCH][:3], float))
     run.images.append(obs[ENV_PIXELS]["wrist"])
     run.contact.append(env.lift_task.hand_contact_force())

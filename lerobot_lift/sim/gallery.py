@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from lerobot_lift.keys import ENV_PIXELS
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.layout import EMBODIMENTS
 from lerobot_lift.sim.registration import TASK_NAMES
 from lerobot_lift.threads import pin_threads
@@ -24,7 +24,7 @@ def embodiment_views(size: int = 96, seed: int = 0) -> dict[str, dict[str, np.nd
     for task in TASK_NAMES:
         views[task] = {}
         for embodiment in EMBODIMENTS:
-            env = LiftEnv(task, image_size=size, embodiment=embodiment)
+            env = LIFTEnv(task, image_size=size, embodiment=embodiment)
             obs, _ = env.reset(seed=seed)
             views[task][embodiment] = obs[ENV_PIXELS]["wrist"]
             env.close()

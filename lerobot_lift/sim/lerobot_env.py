@@ -1,10 +1,10 @@
 """LeRobot integration: the ``lift`` env type (``--env.type=lift --env.task=book_insertion``).
 
-``make_env`` builds the envs from :meth:`LiftEnvConfig.sim_settings` (LeRobot's gym integration). LeRobot's
+``make_env`` builds the envs from :meth:`LIFTEnvConfig.sim_settings` (LeRobot's gym integration). LeRobot's
 view of the env is a robot's: the wrench rides inside ``observation.state`` as six more named components
 (``x .. gripper_opening, fx .. tz``), as a real robot's F/T sensor does, so LeRobot's sim robot
 (``--robot.type=sim --robot.env.type=lift``) reports it like any robot float feature. The env's own
-preprocessor (:meth:`LiftEnvConfig.get_env_processors`, which ``lerobot-eval`` and the sim robot's rollout run
+preprocessor (:meth:`LIFTEnvConfig.get_env_processors`, which ``lerobot-eval`` and the sim robot's rollout run
 before the policy's) takes it back out into ``observation.wrench`` (float32, (n_envs, 6)), so a policy sees the
 state (7) and the wrench (6) as in the datasets; ``features`` describe that policy side.
 
@@ -53,7 +53,7 @@ LEROBOT_STATE_NAMES: tuple[str, ...] = (*STATE_NAMES, *WRENCH_NAMES)
 
 @EnvConfig.register_subclass("lift")
 @dataclass
-class LiftEnvConfig(EnvConfig):
+class LIFTEnvConfig(EnvConfig):
     """The MuJoCo towel / book / Hanoi tasks. Every field is also a ``--env.<field>`` CLI option."""
 
     task: str = "book_insertion"

@@ -41,7 +41,7 @@ def register_envs() -> None:
         if env_id not in gym.registry:
             gym.register(
                 id=env_id,
-                entry_point="lerobot_lift.sim.env:LiftEnv",
+                entry_point="lerobot_lift.sim.env:LIFTEnv",
                 kwargs={"task": task},
                 max_episode_steps=MAX_EPISODE_STEPS,
                 # Applied outside gymnasium's TimeLimit, so it sees that wrapper's truncation.
@@ -54,7 +54,7 @@ def register_envs() -> None:
 def make_env(task: str, **kwargs: Any) -> gym.Env:
     """``gym.make`` the task by name (``"towel_fold"``, ``"book_insertion"``, ``"hanoi_ring"``).
 
-    ``kwargs`` go to :class:`~lerobot_lift.sim.env.LiftEnv`, except gymnasium's own ``gym.make`` options such as
+    ``kwargs`` go to :class:`~lerobot_lift.sim.env.LIFTEnv`, except gymnasium's own ``gym.make`` options such as
     ``max_episode_steps`` and ``disable_env_checker``.
     """
     if task not in GYM_IDS:

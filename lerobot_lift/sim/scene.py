@@ -15,7 +15,7 @@ import numpy as np
 from lerobot_lift.sim.layout import MAX_IMAGE_SIZE
 from lerobot_lift.sim.mjcf import section, sub
 
-TIMESTEP = 0.002  # s, physics step (a task may use another, LiftTask.timestep)
+TIMESTEP = 0.002  # s, physics step (a task may use another, LIFTTask.timestep)
 CONTROL_HZ = 10  # policy rate of the paper's robot
 
 

@@ -1,4 +1,4 @@
-"""The lift env on LeRobot's env server: ``lerobot-env-server`` configs made from :class:`LiftEnvConfig`.
+"""The lift env on LeRobot's env server: ``lerobot-env-server`` configs made from :class:`LIFTEnvConfig`.
 
 LeRobot's env server runs the lift tasks through its gym integration (the sim is a gymnasium env that importing
 ``lerobot_lift`` registers), so its config is the env config's own ``sim_settings()``: what a client's
@@ -9,7 +9,7 @@ One server serves one task::
     lerobot-env-server --config_path=book.yaml                       # or configs/env/server/book_insertion.yaml
     lerobot-eval --env.type=lift --env.task=book_insertion --env.server.endpoint=tcp/127.0.0.1:7448 ...
 
-Any other ``LiftEnvConfig`` field is a ``--<field>=<value>`` option here, and must be given the same on the
+Any other ``LIFTEnvConfig`` field is a ``--<field>=<value>`` option here, and must be given the same on the
 client's ``--env.*`` (LeRobot refuses a server whose simulator differs, and warns where only options do).
 """
 
@@ -22,14 +22,14 @@ from typing import Any
 import draccus
 import yaml
 
-from lerobot_lift.sim.lerobot_env import LiftEnvConfig
+from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
 DEPLOYMENT = "lift"  # LeRobot's client looks a server up under the env type unless told otherwise
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7448"  # LeRobot's default
 
 
 def server_config(
-    env: LiftEnvConfig, deployment: str = DEPLOYMENT, endpoint: str = DEFAULT_ENDPOINT
+    env: LIFTEnvConfig, deployment: str = DEPLOYMENT, endpoint: str = DEFAULT_ENDPOINT
 ) -> dict[str, Any]:
     """The ``lerobot-env-server`` config (its YAML, as a dict) that serves ``env``'s task."""
     return {
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="where the server listens")
     parser.add_argument("--out", help="the YAML to write (default: print it)")
     args, env_args = parser.parse_known_args(argv)
-    env = draccus.parse(LiftEnvConfig, args=[f"--task={args.task}", *env_args])
+    env = draccus.parse(LIFTEnvConfig, args=[f"--task={args.task}", *env_args])
     text = dump(server_config(env, args.deployment, args.endpoint))
     if args.out:
         Path(args.out).write_text(text)

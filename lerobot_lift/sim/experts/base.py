@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from lerobot_lift.sim.env import LiftEnv, validate_action
+from lerobot_lift.sim.env import LIFTEnv, validate_action
 from lerobot_lift.sim.layout import ACTION_DIM
 from lerobot_lift.sim.robot import MAX_OPENING
 from lerobot_lift.sim.rotations import R_DOWN, euler_to_ee
@@ -89,43 +89,43 @@ class Expert(abc.ABC):
         diff[ACTION_DIM - 1] *= GRIPPER_WEIGHT
         return float(np.linalg.norm(diff))
 
-    def wrench(self, env: LiftEnv) -> np.ndarray:
+    def wrench(self, env: LIFTEnv) -> np.ndarray:
         """What the expert feels: the last period's wrench (sensor frame), or nothing if force-blind."""
         return env.wrench.copy() if self.use_force else np.zeros(6)
 
     def towards(
-        self, env: LiftEnv, pos: np.ndarray, rot: np.ndarray, opening: float, max_step: float | None = None
+        self, env: LIFTEnv, pos: np.ndarray, rot: np.ndarray, opening: float, max_step: float | None = None
     ) -> np.ndarray:
         """``Robot.action_towards``: with force, stepping from the measured TCP (contact is felt, so pushing
         through it is a decision); force-blind, from the commanded one, a position controller that goes where
         it believes the goal is whatever holds the hand back."""
         return env.robot.action_towards(pos, rot, opening, max_step, from_command=not self.use_force)
 
-    def tcp(self, env: LiftEnv) -> np.ndarray:
+    def tcp(self, env: LIFTEnv) -> np.ndarray:
         """Where the expert takes the TCP to be: measured with force, commanded when blind."""
         return env.robot.tcp_pos if self.use_force else env.robot.target.pos.copy()
 
-    def world_force(self, env: LiftEnv) -> np.ndarray:
+    def world_force(self, env: LIFTEnv) -> np.ndarray:
         """The felt force in the world frame."""
         rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
         return rot @ self.wrench(env)[:3]
 
     @abc.abstractmethod
-    def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> Any:
+    def perceive(self, env: LIFTEnv, rng: np.random.Generator, scale: float) -> Any:
         """This episode's estimates of the world (the truth in ``env.lift_task.world`` plus noise x ``scale``)."""
 
-    def new_episode(self, env: LiftEnv) -> None:  # noqa: B027  (optional hook)
+    def new_episode(self, env: LIFTEnv) -> None:  # noqa: B027  (optional hook)
         """Reset per-episode recovery memory (called after :meth:`perceive`)."""
 
     @abc.abstractmethod
-    def _plan(self, env: LiftEnv) -> np.ndarray:
+    def _plan(self, env: LIFTEnv) -> np.ndarray:
         """Compute the action from the beliefs, what the camera would show and, unless blind, the wrench."""
 
 
-def unwrap(env: gym.Env) -> LiftEnv:
+def unwrap(env: gym.Env) -> LIFTEnv:
     lift = env.unwrapped
-    if not isinstance(lift, LiftEnv):
-        raise TypeError(f"Experts drive LiftEnv instances, got {type(lift).__name__}.")
+    if not isinstance(lift, LIFTEnv):
+        raise TypeError(f"Experts drive LIFTEnv instances, got {type(lift).__name__}.")
     return lift
 
 

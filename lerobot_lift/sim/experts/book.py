@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.experts.base import CLOSED, Expert, down_rotation
 from lerobot_lift.sim.robot import FINGER_HALF
-from lerobot_lift.sim.tasks.book import BOOK_HALF, BOOK_MASS, BookInsertion
+from lerobot_lift.sim.tasks.book import BOOK_HALF, BOOK_MASS, START_PROTRUSION, BookInsertion
 
 # Perception noise (std): sideways the camera resolves millimetres, along its axis about a centimetre.
 LATERAL_STD = 0.002  # slot y
@@ -29,7 +29,7 @@ ALIGN_TOL = 0.0015  # m, lateral error allowed before lowering into the slot (cl
 YAW_TOL = 0.01  # rad
 CLEARANCE = 0.012  # m, book bottom above the neighbours while aligning
 SLOW_ZONE = 3.0  # estimate stds: approach a contact slowly from this far
-FAST_STEP, SLOW_STEP = 0.012, 0.004  # m per step
+FAST_STEP, SLOW_STEP = 0.012, 0.002  # m per step
 BOTTOM_FORCE = 3.0  # N of push-back beyond the book's weight: the book has bottomed out -> release
 BRUSH_FORCE = 1.0  # N sideways: the book touches a neighbour -> slide off it
 BRUSH_SHIFT = 0.0015  # m per step away from a brushed neighbour
@@ -48,30 +48,32 @@ class BookBelief:
     stop_x: float
     grip_depth: float
     neighbour_top: float
+    front_x: float
 
 
 class BookExpert(Expert):
     task = "book_insertion"
 
-    def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> BookBelief:
+    def perceive(self, env: LIFTEnv, rng: np.random.Generator, scale: float) -> BookBelief:
         w = env.lift_task.world
-        n = rng.normal(size=5) * scale
+        n = rng.normal(size=6) * scale
         return BookBelief(
             slot_y=w.slot_y + LATERAL_STD * n[0],
             floor_z=w.floor_z + DEPTH_STD * n[1],
             stop_x=w.stop_x + DEPTH_STD * n[2],
             grip_depth=w.grip_depth + GRIP_STD * n[3],
             neighbour_top=w.neighbour_top + NEIGHBOUR_TOP_STD * n[4],
+            front_x=w.front_x + LATERAL_STD * n[5],  # the shelf's front edge, seen as sharply as the slot
         )
 
-    def new_episode(self, env: LiftEnv) -> None:
+    def new_episode(self, env: LIFTEnv) -> None:
         self.side_shift = 0.0  # accumulated slide-off from brushed neighbours
         self.bottomed = False  # remembered so the release is not undone if the force fades as fingers open
         self.released_at: float | None = None  # TCP height at the release (then the board height is known)
         self.home_steps = 0  # steps holding a finished push
         self.brushes = 0
 
-    def _plan(self, env: LiftEnv) -> np.ndarray:
+    def _plan(self, env: LIFTEnv) -> np.ndarray:
         task: BookInsertion = env.lift_task
         if task.book_held() and not task.placed and not self.bottomed:
             return self._insert(env, task)
@@ -81,7 +83,7 @@ class BookExpert(Expert):
         """Believed height of the book's bottom for the TCP at ``tcp_z``."""
         return tcp_z - (BOOK_HEIGHT - self.belief.grip_depth)
 
-    def _insert(self, env: LiftEnv, task: BookInsertion) -> np.ndarray:
+    def _insert(self, env: LIFTEnv, task: BookInsertion) -> np.ndarray:
         b = self.belief
         robot = env.robot
         tcp = self.tcp(env)
@@ -106,17 +108,22 @@ class BookExpert(Expert):
             self.bottomed = True
             self.released_at = float(tcp[2])
             return self.towards(env, tcp, rot_des, RELEASE_OPENING)
-        aligned = abs(lateral) < ALIGN_TOL and abs(book_yaw) < YAW_TOL
+        # Protruding from the shelf as at the start: a book another policy drove out of the shelf would be set
+        # on the board's edge and tip off it, one driven in over the stop would come down on the stop.
+        depth_error = b.front_x + BOOK_HALF[0] - float(np.mean(START_PROTRUSION)) - pos[0]
+        forward = depth_error if abs(depth_error) > 0.5 * np.ptp(START_PROTRUSION) + 0.002 else 0.0
+        aligned = abs(lateral) < ALIGN_TOL and abs(book_yaw) < YAW_TOL and forward == 0.0
         if not aligned and not inside:
             up = max(0.0, b.neighbour_top + CLEARANCE - bottom)
-            return self.towards(env, tcp + np.array([0, lateral, up]), rot_des, CLOSED, 0.01)
+            move = np.array([forward, lateral, up])
+            return self.towards(env, tcp + move, rot_des, CLOSED, 0.01)
         slow = bottom - b.floor_z < SLOW_ZONE * DEPTH_STD + 0.01
         step = SLOW_STEP if slow else FAST_STEP
         if not self.use_force:
             step = min(step, max(bottom - b.floor_z, 0.0))  # stop where the board is believed to be
         return self.towards(env, tcp + np.array([0.0, lateral, -step]), rot_des, CLOSED, max(step, 1e-4))
 
-    def _push(self, env: LiftEnv, task: BookInsertion) -> np.ndarray:
+    def _push(self, env: LIFTEnv, task: BookInsertion) -> np.ndarray:
         b = self.belief
         robot = env.robot
         tcp = self.tcp(env)

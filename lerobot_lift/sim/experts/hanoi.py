@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.experts.base import CLOSED, Expert, rotation_aligning
 from lerobot_lift.sim.tasks.hanoi import RING_HALF_H, RING_MASS, RING_R_IN, RING_R_OUT, HanoiRing
 
@@ -64,7 +64,7 @@ class HanoiExpert(Expert):
         self.approach_error = np.asarray(approach_error, dtype=float)
         super().__init__(**kwargs)
 
-    def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> HanoiBelief:
+    def perceive(self, env: LIFTEnv, rng: np.random.Generator, scale: float) -> HanoiBelief:
         w = env.lift_task.world
         n = rng.normal(size=8) * scale
         return HanoiBelief(
@@ -75,7 +75,7 @@ class HanoiExpert(Expert):
             tilt_error=float(TILT_STD * n[5]),
         )
 
-    def new_episode(self, env: LiftEnv) -> None:
+    def new_episode(self, env: LIFTEnv) -> None:
         self.aim_error = self.approach_error.copy()  # the deliberate error, until the first landing
         self.correction = self.aim_error.copy()  # shift of the aim point learnt from landings
         self.lift_to: float | None = None  # ring-bottom height to rise to after a landing
@@ -87,7 +87,7 @@ class HanoiExpert(Expert):
         self.release_steps = 0
 
     # ----- believed geometry --------------------------------------------------------------------------
-    def _ring_in_hand(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray]:
+    def _ring_in_hand(self, env: LIFTEnv) -> tuple[np.ndarray, np.ndarray]:
         """The ring's centre and axis (pointing down the approach axis) in the TCP frame, as seen."""
         rot = env.robot.tcp_rot
         pos, ring_rot = env.lift_task.ring_pose()
@@ -98,7 +98,7 @@ class HanoiExpert(Expert):
         axis = np.array([c * axis[0] + s * axis[2], axis[1], -s * axis[0] + c * axis[2]])
         return offset, axis
 
-    def _ring(self, env: LiftEnv) -> tuple[np.ndarray, np.ndarray, float]:
+    def _ring(self, env: LIFTEnv) -> tuple[np.ndarray, np.ndarray, float]:
         """Believed ring centre (world), its axis pointing down (world) and its bottom height."""
         rot = env.robot.tcp_rot
         tcp = self.tcp(env)
@@ -108,7 +108,7 @@ class HanoiExpert(Expert):
         bottom = center[2] - RING_HALF_H * abs(axis[2]) - RING_R_OUT * float(np.linalg.norm(axis[:2]))
         return center, axis, bottom
 
-    def _contact_direction(self, env: LiftEnv, center: np.ndarray) -> np.ndarray | None:
+    def _contact_direction(self, env: LIFTEnv, center: np.ndarray) -> np.ndarray | None:
         """Unit direction (world xy), seen from the believed hole centre, in which the push under the ring acts;
         ``None`` without a push."""
         rot = env.data.site_xmat[env.ft.site].reshape(3, 3)
@@ -126,7 +126,7 @@ class HanoiExpert(Expert):
         v = tcp[:2] + np.array([px, py]) - center[:2]
         return v / max(float(np.linalg.norm(v)), 1e-9)
 
-    def _plan(self, env: LiftEnv) -> np.ndarray:
+    def _plan(self, env: LIFTEnv) -> np.ndarray:
         task: HanoiRing = env.lift_task
         robot = env.robot
         b = self.belief
@@ -191,11 +191,11 @@ class HanoiExpert(Expert):
         # Never felt the top: the ring went straight in if it is already well below where the top should be.
         return bottom < self.belief.pole_top - SLOW_ZONE * DEPTH_STD
 
-    def _release(self, env: LiftEnv, tcp: np.ndarray, rot_des: np.ndarray) -> np.ndarray:
+    def _release(self, env: LIFTEnv, tcp: np.ndarray, rot_des: np.ndarray) -> np.ndarray:
         self.released = True
         return self.towards(env, tcp, rot_des, GRASP_OPENING)
 
-    def _after_release(self, env: LiftEnv, task: HanoiRing) -> np.ndarray:
+    def _after_release(self, env: LIFTEnv, task: HanoiRing) -> np.ndarray:
         """Let go: rise with open jaws. If the ring is not around the pole after all, pick it up again."""
         robot = env.robot
         tcp = robot.tcp_pos
@@ -211,7 +211,7 @@ class HanoiExpert(Expert):
         self.lift_to = None
         return self._regrasp(env)
 
-    def _regrasp(self, env: LiftEnv) -> np.ndarray:
+    def _regrasp(self, env: LIFTEnv) -> np.ndarray:
         """The ring is not held (dropped, or left on the pole top): open, come down around it, close."""
         task: HanoiRing = env.lift_task
         robot = env.robot

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_lift.sim.env import LiftEnv
+from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.experts.base import CLOSED, OPEN, Expert, down_rotation
 from lerobot_lift.sim.tasks.towel import RADIUS, TowelFold
 
@@ -46,17 +46,17 @@ class TowelBelief:
 class TowelExpert(Expert):
     task = "towel_fold"
 
-    def perceive(self, env: LiftEnv, rng: np.random.Generator, scale: float) -> TowelBelief:
+    def perceive(self, env: LIFTEnv, rng: np.random.Generator, scale: float) -> TowelBelief:
         n = rng.normal(size=9) * scale
         return TowelBelief(surface_error=DEPTH_STD * n[0], corner_error=LATERAL_STD * n[1:].reshape(4, 2))
 
-    def new_episode(self, env: LiftEnv) -> None:
+    def new_episode(self, env: LIFTEnv) -> None:
         self.closes = 0  # grasp attempts this episode (diagnostics)
         self.wait_open = 0  # steps left to back off with open jaws after a close
         self.clear_to = -1.0  # after letting go: rise, jaws wide open, to this height before anything else
         self.carry_from: np.ndarray | None = None  # where the carried corner was picked up (the arc's start)
 
-    def _plan(self, env: LiftEnv) -> np.ndarray:
+    def _plan(self, env: LIFTEnv) -> np.ndarray:
         task: TowelFold = env.lift_task
         robot = env.robot
         tcp = self.tcp(env)

@@ -44,7 +44,7 @@ class Sim:
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
 
-class LiftTask(abc.ABC):
+class LIFTTask(abc.ABC):
     """Base class of the three paper tasks. Subclasses are stateless apart from per-episode bookkeeping."""
 
     name: ClassVar[str]

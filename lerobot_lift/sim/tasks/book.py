@@ -22,7 +22,10 @@ Failure modes (appendix "Extended failure-mode analysis"), all physical quantiti
 * ``excessive_force``: pressing on with more than ``CRUSH_FORCE`` for ``CRUSH_STEPS`` steps (the paper's "large
   damaging contact forces" after bottoming out or after the book is home; home scores only once the push has
   let off, below ``LET_OFF``);
-* ``book_fell``: tilted past ``FELL_TILT`` (knocked over, or dropped from too high).
+* ``book_dropped``: released with its bottom more than ``DROP_HEIGHT`` above the board (the paper's "release the
+  book in midair, causing it to flip out of the shelf"): a book is set down, not dropped, so where the board is
+  must be found in contact before the fingers open;
+* ``book_fell``: tilted past ``FELL_TILT`` (knocked over).
 """
 
 from __future__ import annotations
@@ -36,7 +39,8 @@ import numpy as np
 from lerobot_lift.sim.mjcf import section, sub
 from lerobot_lift.sim.robot import Workspace
 from lerobot_lift.sim.rotations import tilt_angle
-from lerobot_lift.sim.tasks.base import LiftTask, Sim, TaskStatus
+from lerobot_lift.sim.scene import CONTROL_HZ
+from lerobot_lift.sim.tasks.base import LIFTTask, Sim, TaskStatus
 
 BOOK_HALF = (0.075, 0.016, 0.11)  # depth (spine to fore-edge), thickness, height
 BOOK_MASS = 0.45
@@ -47,7 +51,7 @@ BOARD_THICK = 0.02
 NEIGHBOUR_DEPTH = 0.15
 NEIGHBOUR_BOX_HEIGHT = 0.24  # neighbour boxes reach below the board top by however much they are shorter
 # Nominal world (the centre of each range below): what a policy that ignores the scene would assume.
-NOMINAL_FLOOR_Z = 0.045
+NOMINAL_FLOOR_Z = 0.05
 NOMINAL_FRONT_X = 0.40
 NOMINAL_SLOT_Y = 0.0
 NOMINAL_DEPTH = 0.165  # slot depth: shelf front to the stop
@@ -63,7 +67,7 @@ NEIGHBOURS = (
 )
 
 # Randomised world (uniform).
-FLOOR_Z = (0.02, 0.07)  # board top above the table
+FLOOR_Z = (0.015, 0.085)  # board top above the table
 FRONT_X = (0.385, 0.415)  # shelf front (the board's front edge is 1 cm in front of it)
 SLOT_Y = (-0.03, 0.03)
 DEPTH = (0.13, 0.20)  # the stop at the slot's back, behind the shelf front
@@ -79,9 +83,18 @@ START_YAW = 0.03
 SIDE_FORCE_TOUCH = 1.5  # N: a brush
 SIDE_FORCE_FAIL = 6.0  # N: a collision
 SIDE_PERSIST = 8  # steps of brushing that count as a collision
-CRUSH_FORCE = 20.0  # N along the push
+CRUSH_FORCE = 10.0  # N along the push
 CRUSH_STEPS = 3
 PLACED_HEIGHT = 0.004  # m, book bottom above the board for "standing on the shelf"
+# The arm's joint-side friction and cable forces: a slowly varying force on the TCP's slides that the servo
+# resists, so the arm's tracking error moves with it, upstream of the wrist sensor, which does not see it. It is
+# why an arm's own tracking is a poorer force sensor than a wrist F/T sensor (a real arm's external-force
+# estimate from its joints is off by a few N).
+JOINT_FRICTION_STD = 3.0  # N per axis, stationary std
+JOINT_FRICTION_TAU = 0.3  # s, correlation time (an Ornstein-Uhlenbeck process)
+_FRICTION_KEEP = float(np.exp(-1.0 / (CONTROL_HZ * JOINT_FRICTION_TAU)))  # one control period's decay
+_FRICTION_INNOVATION = float(np.sqrt(1.0 - _FRICTION_KEEP**2))  # keeps the std stationary
+DROP_HEIGHT = 0.006  # m, book bottom above the board at the release beyond which it was dropped, not set down
 PLACED_TILT = np.deg2rad(8.0)
 FELL_TILT = np.deg2rad(25.0)
 HOME_TOL = 0.005  # m, the book's back within this of the stop means fully inserted
@@ -138,7 +151,7 @@ class BookWorld:
         )
 
 
-class BookInsertion(LiftTask):
+class BookInsertion(LIFTTask):
     name = "book_insertion"
     description = "insert the book into the shelf slot"
     workspace = Workspace(low=(0.2, -0.25, 0.05), high=(0.65, 0.25, 0.6))
@@ -281,9 +294,14 @@ class BookInsertion(LiftTask):
         yaw = rng.uniform(-START_YAW, START_YAW)
         self.side_collision = False
         self.placed = False
+        self._held_before = True  # the episode starts with the book in the hand
+        self._held_height = np.inf  # book bottom above the board at the last step it was held
         self._side_steps = 0
         self._crush_steps = 0
         self._home_steps = 0
+        self._friction_rng = np.random.default_rng(int(rng.integers(2**63)))
+        self._friction = np.zeros(3)
+        self._slide_dofs = self.sim.robot.dof_adr[:3]
         tcp = np.array([x, y, bottom + 2 * BOOK_HALF[2] - w.grip_depth])
         return tcp, np.array([0.0, 0.0, yaw]), 2 * BOOK_HALF[1] + 0.004
 
@@ -365,6 +383,11 @@ class BookInsertion(LiftTask):
         if tilt > FELL_TILT:
             return TaskStatus(0.5 if self.placed else 0.0, failure="book_fell")
         held = self.book_held()
+        released, self._held_before = self._held_before and not held, held
+        if released and not self.placed and self._dropped():
+            return TaskStatus(0.0, failure="book_dropped")
+        if held:
+            self._held_height = self.book_bottom() - self.floor_z
         if self._crushed(held):
             return TaskStatus(0.5 if self.placed else 0.0, failure="excessive_force")
         if not self.placed:
@@ -384,6 +407,19 @@ class BookInsertion(LiftTask):
         let_off = home and self.pushing_force(BOOK_MASS if held else 0.0) < LET_OFF
         self._home_steps = self._home_steps + 1 if let_off else 0
         return TaskStatus(1.0, success=True) if self._home_steps >= HOME_STEPS else TaskStatus(0.5)
+
+    def before_physics(self, action: np.ndarray) -> None:
+        """The joint friction's next value, held over the control period (``JOINT_FRICTION_STD``)."""
+        self._friction *= _FRICTION_KEEP
+        self._friction += (JOINT_FRICTION_STD * _FRICTION_INNOVATION) * self._friction_rng.standard_normal(3)
+        self.sim.data.qfrc_applied[self._slide_dofs] = self._friction
+
+    def _dropped(self) -> bool:
+        """The book has just left the fingers, which were opened, and at the last step it was held its bottom
+        was more than ``DROP_HEIGHT`` above the board (a book falls 5 cm in one 0.1 s step, so where it ends
+        the step says nothing). A book the board pushes out of a closed grasp is set down."""
+        opened = self.sim.robot.target.opening > 2 * BOOK_HALF[1]
+        return opened and self._held_height > DROP_HEIGHT
 
     def _side_collided(self) -> bool:
         force = self.contact_force(self.book_geom, self.side_geoms)

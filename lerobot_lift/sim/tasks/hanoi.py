@@ -24,7 +24,7 @@ import numpy as np
 from lerobot_lift.sim.mjcf import section, sub
 from lerobot_lift.sim.robot import Workspace
 from lerobot_lift.sim.rotations import tilt_angle
-from lerobot_lift.sim.tasks.base import LiftTask, Sim, TaskStatus
+from lerobot_lift.sim.tasks.base import LIFTTask, Sim, TaskStatus
 
 BASE_RADIUS, BASE_HALF_H = 0.05, 0.006
 POLE_RADIUS = 0.005
@@ -124,7 +124,7 @@ def annulus_mesh(r_in: float, r_out: float, half_h: float, n: int = 32) -> tuple
     return verts, np.concatenate(faces)
 
 
-class HanoiRing(LiftTask):
+class HanoiRing(LIFTTask):
     name = "hanoi_ring"
     description = "place the ring onto the pole"
     workspace = Workspace(low=(0.2, -0.2, 0.0), high=(0.6, 0.2, 0.35))

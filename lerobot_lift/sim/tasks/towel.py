@@ -38,7 +38,7 @@ import numpy as np
 
 from lerobot_lift.sim.mjcf import section, sub
 from lerobot_lift.sim.robot import FINGER_HALF, MAX_OPENING, Workspace
-from lerobot_lift.sim.tasks.base import LiftTask, Sim, TaskStatus
+from lerobot_lift.sim.tasks.base import LIFTTask, Sim, TaskStatus
 
 GRID = 9  # vertices per side ("about 10 x 10": 9 x 9 keeps the fold at >= 2x real time on one core)
 SIZE = 0.30  # m, side of the towel
@@ -98,7 +98,7 @@ class TowelWorld:
         return cls(NOMINAL_TABLE_Z, (0.0, 0.0), 0.0, sum(START_ABOVE) / 2)
 
 
-class TowelFold(LiftTask):
+class TowelFold(LIFTTask):
     name = "towel_fold"
     description = "fold the towel corner to corner, twice"
     # z may go below the table so that pressing down builds force.
