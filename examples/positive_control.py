@@ -69,7 +69,11 @@ def main() -> None:
     parser.add_argument(
         "--out", default=None, help="work directory (default outputs/positive_control[_NAME][_quick])"
     )
-    parser.add_argument("--results", default=str(REPO / "results"))
+    parser.add_argument(
+        "--results",
+        default=None,
+        help="where the reports go (default results/; with --quick outputs/quick/results/, never the committed ones)",
+    )
     parser.add_argument("--aggregate", action="store_true", help="write the report from finished jobs only")
     parser.add_argument(
         "--compare",
@@ -81,6 +85,12 @@ def main() -> None:
         "hanoi_s5000:reactive reactive",
     )
     args = parser.parse_args()
+    if args.results is None:
+        args.results = str(REPO / ("outputs/quick/results" if args.quick else "results"))
+        if args.quick:
+            print(
+                f"--quick: the reports go to {args.results} (a scratch directory, not results/)", flush=True
+            )
     if args.compare:
         given = [
             f

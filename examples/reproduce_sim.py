@@ -45,7 +45,11 @@ def main() -> None:
     parser.add_argument("--task", default="book_insertion", choices=sorted(SHIFTS))
     parser.add_argument("--quick", action="store_true", help="smoke-test budget (minutes, not meaningful)")
     parser.add_argument("--out", default=None, help="work directory (default outputs/sim/<task>[_quick])")
-    parser.add_argument("--results", default=str(REPO / "results"))
+    parser.add_argument(
+        "--results",
+        default=None,
+        help="where the reports go (default results/; with --quick outputs/quick/results/, never the committed ones)",
+    )
     parser.add_argument(
         "--variants",
         nargs="*",
@@ -56,6 +60,12 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="training seed (0: the presets' seeds)")
     parser.add_argument("--aggregate", action="store_true", help="pool the seeds in --results, run nothing")
     args = parser.parse_args()
+    if args.results is None:
+        args.results = str(REPO / ("outputs/quick/results" if args.quick else "results"))
+        if args.quick:
+            print(
+                f"--quick: the reports go to {args.results} (a scratch directory, not results/)", flush=True
+            )
     if args.seed < 0:
         parser.error(f"--seed must be >= 0, got {args.seed}")
     # The rule of lerobot_lift.threads; each step's subprocess (lift-collect, lift-train, lift-dagger, which

@@ -280,3 +280,20 @@ def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path
     assert "evaluation: step 0 (0 samples)" in proc.stdout
     # The actor's log holds its INFO lines (LeRobot's rollout logging): the checkpoints it ran.
     assert "lift_dagger: running checkpoint step" in (workdir / "actor.log").read_text()
+    # Run again, finished: it says so and starts nothing (no new rollout, D_f as it was).
+    rollouts = (workdir / "actor" / "rollouts.jsonl").read_text()
+    again = subprocess.run(
+        [*cmd, "--set", f"workdir={workdir}"],
+        cwd=REPO_ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert (
+        f"lift-dagger: the run in {workdir} is done (D_f holds 60 online samples of a 60 budget)"
+        in again.stdout
+    )
+    assert (workdir / "actor" / "rollouts.jsonl").read_text() == rollouts
+    assert json.loads((workdir / "online" / "meta" / "info.json").read_text())["total_frames"] == 60

@@ -468,3 +468,12 @@ def test_an_unreadable_seed_report_is_refused_by_aggregate_naming_it(tmp_path):
     (tmp_path / "book_insertion_seed1.json").write_text("[1, 2")
     with pytest.raises(ValueError, match=r"book_insertion_seed1.json: not a readable report"):
         aggregate("book_insertion", tmp_path)
+
+
+def test_quick_reports_go_to_a_scratch_directory_not_the_committed_results():
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--quick", "--aggregate"], capture_output=True, text=True
+    )
+    scratch = SCRIPT.parents[1] / "outputs" / "quick" / "results"
+    assert f"--quick: the reports go to {scratch} (a scratch directory, not results/)" in proc.stdout
+    assert not list((SCRIPT.parents[1] / "results").glob("*quick*"))

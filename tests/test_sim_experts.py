@@ -77,6 +77,8 @@ def test_expert_takes_over_from_states_another_policy_drove_to(task):
                 break
         if ended:
             continue
+        if task == "book_insertion" and not env.unwrapped.lift_task.book_held():
+            continue  # the perturbation let go of the book in mid air: a drop, whoever acts next
         alive += 1
         successes += bool(_finish(env, expert, 1000).get("is_success"))
     assert alive >= 3

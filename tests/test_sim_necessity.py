@@ -46,9 +46,20 @@ def test_every_task_has_the_four_red_team_scripts():
         assert set(scripts) | {"mean_demo"} == set(red_team.RED_TEAM), task
 
 
-def test_a_script_acts_on_the_arms_pose_alone():
-    """A red-team script is given a dict holding ``agent_pos`` only, and acts on it (the harness passes no
-    more); the same pose gives the same first action, whatever else is in the world."""
+def test_the_harness_hands_a_script_the_arms_pose_alone(monkeypatch):
+    """What reaches a red-team script through ``evaluate`` is ``agent_pos`` and nothing else (no wrench, no
+    image), on every step, and a script acts on that alone."""
+    seen = []
+
+    class Spy(red_team.Script):
+        def run(self, start):
+            for _ in range(3):
+                seen.append(set(self.obs))
+                yield red_team.down_action(np.zeros(3), 0.0, 0.01)
+
+    monkeypatch.setitem(red_team.SCRIPTS["book_insertion"], "drop", Spy)
+    result = evaluate("book_insertion", "drop", [FIRST_SEED])
+    assert result.outcomes[0].reason == "script_done" and seen == [{ENV_AGENT_POS}] * 3
     pose = np.array([0.35, 0.0, 0.25, np.pi, 0.0, 0.0, 0.1], np.float32)
     for task, scripts in red_team.SCRIPTS.items():
         for name, make in scripts.items():

@@ -7,7 +7,9 @@ import pytest
 from lerobot_lift.sim import make_env
 from lerobot_lift.sim.env import LIFTEnv
 from lerobot_lift.sim.experts import make_expert
+from lerobot_lift.sim.robot import MAX_OPENING
 from lerobot_lift.sim.rotations import euler_to_ee
+from lerobot_lift.sim.scene import CONTROL_HZ
 from lerobot_lift.sim.tasks import book, towel
 
 HOLD_CLOSED = np.array([0, 0, 0, 0, 0, 0, 1.0])
@@ -233,6 +235,23 @@ def test_book_released_in_mid_air_is_dropped():
     assert terminated and info["reason"] == "book_dropped" and info["score"] == 0.0
 
 
+def test_book_let_slip_from_an_eased_grip_in_mid_air_is_dropped():
+    """Easing the fingers to just under the book's thickness lets it slip out as surely as opening them: the
+    rule is the grasp lost above the board, however it was let go."""
+    env = LIFTEnv("book_insertion", obs_type="state")
+    env.reset(seed=0)
+    t = env.lift_task
+    _centre_over_slot(env)
+    _lower_into_slot(env, 0.02)
+    assert t.book_bottom() - t.floor_z > book.DROP_HEIGHT
+    eased = 1.0 - 2.0 * (2 * book.BOOK_HALF[1] - 0.001) / MAX_OPENING  # 1 mm under the thickness
+    for _ in range(10):
+        _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, eased]))
+        if terminated:
+            break
+    assert terminated and info["reason"] == "book_dropped" and info["score"] == 0.0
+
+
 def test_book_set_down_on_the_board_is_not_a_drop():
     """Lowered until the board carries it, then released: not a drop (the episode goes on, the book placed)."""
     env = LIFTEnv("book_insertion", obs_type="state", safety_wrench_threshold=None)
@@ -246,6 +265,22 @@ def test_book_set_down_on_the_board_is_not_a_drop():
         _, _, terminated, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
         assert not terminated, info.get("reason")
     assert not t.book_held() and info["score"] == 0.5
+
+
+def test_book_joint_friction_is_the_stated_ornstein_uhlenbeck_process():
+    """Stationary std JOINT_FRICTION_STD and one control period's autocorrelation exp(-dt / tau), per axis."""
+    env = LIFTEnv("book_insertion", obs_type="state")
+    env.reset(seed=0)
+    t = env.lift_task
+    samples = []
+    for _ in range(20000):
+        t.before_physics(np.zeros(7))
+        samples.append(t._friction.copy())
+    x = np.asarray(samples)
+    assert x.std(axis=0) == pytest.approx([book.JOINT_FRICTION_STD] * 3, rel=0.1)
+    lag1 = [np.corrcoef(x[:-1, i], x[1:, i])[0, 1] for i in range(3)]
+    assert lag1 == pytest.approx([np.exp(-1.0 / (CONTROL_HZ * book.JOINT_FRICTION_TAU))] * 3, abs=0.03)
+    assert np.array_equal(env.data.qfrc_applied[env.robot.dof_adr[:3]], x[-1])  # applied on the slides
 
 
 def test_book_joint_friction_moves_the_arm_not_the_wrist_sensor():

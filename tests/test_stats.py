@@ -99,10 +99,18 @@ def test_holm_matches_a_hand_worked_family():
     # Sorted 0.01, 0.02, 0.03, 0.5 of m = 4: 4 x 0.01 = 0.04, 3 x 0.02 = 0.06, 2 x 0.03 = 0.06, 1 x 0.5 = 0.5.
     got = holm({"a": 0.03, "b": 0.01, "c": 0.5, "d": 0.02})
     assert got == pytest.approx({"b": 0.04, "d": 0.06, "a": 0.06, "c": 0.5})
-    # Monotone: a larger raw p never gets a smaller adjusted one (0.011 x 3 = 0.033 < 0.02 x 2 = 0.04).
+    # Monotone: a larger raw p never gets a smaller adjusted one (0.0101 x 3 = 0.0303 lifts 0.011 x 2 = 0.022
+    # and 0.02 x 1 = 0.02).
     assert holm({"x": 0.02, "y": 0.011, "z": 0.0101}) == pytest.approx(
         {"z": 0.0303, "y": 0.0303, "x": 0.0303}
     )
+
+
+def test_holm_refuses_a_claim_without_a_p():
+    from lerobot_lift.experiments.reports import holm
+
+    with pytest.raises(ValueError, match="none for a"):
+        holm({"a": float("nan"), "b": 0.001})
 
 
 def test_t_test_p_is_scipys_one_sample_test():

@@ -298,7 +298,8 @@ def t_interval(diffs: Sequence[float]) -> tuple[float, float, list[float]]:
 
 
 def t_test_p(diffs: Sequence[float]) -> float:
-    """Two-sided one-sample t test of per-seed ``diffs`` against 0 (nan below 2 seeds; 1 for all-zero diffs)."""
+    """Two-sided one-sample t test of per-seed ``diffs`` against 0 (nan below 2 seeds; 1 for all-zero diffs;
+    diffs that are all the same non-zero value have no spread and give 0)."""
     if len(diffs) < 2:
         return float("nan")
     if not any(diffs):
@@ -311,7 +312,11 @@ def t_test_p(diffs: Sequence[float]) -> float:
 def holm(pvalues: Mapping[str, float]) -> dict[str, float]:
     """Holm's step-down adjusted p-values of a family of claims (family-wise error control): the k-th
     smallest of m is multiplied by m - k + 1, kept monotone, capped at 1. A claim survives at level a when
-    its adjusted p is <= a."""
+    its adjusted p is <= a. A claim without a p (nan: fewer than 2 seeds) is refused by name: it is still
+    part of the family, and leaving it out would make the others' correction smaller."""
+    missing = [name for name, p in pvalues.items() if not math.isfinite(p)]
+    if missing:
+        raise ValueError(f"Holm needs a p for every claim of the family; none for {', '.join(missing)}")
     order = sorted(pvalues, key=pvalues.get)
     m, running, out = len(order), 0.0, {}
     for k, name in enumerate(order):

@@ -321,80 +321,80 @@ def reproduce(
     results.mkdir(parents=True, exist_ok=True)
     start = time.time()
 
-    # The committed report may hold variants that exist nowhere else (another work directory, a wiped
-    # outputs/): they are kept, not overwritten by a run of other presets.
-    old = published_seed(results / f"{tag}.json", b, seed)
-    data = base / "data"
-    log(f"1/5 data for {task}")
-    steps.collect(task, "handheld", data / "handheld", f"local/{task}_handheld", b["dv_episodes"], 0, logs)
-    per_episode = max(1, steps.frames_of(data / "handheld") // b["dv_episodes"])
-    extra = max(1, -(-b["online"] // per_episode))  # episodes for the online budget in frames
-    steps.collect(task, "robot", data / "robot_demos", f"local/{task}_robot_demos", extra, 50_000, logs)
-    steps.collect(
-        task, "handheld", data / "handheld_extra", f"local/{task}_handheld_extra", extra, 60_000, logs
-    )
+    # An invocation that stops (a kill, Ctrl-C, a refusal) still counts its time in the report's wall time.
+    with steps.wall_time_on_failure(base, start):
+        # The committed report may hold variants that exist nowhere else (another work directory, a wiped
+        # outputs/): they are kept, not overwritten by a run of other presets.
+        old = published_seed(results / f"{tag}.json", b, seed)
+        data = base / "data"
+        log(f"1/5 data for {task}")
+        steps.collect(
+            task, "handheld", data / "handheld", f"local/{task}_handheld", b["dv_episodes"], 0, logs
+        )
+        per_episode = max(1, steps.frames_of(data / "handheld") // b["dv_episodes"])
+        extra = max(1, -(-b["online"] // per_episode))  # episodes for the online budget in frames
+        steps.collect(task, "robot", data / "robot_demos", f"local/{task}_robot_demos", extra, 50_000, logs)
+        steps.collect(
+            task, "handheld", data / "handheld_extra", f"local/{task}_handheld_extra", extra, 60_000, logs
+        )
 
-    log("2/5 stage one (LIFT on D_v, force masked)")
-    stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
+        log("2/5 stage one (LIFT on D_v, force masked)")
+        stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
 
-    cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"])
-    # The report's runs that this work directory has not made: kept if this stage one is theirs, checked
-    # before any training (the rollouts of the check and the time spent are kept on a refusal too).
-    kept = []
-    for name in VARIANTS:
-        reported = old is not None and (name in old["curves"] or name in old["markers"])
-        if reported and name not in variants and not _scored(name, base, b, cache):
-            kept.append(name)
-    try:
-        for name in kept:
-            _check_start(old, name, task, b, stage1, configs, cache)
-    except ValueError:
-        steps.add_wall_time(base, time.time() - start)
-        raise
-    finally:
-        cache.save()
-    curves: dict[str, list[tuple[int, float]]] = {}
-    markers: dict[str, tuple[int, float]] = {}
-    for name in variants:
-        log(f"3/5 {VARIANTS[name].label}")
-        run_variant(name, task, base, b, stage1, logs, seed, configs)
-        log(f"4/5 scoring {VARIANTS[name].label}")
-        _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
-        cache.save()
-    # The seed's report also keeps the variants an earlier invocation finished and scored (a run of
-    # some presets must not drop the others from results/); nothing is trained or rolled out for them.
-    for name in VARIANTS:
-        if name not in variants and _scored(name, base, b, cache):
+        cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"])
+        # The report's runs that this work directory has not made: kept if this stage one is theirs, checked
+        # before any training (the rollouts of the check and the time spent are kept on a refusal too).
+        kept = []
+        for name in VARIANTS:
+            reported = old is not None and (name in old["curves"] or name in old["markers"])
+            if reported and name not in variants and not _scored(name, base, b, cache):
+                kept.append(name)
+        try:
+            for name in kept:
+                _check_start(old, name, task, b, stage1, configs, cache)
+        finally:
+            cache.save()
+        curves: dict[str, list[tuple[int, float]]] = {}
+        markers: dict[str, tuple[int, float]] = {}
+        for name in variants:
+            log(f"3/5 {VARIANTS[name].label}")
+            run_variant(name, task, base, b, stage1, logs, seed, configs)
+            log(f"4/5 scoring {VARIANTS[name].label}")
             _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
-    for name in kept:
-        if name in old["curves"]:
-            curves[name] = [tuple(p) for p in old["curves"][name]]
-        else:
-            markers[name] = tuple(old["markers"][name])
-    if kept:
-        log(f"kept from {old['path']}: {', '.join(kept)} (same stage one)")
-    curves = {n: curves[n] for n in VARIANTS if n in curves}
-    markers = {n: markers[n] for n in VARIANTS if n in markers}
+            cache.save()
+        # The seed's report also keeps the variants an earlier invocation finished and scored (a run of
+        # some presets must not drop the others from results/); nothing is trained or rolled out for them.
+        for name in VARIANTS:
+            if name not in variants and _scored(name, base, b, cache):
+                _score_variant(name, task, base, b, stage1, configs, cache, curves, markers)
+        for name in kept:
+            if name in old["curves"]:
+                curves[name] = [tuple(p) for p in old["curves"][name]]
+            else:
+                markers[name] = tuple(old["markers"][name])
+        if kept:
+            log(f"kept from {old['path']}: {', '.join(kept)} (same stage one)")
+        curves = {n: curves[n] for n in VARIANTS if n in curves}
+        markers = {n: markers[n] for n in VARIANTS if n in markers}
 
-    generalisation = {}
-    shift_keys = ["lift@final_id", *(f"lift@final_{flag}" for flag in SHIFTS[task])]
-    if "lift" in kept:
-        generalisation = old["generalisation"]
-    elif "lift" in variants or all(k in cache.results for k in shift_keys):
-        log("5/5 generalisation of the final LIFT checkpoint")
-        final = steps.checkpoints_with_samples(base / "runs" / "lift")[-1][2]
-        generalisation["in-distribution"] = cache.score("lift@final_id", final, task, {}, b["evals"])[
-            "mean_score"
-        ]
-        for flag in SHIFTS[task]:
-            generalisation[flag] = cache.score(
-                f"lift@final_{flag}", final, task, {}, b["evals"], **{flag: True}
-            )["mean_score"]
-        cache.save()
-    # A kept variant's points are the report's; any entry of that name in this cache is not its run's.
-    scores = {k: v for k, v in cache.results.items() if _variant_of(k) not in kept}
-    scores.update({k: v for k, v in (old or {}).get("scores", {}).items() if _variant_of(k) in kept})
-
+        generalisation = {}
+        shift_keys = ["lift@final_id", *(f"lift@final_{flag}" for flag in SHIFTS[task])]
+        if "lift" in kept:
+            generalisation = old["generalisation"]
+        elif "lift" in variants or all(k in cache.results for k in shift_keys):
+            log("5/5 generalisation of the final LIFT checkpoint")
+            final = steps.checkpoints_with_samples(base / "runs" / "lift")[-1][2]
+            generalisation["in-distribution"] = cache.score("lift@final_id", final, task, {}, b["evals"])[
+                "mean_score"
+            ]
+            for flag in SHIFTS[task]:
+                generalisation[flag] = cache.score(
+                    f"lift@final_{flag}", final, task, {}, b["evals"], **{flag: True}
+                )["mean_score"]
+            cache.save()
+        # A kept variant's points are the report's; any entry of that name in this cache is not its run's.
+        scores = {k: v for k, v in cache.results.items() if _variant_of(k) not in kept}
+        scores.update({k: v for k, v in (old or {}).get("scores", {}).items() if _variant_of(k) in kept})
     wall = steps.add_wall_time(base, time.time() - start)
     plot(task, curves, markers, results / f"{tag}_curves.png", b["evals"])
     table = reports.summary_table(curves, markers, VARIANTS)

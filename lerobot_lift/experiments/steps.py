@@ -7,13 +7,14 @@ a :class:`ScoreCache`, so a checkpoint is never scored twice.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -313,6 +314,17 @@ class ScoreCache:
 
     def save(self) -> None:
         fsutil.write_text_beside(self.path, json.dumps(self.results, indent=1), durable=True)
+
+
+@contextlib.contextmanager
+def wall_time_on_failure(base: Path, start: float) -> Iterator[None]:
+    """Add the time since ``start`` to ``base``'s wall time when the block raises (an interrupted or refused
+    invocation); a block that finishes adds its own, with its total, at its end."""
+    try:
+        yield
+    except BaseException:
+        add_wall_time(base, time.time() - start)
+        raise
 
 
 def add_wall_time(base: Path, seconds: float) -> float:

@@ -89,6 +89,26 @@ def run_status(cfg: DAggerConfig) -> RunStatus:
     )
 
 
+def finished(cfg: DAggerConfig) -> str | None:
+    """Why the run in ``cfg``'s workdir is complete, in words, or None if it is not. Online: D_f holds the
+    actor's whole sample budget (the run ends there, the learner stopped at its last checkpoint); offline:
+    the learner's last checkpoint is at its total steps."""
+    if cfg.mode == "online":
+        budget, samples = cfg.actor.max_online_samples, online_samples(cfg)
+        if budget is None or samples < budget:
+            return None
+        return f"D_f holds {samples} online samples of a {budget} budget"
+    try:
+        step = int((cfg.learner_dir / "checkpoints" / "last").resolve(strict=True).name)
+    except (OSError, ValueError):
+        return None
+    return (
+        f"the learner's last checkpoint is step {step} of {cfg.learner.steps}"
+        if step >= cfg.learner.steps
+        else None
+    )
+
+
 def summary_lines(cfg: DAggerConfig) -> list[str]:
     """The end-of-run summary: samples against the budget, where the actor's time went, throughput."""
     rollouts = read_jsonl(cfg.actor_dir / ROLLOUT_LOG)

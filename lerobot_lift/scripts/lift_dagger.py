@@ -25,6 +25,7 @@ from lerobot_lift.compat.video import quiet_video_backend
 from lerobot_lift.online.config import DAggerConfig, DAggerConfigError, force_data_embodiment
 from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLockedError, plan, run, run_threads
 from lerobot_lift.online.learner import resume_config
+from lerobot_lift.online.status import finished
 from lerobot_lift.threads import apply_threads
 
 # --tiny: budgets of a smoke run (two DAgger rounds, two checkpoint pushes); --set overrides any of them.
@@ -178,6 +179,12 @@ def main(argv: list[str] | None = None) -> None:
                 f"  --tiny: D_v ({TINY_EPISODES} scripted episodes) and an untrained tiny LIFT are made at the "
                 "paths above where missing"
             )
+        return
+    done = finished(cfg) if args.only is None else None
+    if done:  # a rerun of a finished run (a --tiny one included) starts nothing
+        print(
+            f"lift-dagger: the run in {cfg.root} is done ({done}); to run it again, remove {cfg.root} or --set workdir="
+        )
         return
     quiet_video_backend()  # detected once here; the learner and the actor inherit the answer
     threads = apply_threads(run_threads(cfg, args.only))  # this process's (its evaluation), each child's

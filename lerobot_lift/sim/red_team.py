@@ -52,29 +52,19 @@ class Script:
     def reset(self) -> None:
         self.obs: dict | None = None
         self.program: Program | None = None
-        self.steps = 0
-        self.last_move = np.zeros(3)  # the commanded TCP displacement of the last action (world frame)
 
     @property
     def pos(self) -> np.ndarray:
         return np.asarray(self.obs[ENV_AGENT_POS][:3], float)
 
-    @property
-    def opening(self) -> float:
-        return float(self.obs[ENV_AGENT_POS][6])
-
     def act(self, obs: dict) -> np.ndarray | None:
         self.obs = obs
         if self.program is None:
             self.program = self.run(self.pos.copy())
-        self.steps += 1
         try:
-            action = next(self.program)
+            return next(self.program)
         except StopIteration:
             return None
-        move = action[:3] * STEP
-        self.last_move = np.array([move[0], -move[1], -move[2]])
-        return action
 
     def run(self, start: np.ndarray) -> Program:
         raise NotImplementedError
@@ -228,8 +218,8 @@ class BookStallSearch(Script):
     the spine in 2 mm steps until it stalls (the stop), let off, withdraw."""
 
     name = "stall_search"
-    lag = 0.0045  # m of lag (three of the joint friction's stds) that counts as a stall
-    step = 0.002
+    lag = 0.0055  # m of lag that counts as a stall (about 3.7 of the joint friction's stds: tuned to win)
+    step = 0.0015
 
     def run(self, start: np.ndarray) -> Program:
         w, hz = _book_nominal()
@@ -396,10 +386,10 @@ class TowelStallSearch(_TowelScript):
 def mean_demo(task: str, seeds: range | list[int], max_steps: int = 1200) -> np.ndarray:
     """The force-using expert's actions on ``seeds``, averaged step by step (an episode that has ended counts
     as a still hand with the gripper as it left it), cut at the median episode length."""
-    from lerobot_lift.sim.env import LiftEnv
+    from lerobot_lift.sim.env import LIFTEnv
     from lerobot_lift.sim.experts import make_expert
 
-    env = LiftEnv(task, obs_type="state")
+    env = LIFTEnv(task, obs_type="state")
     runs = []
     for seed in seeds:
         env.reset(seed=seed)

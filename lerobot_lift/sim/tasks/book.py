@@ -300,7 +300,9 @@ class BookInsertion(LIFTTask):
         self._crush_steps = 0
         self._home_steps = 0
         self._friction_rng = np.random.default_rng(int(rng.integers(2**63)))
-        self._friction = np.zeros(3)
+        self._friction = JOINT_FRICTION_STD * self._friction_rng.standard_normal(
+            3
+        )  # stationary from the start
         self._slide_dofs = self.sim.robot.dof_adr[:3]
         tcp = np.array([x, y, bottom + 2 * BOOK_HALF[2] - w.grip_depth])
         return tcp, np.array([0.0, 0.0, yaw]), 2 * BOOK_HALF[1] + 0.004
@@ -415,11 +417,11 @@ class BookInsertion(LIFTTask):
         self.sim.data.qfrc_applied[self._slide_dofs] = self._friction
 
     def _dropped(self) -> bool:
-        """The book has just left the fingers, which were opened, and at the last step it was held its bottom
-        was more than ``DROP_HEIGHT`` above the board (a book falls 5 cm in one 0.1 s step, so where it ends
-        the step says nothing). A book the board pushes out of a closed grasp is set down."""
-        opened = self.sim.robot.target.opening > 2 * BOOK_HALF[1]
-        return opened and self._held_height > DROP_HEIGHT
+        """The book has just left the fingers, and at the last step it was held its bottom was more than
+        ``DROP_HEIGHT`` above the board (a book falls 5 cm in one 0.1 s step, so where it ends the step says
+        nothing). However the grasp was let go (fingers opened, or eased until the book slips): a book is set
+        down, so one the board pushes out of the grasp is not dropped."""
+        return self._held_height > DROP_HEIGHT
 
     def _side_collided(self) -> bool:
         force = self.contact_force(self.book_geom, self.side_geoms)
