@@ -17,5 +17,7 @@ if [ ! -x .venv/bin/python ]; then
   PYENV_VERSION=3.12.1 "$py" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e '.[test]'
+# setuptools warns on every editable install that a same-named folder may shadow the package (here it is
+# the package): quiet, so the set-up prints only what needs reading.
+PYTHONWARNINGS="ignore:Editable installation" .venv/bin/python -m pip install -q -e '.[test]'
 .venv/bin/python -c "import lerobot_lift, lerobot; print('lerobot_lift ready on lerobot', lerobot.__version__)"

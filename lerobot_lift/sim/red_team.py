@@ -99,6 +99,20 @@ class Script:
                 return True
         return False
 
+    def drive_target(
+        self, axis: int, sign: float, travel: float, opening: float, step: float = 0.004
+    ) -> Program:
+        """Move the commanded target (not the measured pose: a position controller's blind push) ``travel``
+        along world ``axis`` in ``sign``'s direction, ``step`` at a time; a contact on the way is pressed by
+        the servo's spring."""
+        done = 0.0
+        while done < travel:
+            d = min(step, travel - done)
+            done += d
+            move = np.zeros(3)
+            move[axis] = sign * d
+            yield down_action(move, opening, d)
+
     def press_lag(self, direction, opening: float, step: float, limit: int, lag: float) -> Program:
         """Step along ``direction`` until the commanded travel runs more than ``lag`` ahead of the measured
         travel (the servo pressing with about ``TRANS_KP * lag`` more than at the start); returns whether it
@@ -188,11 +202,7 @@ class BookBlindPush(Script):
         w, hz = _book_nominal()
         lowest = book.FLOOR_Z[0] + hz - w.grip_depth - 0.004
         open_ = 2 * book.BOOK_HALF[1] + 0.03
-        target = start.copy()
-        while target[2] > lowest:  # a position controller: the target, not the measured pose, descends
-            step = min(0.004, target[2] - lowest)
-            target[2] -= step
-            yield down_action(np.array([0, 0, -step]), 0.0, step)
+        yield from self.drive_target(2, -1.0, start[2] - lowest, 0.0)
         yield from self.hold(0.0, 5)
         yield from self.hold(open_, 3)
         floor = self.pos[2] - (hz - w.grip_depth)  # where the board held the book
@@ -204,11 +214,7 @@ class BookBlindPush(Script):
         yield from self.go([spine0 - 0.03, y, hz_top + 0.04], 0.0, 0.015)
         yield from self.go([spine0 - 0.03, y, push_z], 0.0, 0.015)
         deepest = book.FRONT_X[1] + book.DEPTH[1] - 2 * book.BOOK_HALF[0]
-        target = self.pos.copy()
-        while target[0] < deepest - 0.009:
-            step = min(0.004, deepest - 0.009 - target[0])
-            target[0] += step
-            yield down_action(np.array([step, 0, 0]), 0.0, step)
+        yield from self.drive_target(0, 1.0, deepest - 0.009 - self.pos[0], 0.0)
         yield from self.hold(0.0, 3)
         yield from self.go([self.pos[0] - 0.05, y, push_z + 0.05], 0.0, 0.02)
 
@@ -258,11 +264,7 @@ class HanoiBlindPush(Script):
 
     def run(self, start: np.ndarray) -> Program:
         lowest = hanoi.PEDESTAL[0] + 2 * hanoi.BASE_HALF_H + hanoi.RING_BELOW_TIPS[0] - 0.004
-        target = start.copy()
-        while target[2] > lowest:
-            step = min(0.004, target[2] - lowest)
-            target[2] -= step
-            yield down_action(np.array([0, 0, -step]), 0.0, step)
+        yield from self.drive_target(2, -1.0, start[2] - lowest, 0.0)
         yield from self.hold(0.0, 3)
         yield from self.hold(2 * hanoi.RING_R_OUT + 0.02, 3)
         yield from self.go(self.pos + np.array([0, 0, 0.04]), 2 * hanoi.RING_R_OUT + 0.02, 0.01)
@@ -362,11 +364,7 @@ class TowelBlindPush(_TowelScript):
 
     def grasp(self, start: np.ndarray) -> Program:
         lowest = towel.TABLE_Z[0] + towel.RADIUS * 2 - 0.004
-        target = start.copy()
-        while target[2] > lowest:
-            step = min(0.004, target[2] - lowest)
-            target[2] -= step
-            yield down_action(np.array([0, 0, -step]), 0.035, step)
+        yield from self.drive_target(2, -1.0, start[2] - lowest, 0.035)
         yield from self.hold(0.0, 3)
         return float(self.pos[2] - towel.RADIUS * 2 - 0.001)
 
