@@ -70,7 +70,7 @@ def main() -> None:
         parser.error(f"--seed must be >= 0, got {args.seed}")
     # The rule of lerobot_lift.threads; each step's subprocess (lift-collect, lift-train, lift-dagger, which
     # divides it among its processes) is given the same count.
-    pin_threads()
+    pin_threads(use_load=False)  # the same count on the same machine, whatever else runs: reproducible
     budget_tag = args.task + ("_quick" if args.quick else "")
     if args.aggregate:
         aggregate(budget_tag, Path(args.results))

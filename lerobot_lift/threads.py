@@ -5,10 +5,12 @@ training steps 10-20x slower: the threads spin at their barriers while a busy co
 Every entry point of the project calls :func:`pin_threads` once at its start; the rule
 (:func:`decide`), first match wins:
 
-1. an explicit count (``--torch_threads``, a benchmark's ``--threads``, a DAgger config's ``torch_threads``);
+1. an explicit count (a DAgger config's ``torch_threads``, a benchmark's ``--threads``);
 2. the caller's ``OMP_NUM_THREADS``, if set in the environment;
 3. the cores this process is given (``os.sched_getaffinity``), never more than the free cores (the machine's
-   cores less the 1-minute load average, rounded), at least 1.
+   cores less the 1-minute load average, rounded), at least 1. An experiment runner asks for this rule without
+   the load (``use_load=False``): a count that follows the load would train another model on the same machine
+   from the same seed (float sums depend on the thread count), so it says the load instead.
 
 A process that runs ``k`` workers at once (``lift-dagger``: actor, learner and its own evaluation; an
 experiment runner's ``--jobs k``) gives each ``share=k`` of rules 2 and 3: their count divided by ``k``, at
@@ -82,7 +84,8 @@ def decide(
     environ: Mapping[str, str] | None = None,
     load: float | object | None = _UNSET,
     cpu_count: int | None = None,
-    explicit_name: str = "--torch_threads",
+    explicit_name: str = "torch_threads",
+    use_load: bool = True,
 ) -> Threads:
     """The rule (module docstring), pure but for what it reads when not given: ``environ`` (default
     ``os.environ``), ``cores`` (this process's, :func:`given_cores`), ``load`` (the 1-minute load average;
@@ -99,10 +102,10 @@ def decide(
         return Threads(max(1, omp // share), f"OMP_NUM_THREADS={raw} in the environment{per}")
     ignored = f"; OMP_NUM_THREADS={raw!r} ignored, not a positive count" if raw and raw.strip() else ""
     given = _positive(cores if cores is not None else given_cores(), "cores")
-    load = _load_average() if load is _UNSET else load
+    load = (_load_average() if use_load else None) if load is _UNSET else load
     cores_given = f"{given} core{'s' if given > 1 else ''} given to this process"
     if load is None:
-        n, why = given, f"{cores_given} (load unknown)"
+        n, why = given, f"{cores_given} ({'load unknown' if use_load else 'not capped by the load'})"
     else:
         machine = cpu_count or os.cpu_count() or given
         free = max(1, int(machine - float(load) + 0.5))
@@ -144,10 +147,20 @@ def pin_threads(
     *,
     share: int = 1,
     log: Callable[[str], None] | None = None,
-    explicit_name: str = "--torch_threads",
+    explicit_name: str = "torch_threads",
+    use_load: bool = True,
 ) -> int:
     """:func:`decide` then :func:`apply_threads`: what each entry point calls once at its start."""
-    return apply_threads(decide(explicit, cores, share=share, explicit_name=explicit_name), log)
+    threads = decide(explicit, cores, share=share, explicit_name=explicit_name, use_load=use_load)
+    if not use_load and (load := _load_average()) is not None:
+        free = max(1, int((os.cpu_count() or threads.n) - load + 0.5))
+        if free < threads.n * share:
+            threads = Threads(
+                threads.n,
+                f"{threads.reason}; only about {free} free (load {load:.2f}): not capped, "
+                "so the count, and the numbers, do not follow the load",
+            )
+    return apply_threads(threads, log)
 
 
 def pinned() -> int | None:

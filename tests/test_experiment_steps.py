@@ -126,15 +126,13 @@ def test_exclusive_admits_one_holder_at_a_time(tmp_path):
     assert locked
 
 
-def test_an_interrupted_invocation_still_counts_its_wall_time(tmp_path):
+def test_an_interrupted_invocation_still_counts_its_wall_time(tmp_path, monkeypatch):
     """The report's wall time sums every invocation that built the work directory, cut-short ones too."""
-    import time
-
+    monkeypatch.setattr(steps.time, "time", lambda: 1000.0)  # a fixed clock: 30 s after the start below
     steps.add_wall_time(tmp_path, 100.0)  # an earlier, finished invocation
-    with pytest.raises(KeyboardInterrupt), steps.wall_time_on_failure(tmp_path, time.time() - 30.0):
+    with pytest.raises(KeyboardInterrupt), steps.wall_time_on_failure(tmp_path, 970.0):
         raise KeyboardInterrupt  # Ctrl-C 30 s into this one
-    total = json.loads((tmp_path / "wall_time.json").read_text())["seconds"]
-    assert 130.0 <= total < 140.0
-    with steps.wall_time_on_failure(tmp_path, time.time() - 30.0):
+    assert json.loads((tmp_path / "wall_time.json").read_text())["seconds"] == 130.0
+    with steps.wall_time_on_failure(tmp_path, 970.0):
         pass  # a block that finishes adds its own time at its end, not here
-    assert json.loads((tmp_path / "wall_time.json").read_text())["seconds"] == total
+    assert json.loads((tmp_path / "wall_time.json").read_text())["seconds"] == 130.0

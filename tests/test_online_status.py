@@ -100,3 +100,52 @@ def test_live_score_shows_the_autonomous_score_beside_the_rescued_one(tmp_path):
     assert isinstance(status, RunStatus)
     assert status.recent_score == pytest.approx(0.72) and status.recent_autonomous == pytest.approx(0.3)
     assert re.search(r"score\(last 5\) 0\.72 with rescues, 0\.30 autonomous \(2 of them\)", status.line())
+
+
+def _write_json(path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+
+
+def test_a_run_is_finished_only_with_d_fs_own_count_at_the_budget_and_the_actors_summary(tmp_path):
+    from lerobot_lift.online.status import ACTOR_SUMMARY, finished
+
+    cfg = _cfg(tmp_path / "run", max_online_samples=60)
+    assert finished(cfg) is None  # nothing yet
+    # The rollout log says 60, but D_f's metadata is missing or cut: not finished (the log is no D_f).
+    _write_json(cfg.actor_dir / "rollouts.jsonl", {"online_samples": 60})
+    assert finished(cfg) is None
+    (cfg.online_root / "meta").mkdir(parents=True)
+    (cfg.online_root / "meta" / "info.json").write_text('{"total_frames": 6')
+    assert finished(cfg) is None
+    _write_json(cfg.online_root / "meta" / "info.json", {"total_frames": 59})
+    assert finished(cfg) is None  # short of the budget
+    _write_json(cfg.online_root / "meta" / "info.json", {"total_frames": 60})
+    assert finished(cfg) is None  # the actor did not end cleanly: no summary
+    _write_json(cfg.actor_dir / ACTOR_SUMMARY, {})
+    assert finished(cfg).startswith("D_f holds 60 online samples of a 60 budget")
+    assert finished(_cfg(tmp_path / "run", max_online_samples=None)) is None  # no budget: never done
+
+
+def test_an_offline_run_is_finished_at_its_learner_steps(tmp_path):
+    from lerobot_lift.online.status import finished
+
+    cfg = DAggerConfig.from_dict(
+        {
+            "name": "t",
+            "task": "book_insertion",
+            "mode": "offline",
+            "workdir": str(tmp_path / "run"),
+            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
+            "initial_policy": str(tmp_path / "stage1"),
+            "learner": {"steps": 20},
+        }
+    )
+    ckpts = cfg.learner_dir / "checkpoints"
+    (ckpts / "000010").mkdir(parents=True)
+    (ckpts / "last").symlink_to("000010")
+    assert finished(cfg) is None
+    (ckpts / "000020").mkdir()
+    (ckpts / "last").unlink()
+    (ckpts / "last").symlink_to("000020")
+    assert finished(cfg) == "the learner's last checkpoint is step 20 of 20"

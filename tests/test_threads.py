@@ -37,7 +37,7 @@ def _env(**extra: str) -> dict[str, str]:
 # ----- the rule, pure ------------------------------------------------------------------------------------
 def test_an_explicit_count_wins_over_the_environment_and_the_cores():
     got = decide(3, cores=8, environ={"OMP_NUM_THREADS": "2"}, load=0.0, cpu_count=8)
-    assert got == Threads(3, "--torch_threads=3")
+    assert got == Threads(3, "torch_threads=3")
     assert decide(2, environ={}, share=4, load=0.0).n == 2  # per process: not divided
     assert decide(5, explicit_name="--threads", environ={}).reason == "--threads=5"
 
@@ -158,7 +158,7 @@ def test_a_child_given_one_core_runs_torch_at_one_and_its_callers_omp_num_thread
     out, lines = _probe(_env(OMP_NUM_THREADS="2"), one_core=True)  # the caller's count beats the cores
     assert out["torch"] == 2 and len(lines) == 1 and "OMP_NUM_THREADS=2" in lines[0]
     out, lines = _probe(_env(OMP_NUM_THREADS="2"), "3", one_core=True)  # an explicit one beats both
-    assert out["torch"] == 3 and lines == [f"{LOG_PREFIX} 3 torch threads (--torch_threads=3)"]
+    assert out["torch"] == 3 and lines == [f"{LOG_PREFIX} 3 torch threads (torch_threads=3)"]
 
 
 def test_an_entry_point_pins_at_start_with_one_line():
@@ -300,3 +300,12 @@ def test_the_evaluation_thread_runs_at_the_process_count():
     evaluation.poll()
     assert evaluation.finish() == {"threads": n}
     assert len(said) == 1 and said[0].startswith(f"{LOG_PREFIX} {n} torch thread")
+
+
+def test_without_the_load_the_rule_gives_the_cores_whatever_the_load(monkeypatch):
+    """An experiment runner's count (use_load=False) is the cores given, the same on an idle or a busy machine:
+    float sums depend on the thread count, so a load-following count would train another model."""
+    for load in (0.0, 7.5):
+        monkeypatch.setattr(threads, "_load_average", lambda load=load: load)
+        assert decide(cores=2, environ={}, cpu_count=2, use_load=False).n == 2
+    assert decide(cores=2, environ={}, cpu_count=2).n == 1  # the default rule does follow it (load 7.5)

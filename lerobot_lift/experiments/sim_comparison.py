@@ -321,7 +321,8 @@ def reproduce(
     results.mkdir(parents=True, exist_ok=True)
     start = time.time()
 
-    # An invocation that stops (a kill, Ctrl-C, a refusal) still counts its time in the report's wall time.
+    # An invocation that stops on an exception (Ctrl-C, an error, a refusal) still counts its time in the
+    # report's wall time; a SIGKILL cannot be counted.
     with steps.wall_time_on_failure(base, start):
         # The committed report may hold variants that exist nowhere else (another work directory, a wiped
         # outputs/): they are kept, not overwritten by a run of other presets.

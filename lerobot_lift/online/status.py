@@ -90,23 +90,25 @@ def run_status(cfg: DAggerConfig) -> RunStatus:
 
 
 def finished(cfg: DAggerConfig) -> str | None:
-    """Why the run in ``cfg``'s workdir is complete, in words, or None if it is not. Online: D_f holds the
-    actor's whole sample budget (the run ends there, the learner stopped at its last checkpoint); offline:
-    the learner's last checkpoint is at its total steps."""
-    if cfg.mode == "online":
-        budget, samples = cfg.actor.max_online_samples, online_samples(cfg)
-        if budget is None or samples < budget:
-            return None
-        return f"D_f holds {samples} online samples of a {budget} budget"
+    """Why the run in ``cfg``'s workdir is complete, in words, or None if it is not. Online: D_f (its own
+    metadata, not the rollout log) holds the actor's whole sample budget and the actor ended cleanly (its
+    summary written), where the run ends, the learner stopped at its last checkpoint; offline: the learner's
+    last checkpoint is at its total steps."""
     try:
         step = int((cfg.learner_dir / "checkpoints" / "last").resolve(strict=True).name)
     except (OSError, ValueError):
+        step = 0
+    learner = f"the learner's last checkpoint is step {step} of {cfg.learner.steps}"
+    if cfg.mode != "online":
+        return learner if step >= cfg.learner.steps else None
+    budget = cfg.actor.max_online_samples
+    try:
+        samples = int(json.loads((cfg.online_root / "meta" / "info.json").read_text())["total_frames"])
+    except (OSError, ValueError, KeyError, TypeError):
         return None
-    return (
-        f"the learner's last checkpoint is step {step} of {cfg.learner.steps}"
-        if step >= cfg.learner.steps
-        else None
-    )
+    if budget is None or samples < budget or not (cfg.actor_dir / ACTOR_SUMMARY).is_file():
+        return None
+    return f"D_f holds {samples} online samples of a {budget} budget; {learner}"
 
 
 def summary_lines(cfg: DAggerConfig) -> list[str]:

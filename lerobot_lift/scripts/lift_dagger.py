@@ -183,7 +183,8 @@ def main(argv: list[str] | None = None) -> None:
     done = finished(cfg) if args.only is None else None
     if done:  # a rerun of a finished run (a --tiny one included) starts nothing
         print(
-            f"lift-dagger: the run in {cfg.root} is done ({done}); to run it again, remove {cfg.root} or --set workdir="
+            f"lift-dagger: the run in {cfg.root} is done ({done}). More learner steps on this D_f: raise "
+            f"learner.steps and run with --only learner; a new run: another workdir (--set workdir=...)"
         )
         return
     quiet_video_backend()  # detected once here; the learner and the actor inherit the answer
