@@ -292,7 +292,7 @@ def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path
     )
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
     assert (
-        f"lift-dagger: the run in {workdir} is done (D_f holds 60 online samples of a 60 budget)"
+        f"lift-dagger: the run in {workdir} is done (D_f holds 60 online samples of a 60 budget; "
         in again.stdout
     )
     assert (workdir / "actor" / "rollouts.jsonl").read_text() == rollouts
