@@ -141,7 +141,8 @@ def untrained_stage_one(out: Path, dataset_root: Path, **overrides):
 
 
 class AlwaysCorrects:
-    """A corrector that takes over at every step with a still action."""
+    """A corrector that takes over at every step with a still action (the hand where it is, the gripper kept
+    closed: an open one would let the book fall)."""
 
     def reset(self) -> None:
         pass
@@ -150,7 +151,9 @@ class AlwaysCorrects:
         from lerobot_lift.online.corrector import Decision
         from lerobot_lift.sim.layout import ACTION_DIM
 
-        return Decision(True, np.zeros(ACTION_DIM, np.float32), "test")
+        still = np.zeros(ACTION_DIM, np.float32)
+        still[-1] = 1.0  # gripper closed
+        return Decision(True, still, "test")
 
 
 def run_stand_in_actor(cfg):

@@ -233,7 +233,14 @@ def test_a_served_reactive_lift_drives_the_sim_robot_through_an_episode_as_in_pr
             np.testing.assert_allclose(remote, local.act(frame), atol=1e-5, rtol=0)
             robot.send_action(dict(zip(robot.action_features, remote.tolist(), strict=True)))
             steps += 1
-        assert steps == 12
+        # The whole episode, to the env's own end: its 12-step limit or a task failure of the (untrained)
+        # policy's making, e.g. the book let go in mid air.
+        from lerobot_lift.rollout.episodes import sim_outcome
+
+        reason, _, _ = sim_outcome(robot.latest)
+        assert (reason == "time_limit" and steps == 12) or (reason != "time_limit" and 1 <= steps < 12), (
+            reason
+        )
         client.close()
 
         # A client gone without a word: the server releases its session, and the next starts from a reset policy.

@@ -3,10 +3,12 @@ contact and one not, told apart by the wrench."""
 
 import pytest
 
+from lerobot_lift.sim.experts.book import BOTTOM_FORCE
 from lerobot_lift.sim.force_events import ForcePair, plot, record_pair
 
-# task -> least difference of the two worlds' observed force at the decision (N)
-EVENTS = {"towel_fold": 1.5, "book_insertion": 5.0, "hanoi_ring": 1.5}
+# task -> least difference of the two worlds' observed force at the decision (N); the book's is the push-back
+# at which its expert releases (it lowers at 2 mm a step near the board, so the decision comes at about 5 N).
+EVENTS = {"towel_fold": 1.5, "book_insertion": BOTTOM_FORCE, "hanoi_ring": 1.5}
 
 
 @pytest.fixture(scope="module")
