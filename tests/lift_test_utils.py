@@ -183,6 +183,24 @@ def dagger_config(tmp_path: Path, stage_one: dict, task: str = "book_insertion",
     )
 
 
+def paths_only_config(tmp_path: Path, **fields):
+    """A DAgger config whose inputs are only paths under ``tmp_path`` (nothing made there), 32 px: for what is
+    decided from the config and the work directory's files alone. ``fields`` override top-level fields."""
+    from lerobot_lift.online.config import DAggerConfig
+
+    return DAggerConfig.from_dict(
+        {
+            "name": "t",
+            "task": "book_insertion",
+            "workdir": str(tmp_path / "run"),
+            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
+            "initial_policy": str(tmp_path / "stage1"),
+            "env": {"image_size": 32},
+            **fields,
+        }
+    )
+
+
 def run_sim_actor(cfg, stop=None, prepare=None):
     """``lift-dagger``'s actor of ``cfg`` in this process: LeRobot's rollout context on its sim robot and the
     lift_dagger strategy, set up, run and torn down. ``stop`` (a threading.Event) is the rollout's shutdown

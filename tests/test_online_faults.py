@@ -8,6 +8,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from lift_test_utils import paths_only_config
 
 from lerobot_lift.online import dagger
 from lerobot_lift.online.config import DAggerConfig
@@ -15,17 +16,7 @@ from lerobot_lift.online.rollout_log import KILLED, read_jsonl
 
 
 def _cfg(tmp_path: Path, **learner) -> DAggerConfig:
-    return DAggerConfig.from_dict(
-        {
-            "name": "t",
-            "task": "book_insertion",
-            "workdir": str(tmp_path / "run"),
-            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
-            "initial_policy": str(tmp_path / "stage1"),
-            "env": {"image_size": 32},
-            "learner": learner,
-        }
-    )
+    return paths_only_config(tmp_path, learner=learner)
 
 
 def _fake_commands(tmp_path: Path, learner_fails: int):

@@ -11,7 +11,7 @@ import json
 import re
 
 import pytest
-from lift_test_utils import run_stand_in_actor
+from lift_test_utils import paths_only_config, run_stand_in_actor
 
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.rollout_log import BUDGET_REASON, read_jsonl
@@ -130,17 +130,7 @@ def test_a_run_is_finished_only_with_d_fs_own_count_at_the_budget_and_the_actors
 def test_an_offline_run_is_finished_at_its_learner_steps(tmp_path):
     from lerobot_lift.online.status import finished
 
-    cfg = DAggerConfig.from_dict(
-        {
-            "name": "t",
-            "task": "book_insertion",
-            "mode": "offline",
-            "workdir": str(tmp_path / "run"),
-            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
-            "initial_policy": str(tmp_path / "stage1"),
-            "learner": {"steps": 20},
-        }
-    )
+    cfg = paths_only_config(tmp_path, mode="offline", learner={"steps": 20})
     ckpts = cfg.learner_dir / "checkpoints"
     (ckpts / "000010").mkdir(parents=True)
     (ckpts / "last").symlink_to("000010")

@@ -18,9 +18,9 @@ import os
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
+from lift_test_utils import paths_only_config
 
 from lerobot_lift import threads
 from lerobot_lift.threads import LOG_PREFIX, THREAD_VARS, Threads, child_env, decide, decide_threads
@@ -197,32 +197,18 @@ def test_importing_the_plugin_changes_no_thread_count():
 
 
 # ----- where the project spawns ---------------------------------------------------------------------------
-def _dagger_cfg(tmp_path: Path, **fields):
-    from lerobot_lift.online.config import DAggerConfig
-
-    return DAggerConfig.from_dict(
-        {
-            "name": "t",
-            "task": "book_insertion",
-            "workdir": str(tmp_path / "run"),
-            "offline": {"repo_id": "local/dv", "root": str(tmp_path / "dv")},
-            "initial_policy": str(tmp_path / "stage1"),
-            "env": {"image_size": 32},
-            **fields,
-        }
-    )
-
-
 def test_lift_dagger_divides_its_count_among_the_processes_that_run(tmp_path, monkeypatch):
     from lerobot_lift.online.dagger import run_threads
 
     monkeypatch.setenv("OMP_NUM_THREADS", "6")
-    assert run_threads(_dagger_cfg(tmp_path)).n == 3  # actor, learner
-    evaluated = _dagger_cfg(tmp_path, evaluation={"every": 5})
+    assert run_threads(paths_only_config(tmp_path)).n == 3  # actor, learner
+    evaluated = paths_only_config(tmp_path, evaluation={"every": 5})
     assert run_threads(evaluated).n == 2  # and lift-dagger's evaluation thread
     assert run_threads(evaluated, only="actor").n == 3
-    assert run_threads(_dagger_cfg(tmp_path, mode="offline", evaluation={"every": 5})).n == 6  # the learner
-    pinned = _dagger_cfg(tmp_path, torch_threads=4, evaluation={"every": 5})
+    assert (
+        run_threads(paths_only_config(tmp_path, mode="offline", evaluation={"every": 5})).n == 6
+    )  # the learner
+    pinned = paths_only_config(tmp_path, torch_threads=4, evaluation={"every": 5})
     assert run_threads(pinned) == Threads(4, "torch_threads=4")  # per process
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     assert run_threads(evaluated).n == 1
@@ -249,7 +235,7 @@ def test_lift_daggers_children_run_at_their_share(tmp_path, monkeypatch, capsys)
     cmds = {"learner": [sys.executable, "-c", learner], "actor": [sys.executable, "-c", actor]}
     monkeypatch.setattr(dagger, "commands", lambda cfg, path: cmds)
     monkeypatch.setenv("OMP_NUM_THREADS", "4")  # the caller's: 2 each for the actor and the learner
-    cfg = _dagger_cfg(tmp_path)
+    cfg = paths_only_config(tmp_path)
     cfg.root.mkdir(parents=True)
     assert dagger._run_locked(cfg, cfg.root / "c.json", ["learner", "actor"], 0.05, []) == 0
     assert json.loads(learner_out.read_text())["torch"] == 2
