@@ -6,6 +6,7 @@
     .venv/bin/python examples/positive_control.py --aggregate                       # the report only
     .venv/bin/python examples/positive_control.py --task hanoi_ring --episodes 300 --name hanoi_e300
     .venv/bin/python examples/positive_control.py --task hanoi_ring --compare hanoi_s5000:reactive reactive
+    .venv/bin/python examples/positive_control.py --seeds 0 1 2 --per_seed_episodes --name book_v3
 
 Per task: 100 robot demonstrations (with force) from the scripted expert, then per mode (reactive,
 newest_frame, single_frame, none) and seed one tiny LIFT trained 2500 steps on them and scored on 20 evaluation episodes
@@ -15,6 +16,12 @@ results/positive_control.{md,json,png}, with the scripted experts (force-using a
 episodes for reference. The report keeps every run it pooled, so a study goes on from its committed report
 on a machine without its work directory: new seeds are added to the report's runs. `--compare` pairs one
 study's mode with another's (the same seeds and evaluation episodes) from their reports.
+
+`--per_seed_episodes` scores seed s on its own 20 evaluation episodes (from 10000 + 1000 s) instead, every
+mode of a seed on the same ones (the gaps stay paired), so an interval over seeds covers the draw of episodes
+too; the scripted experts stay on the shared episodes (seed 0's), and the report says so. It is a study
+setting (recorded as per_seed_episodes in the work directory's settings.json, each job's eval.json and the
+report): it needs a --name, and a work directory or report of the other choice refuses the run.
 """
 
 from __future__ import annotations
@@ -57,6 +64,12 @@ def main() -> None:
         default=None,
         help="width of the GRU force memory (default: half the action expert's width, 32 for lift_tiny)",
     )
+    parser.add_argument(
+        "--per_seed_episodes",
+        action="store_true",
+        help="score seed s on its own evaluation episodes (from 10000 + 1000 s), not every seed on the same "
+        "ones (from 10000, the default); a study setting, recorded",
+    )
     parser.add_argument("--episodes", type=int, default=None, help="robot demonstrations (default 100)")
     parser.add_argument("--steps", type=int, default=None, help="training steps per job (default 2500)")
     parser.add_argument(
@@ -94,7 +107,12 @@ def main() -> None:
     if args.compare:
         given = [
             f
-            for f, on in (("--name", args.name), ("--aggregate", args.aggregate), ("--quick", args.quick))
+            for f, on in (
+                ("--name", args.name),
+                ("--aggregate", args.aggregate),
+                ("--quick", args.quick),
+                ("--per_seed_episodes", args.per_seed_episodes),
+            )
             if on
         ]
         if given:
@@ -117,7 +135,9 @@ def main() -> None:
     if args.name is not None and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", args.name):
         parser.error(f"--name must be letters, digits, '_' or '-', got {args.name!r}")
     try:
-        policy = pc.PolicySettings(args.latency_offset, args.force_lr_scale, args.force_hidden_dim)
+        policy = pc.PolicySettings(
+            args.latency_offset, args.force_lr_scale, args.force_hidden_dim, args.per_seed_episodes
+        )
     except ValueError as err:
         parser.error(f"--{err}")
     base = Path(args.out or REPO / "outputs" / pc.report_tag(args.name, args.quick))
@@ -127,6 +147,8 @@ def main() -> None:
     if args.force_lr_scale != 1:
         given["--force_lr_scale"] = args.force_lr_scale
     given["--force_hidden_dim"] = args.force_hidden_dim
+    if args.per_seed_episodes:
+        given["--per_seed_episodes"] = True
     given = {k: v for k, v in given.items() if v is not None}
     if args.aggregate and given:
         parser.error(f"--aggregate reports the settings the study was run with; drop {', '.join(given)}")

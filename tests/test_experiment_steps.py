@@ -136,3 +136,50 @@ def test_an_interrupted_invocation_still_counts_its_wall_time(tmp_path, monkeypa
     with steps.wall_time_on_failure(tmp_path, 970.0):
         pass  # a block that finishes adds its own time at its end, not here
     assert json.loads((tmp_path / "wall_time.json").read_text())["seconds"] == 130.0
+
+
+def test_a_seeds_own_evaluation_episodes_start_1000_apart_from_10000():
+    from lerobot_lift.online.evaluate import EVAL_SEED, eval_seed
+
+    assert EVAL_SEED == 10_000
+    assert eval_seed(3, per_seed=True) == 13_000  # 10000 + 1000 * 3
+    assert eval_seed(0, per_seed=True) == 10_000  # seed 0's own are the shared ones
+    assert [eval_seed(s, per_seed=False) for s in (0, 3, 10)] == [10_000] * 3
+    with pytest.raises(ValueError, match="a training seed is an integer >= 0, got -1"):
+        eval_seed(-1, per_seed=True)
+
+
+def test_a_score_cache_never_reuses_a_result_scored_on_other_episodes(tmp_path, monkeypatch):
+    from lerobot_lift.online.evaluate import EvalResult
+
+    seen = []
+
+    def fake_eval(checkpoint, task, env, n_rollouts, overrides, max_steps, seed):
+        seen.append(seed)
+        return EvalResult(0.5, 0.5, [0.5] * n_rollouts, ["success"] * n_rollouts, [10] * n_rollouts, 1.0)
+
+    monkeypatch.setattr(steps, "evaluate_checkpoint", fake_eval)
+    ckpt, path = tmp_path / "stage1", tmp_path / "scores.json"
+    shared = steps.ScoreCache(path, max_steps=60)
+    shared.score("lift@0", ckpt, "book_insertion", {"force_mode": "reactive"}, 2)
+    shared.save()
+    own = steps.ScoreCache(tmp_path / "own.json", max_steps=60, eval_seed=13_000)
+    own.score("lift@0", ckpt, "book_insertion", {"force_mode": "reactive"}, 2)
+    assert seen == [10_000, 13_000]
+    a, b = shared.results["lift@0"]["signature"], own.results["lift@0"]["signature"]
+    # The shared episodes keep the signature they had before the option; the seed's own add their first.
+    assert json.loads(a) == [str(ckpt), "book_insertion", {"force_mode": "reactive"}, {}, 2, 60]
+    assert json.loads(b) == [*json.loads(a), 13_000]
+    # Scored from 10000: not copied to another key of a cache scoring from 13000, and its key refused.
+    mixed = steps.ScoreCache(path, max_steps=60, eval_seed=13_000)
+    mixed.score("lift_sop@0", ckpt, "book_insertion", {"force_mode": "reactive"}, 2)
+    assert seen == [10_000, 13_000, 13_000]
+    with pytest.raises(
+        ValueError, match=r"lift@0 was scored on the evaluation episodes from 10000, this run .*13000"
+    ):
+        mixed.score("lift@0", ckpt, "book_insertion", {"force_mode": "reactive"}, 2)
+    # A result from before signatures were kept was scored on the shared episodes.
+    mixed.results["old@0"] = {"mean_score": 0.5}
+    with pytest.raises(ValueError, match="old@0 was scored on the evaluation episodes from 10000"):
+        mixed.score("old@0", ckpt, "book_insertion", {}, 2)
+    assert steps.ScoreCache(path, max_steps=60).score("old", ckpt, "book_insertion", {}, 2) is not None

@@ -768,3 +768,125 @@ def test_a_malformed_dataset_info_is_refused_naming_the_file(tmp_path, info, mes
         (root / "meta" / "info.json").write_text(json.dumps(info))
     with pytest.raises(ValueError, match=rf"data_robot/meta/{message}"):
         pc.aggregate(tmp_path, tmp_path / "results", quick=False)
+
+
+# ----- evaluation episodes drawn per seed (--per_seed_episodes) --------------------------------------------
+PER_SEED = pc.PolicySettings(per_seed_episodes=True)
+
+
+def test_a_per_seed_study_scores_seed_s_from_10000_plus_1000_s_and_records_it(tmp_path, monkeypatch):
+    seen = []
+
+    def evaluate_checkpoint(ckpt, task, env, n_rollouts, max_steps, seed):
+        seen.append(seed)
+        from lerobot_lift.online.evaluate import EvalResult
+
+        return EvalResult(0.5, 0.0, [0.5] * n_rollouts, ["x"] * n_rollouts, [3] * n_rollouts, 0.0)
+
+    monkeypatch.setattr(pc, "collect_data", lambda task, base, b: tmp_path / "data")
+    monkeypatch.setattr(pc.steps, "train_policy", lambda out, *a, **k: out.mkdir(parents=True) or out / "m")
+    monkeypatch.setattr(pc.steps, "evaluate_checkpoint", evaluate_checkpoint)
+    b = pc.budget(True)
+    # Seed 3 on its own episodes: 10000 + 1000 * 3 = 13000; under the default every seed from 10000.
+    result = pc.run_job("hanoi_ring", "none", 3, tmp_path / "own", True, tmp_path, PER_SEED, b)
+    pc.run_job("hanoi_ring", "none", 3, tmp_path / "shared", True, tmp_path, pc.PolicySettings(), b)
+    assert seen == [13_000, 10_000]
+    assert (result["per_seed_episodes"], result["eval_seed"]) == (True, 13_000)
+    kept = json.loads((pc.job_dir(tmp_path / "shared", "hanoi_ring", "none", 3) / "eval.json").read_text())
+    assert (kept["per_seed_episodes"], kept["eval_seed"]) == (False, 10_000)
+
+
+def test_a_work_directory_refuses_the_other_choice_of_episodes_by_name_and_an_old_one_holds_shared(tmp_path):
+    b = pc.budget(False)
+    pc.claim_settings(tmp_path / "own", b, PER_SEED)
+    with pytest.raises(ValueError, match="per_seed_episodes=True, this run asks for per_seed_episodes=False"):
+        pc.claim_settings(tmp_path / "own", b, pc.PolicySettings())
+    assert pc.recorded(tmp_path / "own", quick=False) == (b, PER_SEED)
+    # A record from before the option: the shared episodes.
+    (tmp_path / "old").mkdir()
+    old = {**dataclasses.asdict(pc.DEFAULT_BUDGET), "latency_offset": 0, "force_lr_scale": 1.0}
+    (tmp_path / "old" / pc.SETTINGS).write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="per_seed_episodes=False, this run asks for per_seed_episodes=True"):
+        pc.claim_settings(tmp_path / "old", b, PER_SEED)
+    assert pc.recorded(tmp_path / "old", quick=False) == (b, pc.PolicySettings())
+    with pytest.raises(ValueError, match="per_seed_episodes must be true or false, got 1"):
+        pc.PolicySettings(per_seed_episodes=1)
+
+
+def test_a_report_refuses_the_other_choice_of_episodes_and_an_old_one_holds_shared(tmp_path):
+    _report(tmp_path, {"hanoi_ring": [_run("none", 0, OK2)]})  # from before the option
+    assert (
+        pc.published(tmp_path, "positive_control", EVALS2, pc.PolicySettings())["policy"]
+        == pc.PolicySettings()
+    )
+    with pytest.raises(ValueError, match="per_seed_episodes=False, this one has per_seed_episodes=True"):
+        pc.published(tmp_path, "positive_control", EVALS2, PER_SEED)
+    _report(tmp_path, {}, "positive_control_v3", per_seed_episodes=True)
+    with pytest.raises(ValueError, match="per_seed_episodes=True, this one has per_seed_episodes=False"):
+        pc.published(tmp_path, "positive_control_v3", EVALS2, pc.PolicySettings())
+    _report(tmp_path, {}, "positive_control_bad", per_seed_episodes="yes")
+    with pytest.raises(ValueError, match="per_seed_episodes: expected true or false, got 'yes'"):
+        pc.published(tmp_path, "positive_control_bad")
+
+
+def test_a_per_seed_report_says_which_episodes_each_seed_and_the_experts_were_scored_on(tmp_path):
+    s, f = "success", "x"
+    for name, policy in (("own", PER_SEED), ("shared", pc.PolicySettings())):
+        work = tmp_path / name
+        pc.claim_settings(work, EVALS2, policy)
+        for seed in (0, 1):
+            for mode, reasons in (("reactive", [s, f]), ("none", [f, f])):
+                extra = (
+                    {"per_seed_episodes": True, "eval_seed": 10_000 + 1000 * seed} if name == "own" else {}
+                )
+                _job(work, "hanoi_ring", mode, seed, reasons, **extra)
+        _experts(work, "hanoi_ring")
+        pc.aggregate(work, tmp_path / "r", quick=False, tasks=("hanoi_ring",), name=name)
+    own = (tmp_path / "r" / "positive_control_own.md").read_text()
+    assert "2 evaluation rollouts per seed, each seed on its own episodes (seed s from 10000 + 1000 s)" in own
+    assert "The scripted experts are scored on the shared episodes (from 10000, seed 0's)" in own
+    assert json.loads((tmp_path / "r" / "positive_control_own.json").read_text())["per_seed_episodes"] is True
+    shared = (tmp_path / "r" / "positive_control_shared.md").read_text()
+    assert "2 evaluation rollouts per seed, every seed on the same episodes (from 10000)" in shared
+    assert "scripted experts are scored on the shared" not in shared
+    # The gaps stay paired: same seed, same episodes (+0.5 in each seed).
+    assert "+0.50 success (paired over 2 seeds, sd 0.00" in own
+    # A job scored on the shared episodes is not pooled into the per-seed study, nor one of another seed's.
+    _job(tmp_path / "own", "hanoi_ring", "newest_frame", 0, [s, f])
+    with pytest.raises(
+        ValueError, match="run with per_seed_episodes=None, the study with per_seed_episodes=True"
+    ):
+        pc.aggregate(tmp_path / "own", tmp_path / "r", quick=False, tasks=("hanoi_ring",), name="own")
+    (pc.job_dir(tmp_path / "own", "hanoi_ring", "newest_frame", 0) / "eval.json").unlink()
+    _job(tmp_path / "own", "hanoi_ring", "newest_frame", 1, [s, f], per_seed_episodes=True, eval_seed=10_000)
+    with pytest.raises(ValueError, match="episodes from 10000, the study's seed 1 on those from 11000"):
+        pc.aggregate(tmp_path / "own", tmp_path / "r", quick=False, tasks=("hanoi_ring",), name="own")
+
+
+def test_studies_scored_on_other_episodes_do_not_compare(tmp_path):
+    runs = {"hanoi_ring": [_run("reactive", 0, OK2)]}
+    _report(tmp_path, runs)
+    _report(tmp_path, runs, "positive_control_v3", per_seed_episodes=True)
+    with pytest.raises(
+        ValueError, match="per_seed_episodes=True, positive_control with per_seed_episodes=False"
+    ):
+        pc.compare(tmp_path, "hanoi_ring", ("v3", "reactive"), (None, "reactive"))
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--per_seed_episodes"], "--per_seed_episodes make another study: give it a --name"),
+        (["--aggregate", "--per_seed_episodes", "--name", "v3"], "drop --per_seed_episodes"),
+        (["--compare", "reactive", "none", "--per_seed_episodes"], "drop --per_seed_episodes"),
+    ],
+)
+def test_the_script_takes_per_seed_episodes_as_a_named_study_setting(
+    tmp_path, monkeypatch, capsys, argv, message
+):
+    import runpy
+
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--out", str(tmp_path), "--results", str(tmp_path), *argv])
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+    assert exit_.value.code == 2 and message in capsys.readouterr().err

@@ -130,7 +130,8 @@ def test_score_cache_rolls_out_each_checkpoint_setting_once_and_persists(tmp_pat
 
     calls = []
 
-    def fake_eval(checkpoint, task, env, n_rollouts, overrides, max_steps):
+    def fake_eval(checkpoint, task, env, n_rollouts, overrides, max_steps, seed):
+        assert seed == 10_000  # the shared evaluation episodes, the default
         calls.append((str(checkpoint), overrides.get("force_mode"), max_steps))
         return EvalResult(0.5, 0.5, [0.5] * n_rollouts, ["success"] * n_rollouts, [10] * n_rollouts, 1.0)
 
@@ -477,3 +478,148 @@ def test_quick_reports_go_to_a_scratch_directory_not_the_committed_results():
     scratch = SCRIPT.parents[1] / "outputs" / "quick" / "results"
     assert f"--quick: the reports go to {scratch} (a scratch directory, not results/)" in proc.stdout
     assert not list((SCRIPT.parents[1] / "results").glob("*quick*"))
+
+
+# ----- evaluation episodes drawn per seed (--per_seed_episodes) --------------------------------------------
+def test_a_work_directory_records_its_evaluation_episodes_and_refuses_the_other_choice(tmp_path):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    sc.claim_evaluation(tmp_path / "own", True)
+    assert json.loads((tmp_path / "own" / "settings.json").read_text()) == {"per_seed_episodes": True}
+    sc.claim_evaluation(tmp_path / "own", True)  # the same choice resumes
+    with pytest.raises(ValueError, match="per_seed_episodes=True, this run asks for per_seed_episodes=False"):
+        sc.claim_evaluation(tmp_path / "own", False)
+    # A directory scored before the record holds the shared episodes, and is then recorded as such.
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "scores.json").write_text("{}")
+    with pytest.raises(ValueError, match="per_seed_episodes=False, this run asks for per_seed_episodes=True"):
+        sc.claim_evaluation(tmp_path / "old", True)
+    sc.claim_evaluation(tmp_path / "old", False)
+    assert json.loads((tmp_path / "old" / "settings.json").read_text()) == {"per_seed_episodes": False}
+    (tmp_path / "old" / "settings.json").write_text('{"per_seed_episodes": "no"}')
+    with pytest.raises(
+        ValueError, match=r"settings\.json: per_seed_episodes: expected true or false, got 'no'"
+    ):
+        sc.claim_evaluation(tmp_path / "old", False)
+
+
+def test_a_seed_report_refuses_the_other_choice_of_episodes_and_an_old_one_holds_shared(tmp_path):
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    b = sc.budget(True)
+    path = tmp_path / "r.json"
+    old = {"budget": b, "seed": 3, "curves": {}, "markers": {}, "generalisation": {}, "scores": {}}
+    path.write_text(json.dumps(old))  # from before the option: the shared episodes
+    assert sc.published_seed(path, b, 3)["seed"] == 3
+    with pytest.raises(ValueError, match="per_seed_episodes False, this run has True: move the report aside"):
+        sc.published_seed(path, b, 3, per_seed=True)
+    path.write_text(json.dumps({**old, "per_seed_episodes": True}))
+    assert sc.published_seed(path, b, 3, per_seed=True)["seed"] == 3
+    with pytest.raises(ValueError, match="per_seed_episodes True, this run has False"):
+        sc.published_seed(path, b, 3)
+    path.write_text(json.dumps({**old, "per_seed_episodes": 1}))
+    with pytest.raises(ValueError, match="per_seed_episodes: expected true or false, got 1"):
+        sc.published_seed(path, b, 3, per_seed=True)
+
+
+def test_the_pooled_report_says_which_evaluation_episodes_the_seeds_were_scored_on(
+    tmp_path, monkeypatch, capsys
+):
+    for name, per_seed in (("shared", None), ("own", True)):
+        for seed in (0, 1):
+            run = _run(seed, [(0, 0.1), (400, 0.5)], [(0, 0.1), (400, 0.3)], 0.4)
+            if per_seed is not None:
+                run["per_seed_episodes"] = per_seed
+            (tmp_path / name).mkdir(exist_ok=True)
+            (tmp_path / name / f"book_insertion{f'_seed{seed}' if seed else ''}.json").write_text(
+                json.dumps(run)
+            )
+        aggregate("book_insertion", tmp_path / name)
+    shared = (tmp_path / "shared" / "book_insertion_seeds_summary.md").read_text()
+    assert "Every seed shares the data and the evaluation episodes (20 rollouts per checkpoint)" in shared
+    own = (tmp_path / "own" / "book_insertion_seeds_summary.md").read_text()
+    assert "each seed is scored on its own evaluation episodes (seed s on those from 10000 + 1000 s" in own
+    assert "shares the data and the evaluation episodes" not in own
+    assert "+0.20, +0.20 (mean +0.20; LIFT ahead in 2 of 2)" in own  # still paired by seed
+    # Seeds scored the two ways do not pool.
+    run = json.loads((tmp_path / "own" / "book_insertion_seed1.json").read_text())
+    run["per_seed_episodes"] = False
+    (tmp_path / "own" / "book_insertion_seed1.json").write_text(json.dumps(run))
+    with pytest.raises(
+        ValueError, match=r"seeds \[0\] were scored with per_seed_episodes=True .* seeds \[1\] with"
+    ):
+        aggregate("book_insertion", tmp_path / "own")
+    import runpy  # the script's own main, in this process: the same refusal, seconds faster
+
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--aggregate", f"--results={tmp_path / 'own'}"])
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+    assert exit_.value.code == 2 and "pool the seeds of one choice" in capsys.readouterr().err
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--aggregate", "--per_seed_episodes"])
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+    assert exit_.value.code == 2 and "drop --per_seed_episodes" in capsys.readouterr().err
+
+
+def test_a_seed_run_on_its_own_episodes_scores_every_point_from_them_and_records_it(tmp_path, monkeypatch):
+    from lerobot_lift.experiments import sim_comparison as sc
+    from lerobot_lift.online.evaluate import EvalResult
+
+    b = sc.budget(True)
+    base, results = tmp_path / "work", tmp_path / "results"
+    _finished_online_run(base, "pi05_dagger", b, {}, 0.3)  # trained, not yet scored
+    seen = []
+
+    def fake_eval(checkpoint, task, env, n_rollouts, overrides, max_steps, seed):
+        seen.append(seed)
+        return EvalResult(0.5, 0.5, [0.5] * n_rollouts, ["success", "x"], [10] * n_rollouts, 1.0)
+
+    monkeypatch.setattr(sc.steps, "collect", lambda *a, **k: None)
+    monkeypatch.setattr(sc.steps, "frames_of", lambda root: 40)
+    monkeypatch.setattr(sc, "stage_one", lambda *a, **k: base / "stage1")
+    monkeypatch.setattr(sc, "run_variant", lambda name, *a, **k: None)
+    monkeypatch.setattr(sc.steps, "evaluate_checkpoint", fake_eval)
+    sc.reproduce(
+        "book_insertion", True, 3, ["pi05_dagger"], base, results, Path("configs"), per_seed_episodes=True
+    )
+    assert seen == [13_000, 13_000]  # stage one and the checkpoint, on seed 3's episodes: 10000 + 1000 * 3
+    saved = json.loads((results / "book_insertion_quick_seed3.json").read_text())
+    assert saved["per_seed_episodes"] is True
+    assert json.loads(saved["scores"]["pi05_dagger@20"]["signature"])[-1] == 13_000
+    md = (results / "book_insertion_quick_seed3_summary.md").read_text()
+    assert "2 evaluation rollouts per checkpoint on this seed's own evaluation episodes (from 13000" in md
+    # The same seed on the shared episodes: refused by its report, then (another --results) by its directory.
+    with pytest.raises(ValueError, match="per_seed_episodes True, this run has False"):
+        sc.reproduce("book_insertion", True, 3, ["pi05_dagger"], base, results, Path("configs"))
+    with pytest.raises(ValueError, match="holds runs scored with per_seed_episodes=True, this run asks for"):
+        sc.reproduce("book_insertion", True, 3, ["pi05_dagger"], base, tmp_path / "r2", Path("configs"))
+    assert seen == [13_000, 13_000]
+
+
+def test_the_sop_matched_pi05_preset_is_pi05_dagger_with_lift_sops_sampler():
+    from lerobot_lift.experiments import sim_comparison as sc
+
+    configs = Path(__file__).resolve().parents[1] / "configs" / "dagger"
+    assert {p.stem for p in configs.glob("*.json")} == set(sc.VARIANTS)  # every preset is a variant
+    sop, base, lift_sop = (
+        json.loads((configs / f"{n}.json").read_text())
+        for n in ("pi05_dagger_sop", "pi05_dagger", "lift_sop")
+    )
+    assert sop["learner"]["sampler"] == lift_sop["learner"]["sampler"] == {"kind": "adaptive"}
+    assert (sop["name"], sop["workdir"]) == (
+        "pi05_dagger_sop",
+        "outputs/sim/book_insertion/runs/pi05_dagger_sop",
+    )
+    for key in ("name", "workdir"):
+        del sop[key], base[key]
+    del sop["learner"]["sampler"], base["learner"]["sampler"]
+    assert sop == base
+    assert sc.VARIANTS["pi05_dagger_sop"].online and list(sc.VARIANTS)[-1] == "pi05_dagger_sop"
+    from lerobot_lift.online.config import DAggerConfig
+
+    cfg = DAggerConfig.load(configs / "pi05_dagger_sop.json")  # parses as a run config
+    assert (cfg.mode, cfg.learner.sampler.kind, cfg.policy_overrides) == (
+        "online",
+        "adaptive",
+        {"force_mode": "none"},
+    )

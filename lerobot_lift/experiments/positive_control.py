@@ -7,7 +7,9 @@ alone: no force memory), ``single_frame`` (an open-loop chunk from the chunk's f
 (vision only, pi0.5). The two single-frame modes are the two readings of the paper's single-frame ablation.
 Each run is scored on the same evaluation episodes with common random numbers, beside the sim's scripted
 experts on those episodes (the force-using one and its force-blind twin), so the gap a policy could close
-is on the same page as the gap it did close.
+is on the same page as the gap it did close. A study with ``per_seed_episodes`` scores each seed on its own
+episodes instead (seed s from ``EVAL_SEED + 1000 s``; every mode of a seed on the same ones, so the gaps
+stay paired), and its experts' reference stays on the shared episodes (seed 0's).
 
 The latency offset is 0: the sim executes synchronously, so a wrench observed at step t was measured during
 step t-1 and there is no inference delay for L to model (``latency_offset`` is a run option).
@@ -33,6 +35,7 @@ from typing import Any
 from lerobot_lift.data.fsutil import create_text_beside, exclusive, write_text_beside
 from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.steps import log
+from lerobot_lift.online.evaluate import EPISODES_PER_SEED, EVAL_SEED, eval_seed
 from lerobot_lift.sim.necessity import wilson_interval
 
 MODES = ("reactive", "newest_frame", "single_frame", "none")
@@ -80,12 +83,15 @@ def budget(quick: bool, episodes: int | None = None, steps: int | None = None) -
 
 @dataclass(frozen=True)
 class PolicySettings:
-    """The LIFT options a study varies (every mode of the study is trained with them)."""
+    """The options a study varies besides its budget (every mode of the study is trained and scored with
+    them): LIFT's, and which evaluation episodes a seed is scored on."""
 
     latency_offset: int = 0
     force_lr_scale: float = 1.0  # the force path's learning rate over the rest's
     # The GRU force memory's width (None: the policy's default, half the action expert's width).
     force_hidden_dim: int | None = None
+    # Seed s scored on its own episodes, from EVAL_SEED + 1000 s (False: every seed on those from EVAL_SEED).
+    per_seed_episodes: bool = False
 
     def __post_init__(self):
         if self.latency_offset < 0:
@@ -100,6 +106,8 @@ class PolicySettings:
             raise ValueError(
                 f"force_hidden_dim must be an integer >= 1 (or None), got {self.force_hidden_dim!r}"
             )
+        if not isinstance(self.per_seed_episodes, bool):
+            raise ValueError(f"per_seed_episodes must be true or false, got {self.per_seed_episodes!r}")
 
 
 SETTINGS = "settings.json"
@@ -165,7 +173,10 @@ def recorded(base: Path, quick: bool) -> tuple[Budget, PolicySettings]:
     b = Budget(**{f.name: int(have[f.name]) for f in dataclasses.fields(Budget)})
     hidden = have["force_hidden_dim"]
     return b, PolicySettings(
-        int(have["latency_offset"]), float(have["force_lr_scale"]), None if hidden is None else int(hidden)
+        int(have["latency_offset"]),
+        float(have["force_lr_scale"]),
+        None if hidden is None else int(hidden),
+        have["per_seed_episodes"],  # not coerced: a record's "false" is refused, not read as true
     )
 
 
@@ -264,15 +275,17 @@ def run_job(
             "image_resolution": f"[{IMAGE_SIZE},{IMAGE_SIZE}]",
         },
     )
-    log(f"scoring {task} {mode} seed {seed} ({b.evals} rollouts)")
+    first = eval_seed(seed, policy.per_seed_episodes)
+    log(f"scoring {task} {mode} seed {seed} ({b.evals} rollouts, episodes from {first})")
     res = steps.evaluate_checkpoint(
-        ckpt, task, {"image_size": IMAGE_SIZE}, n_rollouts=b.evals, max_steps=b.max_steps
+        ckpt, task, {"image_size": IMAGE_SIZE}, n_rollouts=b.evals, max_steps=b.max_steps, seed=first
     )
     result = {
         "task": task,
         "mode": mode,
         "seed": seed,
         **dataclasses.asdict(policy),
+        "eval_seed": first,
         **res.to_dict(),
         "mujoco": mujoco_version(),
     }
@@ -299,8 +312,9 @@ def mujoco_version() -> str:
 
 
 def expert_reference(task: str, base: Path, quick: bool) -> dict[str, Any]:
-    """The scripted experts (force-using, force-blind) on the policies' evaluation episodes."""
-    from lerobot_lift.online.evaluate import EVAL_SEED
+    """The scripted experts (force-using, force-blind) on the shared evaluation episodes (from
+    ``EVAL_SEED``): every seed's under the default, seed 0's in a ``per_seed_episodes`` study (a reference
+    for the experts' rates, which the report says are on those episodes)."""
     from lerobot_lift.sim.necessity import evaluate
 
     path = base / task / "experts.json"
@@ -414,12 +428,19 @@ def markdown(
         if demos["episodes"] < b.episodes:
             data += f"; the scripted operator succeeded in {demos['episodes']} of {b.episodes} episodes"
         data += ")"
+    if policy.per_seed_episodes:
+        episodes = (
+            f"each seed on its own episodes (seed s from {EVAL_SEED} + {EPISODES_PER_SEED} s), every mode of "
+            "a seed on the same ones"
+        )
+    else:
+        episodes = f"every seed on the same episodes (from {EVAL_SEED})"
     lines = [
         f"### {task}",
         "",
         f"Behaviour cloning on {data}, {b.steps} steps (batch {b.batch_size}), "
         f"{IMAGE_SIZE} px, latency offset {policy.latency_offset}{extra}; {b.evals} evaluation rollouts per "
-        f"seed, common random numbers; MuJoCo {', '.join(summary['mujoco'])}.",
+        f"seed, {episodes}, common random numbers; MuJoCo {', '.join(summary['mujoco'])}.",
         "",
         "| policy | seeds | success (mean ± sd over seeds) | pooled rollouts (95% Wilson) | score | how rollouts ended |",
         "|---|---|---|---|---|---|",
@@ -444,6 +465,12 @@ def markdown(
                 f"[{lo:.2f}, {hi:.2f}] | {e['mean_score']:.2f} | |"
             )
     lines.append("")
+    if experts and policy.per_seed_episodes:
+        lines += [
+            f"The scripted experts are scored on the shared episodes (from {EVAL_SEED}, seed 0's), not on "
+            "each seed's.",
+            "",
+        ]
     for name, g in summary["gaps"].items():
         a, c = name.split("-")
         lines.append(_gap_line(f"{LABELS[a]} − {LABELS[c]}", g))
@@ -615,8 +642,11 @@ def published(
     offset = _check_int(payload.get("latency_offset", 0), f"{path}: latency_offset", 0)
     hidden = payload.get("force_hidden_dim")
     hidden = None if hidden is None else _check_int(hidden, f"{path}: force_hidden_dim", 1)
+    per_seed = payload.get("per_seed_episodes", False)  # a report from before the option: shared episodes
+    if not isinstance(per_seed, bool):
+        raise ValueError(f"{path}: per_seed_episodes: expected true or false, got {per_seed!r:.60}")
     try:
-        have_p = PolicySettings(offset, float(scale), hidden)
+        have_p = PolicySettings(offset, float(scale), hidden, per_seed)
     except ValueError as err:
         raise ValueError(f"{path}: {err}") from err
     if payload.get("image_size", IMAGE_SIZE) != IMAGE_SIZE:
@@ -677,15 +707,19 @@ def compare(results_dir: Path, task: str, a: tuple[str | None, str], c: tuple[st
         runs = {r["seed"]: r for r in report["runs"].get(task, []) if r["mode"] == mode}
         if not runs:
             raise ValueError(f"{results_dir / tag}.json: no {mode} run of {task}")
-        sides.append((tag, report["budget"], runs))
-    (tag_a, b_a, runs_a), (tag_c, b_c, runs_c) = sides
-    for key in ("evals", "max_steps"):
-        if getattr(b_a, key) != getattr(b_c, key):
+        sides.append((tag, report["budget"], runs, report["policy"]))
+    (tag_a, b_a, runs_a, p_a), (tag_c, b_c, runs_c, p_c) = sides
+    for key, have_a, have_c in (
+        ("evals", b_a.evals, b_c.evals),
+        ("max_steps", b_a.max_steps, b_c.max_steps),
+        ("per_seed_episodes", p_a.per_seed_episodes, p_c.per_seed_episodes),
+    ):
+        if have_a != have_c:
             raise ValueError(
-                f"{tag_a} scored with {key}={getattr(b_a, key)}, {tag_c} with {key}={getattr(b_c, key)}: "
+                f"{tag_a} scored with {key}={have_a}, {tag_c} with {key}={have_c}: "
                 "their rollouts are not the same episodes"
             )
-    found = {tag: _releases(runs.values()) for tag, _, runs in sides}
+    found = {tag: _releases(runs.values()) for tag, _, runs, _ in sides}
     if len(set().union(*found.values())) > 1:
         held = "; ".join(f"{tag} MuJoCo {', '.join(v)}" for tag, v in found.items() if v)
         raise ValueError(f"{task}: {held}: the episodes do not pair up across MuJoCo releases")
@@ -701,7 +735,15 @@ def _job_result(path: Path, b: Budget, policy: PolicySettings) -> dict[str, Any]
     for key, value in dataclasses.asdict(policy).items():
         if r.get(key, getattr(PolicySettings(), key)) != value:
             raise ValueError(f"{path}: run with {key}={r.get(key)}, the study with {key}={value}")
-    return _check_run(r, str(path), b.evals)
+    run = _check_run(r, str(path), b.evals)
+    # Jobs from before the option recorded no episodes: they were scored on the shared ones.
+    want = eval_seed(run["seed"], policy.per_seed_episodes)
+    if r.get("eval_seed", EVAL_SEED) != want:
+        raise ValueError(
+            f"{path}: scored on the evaluation episodes from {r.get('eval_seed', EVAL_SEED)}, the study's seed "
+            f"{run['seed']} on those from {want} (per_seed_episodes={policy.per_seed_episodes})"
+        )
+    return run
 
 
 def aggregate(

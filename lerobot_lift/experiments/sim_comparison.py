@@ -6,9 +6,10 @@ Pipeline (``examples/reproduce_sim.py`` runs it), all with the tiny model, 64 px
    handheld data and *robot* demos (with force), each of the online sample budget, for the offline
    baselines;
 2. stage one: LIFT trained on D_v with force masked (its pi0.5 part is the vision-only model);
-3. stage two, the five variants, LIFT with the adaptive (SOP) sampler and LIFT refreshed from the newest
-   force frame only, with the same budget and seeds (presets in ``configs/dagger/``);
-4. every published checkpoint scored (``budget["evals"]`` rollouts) against its online samples;
+3. stage two, the five variants, LIFT and pi0.5 + DAgger with the adaptive (SOP) sampler and LIFT refreshed
+   from the newest force frame only, with the same budget and seeds (presets in ``configs/dagger/``);
+4. every published checkpoint scored (``budget["evals"]`` rollouts) against its online samples, on the
+   evaluation episodes every seed shares or (``per_seed_episodes``) on the seed's own;
 5. the final LIFT checkpoint under the shifted conditions.
 
 Every step is one of :mod:`~lerobot_lift.experiments.steps`, so a rerun resumes.
@@ -23,10 +24,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from lerobot_lift.data.fsutil import write_text_beside
+from lerobot_lift.data.fsutil import create_text_beside, write_text_beside
 from lerobot_lift.experiments import reports, steps
 from lerobot_lift.experiments.reports import Variant
 from lerobot_lift.experiments.steps import log
+from lerobot_lift.online.evaluate import EPISODES_PER_SEED, EVAL_SEED, eval_seed
 
 VARIANTS: dict[str, Variant] = {  # preset name -> how it is shown
     "pi05_dagger": Variant("pi0.5 w/ online DAgger", online=True),
@@ -37,6 +39,9 @@ VARIANTS: dict[str, Variant] = {  # preset name -> how it is shown
     "lift_sop": Variant("LIFT, adaptive (SOP) sampler", online=True),
     # The other reading of the paper's single-frame ablation: refresh within the chunk, newest frame only.
     "lift_newest_frame": Variant("LIFT, newest force frame only (no memory)", online=True),
+    # pi0.5 + DAgger with LIFT SOP's sampler, so that the SOP pair differs in force alone (last: the others
+    # keep their colours).
+    "pi05_dagger_sop": Variant("pi0.5 w/ online DAgger, adaptive (SOP) sampler", online=True),
 }
 # --quick runs these two by default: the online pipeline end to end with and without force, in minutes.
 QUICK_VARIANTS = ("pi05_dagger", "lift")
@@ -152,6 +157,7 @@ def aggregate(tag: str, results: Path) -> None:
             f"no results/{tag}.json or results/{tag}_seed*.json in {results}: run the seeds first"
         )
     seeds = sorted(runs)
+    per_seed = pooled_choice(tag, runs)
     fig, (ax,) = reports.score_figure()
     rows, per_seed_mean = reports.pooled_seeds(ax, runs, VARIANTS)
     title = f"{tag}: {len(seeds)} training seeds (faint: each seed, bold: their mean)"
@@ -159,15 +165,30 @@ def aggregate(tag: str, results: Path) -> None:
     reports.save_figure(fig, results / f"{tag}_seeds_curves.png")
 
     others = ("pi05_dagger", "lift_single_frame", "lift_newest_frame", "lift_sop")
+    # The SOP pair (both with the adaptive sampler); absent from reports without pi05_dagger_sop.
+    sop = ("lift_sop", ("pi05_dagger_sop",))
     paired = reports.paired_differences(per_seed_mean, VARIANTS, "lift", others)
+    paired += reports.paired_differences(per_seed_mean, VARIANTS, *sop)
     paired += reports.success_pairs(runs, VARIANTS, "lift", others)
+    paired += reports.success_pairs(runs, VARIANTS, *sop)
     evals = sorted({r["budget"]["evals"] for r in runs.values()})
+    rollouts = f"{'/'.join(map(str, evals))} rollouts per checkpoint"
+    if per_seed:
+        episodes = (
+            f"Every seed shares the data; each seed is scored on its own evaluation episodes (seed s on those "
+            f"from {EVAL_SEED} + {EPISODES_PER_SEED} s, {rollouts}), every variant of a seed on the same ones, "
+            "so the paired differences stay paired and the spread over seeds covers the draw of episodes "
+            "too; seeds differ in stage one, the learners, the actors' rollouts and the evaluation episodes."
+        )
+    else:
+        episodes = (
+            f"Every seed shares the data and the evaluation episodes ({rollouts}); seeds differ in stage "
+            "one, the learners and the actors' rollouts."
+        )
     md = (
         f"# {tag}: the variants over {len(seeds)} training seeds ({', '.join(map(str, seeds))})\n\n"
         f"Per-seed runs: {', '.join(f'[seed {s}]({tag}{f"_seed{s}" if s else ""}_summary.md)' for s in seeds)}. "
-        f"Every seed shares the data and the evaluation episodes ({'/'.join(map(str, evals))} rollouts per "
-        "checkpoint); seeds differ in stage one, the learners and the actors' rollouts. Cells are mean ± "
-        "standard deviation across seeds.\n\n"
+        f"{episodes} Cells are mean ± standard deviation across seeds.\n\n"
         f"![curves]({tag}_seeds_curves.png)\n\n"
         + "\n".join(rows)
         + "\n\n"
@@ -180,22 +201,49 @@ def aggregate(tag: str, results: Path) -> None:
     print(md)
 
 
+def _per_seed_of(report: dict[str, Any], where: str) -> bool:
+    """A seed report's ``per_seed_episodes`` (one written before the option was scored on the shared
+    episodes: False), refused naming ``where`` when it is not a boolean."""
+    value = report.get("per_seed_episodes", False)
+    if not isinstance(value, bool):
+        raise ValueError(f"{where}: per_seed_episodes: expected true or false, got {value!r:.60}")
+    return value
+
+
+def pooled_choice(tag: str, runs: dict[int, dict[str, Any]]) -> bool:
+    """Whether the seeds of ``tag`` were scored on their own evaluation episodes (``per_seed_episodes``);
+    seeds scored the two ways are refused by name: their spread would mean two things."""
+    choice = {s: _per_seed_of(r, f"{tag} seed {s}") for s, r in runs.items()}
+    if len(set(choice.values())) > 1:
+        own = [s for s, v in sorted(choice.items()) if v]
+        shared = [s for s, v in sorted(choice.items()) if not v]
+        raise ValueError(
+            f"{tag}: seeds {own} were scored with per_seed_episodes=True (each on its own evaluation "
+            f"episodes), seeds {shared} with per_seed_episodes=False (the shared ones): pool the seeds of "
+            "one choice (give another --results)"
+        )
+    return any(choice.values())
+
+
 def _variant_of(key: str) -> str:
     return key.split("@", 1)[0]
 
 
-def published_seed(path: Path, b: dict[str, int], seed: int) -> dict[str, Any] | None:
+def published_seed(path: Path, b: dict[str, int], seed: int, per_seed: bool = False) -> dict[str, Any] | None:
     """A seed's committed report (None: there is none), refused by field when it is not one of this
-    budget and seed or not in the shape :func:`reproduce` writes."""
+    budget, seed and choice of evaluation episodes (``per_seed_episodes``; a report without it holds the
+    shared ones) or not in the shape :func:`reproduce` writes."""
     if not path.exists():
         return None
     report = reports.read_json(path, "report", "move it aside to rerun the seed")
     if not isinstance(report, dict):
         raise ValueError(f"{path}: expected an object with budget, seed, curves, markers, scores")
-    for key, want in (("budget", b), ("seed", seed)):
-        if report.get(key, 0 if key == "seed" else None) != want:
+    held = {"budget": report.get("budget"), "seed": report.get("seed", 0)}
+    held["per_seed_episodes"] = _per_seed_of(report, str(path))
+    for key, want in (("budget", b), ("seed", seed), ("per_seed_episodes", per_seed)):
+        if held[key] != want:
             raise ValueError(
-                f"{path}: {key} {report.get(key)!r}, this run has {want!r}: move the report aside (or give "
+                f"{path}: {key} {held[key]!r}, this run has {want!r}: move the report aside (or give "
                 "another --results) to report this run"
             )
     for key, ok in (
@@ -309,12 +357,54 @@ def _score_variant(
         )
 
 
+SETTINGS = "settings.json"  # in a work directory: which evaluation episodes its scores are on
+
+
+def claim_evaluation(base: Path, per_seed: bool) -> None:
+    """Record in ``base`` which evaluation episodes its checkpoints are scored on (``per_seed_episodes``),
+    and refuse a run asking for the other: its cached scores, and the report's, are on those episodes. A
+    directory scored before the record (a ``scores.json``, no record) holds the shared episodes."""
+    path = base / SETTINGS
+    if path.exists():
+        record = reports.read_json(path, "settings record", "restore it or give another --out")
+        have = record.get("per_seed_episodes") if isinstance(record, dict) else None
+        if not isinstance(have, bool):
+            raise ValueError(
+                f"{path}: per_seed_episodes: expected true or false, got {have!r:.60}; restore it or give "
+                "another --out"
+            )
+    else:
+        have = False if (base / "scores.json").exists() else None
+    if have is not None and have != per_seed:
+        raise ValueError(
+            f"{base} holds runs scored with per_seed_episodes={have}, this run asks for "
+            f"per_seed_episodes={per_seed}: give another --out for the other evaluation episodes"
+        )
+    if not path.exists():
+        base.mkdir(parents=True, exist_ok=True)
+        # Exclusive: of two runs started at once on one directory, the second checks the first's record.
+        if not create_text_beside(path, json.dumps({"per_seed_episodes": per_seed})):
+            claim_evaluation(base, per_seed)
+
+
 def reproduce(
-    task: str, quick: bool, seed: int, variants: list[str], base: Path, results: Path, configs: Path
+    task: str,
+    quick: bool,
+    seed: int,
+    variants: list[str],
+    base: Path,
+    results: Path,
+    configs: Path,
+    per_seed_episodes: bool = False,
 ) -> None:
     """The whole pipeline for one task and training seed; writes ``results/<tag>_{curves.png,summary.md}``
-    and ``results/<tag>.json``, ``tag`` = ``<task>[_quick][_seed<S>]``."""
+    and ``results/<tag>.json``, ``tag`` = ``<task>[_quick][_seed<S>]``.
+
+    ``per_seed_episodes``: every checkpoint of the seed is scored on the seed's own evaluation episodes
+    (from ``EVAL_SEED + 1000 * seed``), not on those every seed shares (from ``EVAL_SEED``, the default);
+    the choice is recorded in the work directory and the report, and each refuses a run with the other."""
     b = budget(quick)
+    first = eval_seed(seed, per_seed_episodes)
     tag = task + ("_quick" if quick else "") + (f"_seed{seed}" if seed else "")
     logs = base / "logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -326,7 +416,8 @@ def reproduce(
     with steps.wall_time_on_failure(base, start):
         # The committed report may hold variants that exist nowhere else (another work directory, a wiped
         # outputs/): they are kept, not overwritten by a run of other presets.
-        old = published_seed(results / f"{tag}.json", b, seed)
+        old = published_seed(results / f"{tag}.json", b, seed, per_seed_episodes)
+        claim_evaluation(base, per_seed_episodes)
         data = base / "data"
         log(f"1/5 data for {task}")
         steps.collect(
@@ -342,7 +433,7 @@ def reproduce(
         log("2/5 stage one (LIFT on D_v, force masked)")
         stage1 = stage_one(task, data, base / "stage1", b["stage1_steps"], logs, seed, configs)
 
-        cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"])
+        cache = steps.ScoreCache(base / "scores.json", max_steps=b["max_steps"], eval_seed=first)
         # The report's runs that this work directory has not made: kept if this stage one is theirs, checked
         # before any training (the rollouts of the check and the time spent are kept on a refusal too).
         kept = []
@@ -410,11 +501,16 @@ def reproduce(
         if errors
         else ""
     )
+    episodes = (
+        f"this seed's own evaluation episodes (from {first} = {EVAL_SEED} + {EPISODES_PER_SEED} x {seed})"
+        if per_seed_episodes
+        else f"the evaluation episodes every seed shares (from {first})"
+    )
     md = (
         f"# {task}: the variants in sim ({'quick smoke budget' if quick else 'full budget'}, "
         f"training seed {seed})\n\n"
         f"Budget: {b['online']} online samples, {b['per_ckpt']} per checkpoint, learner push every "
-        f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint; D_v "
+        f"{b['push_every']} steps, {b['evals']} evaluation rollouts per checkpoint on {episodes}; D_v "
         f"{steps.frames_of(data / 'handheld')} handheld frames; stage one {b['stage1_steps']} steps. Tiny model "
         f"(dummy variant), {steps.IMAGE_SIZE} px wrist camera, latency offset 0.\n\n"
         f"![curves]({tag}_curves.png)\n\n"
@@ -443,6 +539,7 @@ def reproduce(
             {
                 "budget": b,
                 "seed": seed,
+                "per_seed_episodes": per_seed_episodes,
                 "wall_minutes": round(wall / 60, 1),
                 "curves": curves,
                 "markers": markers,

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_lift.data import fsutil
-from lerobot_lift.online.evaluate import evaluate_checkpoint
+from lerobot_lift.online.evaluate import EVAL_SEED, evaluate_checkpoint
 from lerobot_lift.online.rollout_log import read_jsonl
 from lerobot_lift.threads import child_env, pinned
 
@@ -268,11 +268,17 @@ def checkpoints_with_samples(workdir: Path) -> list[tuple[int, int, Path]]:
 
 
 class ScoreCache:
-    """Evaluation results by key (e.g. ``"lift@300"``), kept in a JSON file: each is computed once."""
+    """Evaluation results by key (e.g. ``"lift@300"``), kept in a JSON file: each is computed once.
 
-    def __init__(self, path: Path, max_steps: int = MAX_STEPS):
+    ``eval_seed``: the first evaluation episode every result of this cache is scored from (rollout i meets
+    episode ``eval_seed + i``; :func:`lerobot_lift.online.evaluate.eval_seed`). A result scored from other
+    episodes is never reused: it is not copied to another key, and a key holding one is refused by name.
+    """
+
+    def __init__(self, path: Path, max_steps: int = MAX_STEPS, eval_seed: int = EVAL_SEED):
         self.path = path
         self.max_steps = max_steps
+        self.eval_seed = eval_seed
         self.results: dict[str, dict[str, Any]] = {}
         if path.exists():
             try:
@@ -292,9 +298,16 @@ class ScoreCache:
         The same checkpoint, overrides, env and ``n`` under another key (the stage-one point of every
         variant that shares a force mode) is copied, not rolled out again: the episodes are the same.
         """
-        signature = json.dumps(
-            [str(checkpoint), task, dict(overrides), env, n, self.max_steps], sort_keys=True
-        )
+        fields: list[Any] = [str(checkpoint), task, dict(overrides), env, n, self.max_steps]
+        if self.eval_seed != EVAL_SEED:  # the shared episodes keep the signature they had before the option
+            fields.append(self.eval_seed)
+        signature = json.dumps(fields, sort_keys=True)
+        if key in self.results and (was := _scored_from(self.results[key])) != self.eval_seed:
+            raise ValueError(
+                f"{self.path}: {key} was scored on the evaluation episodes from {was}, this run scores on "
+                f"those from {self.eval_seed} (per_seed_episodes differs): give another --out, or move the "
+                "file aside to score again"
+            )
         if key not in self.results:
             same = [r for r in self.results.values() if r.get("signature") == signature]
             if same:
@@ -307,6 +320,7 @@ class ScoreCache:
                 n_rollouts=n,
                 overrides=dict(overrides),
                 max_steps=self.max_steps,
+                seed=self.eval_seed,
             )
             self.results[key] = {**res.to_dict(), "signature": signature}
             log(f"  {key}: score {res.mean_score:.2f}, success {res.success_rate:.0%} ({res.seconds:.0f} s)")
@@ -314,6 +328,16 @@ class ScoreCache:
 
     def save(self) -> None:
         fsutil.write_text_beside(self.path, json.dumps(self.results, indent=1), durable=True)
+
+
+def _scored_from(result: Mapping[str, Any]) -> int:
+    """The first evaluation episode a cached result was scored from: its signature's seventh field, where it
+    has one (the shared episodes' signature, and one from before signatures were kept, have none)."""
+    try:
+        fields = json.loads(result["signature"])
+    except (KeyError, TypeError, ValueError):
+        return EVAL_SEED
+    return fields[6] if isinstance(fields, list) and len(fields) > 6 else EVAL_SEED
 
 
 @contextlib.contextmanager

@@ -19,6 +19,17 @@ from lerobot_lift.keys import ENV_REASON, ENV_SCORE
 from lerobot_lift.online.bundle import PolicyBundle
 
 EVAL_SEED = 10_000  # evaluation seeds are far from any collection / rollout seed
+EPISODES_PER_SEED = 1000  # with per-seed episodes, training seed s is scored from EVAL_SEED + 1000 s
+
+
+def eval_seed(seed: int, per_seed: bool) -> int:
+    """The first evaluation episode of training seed ``seed``: :data:`EVAL_SEED` for every seed (the shared
+    episodes, the default), or with ``per_seed`` that seed's own, from ``EVAL_SEED + 1000 * seed`` (so an
+    interval over seeds covers the draw of episodes too; seed 0's are the shared ones). Rollout i of a
+    checkpoint meets episode ``eval_seed(...) + i``, so the modes or variants of one seed stay paired."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"a training seed is an integer >= 0, got {seed!r}")
+    return EVAL_SEED + EPISODES_PER_SEED * seed if per_seed else EVAL_SEED
 
 
 @dataclass
