@@ -457,3 +457,42 @@ def test_the_policy_servers_runner_is_wrapped_where_it_predicts_and_batches():
     LIFTPolicy(tiny_lift_config())
     assert policy_runner.predict_chunk.__wrapped__ is prediction.predict_chunk
     assert getattr(policy_runner.PolicyRunner._batch, "__lift_serving__", False)
+
+
+FAST_START_MP4 = """
+import sys, av, numpy as np
+from lerobot_lift.compat.video import quiet_video_backend
+if sys.argv[1] == "quiet":
+    quiet_video_backend()
+av.logging.restore_default_callback()  # what LeRobot's encoders do after each video
+with av.open(sys.argv[2], "w", format="mp4", options={"movflags": "faststart"}) as out:
+    stream = out.add_stream("libx264", rate=10)
+    stream.width = stream.height = 32
+    stream.pix_fmt = "yuv420p"
+    for _ in range(3):
+        out.mux(stream.encode(av.VideoFrame.from_ndarray(np.zeros((32, 32, 3), np.uint8), format="rgb24")))
+    out.mux(stream.encode())
+"""
+
+
+def test_the_commands_keep_ffmpegs_per_video_info_lines_off(tmp_path):
+    """LeRobot gives FFmpeg's log back to FFmpeg's own printer after each video, which prints at INFO: a
+    faststart mp4 says "moving the moov atom" per episode. The commands' set-up lowers FFmpeg's level."""
+    from lerobot.datasets import video_utils
+
+    assert "restore_default_callback" in inspect.getsource(video_utils)  # why the level must be FFmpeg's own
+    env = {k: v for k, v in os.environ.items() if k != "LIFT_VIDEO_BACKEND"}
+    runs = {
+        mode: subprocess.run(
+            [sys.executable, "-c", FAST_START_MP4, mode, str(tmp_path / f"{mode}.mp4")],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+        )
+        for mode in ("plain", "quiet")
+    }
+    assert all(r.returncode == 0 for r in runs.values()), {m: r.stderr[-2000:] for m, r in runs.items()}
+    assert "moov atom" in runs["plain"].stderr  # the line this test is about, without the set-up
+    assert "moov atom" not in runs["quiet"].stderr and "@ 0x" not in runs["quiet"].stderr
+    assert (tmp_path / "quiet.mp4").stat().st_size > 0

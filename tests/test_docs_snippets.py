@@ -1,7 +1,6 @@
 """Every Python block in the README and docs/ runs as written: the blocks of one file run in order in one
 namespace (a later block may use what an earlier one defined), in a scratch directory (they write ``data/``).
-A snippet that stops working fails here. The shell blocks are commands of minutes to hours; the quick start's
-chain is run by the end-to-end tests of each command (tests/test_policy_cli.py, tests/test_sim_eval.py)."""
+A snippet that stops working fails here. The shell blocks marked quick run in tests/test_docs_shell.py."""
 
 import os
 import re

@@ -8,7 +8,10 @@ that warning, and passes the answer on to the processes the command starts (``LI
 
 The encoder is quieted there too: SVT-AV1 (LeRobot's default codec) prints a 20-line banner per encoder, that
 is per episode and camera, unless ``SVT_LOG`` asks for less; the commands keep its errors only, unless the
-user set ``SVT_LOG``.
+user set ``SVT_LOG``. And FFmpeg's own log: LeRobot hands it back to FFmpeg's default printer after every video
+(``av.logging.restore_default_callback``), which prints at FFmpeg's INFO level, so each episode put a
+"[mp4 @ 0x...] Starting second pass: moving the moov atom" line among the progress bars; the commands set
+FFmpeg's level to errors (:func:`quiet_ffmpeg`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ LEROBOT_FALLBACK_TEXT = "falling back to 'pyav'"  # matched case-insensitively: 
 ENV_VAR = "LIFT_VIDEO_BACKEND"  # set by the first process that detects; its children read it
 BACKENDS = ("torchcodec", "pyav")
 SVT_LOG_VAR, SVT_LOG_ERRORS = "SVT_LOG", "1"  # SVT-AV1's log level: 0 fatal, 1 error, 2 warn, 3 info
+AV_LOG_ERROR = 16  # FFmpeg's libavutil/log.h
 INSTALL_HINT = (
     "torchcodec cannot load FFmpeg, so videos are decoded with pyav (slower seeks); for torchcodec install "
     "FFmpeg 4 to 9 (`apt install ffmpeg`, or `conda install -c conda-forge ffmpeg`)"
@@ -51,10 +55,35 @@ class _DropFallbackWarning(logging.Filter):
 _FILTER = _DropFallbackWarning()
 
 
+def quiet_ffmpeg() -> bool:
+    """FFmpeg's own log level (``av_log_set_level`` in PyAV's libavutil) set to errors: what its default
+    printer, which LeRobot restores after each video, lets through. False where PyAV or its library is not
+    found (nothing changed)."""
+    import ctypes
+    import ctypes.util
+    import glob
+
+    try:
+        import av
+    except ImportError:
+        return False
+    libs = sorted(
+        glob.glob(os.path.join(os.path.dirname(av.__file__), os.pardir, "av.libs", "libavutil*.so*"))
+    )
+    for path in libs or [ctypes.util.find_library("avutil") or ""]:
+        try:
+            ctypes.CDLL(path).av_log_set_level(AV_LOG_ERROR)  # the library PyAV loaded: the same handle
+            return True
+        except (OSError, AttributeError):
+            continue
+    return False
+
+
 @functools.cache
 def quiet_video_backend() -> str:
     """``"torchcodec"`` or ``"pyav"``, detected once (per process tree); a pyav fallback is said in one line."""
     os.environ.setdefault(SVT_LOG_VAR, SVT_LOG_ERRORS)  # read by each SVT-AV1 encoder as it starts
+    quiet_ffmpeg()
     inherited = os.environ.get(ENV_VAR)
     backend = inherited if inherited in BACKENDS else ("torchcodec" if torchcodec_can_decode() else "pyav")
     if backend == "pyav":
