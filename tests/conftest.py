@@ -11,6 +11,15 @@ os.environ.setdefault("WANDB_MODE", "disabled")
 
 import pytest
 
+# Under pytest-xdist each worker is one of N processes on this machine: its torch and the processes its tests
+# start get their share of the cores (lerobot_lift.threads, rule 2), or their OpenMP threads spin against
+# each other's (a training step several times slower). The caller's OMP_NUM_THREADS still wins.
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _WORKERS > 1 and "OMP_NUM_THREADS" not in os.environ:
+    from lerobot_lift import threads as _threads
+
+    _threads.apply_threads(_threads.decide(share=_WORKERS, use_load=False))
+
 
 @pytest.fixture(scope="session")
 def book_stage_one(tmp_path_factory):

@@ -226,18 +226,7 @@ def test_learner_w_on_follows_the_adaptive_formula_on_its_logged_losses(assets, 
     assert checked >= 15
 
 
-@pytest.mark.parametrize(
-    "preset",
-    [
-        "pi05_dagger",
-        "lift_single_frame",
-        "lift_newest_frame",
-        "lift_offline",
-        "pi05_offline",
-        "lift",
-        "lift_sop",
-    ],
-)
+@pytest.mark.parametrize("preset", sorted(p.stem for p in (REPO_ROOT / "configs" / "dagger").glob("*.json")))
 def test_each_preset_loads_and_runs_one_learner_step(assets, tmp_path, preset):
     config = _config(assets, tmp_path / preset, preset=preset, learner__steps=1, learner__push_every=1)
     cfg = DAggerConfig.load(config)

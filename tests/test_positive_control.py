@@ -4,6 +4,7 @@ by hand, resuming, and the --quick smoke run end to end."""
 import dataclasses
 import json
 import math
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -252,36 +253,44 @@ def test_a_named_study_reports_under_its_own_name_with_its_recorded_settings(tmp
     assert not (tmp_path / "results" / "positive_control.md").exists()  # the main report is untouched
 
 
-def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_path):
+def _refused(monkeypatch, capsys, *argv: str) -> str:
+    """The script's ``main()`` run in this process (the command line is parsed as by the script): its exit
+    code must be argparse's 2; returns what it wrote to stderr."""
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), *argv])
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+    assert exit_.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_path, monkeypatch, capsys):
     pc.claim_settings(tmp_path, pc.budget(True), pc.PolicySettings())
-    cmd = [sys.executable, str(SCRIPT), "--quick", "--out", str(tmp_path), "--results", str(tmp_path / "r")]
-    bad = subprocess.run([*cmd, "--name", "../x"], capture_output=True, text=True, timeout=300)
+    cmd = ["--quick", "--out", str(tmp_path), "--results", str(tmp_path / "r")]
+    # Once as a process (the script's own entry point), then in this one: the same parser, seconds faster.
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), *cmd, "--name", "../x"], capture_output=True, text=True, timeout=300
+    )
     assert bad.returncode == 2 and "--name must be letters" in bad.stderr
-    other = subprocess.run(
-        [*cmd, "--steps", "7", "--name", "s7"], capture_output=True, text=True, timeout=300
+    assert "steps=30, this run asks for steps=7" in _refused(
+        monkeypatch, capsys, *cmd, "--steps", "7", "--name", "s7"
     )
-    assert other.returncode == 2 and "steps=30, this run asks for steps=7" in other.stderr
-    unnamed = subprocess.run([*cmd, "--episodes", "9"], capture_output=True, text=True, timeout=300)
-    assert unnamed.returncode == 2 and "--episodes make another study: give it a --name" in unnamed.stderr
-    lr = subprocess.run([*cmd, "--force_lr_scale", "5"], capture_output=True, text=True, timeout=300)
-    assert lr.returncode == 2 and "--force_lr_scale make another study" in lr.stderr
-    wide = subprocess.run([*cmd, "--force_hidden_dim", "128"], capture_output=True, text=True, timeout=300)
-    assert wide.returncode == 2 and "--force_hidden_dim make another study" in wide.stderr
-    zero = subprocess.run(
-        [*cmd, "--force_lr_scale", "0", "--name", "z"], capture_output=True, text=True, timeout=300
+    assert "--episodes make another study: give it a --name" in _refused(
+        monkeypatch, capsys, *cmd, "--episodes", "9"
     )
-    assert zero.returncode == 2 and "--force_lr_scale must be positive and finite, got 0.0" in zero.stderr
-    narrow = subprocess.run(
-        [*cmd, "--force_hidden_dim", "0", "--name", "z"], capture_output=True, text=True, timeout=300
+    assert "--force_lr_scale make another study" in _refused(
+        monkeypatch, capsys, *cmd, "--force_lr_scale", "5"
     )
-    assert (
-        narrow.returncode == 2
-        and "--force_hidden_dim must be an integer >= 1 (or None), got 0" in narrow.stderr
+    assert "--force_hidden_dim make another study" in _refused(
+        monkeypatch, capsys, *cmd, "--force_hidden_dim", "128"
     )
-    report = subprocess.run(
-        [*cmd, "--aggregate", "--steps", "7"], capture_output=True, text=True, timeout=300
+    assert "--force_lr_scale must be positive and finite, got 0.0" in _refused(
+        monkeypatch, capsys, *cmd, "--force_lr_scale", "0", "--name", "z"
     )
-    assert report.returncode == 2 and "drop --steps" in report.stderr
+    assert "--force_hidden_dim must be an integer >= 1 (or None), got 0" in _refused(
+        monkeypatch, capsys, *cmd, "--force_hidden_dim", "0", "--name", "z"
+    )
+    assert "drop --steps" in _refused(monkeypatch, capsys, *cmd, "--aggregate", "--steps", "7")
+    assert not (tmp_path / "s7").exists() and not (tmp_path / "r").exists()  # nothing was started
 
 
 def test_a_directory_with_work_but_no_record_holds_the_defaults(tmp_path):
