@@ -4,7 +4,9 @@ Each quick form runs from nothing in a scratch directory while ``--load`` busy p
 load average near the target (spinners = target - 1, the form itself being about one); the 1-minute load
 average is sampled during each run and reported beside its time. Printed per form: seconds, the stated
 time, their ratio, the load it ran under. ``lift-dagger --tiny`` with ``evaluation.every`` is reported as a
-ratio to the plain ``--tiny`` run measured in the same invocation.
+ratio to the plain ``--tiny`` run measured in the same invocation. ``--idle_first`` also runs each form
+on the idle machine first and prints loaded / idle side by side (the stated times were measured on other
+machines).
 
     python benchmarks/quick_forms.py --load 4                   # all four forms, about 10 min on 2 cores
     python benchmarks/quick_forms.py --load 0 --forms positive_control
@@ -77,7 +79,17 @@ def main() -> None:
     parser.add_argument("--load", type=float, default=4.0, help="target load average (0: none added)")
     parser.add_argument("--forms", nargs="*", default=list(FORMS), choices=list(FORMS))
     parser.add_argument("--json", default=None, help="also write the results here")
+    parser.add_argument(
+        "--idle_first", action="store_true", help="run each form idle first, for a loaded / idle ratio"
+    )
     args = parser.parse_args()
+    idle: dict[str, float] = {}
+    if args.idle_first:
+        for name in args.forms:
+            with tempfile.TemporaryDirectory(prefix=f"quick_{name}_") as tmp:
+                print(f"{name}: running idle ...", flush=True)
+                idle[name], load = run_form(name, Path(tmp))
+            print(f"{name}: {idle[name]:.0f} s idle (load {load:.1f})", flush=True)
     spinners = [mp.Process(target=_spin, daemon=True) for _ in range(max(0, round(args.load) - 1))]
     for p in spinners:
         p.start()
@@ -100,6 +112,9 @@ def main() -> None:
                 results[name]["ratio_to_stated"] = round(seconds / stated, 2)
             else:
                 line = "no stated time"
+            if name in idle:
+                results[name]["idle_seconds"] = round(idle[name], 1)
+                line += f"; loaded / idle {seconds / idle[name]:.2f}x (idle {idle[name]:.0f} s)"
             print(f"{name}: {seconds:.0f} s at load {load:.1f}; {line}", flush=True)
     finally:
         for p in spinners:

@@ -159,8 +159,10 @@ def main() -> None:
         # A job's torch threads: this run's count divided among the jobs at once (a busy machine's OpenMP
         # threads spin at their barriers while their core runs something else, several times slower than
         # one). Decided before this process pins its own (the data, the expert references).
-        per_job = threads.decide(share=args.jobs, use_load=False)
-        threads.pin_threads(use_load=False)  # the same count on the same machine, whatever else runs
+        # The same count on the same machine whatever else runs (the numbers depend on it), except for
+        # --quick: a smoke run's numbers mean nothing, and on a busy machine the free cores are what is fast.
+        per_job = threads.decide(share=args.jobs, use_load=args.quick)
+        threads.pin_threads(use_load=args.quick)
         try:
             b = pc.budget(args.quick, args.episodes, args.steps)
             # Refused now, not hours later at the report (and before the work directory is claimed):

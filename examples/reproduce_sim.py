@@ -73,6 +73,9 @@ def main() -> None:
         "refuses the run",
     )
     args = parser.parse_args()
+    if args.per_seed_episodes and not args.aggregate and not (args.results and args.out):
+        # The committed results/ hold the shared-episode seeds: a per-seed one there would stop them pooling.
+        parser.error("--per_seed_episodes makes another study: give it its own --out and --results")
     if args.results is None:
         args.results = str(REPO / ("outputs/quick/results" if args.quick else "results"))
         if args.quick:
@@ -83,7 +86,9 @@ def main() -> None:
         parser.error(f"--seed must be >= 0, got {args.seed}")
     # The rule of lerobot_lift.threads; each step's subprocess (lift-collect, lift-train, lift-dagger, which
     # divides it among its processes) is given the same count.
-    pin_threads(use_load=False)  # the same count on the same machine, whatever else runs: reproducible
+    # The same count on the same machine, whatever else runs: reproducible. --quick (numbers that mean
+    # nothing) takes the free cores instead, which is what is fast on a busy machine.
+    pin_threads(use_load=args.quick)
     budget_tag = args.task + ("_quick" if args.quick else "")
     if args.aggregate:
         if args.per_seed_episodes:

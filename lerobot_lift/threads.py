@@ -10,7 +10,8 @@ Every entry point of the project calls :func:`pin_threads` once at its start; th
 3. the cores this process is given (``os.sched_getaffinity``), never more than the free cores (the machine's
    cores less the 1-minute load average, rounded), at least 1. An experiment runner asks for this rule without
    the load (``use_load=False``): a count that follows the load would train another model on the same machine
-   from the same seed (float sums depend on the thread count), so it says the load instead.
+   from the same seed (float sums depend on the thread count), so it says the load instead (its ``--quick``
+   smoke run, whose numbers mean nothing, keeps the cap).
 
 A process that runs ``k`` workers at once (``lift-dagger``: actor, learner and its own evaluation; an
 experiment runner's ``--jobs k``) gives each ``share=k`` of rules 2 and 3: their count divided by ``k``, at

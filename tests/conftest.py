@@ -11,10 +11,20 @@ os.environ.setdefault("WANDB_MODE", "disabled")
 
 import pytest
 
+
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n logical`` / ``-n auto``: the cores this process may run on (its affinity, as the thread rule
+    counts them; psutil's count ignores taskset and cpusets), at most 4."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(cores, 4))
+
+
 # Under pytest-xdist each worker is one of N processes on this machine: its torch and the processes its tests
 # start get their share of the cores (lerobot_lift.threads, rule 2), or their OpenMP threads spin against
 # each other's (a training step several times slower). The caller's OMP_NUM_THREADS still wins.
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+
+
 if _WORKERS > 1 and "OMP_NUM_THREADS" not in os.environ:
     from lerobot_lift import threads as _threads
 

@@ -1,9 +1,11 @@
 """The config defaults the docs state, and docs/online.md's preset table, against the code they describe.
 
-Every "`name`, default V" / "`name` (default V" in the README and docs/, and every "`section.field` (V)" in
-docs/online.md, is found by pattern (a new claim is checked without being listed here) and compared with
-the default of the config it names: LIFTConfig, LIFTEnvConfig, or DAggerConfig's sections."""
+The claims written in the docs' forms ("`name`, default V", "`name` (default V", "`name` (config, default V",
+"`name="v"` (default)", and "`section.field` (V)" for DAggerConfig's sections) are found by pattern, so a new
+claim in one of these forms is checked without being listed here, and compared with the default of the
+config it names: LIFTConfig, LIFTEnvConfig, or DAggerConfig's sections."""
 
+import ast
 import dataclasses
 import json
 import re
@@ -17,10 +19,13 @@ from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-DEFAULT = re.compile(r"`([A-Za-z_][\w.]*)(?:=N)?`,? \(?(?:default:?|by default) ?([^,;)\s]+)")
+# "`name`, default V", "`name` (default V", "`name` (config, default V"
+DEFAULT = re.compile(r"`([A-Za-z_][\w.]*)(?:=N)?`,? \(?(?:config, )?(?:default:?|by default) ?([^,;)\s]+)")
+# "`name="v"` (default" / "`name=v` (default": the value inside the backticks
+INLINE = re.compile(r"`([A-Za-z_]\w*)=([^`]+)` \(default[;:)]")
 DOTTED_PAREN = re.compile(r"`((?:learner|actor|evaluation)\.[\w.]+)(?:=N)?` \((\d[\w.]*)[,)]")
 # Words the docs use for a None default, and what None means there (checked below).
-WORDS = {"d_m/2": None, "all": None}
+WORDS = {"d_m/2": None, "all": None, "None": None}
 
 
 def _text(path: Path) -> str:
@@ -33,6 +38,7 @@ def claims() -> list[tuple[str, str, str]]:
         text = _text(path)
         found += [(path.name, m[1], m[2]) for m in DEFAULT.finditer(text)]
         found += [(path.name, m[1], m[2]) for m in DOTTED_PAREN.finditer(text)]
+        found += [(path.name, m[1], m[2]) for m in INLINE.finditer(text)]
     return found
 
 
@@ -60,6 +66,7 @@ def test_the_finder_sees_the_claims_it_must():
     names = {name for _, name, _ in claims()}
     assert {"latency_offset", "force_lr_scale", "evaluation.rollouts", "learner.max_restarts"} <= names
     assert {"wrench_noise_std", "safety_wrench_threshold", "evaluation.every", "force_hidden_dim"} <= names
+    assert {"refresh", "execution", "inference_seed"} <= names  # string and None defaults too
 
 
 @pytest.mark.parametrize("doc,name,stated", claims(), ids=lambda v: str(v))
@@ -68,7 +75,10 @@ def test_a_stated_default_is_the_codes(doc, name, stated):
     if stated in WORDS:
         assert actual is WORDS[stated], f"{doc}: `{name}` default {stated!r}, the code's is {actual!r}"
     else:
-        assert float(stated) == actual, f"{doc}: `{name}` default {stated}, the code's is {actual!r}"
+        value = ast.literal_eval(stated)
+        assert value == actual and type(value) in (type(actual), int), (
+            f"{doc}: `{name}` default {stated}, the code's is {actual!r}"
+        )
 
 
 def test_the_words_for_none_mean_what_the_docs_say():
@@ -95,10 +105,16 @@ def test_the_preset_table_lists_every_preset_with_its_force_mode_sampler_and_mod
         preset = presets[name]
         mode = preset.get("policy_overrides", {}).get("force_mode", "reactive")
         stated = re.search(r"`force_mode=(\w+)`", what)
+        like = re.search(r"as `(\w+)\.json`", what)
         if stated:
             assert stated[1] == mode, f"{name}: the table says force_mode={stated[1]}, the preset {mode}"
-        elif "as `lift.json`" not in what:
-            assert mode == "reactive", f"{name}: the table names no force_mode, the preset has {mode}"
+        else:  # "as `X.json`, ...": X's force mode; nothing said: the config's default
+            want = (
+                presets[like[1]].get("policy_overrides", {}).get("force_mode", "reactive")
+                if like
+                else "reactive"
+            )
+            assert mode == want, f"{name}: the table implies force_mode={want}, the preset has {mode}"
         kind = preset["learner"].get("sampler", {}).get("kind", "symmetric")
         assert ("sampler.kind=adaptive" in what) == (kind == "adaptive"), f"{name}: sampler {kind}"
         assert ("offline" in what) == (preset.get("mode") == "offline"), f"{name}: mode {preset.get('mode')}"

@@ -1,7 +1,8 @@
 """The shell blocks of the README and docs/ that are marked quick (a ``<!-- test: quick -->`` line just above
-the fence) run as written, in order, in one scratch directory, with only their budgets shrunk by the
-substitutions below (each of which must still match, so a changed command cannot slip past its shrink).
-A quick block that stops working fails here. Unmarked blocks are set-up, the suite or jobs of hours."""
+the fence) run as written, in order, in one scratch directory, with their budgets shrunk by the
+substitutions below (each of which must still match, so a changed command cannot slip past its shrink) and
+trackio off for ``lerobot-train`` (no tracking server in a test). A quick block that stops working fails
+here. Unmarked blocks are set-up, the suite or jobs of hours. Run from the project's venv (its ``.venv``)."""
 
 import os
 import re
@@ -27,7 +28,8 @@ SHRINK = {
     "--eval.n_episodes=10": "--eval.n_episodes=1",
     "--strategy.max_rollouts=3": "--strategy.max_rollouts=1",
 }
-# Only what a test must not do on a shared machine: a tracking server.
+# Added: what a test must not start on a shared machine, a tracking server (so "Not logged in" is checked
+# with tracking off, the case where it must not appear).
 EXTRA = {"lerobot-train": ["--trackio.enable=false"]}
 
 
@@ -90,6 +92,6 @@ def test_quick_shell_blocks_run(path, tmp_path):
             assert not noise, f"{shlex.join(cmd)} printed {noise[:3]}"
     if path.name == "README.md":
         assert used == set(SHRINK)  # every shrink still matches the README's commands
-        # What the chain made: the trained checkpoint, and the eval's and the rollout's own outputs.
+        # What the chain made: the trained checkpoint and the rollout's D_f (lerobot-eval: its exit code).
         assert (tmp_path / "outputs/train/lift_book/checkpoints/last/pretrained_model/config.json").is_file()
         assert (tmp_path / "outputs/sim_robot/online/meta/info.json").is_file()

@@ -147,6 +147,11 @@ def test_a_seeds_own_evaluation_episodes_start_1000_apart_from_10000():
     assert [eval_seed(s, per_seed=False) for s in (0, 3, 10)] == [10_000] * 3
     with pytest.raises(ValueError, match="a training seed is an integer >= 0, got -1"):
         eval_seed(-1, per_seed=True)
+    # Seed 39's 20 episodes end at 49019, below the runners' first collection seed (50000); seed 40's would not.
+    assert eval_seed(39, per_seed=True) + 20 <= 50_000
+    with pytest.raises(ValueError, match=r"stop at training seed 39 \(seed 40's would start at 50000"):
+        eval_seed(40, per_seed=True)
+    assert eval_seed(40, per_seed=False) == 10_000
 
 
 def test_a_score_cache_never_reuses_a_result_scored_on_other_episodes(tmp_path, monkeypatch):

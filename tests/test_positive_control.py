@@ -257,6 +257,12 @@ def _refused(monkeypatch, capsys, *argv: str) -> str:
     """The script's ``main()`` run in this process (the command line is parsed as by the script): its exit
     code must be argparse's 2; returns what it wrote to stderr."""
     monkeypatch.setattr(sys, "argv", [str(SCRIPT), *argv])
+
+    def started(*_a, **_k):  # a refusal that stopped working must fail here, not run a study in the suite
+        raise AssertionError(f"{argv} was not refused: the study started")
+
+    monkeypatch.setattr(pc, "collect_data", started)
+    monkeypatch.setattr(pc, "run_job", started)
     with pytest.raises(SystemExit) as exit_:
         runpy.run_path(str(SCRIPT), run_name="__main__")
     assert exit_.value.code == 2
@@ -290,7 +296,7 @@ def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_pat
         monkeypatch, capsys, *cmd, "--force_hidden_dim", "0", "--name", "z"
     )
     assert "drop --steps" in _refused(monkeypatch, capsys, *cmd, "--aggregate", "--steps", "7")
-    assert not (tmp_path / "s7").exists() and not (tmp_path / "r").exists()  # nothing was started
+    assert not (tmp_path / "book_insertion").exists() and not (tmp_path / "r").exists()  # nothing started
 
 
 def test_a_directory_with_work_but_no_record_holds_the_defaults(tmp_path):

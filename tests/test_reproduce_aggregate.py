@@ -559,6 +559,11 @@ def test_the_pooled_report_says_which_evaluation_episodes_the_seeds_were_scored_
     with pytest.raises(SystemExit) as exit_:
         runpy.run_path(str(SCRIPT), run_name="__main__")
     assert exit_.value.code == 2 and "drop --per_seed_episodes" in capsys.readouterr().err
+    # A per-seed run names its own directories: the committed results/ keep the shared-episode seeds.
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--seed", "7", "--per_seed_episodes"])
+    with pytest.raises(SystemExit) as exit_:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+    assert exit_.value.code == 2 and "give it its own --out and --results" in capsys.readouterr().err
 
 
 def test_a_seed_run_on_its_own_episodes_scores_every_point_from_them_and_records_it(tmp_path, monkeypatch):

@@ -29,7 +29,6 @@ LEROBOT_FALLBACK_TEXT = "falling back to 'pyav'"  # matched case-insensitively: 
 ENV_VAR = "LIFT_VIDEO_BACKEND"  # set by the first process that detects; its children read it
 BACKENDS = ("torchcodec", "pyav")
 SVT_LOG_VAR, SVT_LOG_ERRORS = "SVT_LOG", "1"  # SVT-AV1's log level: 0 fatal, 1 error, 2 warn, 3 info
-AV_LOG_ERROR = 16  # FFmpeg's libavutil/log.h
 INSTALL_HINT = (
     "torchcodec cannot load FFmpeg, so videos are decoded with pyav (slower seeks); for torchcodec install "
     "FFmpeg 4 to 9 (`apt install ffmpeg`, or `conda install -c conda-forge ffmpeg`)"
@@ -56,27 +55,17 @@ _FILTER = _DropFallbackWarning()
 
 
 def quiet_ffmpeg() -> bool:
-    """FFmpeg's own log level (``av_log_set_level`` in PyAV's libavutil) set to errors: what its default
-    printer, which LeRobot restores after each video, lets through. False where PyAV or its library is not
-    found (nothing changed)."""
-    import ctypes
-    import ctypes.util
-    import glob
-
+    """FFmpeg's own log level (PyAV's ``set_libav_level``: ``av_log_set_level`` in the library PyAV loaded)
+    set to errors: what FFmpeg's default printer, which LeRobot restores after each video, lets through.
+    False where PyAV lacks the call (nothing changed)."""
     try:
-        import av
+        import av.logging
     except ImportError:
         return False
-    libs = sorted(
-        glob.glob(os.path.join(os.path.dirname(av.__file__), os.pardir, "av.libs", "libavutil*.so*"))
-    )
-    for path in libs or [ctypes.util.find_library("avutil") or ""]:
-        try:
-            ctypes.CDLL(path).av_log_set_level(AV_LOG_ERROR)  # the library PyAV loaded: the same handle
-            return True
-        except (OSError, AttributeError):
-            continue
-    return False
+    if not hasattr(av.logging, "set_libav_level"):  # PyAV < 14
+        return False
+    av.logging.set_libav_level(av.logging.ERROR)
+    return True
 
 
 @functools.cache

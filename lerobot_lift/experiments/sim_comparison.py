@@ -1,4 +1,4 @@
-"""The paper's comparison in the sim: five post-training variants, their curves, the generalisation check.
+"""The paper's comparison in the sim: five post-training variants (and three more), their curves, the generalisation check.
 
 Pipeline (``examples/reproduce_sim.py`` runs it), all with the tiny model, 64 px wrist images and latency offset 0:
 

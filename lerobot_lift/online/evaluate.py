@@ -20,6 +20,7 @@ from lerobot_lift.online.bundle import PolicyBundle
 
 EVAL_SEED = 10_000  # evaluation seeds are far from any collection / rollout seed
 EPISODES_PER_SEED = 1000  # with per-seed episodes, training seed s is scored from EVAL_SEED + 1000 s
+MAX_PER_SEED = 40  # seeds below it keep their episodes under 50000, the first collection seed of the runners
 
 
 def eval_seed(seed: int, per_seed: bool) -> int:
@@ -29,6 +30,12 @@ def eval_seed(seed: int, per_seed: bool) -> int:
     checkpoint meets episode ``eval_seed(...) + i``, so the modes or variants of one seed stay paired."""
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"a training seed is an integer >= 0, got {seed!r}")
+    if per_seed and seed >= MAX_PER_SEED:
+        # Seed 40's episodes would start at 50000, the robot demonstrations' collection seeds.
+        raise ValueError(
+            f"per-seed evaluation episodes stop at training seed {MAX_PER_SEED - 1} (seed {seed}'s would start "
+            f"at {EVAL_SEED + EPISODES_PER_SEED * seed}, where the experiments' collection seeds begin)"
+        )
     return EVAL_SEED + EPISODES_PER_SEED * seed if per_seed else EVAL_SEED
 
 
