@@ -58,13 +58,12 @@ def quiet_ffmpeg() -> bool:
     """FFmpeg's own log level (PyAV's ``set_libav_level``: ``av_log_set_level`` in the library PyAV loaded)
     set to errors: what FFmpeg's default printer, which LeRobot restores after each video, lets through.
     False where PyAV lacks the call (nothing changed)."""
-    try:
-        import av.logging
-    except ImportError:
+    from lerobot.datasets import video_utils  # the PyAV that LeRobot's encoders use
+
+    av_logging = getattr(getattr(video_utils, "av", None), "logging", None)
+    if not hasattr(av_logging, "set_libav_level"):  # PyAV < 14
         return False
-    if not hasattr(av.logging, "set_libav_level"):  # PyAV < 14
-        return False
-    av.logging.set_libav_level(av.logging.ERROR)
+    av_logging.set_libav_level(av_logging.ERROR)
     return True
 
 
