@@ -7,7 +7,7 @@ Every entry point of the project calls :func:`pin_threads` once at its start; th
 
 1. an explicit count (a DAgger config's ``torch_threads``, a benchmark's ``--threads``);
 2. the caller's ``OMP_NUM_THREADS``, if set in the environment;
-3. the cores this process is given (``os.sched_getaffinity``), never more than the free cores (the machine's
+3. the cores this process is given (``os.sched_getaffinity``, capped by its cgroup's CPU quota), never more than the free cores (the machine's
    cores less the 1-minute load average, rounded), at least 1. An experiment runner asks for this rule without
    the load (``use_load=False``): a count that follows the load would train another model on the same machine
    from the same seed (float sums depend on the thread count), so it says the load instead (its ``--quick``
@@ -26,9 +26,11 @@ A bottom module: the standard library and torch only, nothing else of the packag
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import NamedTuple
 
 THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -45,12 +47,61 @@ class Threads(NamedTuple):
     reason: str
 
 
-def given_cores() -> int:
-    """The cores this process may run on (its CPU affinity; all of the machine's where that is unknown)."""
+def _cgroup_quota(text: str, v1_period: str | None = None) -> float | None:
+    """Cores a cgroup's CPU quota allows: v2's ``cpu.max`` ("200000 100000", "max 100000"), or v1's
+    ``cpu.cfs_quota_us`` with ``v1_period`` its ``cpu.cfs_period_us`` ("-1": none). None: no quota."""
+    fields = text.split()
     try:
-        return len(os.sched_getaffinity(0))
+        if v1_period is not None:
+            quota, period = int(fields[0]), int(v1_period.split()[0])
+        elif fields and fields[0] != "max":
+            quota, period = int(fields[0]), int(fields[1]) if len(fields) > 1 else 100000
+        else:
+            return None
+    except (ValueError, IndexError):
+        return None
+    return quota / period if quota > 0 and period > 0 else None
+
+
+def cpu_quota(
+    root: Path = Path("/sys/fs/cgroup"), cgroup_file: Path = Path("/proc/self/cgroup")
+) -> float | None:
+    """The CPU quota of this process's cgroup, in cores (a container's ``--cpus``); None where there is none
+    or it cannot be read. cgroup v2 (``cpu.max``) or v1 (``cpu/cpu.cfs_quota_us``), at the process's own
+    cgroup, else at the root of the hierarchy (what a container sees of its own)."""
+    try:
+        lines = cgroup_file.read_text().splitlines()
+    except OSError:
+        lines = []
+    v2 = next((line.split(":", 2)[2] for line in lines if line.startswith("0::")), None)
+    v1 = next(
+        (line.split(":", 2)[2] for line in lines if ":cpu," in line or line.split(":")[1:2] == ["cpu"]), None
+    )
+    candidates = []
+    for sub in dict.fromkeys(p for p in (v2, "/") if p is not None):
+        candidates.append((root / sub.lstrip("/") / "cpu.max", None))
+    for sub in dict.fromkeys(p for p in (v1, "/") if p is not None):
+        base = root / "cpu" / sub.lstrip("/")
+        candidates.append((base / "cpu.cfs_quota_us", base / "cpu.cfs_period_us"))
+    for path, period in candidates:
+        try:
+            text = path.read_text()
+            period_text = period.read_text() if period is not None else None
+        except OSError:
+            continue
+        return _cgroup_quota(text, period_text)
+    return None
+
+
+def given_cores() -> int:
+    """The cores this process may run on: its CPU affinity (all of the machine's where that is unknown),
+    no more than its cgroup's CPU quota allows (rounded up: a 1.5-core container runs 2 threads)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not Linux
-        return os.cpu_count() or 1
+        cores = os.cpu_count() or 1
+    quota = cpu_quota()
+    return max(1, min(cores, math.ceil(quota))) if quota is not None else cores
 
 
 def _load_average() -> float | None:

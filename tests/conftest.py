@@ -13,10 +13,16 @@ import pytest
 
 
 def pytest_xdist_auto_num_workers(config) -> int:
-    """``-n logical`` / ``-n auto``: the cores this process may run on (its affinity, as the thread rule
-    counts them; psutil's count ignores taskset and cpusets), at most 4."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, min(cores, 4))
+    """``-n logical`` / ``-n auto``: the cores this process may run on, counted by the thread rule's
+    ``given_cores`` (the affinity and a container's CPU quota; psutil's count sees neither), at most 4."""
+    import importlib.util
+
+    # threads.py alone (a bottom module): importing the package would cost this process seconds.
+    path = Path(__file__).resolve().parents[1] / "lerobot_lift" / "threads.py"
+    spec = importlib.util.spec_from_file_location("_lift_thread_rule", path)
+    rule = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rule)
+    return max(1, min(rule.given_cores(), 4))
 
 
 # Under pytest-xdist each worker is one of N processes on this machine: its torch and the processes its tests
@@ -25,10 +31,14 @@ def pytest_xdist_auto_num_workers(config) -> int:
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 
 
-if _WORKERS > 1 and "OMP_NUM_THREADS" not in os.environ:
-    from lerobot_lift import threads as _threads
+@pytest.hookimpl(trylast=True)
+def pytest_sessionstart(session) -> None:
+    # At session start, not at this file's import: pytest-cov starts measuring a worker here, and importing
+    # lerobot_lift before it would leave every module-level line of the package unmeasured.
+    if _WORKERS > 1 and "OMP_NUM_THREADS" not in os.environ:
+        from lerobot_lift import threads
 
-    _threads.apply_threads(_threads.decide(share=_WORKERS, use_load=False))
+        threads.apply_threads(threads.decide(share=_WORKERS, use_load=False))
 
 
 @pytest.fixture(scope="session")

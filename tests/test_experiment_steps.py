@@ -1,8 +1,10 @@
 """lerobot_lift.experiments.steps: a resumed experiment never trains on a dataset a kill left half made."""
 
+import contextlib
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -20,11 +22,32 @@ def _collect(root, episodes, logs):
     steps.collect("hanoi_ring", "robot", root, "local/h", episodes, 0, logs, image_size=32)
 
 
+@pytest.fixture
+def collect_in_process(monkeypatch):
+    """``steps.collect``'s ``lift-collect`` command parsed and run in this process (its ``@parser.wrap``
+    entry, the same arguments), seconds instead of a process start; the command runs as a process in
+    ``examples/reproduce_sim.py --quick`` and the README's shell blocks. Returns the commands it ran."""
+    from lerobot_lift.scripts import lift_collect
+
+    ran = []
+
+    def run_logged(cmd, logfile):
+        assert Path(cmd[0]).name == "lift-collect", cmd
+        ran.append(list(cmd))
+        with monkeypatch.context() as m, open(logfile, "a") as f:
+            m.setattr(sys, "argv", ["lift-collect", *cmd[1:]])
+            with contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+                lift_collect.collect_cli()
+
+    monkeypatch.setattr(steps, "run_logged", run_logged)
+    return ran
+
+
 def _episodes(root) -> int:
     return json.loads((root / "meta" / "info.json").read_text())["total_episodes"]
 
 
-def test_a_collection_cut_short_is_moved_aside_and_redone_and_a_whole_one_kept(tmp_path):
+def test_a_collection_cut_short_is_moved_aside_and_redone_and_a_whole_one_kept(tmp_path, collect_in_process):
     logs = tmp_path / "logs"
     logs.mkdir()
     # A collection killed after its second of three episodes leaves what a finished 2-episode one does,
@@ -56,6 +79,9 @@ def test_a_collection_cut_short_is_moved_aside_and_redone_and_a_whole_one_kept(t
     assert (whole / "meta" / "info.json").stat().st_mtime_ns == before
     assert steps.collected_marker(whole).exists()
     assert not (tmp_path / "whole.interrupted.0").exists()
+    assert (
+        len(collect_in_process) == 3
+    )  # collected: the cut-short one, its redo, the whole one; none skipped ran
 
 
 @pytest.mark.slow

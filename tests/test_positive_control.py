@@ -253,20 +253,34 @@ def test_a_named_study_reports_under_its_own_name_with_its_recorded_settings(tmp
     assert not (tmp_path / "results" / "positive_control.md").exists()  # the main report is untouched
 
 
-def _refused(monkeypatch, capsys, *argv: str) -> str:
-    """The script's ``main()`` run in this process (the command line is parsed as by the script): its exit
-    code must be argparse's 2; returns what it wrote to stderr."""
+def _script(monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
+    """The script run in this process as ``python examples/positive_control.py ARGV`` runs it (its
+    ``__main__``, its parser): (exit code, stdout, stderr). No study may start: collecting or training fails
+    the test. The entry point itself runs as a process in the refusal test and the --quick run."""
     monkeypatch.setattr(sys, "argv", [str(SCRIPT), *argv])
 
     def started(*_a, **_k):  # a refusal that stopped working must fail here, not run a study in the suite
-        raise AssertionError(f"{argv} was not refused: the study started")
+        raise AssertionError(f"{argv}: a study started")
 
     monkeypatch.setattr(pc, "collect_data", started)
     monkeypatch.setattr(pc, "run_job", started)
-    with pytest.raises(SystemExit) as exit_:
+    capsys.readouterr()
+    message = ""
+    try:
         runpy.run_path(str(SCRIPT), run_name="__main__")
-    assert exit_.value.code == 2
-    return capsys.readouterr().err
+        code = 0
+    except SystemExit as exit_:  # as the interpreter ends: an int is the code, anything else printed, code 1
+        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+        message = "" if isinstance(exit_.code, int) or exit_.code is None else f"{exit_.code}\n"
+    out, err = capsys.readouterr()
+    return code, out, err + message
+
+
+def _refused(monkeypatch, capsys, *argv: str) -> str:
+    """The script refuses ``argv`` with argparse's exit code 2 before any study starts; its stderr."""
+    code, _, err = _script(monkeypatch, capsys, *argv)
+    assert code == 2, err
+    return err
 
 
 def test_the_script_refuses_a_bad_name_or_a_mismatched_directory_by_name(tmp_path, monkeypatch, capsys):
@@ -395,7 +409,7 @@ def test_a_wider_force_memory_is_a_study_setting_kept_by_its_report(tmp_path):
         pc.aggregate(tmp_path / "work", tmp_path / "r", quick=False, tasks=("hanoi_ring",), name="fh128")
 
 
-def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
+def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path, monkeypatch, capsys):
     results = tmp_path / "results"
     _report(results, {}, "positive_control_s5000", pc.DEFAULT_BUDGET, force_lr_scale=1.0)
     b = pc.budget(False, steps=5000)
@@ -404,10 +418,9 @@ def test_a_report_run_with_other_settings_is_refused_before_any_job(tmp_path):
     pc.claim_settings(tmp_path / "work", b, pc.PolicySettings())
     with pytest.raises(ValueError, match="steps=2500, this one has steps=5000"):
         pc.aggregate(tmp_path / "work", results, quick=False, name="s5000")
-    cmd = [sys.executable, str(SCRIPT), "--name", "s5000", "--steps", "5000", "--task", "hanoi_ring"]
+    cmd = ["--name", "s5000", "--steps", "5000", "--task", "hanoi_ring"]
     cmd += ["--out", str(tmp_path / "w2"), "--results", str(results)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2 and "steps=2500, this one has steps=5000" in proc.stderr
+    assert "steps=2500, this one has steps=5000" in _refused(monkeypatch, capsys, *cmd)
     assert not (tmp_path / "w2").exists()  # refused before the directory was claimed or data collected
 
 
@@ -652,23 +665,19 @@ def test_an_unreadable_job_result_is_refused_naming_it(tmp_path, content):
         pc.run_job("hanoi_ring", "none", 0, tmp_path, quick=True, configs=tmp_path / "missing")
 
 
-def test_the_script_compares_two_studies(tmp_path):
+def test_the_script_compares_two_studies(tmp_path, monkeypatch, capsys):
     b4 = dataclasses.replace(pc.DEFAULT_BUDGET, evals=4)
     _report(tmp_path, {"hanoi_ring": [_run("none", 0, ["success", "x", "x", "x"])]}, b=b4)
     _report(tmp_path, {"hanoi_ring": [_run("reactive", 0, ["success"] * 4)]}, "positive_control_l3", b4)
-    cmd = [sys.executable, str(SCRIPT), "--task", "hanoi_ring", "--results", str(tmp_path)]
-    proc = subprocess.run(
-        [*cmd, "--compare", "l3:reactive", "none"], capture_output=True, text=True, timeout=300
+    cmd = ["--task", "hanoi_ring", "--results", str(tmp_path)]
+    code, out, err = _script(monkeypatch, capsys, *cmd, "--compare", "l3:reactive", "none")
+    assert code == 0, err
+    assert "positive_control_l3 reactive − positive_control none: +0.75 success" in out
+    assert "3 won, 0 lost" in out
+    assert "l3: mode must be one of" in _refused(monkeypatch, capsys, *cmd, "--compare", "l3:fast", "none")
+    assert "drop --quick" in _refused(
+        monkeypatch, capsys, *cmd, "--compare", "l3:reactive", "none", "--quick"
     )
-    assert proc.returncode == 0, proc.stderr
-    assert "positive_control_l3 reactive − positive_control none: +0.75 success" in proc.stdout
-    assert "3 won, 0 lost" in proc.stdout
-    proc = subprocess.run([*cmd, "--compare", "l3:fast", "none"], capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2 and "l3: mode must be one of" in proc.stderr
-    proc = subprocess.run(
-        [*cmd, "--compare", "l3:reactive", "none", "--quick"], capture_output=True, text=True
-    )
-    assert proc.returncode == 2 and "drop --quick" in proc.stderr
 
 
 def _collected(base: Path, task: str, episodes, frames) -> Path:

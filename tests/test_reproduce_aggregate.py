@@ -1,7 +1,7 @@
 """examples/reproduce_sim.py --aggregate (lerobot_lift.experiments): pooling training seeds, checked against numbers worked by hand."""
 
 import json
-import subprocess
+import runpy
 import sys
 from pathlib import Path
 
@@ -109,19 +109,39 @@ def test_t_quantiles_against_published_values():
     assert quantiles == [12.706, 2.776, 2.262, 2.093, 2.045, 2.042]
 
 
-def test_aggregate_without_results_names_what_is_missing(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--aggregate", f"--results={tmp_path}"], capture_output=True, text=True
-    )
-    assert proc.returncode != 0
-    assert "book_insertion_seed*.json" in proc.stderr
+def _script(monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
+    """``python examples/reproduce_sim.py ARGV`` run in this process (its ``__main__``, its parser): (exit
+    code, stdout, stderr). A run that starts the study fails the test; the script runs as a process in
+    tests/test_reproduce_quick.py."""
+
+    def started(*_a, **_k):
+        raise AssertionError(f"{argv}: the study started")
+
+    from lerobot_lift.experiments import sim_comparison
+
+    monkeypatch.setattr(sim_comparison, "reproduce", started)
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), *argv])
+    capsys.readouterr()
+    message = ""
+    try:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+        code = 0
+    except SystemExit as exit_:  # as the interpreter ends: an int is the code, anything else printed, code 1
+        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+        message = "" if isinstance(exit_.code, int) or exit_.code is None else f"{exit_.code}\n"
+    out, err = capsys.readouterr()
+    return code, out, err + message
 
 
-def test_negative_seed_is_refused(tmp_path):
-    proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--seed=-1", f"--results={tmp_path}"], capture_output=True, text=True
-    )
-    assert proc.returncode == 2 and "--seed must be >= 0, got -1" in proc.stderr
+def test_aggregate_without_results_names_what_is_missing(tmp_path, monkeypatch, capsys):
+    code, _, err = _script(monkeypatch, capsys, "--aggregate", f"--results={tmp_path}")
+    assert code != 0
+    assert "book_insertion_seed*.json" in err
+
+
+def test_negative_seed_is_refused(tmp_path, monkeypatch, capsys):
+    code, _, err = _script(monkeypatch, capsys, "--seed=-1", f"--results={tmp_path}")
+    assert code == 2 and "--seed must be >= 0, got -1" in err
 
 
 def test_score_cache_rolls_out_each_checkpoint_setting_once_and_persists(tmp_path, monkeypatch):
@@ -471,12 +491,10 @@ def test_an_unreadable_seed_report_is_refused_by_aggregate_naming_it(tmp_path):
         aggregate("book_insertion", tmp_path)
 
 
-def test_quick_reports_go_to_a_scratch_directory_not_the_committed_results():
-    proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--quick", "--aggregate"], capture_output=True, text=True
-    )
+def test_quick_reports_go_to_a_scratch_directory_not_the_committed_results(monkeypatch, capsys):
+    _, out, _ = _script(monkeypatch, capsys, "--quick", "--aggregate")
     scratch = SCRIPT.parents[1] / "outputs" / "quick" / "results"
-    assert f"--quick: the reports go to {scratch} (a scratch directory, not results/)" in proc.stdout
+    assert f"--quick: the reports go to {scratch} (a scratch directory, not results/)" in out
     assert not list((SCRIPT.parents[1] / "results").glob("*quick*"))
 
 
@@ -549,7 +567,6 @@ def test_the_pooled_report_says_which_evaluation_episodes_the_seeds_were_scored_
         ValueError, match=r"seeds \[0\] were scored with per_seed_episodes=True .* seeds \[1\] with"
     ):
         aggregate("book_insertion", tmp_path / "own")
-    import runpy  # the script's own main, in this process: the same refusal, seconds faster
 
     monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--aggregate", f"--results={tmp_path / 'own'}"])
     with pytest.raises(SystemExit) as exit_:

@@ -50,6 +50,40 @@ def test_the_callers_omp_num_threads_wins_over_the_cores():
     assert decide_threads(cores=8, environ={"OMP_NUM_THREADS": "4,2"}, load=0.0, cpu_count=8) == 4  # nested
 
 
+def _cgroup(tmp_path, membership: str, files: dict[str, str]):
+    """A fake cgroup hierarchy at ``tmp_path / "fs"`` and a ``/proc/self/cgroup`` naming ``membership``."""
+    for rel, text in files.items():
+        (tmp_path / "fs" / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / "fs" / rel).write_text(text)
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    (tmp_path / "cgroup").write_text(membership)
+    return threads.cpu_quota(tmp_path / "fs", tmp_path / "cgroup")
+
+
+def test_a_containers_cpu_quota_is_read_from_cgroup_v2_and_v1(tmp_path):
+    # v2: quota and period in microseconds, 150000 / 100000 = 1.5 cores; "max" is no quota.
+    assert _cgroup(tmp_path / "a", "0::/job\n", {"job/cpu.max": "150000 100000\n"}) == 1.5
+    assert _cgroup(tmp_path / "b", "0::/job\n", {"job/cpu.max": "max 100000\n"}) is None
+    # A container sees its own cgroup at the root of the hierarchy.
+    assert _cgroup(tmp_path / "c", "0::/\n", {"cpu.max": "100000 100000\n"}) == 1.0
+    # v1: cfs_quota_us / cfs_period_us = 50000 / 100000; -1 is no quota.
+    v1 = {"cpu/docker/x/cpu.cfs_quota_us": "50000\n", "cpu/docker/x/cpu.cfs_period_us": "100000\n"}
+    assert _cgroup(tmp_path / "d", "4:cpu,cpuacct:/docker/x\n", v1) == 0.5
+    none = {"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}
+    assert _cgroup(tmp_path / "e", "1:cpu:/\n", none) is None
+    assert _cgroup(tmp_path / "f", "", {}) is None  # nothing readable: no quota
+
+
+def test_the_cores_given_are_capped_by_the_cpu_quota_rounded_up(monkeypatch):
+    affinity = len(os.sched_getaffinity(0))
+    monkeypatch.setattr(threads, "cpu_quota", lambda: 0.5)
+    assert threads.given_cores() == 1
+    monkeypatch.setattr(threads, "cpu_quota", lambda: affinity + 8.0)
+    assert threads.given_cores() == affinity  # a quota above the affinity does not add cores
+    monkeypatch.setattr(threads, "cpu_quota", lambda: None)
+    assert threads.given_cores() == affinity
+
+
 @pytest.mark.parametrize("value", ["", " ", "0", "-1", "two", "2.5"])
 def test_an_omp_num_threads_that_is_no_count_is_passed_over(value):
     got = decide(None, cores=3, environ={"OMP_NUM_THREADS": value}, load=0.0, cpu_count=4)
