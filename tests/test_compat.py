@@ -10,8 +10,6 @@ import dataclasses
 import inspect
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -24,6 +22,7 @@ from lerobot.policies.pi05 import modeling_pi05
 from lerobot.policies.pi05.configuration_pi05 import PI05Config
 from lerobot.processor import converters
 from lerobot.scripts import lerobot_train
+from lift_test_utils import fresh_discovery_report
 
 from lerobot_lift.compat import datasets, pi05, train_loop, variants
 from lerobot_lift.keys import LIFT_BATCH_KEYS
@@ -46,56 +45,8 @@ def test_importing_the_plugin_changes_no_lerobot_name_and_a_non_lift_flow_sees_l
     and every name a patch of lerobot_lift.compat touches is still LeRobot's; an ACT flow (its processors,
     its frame offsets) runs on them. Once a LIFT policy is built, ACT still sees the same behaviour, and pi0.5
     and the processor loader are LeRobot's own again."""
-    code = """
-import json
-from lerobot.datasets import factory
-from lerobot.inference import policy_runner
-from lerobot.policies.pi05 import modeling_pi05
-from lerobot.policies.pi05.configuration_pi05 import PI05Config
-from lerobot.processor import converters
-from lerobot.processor.pipeline import DataProcessorPipeline
-names = lambda: {
-    "resolve_delta_timestamps": factory.resolve_delta_timestamps,
-    "predict_chunk": policy_runner.predict_chunk,
-    "_batch": policy_runner.PolicyRunner._batch,
-    "PI05Config.__post_init__": PI05Config.__post_init__,
-    "get_gemma_config": modeling_pi05.get_gemma_config,
-    "PaliGemma": modeling_pi05.PaliGemmaForConditionalGenerationWithPiGemma,
-    "PiGemma": modeling_pi05.PiGemmaForCausalLM,
-    "_load_config": DataProcessorPipeline.__dict__["_load_config"],
-    "_COMPLEMENTARY_KEYS": converters._COMPLEMENTARY_KEYS,
-}
-lerobot = names()
-from lerobot.utils.import_utils import register_third_party_plugins
-register_third_party_plugins()
-import sys
-assert "lerobot_lift" in sys.modules
-changed = [k for k, v in names().items() if v is not lerobot[k]]
-# An ACT flow: its config, processors, frame offsets.
-from lerobot.configs import FeatureType, PolicyFeature
-from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
-from lerobot.policies.act.configuration_act import ACTConfig
-from lerobot.policies.factory import make_pre_post_processors
-act = ACTConfig(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (3,))},
-                output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))}, chunk_size=4, n_action_steps=4)
-pre, _ = make_pre_post_processors(act)
-assert pre.to_transition is converters.batch_to_transition
-class Meta:
-    fps = 10
-    features = {"observation.state": {}, "action": {}}
-offsets = factory.resolve_delta_timestamps(act, Meta())
-changed_flow = [k for k, v in names().items() if v is not lerobot[k]]
-# Now a LIFT policy (installs what LIFT needs), then ACT's flow again.
-from lerobot_lift import LIFTPolicy
-from lerobot_lift.policy.tiny import tiny_lift_config
-LIFTPolicy(tiny_lift_config())
-after = [k for k, v in names().items() if v is not lerobot[k]]
-assert factory.resolve_delta_timestamps(act, Meta()) == offsets
-print(json.dumps({"changed": changed, "changed_flow": changed_flow, "after": after}))
-"""
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    result = json.loads(out.stdout.strip().splitlines()[-1])
+    # The script is shared with tests/test_rollout_lift.py (one fresh interpreter for both): lift_test_utils.
+    result = fresh_discovery_report()
     assert result["changed"] == [] and result["changed_flow"] == []
     # What a built LIFT policy leaves: two wrappers that serve every other policy as LeRobot's would.
     assert sorted(result["after"]) == ["_batch", "predict_chunk", "resolve_delta_timestamps"]
@@ -407,37 +358,44 @@ def test_video_backend_fallback_warning_is_said_once_in_one_line(monkeypatch, ca
         video.quiet_video_backend.cache_clear()
 
 
-_ENCODE_224PX = """
-import sys
-from pathlib import Path
-import numpy as np
-from PIL import Image
-from lerobot.datasets.video_utils import encode_video_frames
-if sys.argv[1] == "quiet":
-    from lerobot_lift.compat.video import quiet_video_backend
-    quiet_video_backend()
-frames = Path(sys.argv[2])
-frames.mkdir()
-for i in range(3):
-    Image.fromarray(np.full((224, 224, 3), 40 * i, np.uint8)).save(frames / f"frame-{i:06d}.png")
-encode_video_frames(frames, frames.parent / "out.mp4", fps=10)
-"""
+def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path, monkeypatch, capfd):
+    """LeRobot's default encoder (libsvtav1) prints its banner per video unless SVT_LOG lowers its level.
 
+    In this process: SVT-AV1 reads SVT_LOG as each encoder starts, so one process shows both, a video encoded
+    as a fresh process would (no SVT_LOG, the commands' set-up not run), then one after the set-up. What the
+    set-up sets for the process is put back after (the environment, its cache, LeRobot's logger filter)."""
+    import logging
 
-def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path):
-    """LeRobot's default encoder (libsvtav1) prints its banner per video unless SVT_LOG lowers its level."""
-    env = {k: v for k, v in os.environ.items() if k != "SVT_LOG"}
-    runs = {}
-    for mode in ("plain", "quiet"):
-        proc = subprocess.run(
-            [sys.executable, "-c", _ENCODE_224PX, mode, str(tmp_path / mode)],
-            capture_output=True,
-            text=True,
-            env=env,
-            check=True,
-            timeout=900,
-        )
-        runs[mode] = proc.stdout + proc.stderr
+    import numpy as np
+    from lerobot.datasets.video_utils import encode_video_frames
+    from PIL import Image
+
+    from lerobot_lift.compat import video
+
+    def encode(name: str) -> str:
+        frames = tmp_path / name
+        frames.mkdir()
+        for i in range(3):
+            Image.fromarray(np.full((224, 224, 3), 40 * i, np.uint8)).save(frames / f"frame-{i:06d}.png")
+        capfd.readouterr()
+        encode_video_frames(frames, tmp_path / f"{name}.mp4", fps=10)
+        out = capfd.readouterr()
+        return out.out + out.err
+
+    for var in (video.SVT_LOG_VAR, video.ENV_VAR):  # unset here as in a fresh process, and again after
+        monkeypatch.setenv(var, "")
+        monkeypatch.delenv(var)
+    logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
+    had_filter = video._FILTER in logger.filters
+    video.quiet_video_backend.cache_clear()
+    try:
+        runs = {"plain": encode("plain")}
+        video.quiet_video_backend()
+        runs["quiet"] = encode("quiet")
+    finally:
+        video.quiet_video_backend.cache_clear()
+        if not had_filter:
+            logger.removeFilter(video._FILTER)
     assert "Svt[info]" in runs["plain"]  # the banner the commands silence is really there
     assert "Svt" not in runs["quiet"]
 
@@ -459,40 +417,51 @@ def test_the_policy_servers_runner_is_wrapped_where_it_predicts_and_batches():
     assert getattr(policy_runner.PolicyRunner._batch, "__lift_serving__", False)
 
 
-FAST_START_MP4 = """
-import sys, av, numpy as np
-from lerobot_lift.compat.video import quiet_video_backend
-if sys.argv[1] == "quiet":
-    quiet_video_backend()
-av.logging.restore_default_callback()  # what LeRobot's encoders do after each video
-with av.open(sys.argv[2], "w", format="mp4", options={"movflags": "faststart"}) as out:
-    stream = out.add_stream("libx264", rate=10)
-    stream.width = stream.height = 32
-    stream.pix_fmt = "yuv420p"
-    for _ in range(3):
-        out.mux(stream.encode(av.VideoFrame.from_ndarray(np.zeros((32, 32, 3), np.uint8), format="rgb24")))
-    out.mux(stream.encode())
-"""
-
-
-def test_the_commands_keep_ffmpegs_per_video_info_lines_off(tmp_path):
+def test_the_commands_keep_ffmpegs_per_video_info_lines_off(tmp_path, monkeypatch, capfd):
     """LeRobot gives FFmpeg's log back to FFmpeg's own printer after each video, which prints at INFO: a
-    faststart mp4 says "moving the moov atom" per episode. The commands' set-up lowers FFmpeg's level."""
+    faststart mp4 says "moving the moov atom" per episode. The commands' set-up lowers FFmpeg's level.
+
+    In this process: FFmpeg's level is the process's, at FFmpeg's default (INFO) in a fresh one, as it is set
+    here first; a video before the set-up, then one after. The set-up's environment, cache and logger filter
+    are put back after; FFmpeg's level stays at errors, where any command run in this process leaves it."""
+    import logging
+
+    import av
+    import numpy as np
     from lerobot.datasets import video_utils
 
+    from lerobot_lift.compat import video
+
     assert "restore_default_callback" in inspect.getsource(video_utils)  # why the level must be FFmpeg's own
-    env = {k: v for k, v in os.environ.items() if k != "LIFT_VIDEO_BACKEND"}
-    runs = {
-        mode: subprocess.run(
-            [sys.executable, "-c", FAST_START_MP4, mode, str(tmp_path / f"{mode}.mp4")],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=300,
-        )
-        for mode in ("plain", "quiet")
-    }
-    assert all(r.returncode == 0 for r in runs.values()), {m: r.stderr[-2000:] for m, r in runs.items()}
-    assert "moov atom" in runs["plain"].stderr  # the line this test is about, without the set-up
-    assert "moov atom" not in runs["quiet"].stderr and "@ 0x" not in runs["quiet"].stderr
+
+    def encode(path) -> str:
+        capfd.readouterr()
+        video_utils.av.logging.restore_default_callback()  # what LeRobot's encoders do after each video
+        with av.open(str(path), "w", format="mp4", options={"movflags": "faststart"}) as out:
+            stream = out.add_stream("libx264", rate=10)
+            stream.width = stream.height = 32
+            stream.pix_fmt = "yuv420p"
+            for _ in range(3):
+                frame = av.VideoFrame.from_ndarray(np.zeros((32, 32, 3), np.uint8), format="rgb24")
+                out.mux(stream.encode(frame))
+            out.mux(stream.encode())
+        return capfd.readouterr().err
+
+    for var in (video.SVT_LOG_VAR, video.ENV_VAR):  # unset here as in a fresh process, and again after
+        monkeypatch.setenv(var, "")
+        monkeypatch.delenv(var)
+    logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
+    had_filter = video._FILTER in logger.filters
+    video.quiet_video_backend.cache_clear()
+    try:
+        video_utils.av.logging.set_libav_level(video_utils.av.logging.INFO)  # FFmpeg's own default
+        plain = encode(tmp_path / "plain.mp4")  # the commands' set-up not run
+        video.quiet_video_backend()
+        quiet = encode(tmp_path / "quiet.mp4")
+    finally:
+        video.quiet_video_backend.cache_clear()
+        if not had_filter:
+            logger.removeFilter(video._FILTER)
+    assert "moov atom" in plain  # the line this test is about, without the set-up
+    assert "moov atom" not in quiet and "@ 0x" not in quiet
     assert (tmp_path / "quiet.mp4").stat().st_size > 0

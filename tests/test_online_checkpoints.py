@@ -10,7 +10,10 @@ import time
 from pathlib import Path
 
 import pytest
+from lift_test_utils import by_path_imports
 
+from lerobot_lift.data import fsutil
+from lerobot_lift.online import checkpoints
 from lerobot_lift.online.checkpoints import CheckpointChannel
 
 
@@ -79,10 +82,11 @@ def test_publisher_killed_mid_copy_leaves_the_previous_checkpoint(tmp_path):
     marker = tmp_path / "copying"
     # The publisher fsyncs each copied file before writing the manifest: slow that down and say when it
     # starts, so the kill lands deterministically between the copy and the manifest.
-    script = textwrap.dedent(
+    # The child loads the channel's module by path (by_path_imports): the package root's torch and LeRobot
+    # would cost it 10 s or more of CPU before the publish.
+    script = by_path_imports(fsutil, checkpoints) + textwrap.dedent(
         f"""
         import pathlib, time
-        from lerobot_lift.online import checkpoints
         real_fsync = checkpoints.fsync_file
         def slow_fsync(path):
             real_fsync(path)

@@ -1,4 +1,6 @@
-"""Issue 6: the online DAgger system end to end (actor + learner processes), faults, sampler, presets."""
+"""Issue 6: the online DAgger system end to end (actor + learner processes), faults, sampler, presets.
+
+An undisturbed online run of ``lift-dagger`` (its records, its swaps): test_online_dagger_cli.py's tiny run."""
 
 from __future__ import annotations
 
@@ -13,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lift_test_utils import REPO_ROOT, sim_dataset, untrained_stage_one
+from lift_test_utils import REPO_ROOT, run_learner_in_process, sim_dataset
 
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
@@ -25,13 +27,13 @@ ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNB
 
 
 @pytest.fixture(scope="module")
-def assets(tmp_path_factory):
+def assets(tmp_path_factory, book_stage_one):
+    """D_v and the stage-one policy: the suite's (book_stage_one, read-only: the runs write only their
+    workdirs); robot demos for lift_offline's force data. pi05_offline's handheld force data is D_v again
+    (under its own repo id): any handheld dataset will do for one learner step."""
     root = tmp_path_factory.mktemp("dagger_assets")
-    dv = sim_dataset(root / "dv", embodiment="handheld", episodes=3)
     demos = sim_dataset(root / "demos", embodiment="robot", episodes=2, seed=100)
-    extra = sim_dataset(root / "extra", embodiment="handheld", episodes=2, seed=200)
-    stage1 = untrained_stage_one(root / "stage1", dv)
-    return {"dv": dv, "demos": demos, "extra": extra, "stage1": stage1}
+    return {**book_stage_one, "demos": demos, "extra": book_stage_one["dv"]}
 
 
 def _config(assets, workdir: Path, preset: str = "lift", **changes) -> Path:
@@ -45,8 +47,8 @@ def _config(assets, workdir: Path, preset: str = "lift", **changes) -> Path:
     data["learner"].update(steps=60, batch_size=4, push_every=15, policy_overrides={"optimizer_lr": 1e-3})
     data["actor"].update(max_online_samples=150, max_steps=80, samples_per_checkpoint=50)
     if data.get("offline_force_data"):
-        ref = assets["demos"] if preset == "lift_offline" else assets["extra"]
-        data["offline_force_data"] = {"repo_id": f"local/{ref.name}", "root": str(ref)}
+        ref, name = (assets["demos"], "demos") if preset == "lift_offline" else (assets["extra"], "extra")
+        data["offline_force_data"] = {"repo_id": f"local/{name}", "root": str(ref)}
     for key, value in changes.items():
         node = data
         *path, last = key.split("__")
@@ -59,28 +61,11 @@ def _config(assets, workdir: Path, preset: str = "lift", **changes) -> Path:
     return path
 
 
-def _dagger(config: Path, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
-    exe = Path(sys.executable).parent / "lift-dagger"
-    return subprocess.run(
-        [str(exe), f"--config={config}", "--interval=2", *args],
-        capture_output=True,
-        text=True,
-        env=ENV,
-        timeout=timeout,
-    )
-
-
-def _learner(config: Path) -> subprocess.CompletedProcess:
-    """The learner alone, to completion."""
-    proc = subprocess.run(
-        [sys.executable, "-m", "lerobot_lift.online.learner", "--config", str(config)],
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=1800,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return proc
+def _learner(config: Path) -> str:
+    """The learner alone, to completion, in this process (its ``main``); returns its log. Its entry point
+    as a process: the learners that lift-dagger starts in the runs here and in test_online_dagger_faults.py,
+    and the first, killed learner below."""
+    return run_learner_in_process(config)
 
 
 def _online_frames(workdir: Path):
@@ -92,34 +77,6 @@ def _online_frames(workdir: Path):
         np.asarray(ds.hf_dataset["intervention"]).reshape(-1),
         np.asarray(ds.hf_dataset["has_force"]).reshape(-1),
     )
-
-
-def test_short_online_run_records_only_interventions_and_swaps_to_newer_checkpoints(assets, tmp_path):
-    workdir = tmp_path / "run"
-    proc = _dagger(_config(assets, workdir))
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    out = proc.stdout
-    assert "online samples" in out and "w_on" in out  # the live progress line
-    assert "online samples per minute" in out and "of a mean rollout" in out
-    assert "150 online samples: the budget of 150 reached" in out
-
-    ds, intervention, has_force = _online_frames(workdir)
-    assert ds.num_frames == 150  # stopped at the budget, not past it
-    assert (intervention == 1).all() and (has_force == 1).all()
-
-    pushes = sorted(p.name for p in (workdir / "checkpoints").glob("step_*"))
-    assert len(pushes) >= 2
-    rollouts = read_jsonl(workdir / "actor" / "rollouts.jsonl")
-    steps = [r["checkpoint_step"] for r in rollouts]
-    assert (
-        steps == sorted(steps) and steps[0] == 0 and max(steps) >= 15
-    )  # swapped between rollouts, forward only
-    assert {s for s in steps if s} <= {int(p.split("_")[1]) for p in pushes}
-    assert all(r["reason"] for r in rollouts)
-    summary = json.loads((workdir / "actor" / "actor_summary.json").read_text())
-    assert (
-        summary["online_samples"] == ds.num_frames and summary["mean_load_s"] > 0
-    )  # figures are printed above
 
 
 def _wait_for(predicate, timeout: float = 1200) -> None:  # a guard against hangs, not a timing
@@ -146,8 +103,13 @@ def test_actor_killed_and_restarted_loses_and_duplicates_nothing(assets, tmp_pat
     os.killpg(first.pid, signal.SIGKILL)  # the CLI and its actor, mid-rollout
     first.wait()
     before = read_jsonl(log)
-    proc = _dagger(config, "--only=actor")
-    assert proc.returncode == 0, proc.stdout[-3000:]
+    # The restart: lift-dagger's main in this process (its command's start is the first run's), which starts
+    # the actor process as the command does.
+    from lerobot_lift.scripts import lift_dagger
+
+    with pytest.raises(SystemExit) as restarted:
+        lift_dagger.main([f"--config={config}", "--only=actor", "--interval=2"])
+    assert restarted.value.code == 0, (workdir / "actor.log").read_text()[-3000:]
     after = read_jsonl(log)
     indices = [r["rollout"] for r in after]
     assert indices == list(range(len(after)))  # continues where it was, no rollout repeated
@@ -185,10 +147,10 @@ def test_learner_killed_and_restarted_resumes_from_its_checkpoint(assets, tmp_pa
     os.killpg(first.pid, signal.SIGKILL)
     first.wait()
     resumed_from = int((cfg.learner_dir / "checkpoints" / "last").resolve().name)
-    proc = _learner(config)
+    log = _learner(config)
     steps = [r["step"] for r in read_jsonl(cfg.learner_trace)]
     assert steps == list(range(1, 46))  # each step once: the killed tail was dropped and redone
-    assert resumed_from >= 15 and "Resuming" in proc.stdout + proc.stderr
+    assert resumed_from >= 15 and "Resuming" in log
     assert channel.latest().step == 45
 
 

@@ -1,6 +1,7 @@
 """``lift-dagger``'s refusals that need no run: a bad config caught by the dry run, and one run per workdir.
 
-Fast (no policy, no sim rollout), unlike the end-to-end runs of test_online_dagger.py.
+Fast (no policy, no sim rollout), unlike the end-to-end runs of test_online_dagger.py; but for the one
+undisturbed online run of the suite, ``--tiny`` from zero, at the end.
 """
 
 from __future__ import annotations
@@ -14,11 +15,14 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
-from lift_test_utils import REPO_ROOT
+from lift_test_utils import REPO_ROOT, by_path_imports
 
+from lerobot_lift.data import fsutil
 from lerobot_lift.online import workdir_lock
 from lerobot_lift.online.dagger import RESOLVED_CONFIG, WorkdirLock
+from lerobot_lift.online.rollout_log import read_jsonl
 from lerobot_lift.scripts import lift_dagger
 
 PRESET = REPO_ROOT / "configs" / "dagger" / "lift.json"
@@ -190,15 +194,13 @@ def test_dry_run_of_a_tiny_run_plans_inputs_under_the_workdir_and_the_smoke_budg
 def hold_lock(workdir, role: str) -> subprocess.Popen:
     """Another process holding the workdir's lock of ``role``; it prints READY once it holds it.
 
-    It loads the lock module by path (standard library only): importing the package would take minutes
-    on a busy machine."""
-    code = textwrap.dedent(
+    It loads the lock module (and ``lerobot_lift.data.fsutil``, its ``flock``) by path (by_path_imports):
+    importing the package root (torch, LeRobot) would cost each holder 10 s or more of CPU, minutes on a
+    busy machine. The lock it holds is the real ``WorkdirLock``'s."""
+    code = by_path_imports(fsutil, workdir_lock) + textwrap.dedent(
         f"""
-        import importlib.util, time
-        spec = importlib.util.spec_from_file_location("workdir_lock", {str(workdir_lock.__file__)!r})
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-        module.WorkdirLock({str(workdir)!r}, {role!r}).acquire()
+        import time
+        workdir_lock.WorkdirLock({str(workdir)!r}, {role!r}).acquire()
         print("READY", flush=True)
         time.sleep(600)
         """
@@ -252,9 +254,14 @@ def test_lock_is_released_on_exit_and_a_dead_holders_lock_is_taken_over(tmp_path
 
 
 @pytest.mark.slow
-def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path):
+def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path, capsys):
     """One flag, nothing prepared: D_v collected, a fresh tiny policy, both processes, the budget spent;
-    the periodic evaluation (of the initial policy: its period is longer than the run) runs beside them."""
+    the periodic evaluation (of the initial policy: its period is longer than the run) runs beside them.
+
+    The suite's one undisturbed online run of ``lift-dagger`` to its end, so it also checks what a short online run
+    records (test_online_dagger.py's, which ran this path a second time): the live progress line, D_f
+    holding only corrections, with force, up to the budget and not past it, and the actor swapping forward
+    to the learner's newer checkpoints between rollouts (--tiny's two DAgger rounds)."""
     workdir = tmp_path / "run"
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "lerobot_lift.scripts.lift_dagger", "--config", str(PRESET), "--tiny"]
@@ -280,20 +287,38 @@ def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path
     assert "evaluation: step 0 (0 samples)" in proc.stdout
     # The actor's log holds its INFO lines (LeRobot's rollout logging): the checkpoints it ran.
     assert "lift_dagger: running checkpoint step" in (workdir / "actor.log").read_text()
-    # Run again, finished: it says so and starts nothing (no new rollout, D_f as it was).
+    # A short online run's records: only interventions, swaps to newer checkpoints.
+    out = proc.stdout
+    assert "online samples" in out and "w_on" in out  # the live progress line
+    assert "online samples per minute" in out and "of a mean rollout" in out
+    from lerobot.datasets import LeRobotDataset
+
+    ds = LeRobotDataset("local/x", root=workdir / "online")
+    intervention = np.asarray(ds.hf_dataset["intervention"]).reshape(-1)
+    has_force = np.asarray(ds.hf_dataset["has_force"]).reshape(-1)
+    assert ds.num_frames == 60  # stopped at the budget, not past it
+    assert (intervention == 1).all() and (has_force == 1).all()
+    pushes = sorted(p.name for p in (workdir / "checkpoints").glob("step_*"))
+    assert len(pushes) >= 2
+    records = read_jsonl(workdir / "actor" / "rollouts.jsonl")
+    steps = [r["checkpoint_step"] for r in records]
+    assert (
+        steps == sorted(steps) and steps[0] == 0 and max(steps) >= 5
+    )  # swapped between rollouts, forward only (--tiny pushes every 5 learner steps)
+    assert {s for s in steps if s} <= {int(p.split("_")[1]) for p in pushes}
+    assert all(r["reason"] for r in records)
+    summary = json.loads((workdir / "actor" / "actor_summary.json").read_text())
+    assert (
+        summary["online_samples"] == ds.num_frames and summary["mean_load_s"] > 0
+    )  # figures are printed above
+    # Run again, finished: it says so and starts nothing (no new rollout, D_f as it was). Its main in this
+    # process (the command's start is the run's above): a start of anything would show in the files below.
     rollouts = (workdir / "actor" / "rollouts.jsonl").read_text()
-    again = subprocess.run(
-        [*cmd, "--set", f"workdir={workdir}"],
-        cwd=REPO_ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    capsys.readouterr()
+    lift_dagger.main(["--config", str(PRESET), "--tiny", "--set", f"workdir={workdir}"])  # returns: exit 0
     assert (
         f"lift-dagger: the run in {workdir} is done (D_f holds 60 online samples of a 60 budget; "
-        in again.stdout
+        in capsys.readouterr().out
     )
     assert (workdir / "actor" / "rollouts.jsonl").read_text() == rollouts
     assert json.loads((workdir / "online" / "meta" / "info.json").read_text())["total_frames"] == 60

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from lift_test_utils import REPO_ROOT, sim_dataset, untrained_stage_one
+from lift_test_utils import REPO_ROOT
 
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.rollout_log import read_jsonl
@@ -23,7 +23,12 @@ pytestmark = pytest.mark.slow
 
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "WANDB_MODE": "disabled", "PYTHONUNBUFFERED": "1"}
 SEED = 12
-ROLLOUTS = 12
+# The rounds' actor budget, never reached in them: each of the ten kills lands in a running run (a budget
+# reached mid-rounds ended the later rounds' runs before their kill). The last run's budget: FINAL_ROLLOUTS
+# more than the rounds logged, that it resumes and finishes.
+ROUND_ROLLOUTS = 10_000
+FINAL_ROLLOUTS = 2
+LEARNER_STEPS = 200  # not reached in the rounds either: a learner kill needs a learner with steps to go
 TIMEOUT = 1200  # per wait: a guard against hangs; on a busy machine a process start can take minutes
 
 
@@ -54,10 +59,9 @@ def _wait_for(predicate, what: str, proc: subprocess.Popen | None = None) -> Non
 
 
 @pytest.fixture(scope="module")
-def config(tmp_path_factory) -> Path:
+def config(tmp_path_factory, book_stage_one) -> Path:
     root = tmp_path_factory.mktemp("dagger_faults")
-    dv = sim_dataset(root / "dv", embodiment="handheld", episodes=2)
-    stage1 = untrained_stage_one(root / "stage1", dv)
+    dv, stage1 = book_stage_one["dv"], book_stage_one["stage1"]  # read-only: the run writes its workdir
     data = json.loads((REPO_ROOT / "configs" / "dagger" / "lift.json").read_text())
     data.update(
         workdir=str(root / "run"),
@@ -65,10 +69,10 @@ def config(tmp_path_factory) -> Path:
         initial_policy=str(stage1),
         env={"image_size": 32},
     )
-    data["learner"].update(steps=40, batch_size=2, push_every=5, max_restarts=2)
+    data["learner"].update(steps=LEARNER_STEPS, batch_size=2, push_every=5, max_restarts=2)
     # A free-running actor (no DAgger rounds): its progress does not wait on the learner's.
     data["actor"].update(
-        max_rollouts=ROLLOUTS, max_online_samples=None, max_steps=20, samples_per_checkpoint=None
+        max_rollouts=ROUND_ROLLOUTS, max_online_samples=None, max_steps=20, samples_per_checkpoint=None
     )
     path = root / "run.json"
     path.write_text(json.dumps(data))
@@ -83,7 +87,8 @@ def _learner_step(cfg: DAggerConfig) -> int:
 def test_ten_rounds_of_seeded_kills_lose_and_duplicate_no_frame_or_rollout(config):
     """``lift-dagger`` on the sim, killed (SIGKILL) ten times at seeded points: its learner, its actor, or both
     with lift-dagger itself, then restarted; a last run finishes the budget. Every committed frame reads back,
-    none twice; every rollout is logged once; the learner's steps and checkpoints never go back."""
+    none twice; every rollout is logged once; the learner's steps and checkpoints never go back. Each kill
+    lands in a running run, after progress of the process it kills."""
     rng = random.Random(SEED)
     cfg = DAggerConfig.load(config)
     exe = Path(sys.executable).parent / "lift-dagger"
@@ -104,22 +109,27 @@ def test_ten_rounds_of_seeded_kills_lose_and_duplicate_no_frame_or_rollout(confi
         try:
             # A seeded point: some progress of the one to kill, then a seeded delay.
             progress = (log, rollouts0) if victim == "actor" else (trace, steps0)
-            _wait_for(
-                lambda run=run, path=progress[0], n=progress[1]: (
-                    len(read_jsonl(path)) > n or run.poll() is not None
-                ),
-                "progress",
+            if victim != "actor":
+                assert len(read_jsonl(trace)) < LEARNER_STEPS, f"round {round_}: the learner is done"
+            _wait_for(  # fails if lift-dagger exits first: the kill is in a running run
+                lambda path=progress[0], n=progress[1]: len(read_jsonl(path)) > n,
+                f"round {round_}: progress of the {victim}",
+                proc=run,
             )
             time.sleep(rng.uniform(0.0, 1.5))
-            if run.poll() is None:
-                if victim == "both":
-                    os.killpg(run.pid, signal.SIGKILL)
-                else:
-                    children = _children(run.pid)
-                    module = f"lerobot_lift.{'online.learner' if victim == 'learner' else 'rollout.actor'}"
-                    for pid in (p for p, cmd in children.items() if module in cmd):
-                        os.kill(pid, signal.SIGKILL)
-                    time.sleep(rng.uniform(0.0, 1.0))
+            assert run.poll() is None, (
+                f"round {round_}: lift-dagger exited ({run.returncode}) before the kill"
+            )
+            if victim == "both":
+                os.killpg(run.pid, signal.SIGKILL)
+            else:
+                children = _children(run.pid)
+                module = f"lerobot_lift.{'online.learner' if victim == 'learner' else 'rollout.actor'}"
+                victims = [p for p, cmd in children.items() if module in cmd]
+                assert victims, f"round {round_}: no {victim} process to kill"
+                for pid in victims:
+                    os.kill(pid, signal.SIGKILL)
+                time.sleep(rng.uniform(0.0, 1.0))
         finally:
             if run.poll() is None:
                 os.killpg(run.pid, signal.SIGKILL)
@@ -129,8 +139,15 @@ def test_ten_rounds_of_seeded_kills_lose_and_duplicate_no_frame_or_rollout(confi
         logged_before = records
         checkpoint_steps.append(_learner_step(cfg))
 
+    # The last run's budgets: FINAL_ROLLOUTS more rollouts; two more learner pushes past its checkpoint (not
+    # the rest of LEARNER_STEPS: a learner not stopped trains ten steps a second, a checkpoint each half).
+    budget = len(logged_before) + FINAL_ROLLOUTS
+    sets = [
+        f"actor.max_rollouts={budget}",
+        f"learner.steps={_learner_step(cfg) + 2 * cfg.learner.push_every}",
+    ]
     final = subprocess.run(
-        [str(exe), f"--config={config}", "--interval=0.5"],
+        [str(exe), f"--config={config}", "--interval=0.5", *(a for s in sets for a in ("--set", s))],
         env=ENV,
         capture_output=True,
         text=True,
@@ -147,7 +164,7 @@ def test_ten_rounds_of_seeded_kills_lose_and_duplicate_no_frame_or_rollout(confi
     records = read_jsonl(log)
     assert records[: len(logged_before)] == logged_before
     assert [r["rollout"] for r in records] == list(range(len(records)))  # each rollout once, none skipped
-    assert len(records) >= ROLLOUTS
+    assert len(records) >= budget  # the last run resumed and finished its budget
     ds = LeRobotDataset("local/x", root=cfg.online_root)
     keys = [
         (episode_info(ds.meta, e)["rollout"], episode_info(ds.meta, e)["segment"])

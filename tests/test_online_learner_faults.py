@@ -11,6 +11,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from lift_test_utils import run_learner_in_process
 
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
@@ -79,9 +80,7 @@ def test_a_learner_killed_between_a_checkpoint_and_its_link_resumes_from_that_ch
     assert not (checkpoints / "last").exists() and (checkpoints / f"{2 * PUSH:06d}").is_dir()
     assert CheckpointChannel(cfg.channel_root).latest().step == PUSH  # step 8 never reached the channel
 
-    resumed = _learner(config)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    log = resumed.stdout + resumed.stderr
+    log = run_learner_in_process(config)  # the restart: the learner's main as lift-dagger runs it, in process
     assert f"resuming from the newest whole checkpoint, step {2 * PUSH}" in log
     assert "Resuming" in log  # LeRobot's resume of that checkpoint, not a start from step 0
     assert f"republished step {2 * PUSH}" in log
@@ -111,9 +110,8 @@ def test_a_learner_killed_mid_publish_republishes_that_step_on_restart(tmp_path,
     assert killed.returncode == -9, killed.stderr[-3000:]
     assert CheckpointChannel(cfg.channel_root).latest() is None  # the half-copied step never verifies
     # The next run starts by making the channel whole again, before it trains on.
-    resumed = _learner(config)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert f"republished step {PUSH}" in resumed.stdout + resumed.stderr
+    log = run_learner_in_process(config)
+    assert f"republished step {PUSH}" in log
     channel = CheckpointChannel(cfg.channel_root)
     assert channel.latest().step == STEPS and channel.verify(channel.root / channel.dirname(PUSH)) is not None
     assert not list(channel.root.glob(".tmp_*"))

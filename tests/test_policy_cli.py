@@ -4,14 +4,28 @@ import json
 
 import pytest
 import torch
-from lift_test_utils import REPO_ROOT, make_wrench_action_dataset, run_cli
+from lift_test_utils import REPO_ROOT, make_wrench_action_dataset, run_cli, run_entry_point_in_process
 
 from lerobot_lift import LIFTPolicy
 
 pytestmark = pytest.mark.slow
 
 
-def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
+def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path, monkeypatch, capfd):
+    """The first run is the command, in a fresh interpreter (LeRobot's plugin discovery registers the ``lift``
+    type before the command line is parsed). The resume and the fine-tune from the saved path run LeRobot's
+    own ``train`` (what ``lerobot-train`` runs after discovery) on their command lines, in this process."""
+    from lerobot.scripts import lerobot_train
+
+    def train_in_process(args: list[str]) -> str:
+        # Data loading in this process: LeRobot's loader workers are spawned interpreters, each importing
+        # LeRobot (the first run, the command's defaults, has them).
+        capfd.readouterr()
+        argv = ["lerobot-train", *args, "--num_workers=0"]
+        run_entry_point_in_process(monkeypatch, lerobot_train.train, argv)
+        out = capfd.readouterr()
+        return out.out + out.err
+
     make_wrench_action_dataset(tmp_path / "ds", episodes=3, length=14)
     common = [
         "--dataset.repo_id=local/lift_tiny",
@@ -40,16 +54,12 @@ def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
     assert json.loads((ckpt / "config.json").read_text())["type"] == "lift"
     assert (out / "checkpoints" / "000002").is_dir() and (out / "checkpoints" / "000004").is_dir()
 
-    resumed = run_cli(
-        ["lerobot-train", f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=6"],
-        cwd=tmp_path,
-    )
-    log = resumed.stdout + resumed.stderr
+    monkeypatch.chdir(tmp_path)  # as the command ran: in tmp_path
+    log = train_in_process([f"--config_path={ckpt / 'train_config.json'}", "--resume=true", "--steps=6"])
     assert "step:5" in log and "step:6" in log and "step:1 " not in log
 
-    finetuned = run_cli(
+    log = train_in_process(
         [
-            "lerobot-train",
             "--discover_packages_path=lerobot_lift",
             f"--policy.path={out / 'checkpoints' / 'last' / 'pretrained_model'}",
             "--policy.push_to_hub=false",
@@ -57,10 +67,9 @@ def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
             "--batch_size=2",
             f"--output_dir={tmp_path / 'out2'}",
             *common,
-        ],
-        cwd=tmp_path,
+        ]
     )
-    assert "step:2" in finetuned.stdout + finetuned.stderr
+    assert "step:2" in log
 
     policy = LIFTPolicy.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
     assert policy.config.paligemma_variant == "dummy" and policy.config.force_mode == "reactive"
@@ -68,16 +77,18 @@ def test_lerobot_train_lift_saves_resumes_and_loads(tmp_path):
     assert any(torch.count_nonzero(v) > 0 for v in trained.values())  # 6 steps moved the zero projection
 
 
-def test_lerobot_eval_runs_the_reactive_lift_policy_on_the_sim(tmp_path):
-    """`lerobot-eval --env.type=lift` with a LIFT checkpoint: vectorised envs, reactive select_action."""
-    from lift_test_utils import sim_dataset, untrained_stage_one
+def test_lerobot_eval_runs_the_reactive_lift_policy_on_the_sim(tmp_path, book_stage_one):
+    """`lerobot-eval --env.type=lift` with a LIFT checkpoint: vectorised envs, reactive select_action.
 
-    ckpt = untrained_stage_one(tmp_path / "ckpt", sim_dataset(tmp_path / "dv", episodes=2))
+    The suite's run of the command in a fresh interpreter, with LeRobot's defaults (each env in a worker
+    process): plugin discovery registers the ``lift`` env and policy types before the command line is parsed.
+    tests/test_sim_eval.py runs its function on every task in process. The checkpoint is the suite's shared
+    untrained stage one (32 px, normalised by scripted book episodes)."""
     out = tmp_path / "eval"
     run_cli(
         [
             "lerobot-eval",
-            f"--policy.path={ckpt}",
+            f"--policy.path={book_stage_one['stage1']}",
             "--policy.device=cpu",
             "--env.type=lift",
             "--env.task=book_insertion",

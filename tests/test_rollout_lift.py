@@ -5,7 +5,6 @@ The robot is the sim behind a real robot's interface and the operator the sim's 
 """
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from lift_rollout_fakes import (
     learner_checkpoint,
     stage_one,
 )
+from lift_test_utils import fresh_discovery_report
 from safetensors.torch import load_file
 
 from lerobot_lift.data.recorder import episode_info
@@ -131,20 +131,12 @@ def test_correction_dataset_records_dagger_frames_in_the_lift_schema(tmp_path):
 
 # ----- discovery and config ---------------------------------------------------------------------------
 def test_lerobots_plugin_discovery_registers_the_strategy():
-    """In a fresh interpreter, LeRobot's own discovery (what lerobot-rollout runs first) finds lift_dagger."""
-    code = (
-        "from lerobot.rollout.configs import RolloutStrategyConfig\n"
-        "from lerobot.rollout.strategies import create_strategy\n"
-        "from lerobot.utils.import_utils import register_third_party_plugins\n"
-        "assert 'lift_dagger' not in RolloutStrategyConfig.get_known_choices()\n"
-        "register_third_party_plugins()\n"
-        "cls = RolloutStrategyConfig.get_choice_class('lift_dagger')\n"
-        "print(cls.__module__, cls.__name__, type(create_strategy(cls())).__name__)\n"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=900, check=True
-    )
-    assert out.stdout.split() == [
+    """In a fresh interpreter, LeRobot's own discovery (what lerobot-rollout runs first) finds lift_dagger.
+    The interpreter is shared with tests/test_compat.py's import check (lift_test_utils.fresh_discovery_report):
+    lift_dagger is looked up right after discovery, its strategy made after everything else."""
+    result = fresh_discovery_report()
+    assert result["known_before"] is False and result["imported_before"] is False
+    assert result["strategy"] == [
         "lerobot_lift.rollout.strategy",
         "LIFTDAggerStrategyConfig",
         "LIFTDAggerStrategy",

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from lift_test_utils import untrained_stage_one
+from lift_test_utils import run_entry_point_in_process, untrained_stage_one
 
 from lerobot_lift.online.rollout_log import read_jsonl
 from lerobot_lift.rollout.serving import sim_server_config
@@ -266,15 +266,22 @@ def test_a_served_reactive_lift_drives_the_sim_robot_through_an_episode_as_in_pr
 
 
 @pytest.mark.slow
-def test_lerobot_rollout_runs_lift_dagger_over_the_policy_server_and_ends_on_a_lost_server(seeded, tmp_path):
+def test_lerobot_rollout_runs_lift_dagger_over_the_policy_server_and_ends_on_a_lost_server(
+    seeded, tmp_path, monkeypatch, capfd
+):
     """The LeRobot client path: lift_dagger on the sim robot with --inference.type=remote. One whole rollout
     with its corrections in D_f; then the server is killed mid-run: the rollout ends on LeRobot's fault,
-    naming the server, with D_f whole."""
+    naming the server, with D_f whole. Both runs are ``lerobot-rollout``'s entry point on its command line in
+    this process (the command in a fresh interpreter runs in tests/test_docs_shell.py, the README's); the
+    server is ``lerobot-policy-server`` in its own process, killed as a machine going away would be."""
+    import threading
+
     from lerobot.datasets import LeRobotDataset
+    from lerobot.scripts import lerobot_rollout
 
     server = Server(seeded["reactive"], tmp_path, idle_timeout_s=10.0)
 
-    def rollout(name: str, rollouts: int) -> subprocess.Popen:
+    def argv(rollouts: int) -> list[str]:
         args = {
             "strategy.type": "lift_dagger",
             "strategy.input_device": "teleop",
@@ -301,30 +308,39 @@ def test_lerobot_rollout_runs_lift_dagger_over_the_policy_server_and_ends_on_a_l
             "play_sounds": "false",
             "task": TEXT,
         }
-        exe = Path(sys.executable).parent / "lerobot-rollout"
-        log = (tmp_path / f"{name}.log").open("w")
-        return subprocess.Popen(
-            [str(exe), *(f"--{k}={v}" for k, v in args.items())], stdout=log, stderr=subprocess.STDOUT
-        )
+        return ["lerobot-rollout", *(f"--{k}={v}" for k, v in args.items())]
+
+    killed, ended = threading.Event(), threading.Event()
+
+    def kill_the_server_after_the_next_rollout() -> None:
+        deadline = time.monotonic() + 600  # a guard against hangs only
+        while len(read_jsonl(tmp_path / "actor" / "rollouts.jsonl")) < 2:
+            if ended.is_set() or time.monotonic() > deadline:
+                return
+            time.sleep(0.2)
+        server.proc.kill()  # the server machine goes away
+        killed.set()
 
     try:
-        first = rollout("first", 1)
-        assert first.wait(timeout=900) == 0, (tmp_path / "first.log").read_text()[-3000:]
+        run_entry_point_in_process(monkeypatch, lerobot_rollout.main, argv(1))  # returns: no fault
         (record,) = read_jsonl(tmp_path / "actor" / "rollouts.jsonl")
         assert record["steps"] == 20 or record["reason"] != "time_limit"
         df = LeRobotDataset("local/df", root=tmp_path / "df")
         assert df.meta.total_frames == record["interventions"]
 
-        second = rollout("second", 100)
-        deadline = time.monotonic() + 600
-        while len(read_jsonl(tmp_path / "actor" / "rollouts.jsonl")) < 2:
-            assert second.poll() is None and time.monotonic() < deadline, (
-                tmp_path / "second.log"
-            ).read_text()[-3000:]
-            time.sleep(0.2)
-        server.proc.kill()  # the server machine goes away
-        assert second.wait(timeout=600) == 1
-        log = (tmp_path / "second.log").read_text()
+        killer = threading.Thread(target=kill_the_server_after_the_next_rollout, daemon=True)
+        killer.start()
+        capfd.readouterr()
+        try:
+            with pytest.raises(SystemExit) as exit_:  # the command's exit status
+                run_entry_point_in_process(monkeypatch, lerobot_rollout.main, argv(100))
+        finally:
+            ended.set()
+            killer.join()
+        assert killed.is_set(), "the rollout ended before the server was killed"
+        assert exit_.value.code == 1
+        out = capfd.readouterr()
+        log = out.err + out.out
         assert "Remote inference stopped" in log and "terminal fault" in log
         records = read_jsonl(tmp_path / "actor" / "rollouts.jsonl")
         assert [r["rollout"] for r in records] == list(range(len(records)))

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 from lerobot.datasets import LeRobotDataset
-from lift_test_utils import dagger_config, run_sim_actor
+from lift_test_utils import dagger_config, run_entry_point_in_process, run_sim_actor
 
 from lerobot_lift.data.recorder import episode_info
 from lerobot_lift.keys import ENV_REASON, ENV_SCORE
@@ -219,15 +219,17 @@ def test_every_kth_rollout_is_filmed_and_each_rollout_goes_to_trackio_when_asked
     assert all("actor/score" in entry[2] for entry in logged if entry[0] == "log")
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("task", sorted(TASKS))
-def test_lerobot_rollout_runs_lift_dagger_on_the_sim_robot_of_each_task(tmp_path, book_stage_one, task):
-    """The command a user types, as a subprocess: corrections land in a D_f the learner's reader opens, and
-    the checkpoint the channel holds is swapped in at start."""
+def test_lerobot_rollout_runs_lift_dagger_on_the_sim_robot_of_each_task(
+    tmp_path, book_stage_one, task, monkeypatch, capfd
+):
+    """The command a user types, on each task's sim robot: corrections land in a D_f the learner's reader
+    opens, and the checkpoint the channel holds is swapped in at start. ``lerobot-rollout``'s own entry point
+    (plugin discovery, then the rollout) on the command line, in this process; the command in a fresh
+    interpreter runs in tests/test_docs_shell.py (the README's: this strategy, robot and operator)."""
     import shutil
-    import subprocess
-    import sys
-    from pathlib import Path
+
+    from lerobot.scripts import lerobot_rollout
 
     from lerobot_lift.data.growing import GrowingLeRobotDataset
     from lerobot_lift.online.checkpoints import CheckpointChannel
@@ -254,12 +256,11 @@ def test_lerobot_rollout_runs_lift_dagger_on_the_sim_robot_of_each_task(tmp_path
         "device": "cpu",
         "play_sounds": "false",
     }
-    exe = Path(sys.executable).parent / "lerobot-rollout"
-    proc = subprocess.run(
-        [str(exe), *(f"--{k}={v}" for k, v in args.items())], capture_output=True, text=True, timeout=900
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "running checkpoint step 5" in proc.stderr + proc.stdout
+    capfd.readouterr()
+    argv = ["lerobot-rollout", *(f"--{k}={v}" for k, v in args.items())]
+    run_entry_point_in_process(monkeypatch, lerobot_rollout.main, argv)
+    out = capfd.readouterr()
+    assert "running checkpoint step 5" in out.err + out.out
     records = read_jsonl(tmp_path / "actor" / "rollouts.jsonl")
     assert [r["rollout"] for r in records] == [0, 1] and all(r["checkpoint_step"] == 5 for r in records)
     assert all(r["steps"] == 15 or r["reason"] != "time_limit" for r in records)

@@ -146,38 +146,61 @@ def test_a_remote_vector_env_steps_as_the_local_env_on_the_same_seeds(servers, t
     assert all(reasons), reasons
 
 
-def _eval(policy: Path, task: str, out: Path, *server: str) -> dict:
-    cmd = [
-        str(Path(sys.executable).parent / "lerobot-eval"),
+@pytest.fixture(scope="module")
+def act_policy_32(tmp_path_factory) -> Path:
+    """The tiny ACT of the ``trivial_policy`` fixture at 32 px: lerobot-eval describes its env with the
+    policy's image size, so this one runs on the module's book server."""
+    from lift_test_utils import tiny_act_policy
+
+    return tiny_act_policy(tmp_path_factory.mktemp("act_32") / "policy", task="book_insertion", image_size=32)
+
+
+def _eval(monkeypatch, policy: Path, task: str, out: Path, *extra: str) -> dict:
+    """``lerobot-eval``'s own function (``eval_main``) on this command line, in this process."""
+    from lerobot.scripts import lerobot_eval
+    from lift_test_utils import run_entry_point_in_process
+
+    argv = [
+        "lerobot-eval",
         f"--policy.path={policy}",
         "--policy.device=cpu",
         "--env.type=lift",
         f"--env.task={task}",
-        "--env.image_size=64",  # the trivial policy's
+        "--env.image_size=32",  # the policy's
         "--env.render_size=32",
         f"--env.episode_length={STEPS}",
         "--eval.n_episodes=2",
         "--eval.batch_size=2",
         "--seed=3",
+        # The envs step where they are built (the server's, or this process'): a worker process per env,
+        # LeRobot's default, costs an interpreter each; the lift env in LeRobot's worker processes is
+        # tests/test_policy_cli.py's lerobot-eval run.
+        "--eval.use_async_envs=false",
         f"--output_dir={out}",
-        *server,
+        *extra,
     ]
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, env={**os.environ})
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_entry_point_in_process(monkeypatch, lerobot_eval.eval_main, argv)
     return json.loads((out / "eval_info.json").read_text())
 
 
 @pytest.mark.slow
-def test_lerobot_eval_through_the_env_server_gives_the_local_episodes(trivial_policy, tmp_path):
-    # lerobot-eval describes its env with the policy's image size: a server of its own, at 64 px
+# LeRobot's eval writes a served env's videos at the descriptor's float fps, which PyAV refuses, in its
+# video threads (LeRobot 0.7.1; the command prints the same traceback to its stderr): not this test's subject.
+@pytest.mark.filterwarnings(
+    r"ignore:Exception in thread .*\(write_video\):pytest.PytestUnhandledThreadExceptionWarning"
+)
+def test_lerobot_eval_through_the_env_server_gives_the_local_episodes(
+    servers, act_policy_32, tmp_path, monkeypatch
+):
+    """``lerobot-eval``'s function, on the command lines of a served and a local run, in this process (the
+    command in a fresh interpreter runs in tests/test_policy_cli.py); the server is ``lerobot-env-server``
+    in its own process, the module's book server (this env at 32 px)."""
     task = "book_insertion"
-    env = LIFTEnvConfig(task=task, image_size=64, render_size=32, episode_length=STEPS)
-    server = Server(env, tmp_path, "eval").wait()
-    try:
-        remote = _eval(trivial_policy, task, tmp_path / "remote", f"--env.server.endpoint={server.endpoint}")
-    finally:
-        server.stop()
-    local = _eval(trivial_policy, task, tmp_path / "local")
+    server = servers[task]
+    remote = _eval(
+        monkeypatch, act_policy_32, task, tmp_path / "remote", f"--env.server.endpoint={server.endpoint}"
+    )
+    local = _eval(monkeypatch, act_policy_32, task, tmp_path / "local")
 
     def episodes(info):
         return [

@@ -1,9 +1,6 @@
 """LeRobot integration: the ``lift`` env type, the wrench in the policy batch, and ``lerobot-eval`` end to end."""
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -14,6 +11,7 @@ from lerobot.configs import FeatureType
 from lerobot.envs.configs import EnvConfig
 from lerobot.envs.factory import make_env, make_env_pre_post_processors
 from lerobot.envs.utils import env_to_policy_features, prepare_canonical_observation
+from lift_test_utils import run_entry_point_in_process
 
 import lerobot_lift  # noqa: F401  # registers the env type
 from lerobot_lift.sim import GYM_IDS
@@ -105,12 +103,19 @@ def test_the_declared_wrench_stream_has_the_shape_the_env_returns(task, samples)
     env.close()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("task", TASKS)
-def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):
+def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path, monkeypatch):
+    """``lerobot-eval`` on each task: its own function (``eval_main``, what the command runs after LeRobot's
+    plugin discovery) on the command's arguments, in this process: the config parsed from the command line,
+    the policy and env built, the episodes run, eval_info.json and the videos written. The command itself, in
+    a fresh interpreter (discovery registering ``--env.type=lift`` and the ``lift`` policy, LeRobot's default
+    worker-process envs), runs in tests/test_policy_cli.py; in process the envs step here (no worker processes
+    to start, each importing the sim)."""
+    from lerobot.scripts import lerobot_eval
+
     out = tmp_path / "eval"
-    cmd = [
-        str(Path(sys.executable).parent / "lerobot-eval"),
+    argv = [
+        "lerobot-eval",
         f"--policy.path={trivial_policy}",
         "--policy.device=cpu",
         "--env.type=lift",
@@ -120,11 +125,10 @@ def test_lerobot_eval_runs_end_to_end(task, trivial_policy, tmp_path):
         "--env.episode_length=4",
         "--eval.n_episodes=2",
         "--eval.batch_size=2",
+        "--eval.use_async_envs=false",
         f"--output_dir={out}",
     ]
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    result = subprocess.run(cmd, capture_output=True, text=True, timeout=900, env=env)
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_entry_point_in_process(monkeypatch, lerobot_eval.eval_main, argv)
     info = json.loads((out / "eval_info.json").read_text())
     overall = info["overall"]
     assert overall["n_episodes"] == 2

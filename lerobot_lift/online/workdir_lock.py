@@ -1,7 +1,8 @@
 """``<workdir>/lift-dagger.<role>.lock``: one ``lift-dagger`` run per process role and workdir.
 
 Two runs on one workdir overwrite each other's state (the second learner's resume step deleted the first
-one's trace). Standard library only, so that any process can take or test the lock cheaply.
+one's trace). Its own imports are the standard library and fsutil's flock (no torch, no LeRobot): a process
+that loads it without the package root (whose import brings in both) takes or tests the lock cheaply.
 """
 
 from __future__ import annotations
