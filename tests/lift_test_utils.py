@@ -458,3 +458,31 @@ def fresh_discovery_report() -> dict:
         assert out.returncode == 0, out.stderr[-3000:]
         _fresh_discovery_report = json.loads(out.stdout.strip().splitlines()[-1])
     return _fresh_discovery_report
+
+
+def wait_until_run_gone(workdir: Path, roles=("actor", "learner"), timeout: float = 1200) -> None:
+    """Wait until every process of a killed ``lift-dagger`` run in ``workdir`` is gone: the run's children
+    hold its workdir locks (inherited) until they exit, and a SIGKILLed process can take a moment to, so a
+    restart at once would be refused as a second run (exit 3), as it should be. ``timeout``: a guard against
+    hangs, not a timing."""
+    import fcntl
+    import time
+
+    deadline = time.time() + timeout
+    for role in roles:
+        path = Path(workdir) / f"lift-dagger.{role}.lock"
+        if not path.exists():
+            continue
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    fcntl.flock(fd, fcntl.LOCK_UN)
+                    break
+                except BlockingIOError:
+                    if time.time() > deadline:
+                        raise TimeoutError(f"{path} still held {timeout} s after the kill") from None
+                    time.sleep(0.2)
+        finally:
+            os.close(fd)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lift_test_utils import REPO_ROOT, run_learner_in_process, sim_dataset
+from lift_test_utils import REPO_ROOT, run_learner_in_process, sim_dataset, wait_until_run_gone
 
 from lerobot_lift.online.checkpoints import CheckpointChannel
 from lerobot_lift.online.config import DAggerConfig
@@ -102,6 +102,7 @@ def test_actor_killed_and_restarted_loses_and_duplicates_nothing(assets, tmp_pat
     _wait_for(lambda: len(read_jsonl(log)) >= 2)
     os.killpg(first.pid, signal.SIGKILL)  # the CLI and its actor, mid-rollout
     first.wait()
+    wait_until_run_gone(workdir)  # its actor too: a restart while it lives is refused as a second run
     before = read_jsonl(log)
     # The restart: lift-dagger's main in this process (its command's start is the first run's), which starts
     # the actor process as the command does.
@@ -146,6 +147,7 @@ def test_learner_killed_and_restarted_resumes_from_its_checkpoint(assets, tmp_pa
     _wait_for(lambda: any(r["step"] > 16 for r in read_jsonl(cfg.learner_trace)))
     os.killpg(first.pid, signal.SIGKILL)
     first.wait()
+    wait_until_run_gone(cfg.workdir)  # its learner too, before another learner resumes its checkpoints
     resumed_from = int((cfg.learner_dir / "checkpoints" / "last").resolve().name)
     log = _learner(config)
     steps = [r["step"] for r in read_jsonl(cfg.learner_trace)]

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from lift_test_utils import REPO_ROOT
+from lift_test_utils import REPO_ROOT, wait_until_run_gone
 
 from lerobot_lift.online.config import DAggerConfig
 from lerobot_lift.online.rollout_log import read_jsonl
@@ -28,7 +28,9 @@ SEED = 12
 # more than the rounds logged, that it resumes and finishes.
 ROUND_ROLLOUTS = 10_000
 FINAL_ROLLOUTS = 2
-LEARNER_STEPS = 200  # not reached in the rounds either: a learner kill needs a learner with steps to go
+# Nor this, however fast the machine (a learner not stopped trains about ten steps a second here, and waits
+# on nothing while an actor starts): a learner kill needs a learner with steps to go.
+LEARNER_STEPS = 100_000
 TIMEOUT = 1200  # per wait: a guard against hangs; on a busy machine a process start can take minutes
 
 
@@ -134,6 +136,7 @@ def test_ten_rounds_of_seeded_kills_lose_and_duplicate_no_frame_or_rollout(confi
             if run.poll() is None:
                 os.killpg(run.pid, signal.SIGKILL)
             run.wait(timeout=TIMEOUT)
+            wait_until_run_gone(cfg.workdir, timeout=TIMEOUT)  # the next round starts on a dead run
         records = read_jsonl(log)
         assert records[: len(logged_before)] == logged_before  # the log is only appended to
         logged_before = records
