@@ -56,38 +56,9 @@ def book_stage_one(tmp_path_factory):
 def trivial_policy(tmp_path_factory) -> Path:
     """A tiny randomly initialised ACT policy (no pretrained backbone, nothing downloaded) for the lift env at
     64 px, saved to disk. Deterministic: the same observations give the same actions."""
-    import torch
-    from lerobot.configs import FeatureType
-    from lerobot.envs.utils import env_to_policy_features
-    from lerobot.policies.act.configuration_act import ACTConfig
-    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lift_test_utils import tiny_act_policy
 
-    from lerobot_lift.sim.lerobot_env import LIFTEnvConfig
-
-    out = tmp_path_factory.mktemp("act_policy")
-    env_cfg = LIFTEnvConfig(task="hanoi_ring", image_size=64)
-    features = env_to_policy_features(env_cfg)
-    cfg = ACTConfig(
-        input_features={k: v for k, v in features.items() if v.type is not FeatureType.ACTION},
-        output_features={"action": features["action"]},
-        pretrained_backbone_weights=None,
-        dim_model=32,
-        n_heads=2,
-        dim_feedforward=64,
-        n_encoder_layers=1,
-        n_decoder_layers=1,
-        chunk_size=4,
-        n_action_steps=4,
-        use_vae=False,
-        device="cpu",
-    )
-    torch.manual_seed(0)
-    policy = make_policy(cfg, env_cfg=env_cfg)
-    policy.save_pretrained(out)
-    pre, post = make_pre_post_processors(cfg, dataset_stats=None)
-    pre.save_pretrained(out)
-    post.save_pretrained(out)
-    return out
+    return tiny_act_policy(tmp_path_factory.mktemp("act_policy"), task="hanoi_ring", image_size=64)
 
 
 @pytest.fixture(autouse=True)

@@ -486,3 +486,28 @@ def wait_until_run_gone(workdir: Path, roles=("actor", "learner"), timeout: floa
                     time.sleep(0.2)
         finally:
             os.close(fd)
+
+
+def run_script_in_process(monkeypatch, capsys, script: Path, argv, forbidden) -> tuple[int, str, str]:
+    """``python SCRIPT ARGV`` run in this process (its ``__main__``, its parser): (exit code, stdout, stderr),
+    a ``SystemExit`` read as the interpreter reads it (an int is the code; anything else is printed, code 1).
+    ``forbidden``: (module, name) pairs that start real work; calling one fails the test (a refusal that
+    stopped working must fail, not run a study in the suite)."""
+    import runpy
+
+    def started(*_a, **_k):
+        raise AssertionError(f"{list(argv)}: the work started")
+
+    for module, name in forbidden:
+        monkeypatch.setattr(module, name, started)
+    monkeypatch.setattr(sys, "argv", [str(script), *argv])
+    capsys.readouterr()
+    message = ""
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+        code = 0
+    except SystemExit as exit_:
+        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
+        message = "" if isinstance(exit_.code, int) or exit_.code is None else f"{exit_.code}\n"
+    out, err = capsys.readouterr()
+    return code, out, err + message

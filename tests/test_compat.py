@@ -358,14 +358,33 @@ def test_video_backend_fallback_warning_is_said_once_in_one_line(monkeypatch, ca
         video.quiet_video_backend.cache_clear()
 
 
-def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path, monkeypatch, capfd):
+@pytest.fixture
+def fresh_video_setup(monkeypatch):
+    """This process as a fresh one sees the commands' video set-up (``compat.video.quiet_video_backend``) not
+    yet run: its environment variables unset and its cache cleared; what the set-up sets is put back after
+    (the variables, the cache, LeRobot's logger filter)."""
+    import logging
+
+    from lerobot_lift.compat import video
+
+    for var in (video.SVT_LOG_VAR, video.ENV_VAR):  # unset here as in a fresh process, and again after
+        monkeypatch.setenv(var, "")
+        monkeypatch.delenv(var)
+    logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
+    had_filter = video._FILTER in logger.filters
+    video.quiet_video_backend.cache_clear()
+    yield
+    video.quiet_video_backend.cache_clear()
+    if not had_filter:
+        logger.removeFilter(video._FILTER)
+
+
+def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path, fresh_video_setup, capfd):
     """LeRobot's default encoder (libsvtav1) prints its banner per video unless SVT_LOG lowers its level.
 
     In this process: SVT-AV1 reads SVT_LOG as each encoder starts, so one process shows both, a video encoded
     as a fresh process would (no SVT_LOG, the commands' set-up not run), then one after the set-up. What the
     set-up sets for the process is put back after (the environment, its cache, LeRobot's logger filter)."""
-    import logging
-
     import numpy as np
     from lerobot.datasets.video_utils import encode_video_frames
     from PIL import Image
@@ -382,20 +401,9 @@ def test_the_commands_keep_svt_av1s_per_episode_banner_off(tmp_path, monkeypatch
         out = capfd.readouterr()
         return out.out + out.err
 
-    for var in (video.SVT_LOG_VAR, video.ENV_VAR):  # unset here as in a fresh process, and again after
-        monkeypatch.setenv(var, "")
-        monkeypatch.delenv(var)
-    logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
-    had_filter = video._FILTER in logger.filters
-    video.quiet_video_backend.cache_clear()
-    try:
-        runs = {"plain": encode("plain")}
-        video.quiet_video_backend()
-        runs["quiet"] = encode("quiet")
-    finally:
-        video.quiet_video_backend.cache_clear()
-        if not had_filter:
-            logger.removeFilter(video._FILTER)
+    runs = {"plain": encode("plain")}
+    video.quiet_video_backend()
+    runs["quiet"] = encode("quiet")
     assert "Svt[info]" in runs["plain"]  # the banner the commands silence is really there
     assert "Svt" not in runs["quiet"]
 
@@ -417,15 +425,13 @@ def test_the_policy_servers_runner_is_wrapped_where_it_predicts_and_batches():
     assert getattr(policy_runner.PolicyRunner._batch, "__lift_serving__", False)
 
 
-def test_the_commands_keep_ffmpegs_per_video_info_lines_off(tmp_path, monkeypatch, capfd):
+def test_the_commands_keep_ffmpegs_per_video_info_lines_off(tmp_path, fresh_video_setup, capfd):
     """LeRobot gives FFmpeg's log back to FFmpeg's own printer after each video, which prints at INFO: a
     faststart mp4 says "moving the moov atom" per episode. The commands' set-up lowers FFmpeg's level.
 
     In this process: FFmpeg's level is the process's, at FFmpeg's default (INFO) in a fresh one, as it is set
     here first; a video before the set-up, then one after. The set-up's environment, cache and logger filter
     are put back after; FFmpeg's level stays at errors, where any command run in this process leaves it."""
-    import logging
-
     import av
     import numpy as np
     from lerobot.datasets import video_utils
@@ -447,21 +453,10 @@ def test_the_commands_keep_ffmpegs_per_video_info_lines_off(tmp_path, monkeypatc
             out.mux(stream.encode())
         return capfd.readouterr().err
 
-    for var in (video.SVT_LOG_VAR, video.ENV_VAR):  # unset here as in a fresh process, and again after
-        monkeypatch.setenv(var, "")
-        monkeypatch.delenv(var)
-    logger = logging.getLogger(video.LEROBOT_BACKEND_LOGGER)
-    had_filter = video._FILTER in logger.filters
-    video.quiet_video_backend.cache_clear()
-    try:
-        video_utils.av.logging.set_libav_level(video_utils.av.logging.INFO)  # FFmpeg's own default
-        plain = encode(tmp_path / "plain.mp4")  # the commands' set-up not run
-        video.quiet_video_backend()
-        quiet = encode(tmp_path / "quiet.mp4")
-    finally:
-        video.quiet_video_backend.cache_clear()
-        if not had_filter:
-            logger.removeFilter(video._FILTER)
+    video_utils.av.logging.set_libav_level(video_utils.av.logging.INFO)  # FFmpeg's own default
+    plain = encode(tmp_path / "plain.mp4")  # the commands' set-up not run
+    video.quiet_video_backend()
+    quiet = encode(tmp_path / "quiet.mp4")
     assert "moov atom" in plain  # the line this test is about, without the set-up
     assert "moov atom" not in quiet and "@ 0x" not in quiet
     assert (tmp_path / "quiet.mp4").stat().st_size > 0

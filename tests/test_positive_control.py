@@ -11,6 +11,7 @@ from pathlib import Path
 
 import mujoco
 import pytest
+from lift_test_utils import run_script_in_process
 
 from lerobot_lift.experiments import positive_control as pc
 
@@ -254,26 +255,9 @@ def test_a_named_study_reports_under_its_own_name_with_its_recorded_settings(tmp
 
 
 def _script(monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
-    """The script run in this process as ``python examples/positive_control.py ARGV`` runs it (its
-    ``__main__``, its parser): (exit code, stdout, stderr). No study may start: collecting or training fails
-    the test. The entry point itself runs as a process in the refusal test and the --quick run."""
-    monkeypatch.setattr(sys, "argv", [str(SCRIPT), *argv])
-
-    def started(*_a, **_k):  # a refusal that stopped working must fail here, not run a study in the suite
-        raise AssertionError(f"{argv}: a study started")
-
-    monkeypatch.setattr(pc, "collect_data", started)
-    monkeypatch.setattr(pc, "run_job", started)
-    capsys.readouterr()
-    message = ""
-    try:
-        runpy.run_path(str(SCRIPT), run_name="__main__")
-        code = 0
-    except SystemExit as exit_:  # as the interpreter ends: an int is the code, anything else printed, code 1
-        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
-        message = "" if isinstance(exit_.code, int) or exit_.code is None else f"{exit_.code}\n"
-    out, err = capsys.readouterr()
-    return code, out, err + message
+    """The script in this process (``lift_test_utils.run_script_in_process``), no study started; it runs as a
+    process in the refusal test and the --quick run."""
+    return run_script_in_process(monkeypatch, capsys, SCRIPT, argv, [(pc, "collect_data"), (pc, "run_job")])
 
 
 def _refused(monkeypatch, capsys, *argv: str) -> str:
@@ -908,7 +892,6 @@ def test_studies_scored_on_other_episodes_do_not_compare(tmp_path):
 def test_the_script_takes_per_seed_episodes_as_a_named_study_setting(
     tmp_path, monkeypatch, capsys, argv, message
 ):
-    import runpy
 
     monkeypatch.setattr(sys, "argv", [str(SCRIPT), "--out", str(tmp_path), "--results", str(tmp_path), *argv])
     with pytest.raises(SystemExit) as exit_:

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from lift_test_utils import run_script_in_process
 
 from lerobot_lift.experiments import reports
 from lerobot_lift.experiments.reports import Variant, on_grid
@@ -110,27 +111,11 @@ def test_t_quantiles_against_published_values():
 
 
 def _script(monkeypatch, capsys, *argv: str) -> tuple[int, str, str]:
-    """``python examples/reproduce_sim.py ARGV`` run in this process (its ``__main__``, its parser): (exit
-    code, stdout, stderr). A run that starts the study fails the test; the script runs as a process in
-    tests/test_reproduce_quick.py."""
-
-    def started(*_a, **_k):
-        raise AssertionError(f"{argv}: the study started")
-
+    """The script in this process (``lift_test_utils.run_script_in_process``), the study not started; it runs
+    as a process in tests/test_reproduce_quick.py."""
     from lerobot_lift.experiments import sim_comparison
 
-    monkeypatch.setattr(sim_comparison, "reproduce", started)
-    monkeypatch.setattr(sys, "argv", [str(SCRIPT), *argv])
-    capsys.readouterr()
-    message = ""
-    try:
-        runpy.run_path(str(SCRIPT), run_name="__main__")
-        code = 0
-    except SystemExit as exit_:  # as the interpreter ends: an int is the code, anything else printed, code 1
-        code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 1)
-        message = "" if isinstance(exit_.code, int) or exit_.code is None else f"{exit_.code}\n"
-    out, err = capsys.readouterr()
-    return code, out, err + message
+    return run_script_in_process(monkeypatch, capsys, SCRIPT, argv, [(sim_comparison, "reproduce")])
 
 
 def test_aggregate_without_results_names_what_is_missing(tmp_path, monkeypatch, capsys):
