@@ -303,8 +303,8 @@ def test_tiny_run_of_the_preset_from_zero_completes_in_an_empty_workdir(tmp_path
     records = read_jsonl(workdir / "actor" / "rollouts.jsonl")
     steps = [r["checkpoint_step"] for r in records]
     assert (
-        steps == sorted(steps) and steps[0] == 0 and max(steps) >= 5
-    )  # swapped between rollouts, forward only (--tiny pushes every 5 learner steps)
+        steps == sorted(steps) and max(steps) >= 5
+    )  # swapped between rollouts, forward only (--tiny pushes every 5 learner steps; which one the first rollout ran depends on the learner's speed)
     assert {s for s in steps if s} <= {int(p.split("_")[1]) for p in pushes}
     assert all(r["reason"] for r in records)
     summary = json.loads((workdir / "actor" / "actor_summary.json").read_text())
